@@ -1,0 +1,1 @@
+"""Energy-optimal driver advisory system for trains."""
