@@ -1,2 +1,183 @@
-def main(argv=None):
+"""Command line: ``train-advisory <command>``; each command only translates files to core calls."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from . import bundled
+from .config_files import load_line, load_train
+from .errors import InputError
+from .journey import load_journey
+from .line import Line
+from .units import j_to_kwh, mps_to_kmh
+
+
+def _load_line_any(path: str) -> Line:
+    if path.endswith(".json"):
+        from .ttobench import load_ttobench_track
+        return load_ttobench_track(path)
+    return load_line(path)
+
+
+def _load_train_any(path: str):
+    if path.endswith(".json"):
+        from .ttobench import load_ttobench_train
+        return load_ttobench_train(path)
+    return load_train(path)
+
+
+def load_command_file(path: str):
+    """A segment command: YAML/JSON ``{start_m, segment_length_m, u: [...]}``, or a ``plan.json``
+    with ``segments: [{start_m, end_m, u}, ...]`` of equal lengths (the last may be shorter)."""
+    from .simulator import SegmentCommand
+    src = str(path)
+    try:
+        text = Path(path).read_text()
+        data = json.loads(text) if src.endswith(".json") else yaml.safe_load(text)
+    except OSError as exc:
+        raise InputError(src, None, f"cannot read file: {exc.strerror or exc}") from exc
+    except (json.JSONDecodeError, yaml.YAMLError) as exc:
+        raise InputError(src, None, f"cannot parse: {exc}") from exc
+    if not isinstance(data, dict):
+        raise InputError(src, "top level", "must be a mapping")
+    if "segments" in data:
+        segs = data["segments"]
+        if not isinstance(segs, list) or not segs:
+            raise InputError(src, "segments", "must be a non-empty list")
+        try:
+            start = float(segs[0]["start_m"])
+            length = float(segs[0]["end_m"]) - start
+            u = [float(s["u"]) for s in segs]
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(src, "segments", f"each segment needs numeric start_m, end_m and u ({exc})") from exc
+    else:
+        for key in ("start_m", "segment_length_m", "u"):
+            if key not in data:
+                raise InputError(src, key, "missing key")
+        start, length = data["start_m"], data["segment_length_m"]
+        u = data["u"]
+        if not isinstance(u, list) or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in u):
+            raise InputError(src, "u", "must be a list of numbers")
+    u = np.asarray(u, dtype=float)
+    if len(u) == 0 or not np.all(np.isfinite(u)) or np.any(np.abs(u) > 1):
+        raise InputError(src, "u", "must be a non-empty list of finite values within [-1, 1]")
+    if not (isinstance(length, (int, float)) and length > 0):
+        raise InputError(src, "segment_length_m", f"must be > 0, got {length!r}")
+    return SegmentCommand(float(start), float(length), u)
+
+
+def _journey_setup(args):
+    """Line, train, wind, origin, destination and running time from the arguments and the
+    default journey."""
+    from .wind import load_wind
+    journey = load_journey(args.journey or bundled.journey_path())
+    line = _load_line_any(args.line) if args.line else load_line(bundled.line_path(journey.line_id))
+    train = _load_train_any(args.train) if args.train else load_train(bundled.train_path(journey.train_id))
+    wind = load_wind(args.wind) if args.wind else None
+    same_line = line.line_id == journey.line_id
+    if args.origin is None and not same_line:
+        origin = 0.0
+    else:
+        origin = line.resolve_position(args.origin if args.origin is not None else journey.origin)
+    if args.destination is None and not same_line:
+        destination = line.length_m
+    else:
+        destination = line.resolve_position(args.destination if args.destination is not None else journey.destination)
+    if destination <= origin:
+        raise InputError("--to", None, f"destination {destination:g} m is not ahead of the origin {origin:g} m")
+    running_time = args.running_time
+    if running_time is None and same_line and args.origin is None and args.destination is None:
+        running_time = journey.scheduled_running_time_s
+    return line, train, wind, origin, destination, running_time
+
+
+def _trajectory_summary(traj, destination_m: float) -> dict:
+    return {
+        "status": traj.status,
+        "running_time_s": round(traj.running_time_s, 3),
+        "net_energy_kwh": round(j_to_kwh(traj.net_energy_j), 3),
+        "consumed_kwh": round(j_to_kwh(traj.consumed_total_j), 3),
+        "regenerated_kwh": round(j_to_kwh(traj.regenerated_total_j), 3),
+        "max_overspeed_kmh": round(mps_to_kmh(max(traj.max_overspeed_mps, 0.0)), 4),
+        "final_position_error_m": round(traj.final_position_m - destination_m, 3),
+        "final_speed_mps": round(traj.final_speed_mps, 4),
+    }
+
+
+def cmd_simulate(args) -> int:
+    from .baseline import timetable_run
+    from .minimum_time import minimum_time_run
+    from .simulator import Simulator
+
+    line, train, wind, origin, destination, running_time = _journey_setup(args)
+    sim = Simulator(line, train, wind, dt_s=args.dt)
+    if args.command:
+        command = load_command_file(args.command)
+        traj = sim.run(command, origin)
+        driving = f"segment command from {args.command} ({len(command.u)} segments of {command.segment_length_m:g} m)"
+    elif args.minimum_time or running_time is None:
+        traj = minimum_time_run(sim, origin, destination).trajectory
+        driving = "minimum-time run (full traction, hold at the limit, brake at the latest point)"
+    else:
+        run = timetable_run(sim, origin, destination, running_time)
+        traj = run.trajectory
+        driving = (f"timetable driving: the minimum-time profile capped at {mps_to_kmh(run.cruise_speed_mps):.1f} km/h "
+                   f"to run in the scheduled {running_time:g} s (minimum {run.minimum_time.running_time_s:.1f} s)")
+    summary = {"line_id": line.line_id, "train_id": train.train_id, "origin_m": origin,
+               "destination_m": destination, "driving": driving, **_trajectory_summary(traj, destination)}
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(f"{line.name}: {origin / 1e3:.1f} km -> {destination / 1e3:.1f} km with {train.name}")
+        print(f"  driving        {driving}")
+        print(f"  ended          {traj.status} at {traj.final_position_m / 1e3:.3f} km "
+              f"(error {summary['final_position_error_m']:+.2f} m, speed {traj.final_speed_mps:.2f} m/s)")
+        m, s = divmod(traj.running_time_s, 60)
+        print(f"  running time   {traj.running_time_s:.1f} s ({int(m)} min {s:04.1f} s)")
+        print(f"  net energy     {summary['net_energy_kwh']:.1f} kWh (consumed {summary['consumed_kwh']:.1f}, "
+              f"regenerated {summary['regenerated_kwh']:.1f})")
+        print(f"  max overspeed  {summary['max_overspeed_kmh']:.2f} km/h")
     return 0
+
+
+def _add_journey_args(p: argparse.ArgumentParser):
+    p.add_argument("--line", help="line file (YAML, or TTOBench track JSON); default: the journey's line")
+    p.add_argument("--train", help="train file (YAML, or TTOBench train JSON); default: the journey's train")
+    p.add_argument("--journey", help=f"journey file; default: config/journeys/{bundled.DEFAULT_JOURNEY}.yaml")
+    p.add_argument("--from", dest="origin", help="origin: station name or position in m")
+    p.add_argument("--to", dest="destination", help="destination: station name or position in m")
+    p.add_argument("--wind", help="wind file (YAML/JSON: position_m, along_track_mps)")
+    p.add_argument("--running-time", type=float, help="scheduled running time, s (default: the journey's)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="train-advisory", description="Energy-optimal driver advisory system")
+    sub = parser.add_subparsers(dest="cmd", required=True)
+    p = sub.add_parser("simulate", help="simulate one run: running time, net energy, max overspeed")
+    _add_journey_args(p)
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--command", help="segment command file (YAML/JSON, or a plan.json)")
+    g.add_argument("--minimum-time", action="store_true", help="the minimum-time run")
+    p.add_argument("--dt", type=float, default=0.5, help="RK4 time step, s (default 0.5)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_simulate)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except InputError as exc:
+        print(f"train-advisory: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

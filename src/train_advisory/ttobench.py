@@ -1,0 +1,167 @@
+"""Import TTOBench track and train JSON files (Kouzoupis et al., BSD-2) into the core models.
+
+TTOBench states a unit beside every value; each one is checked and converted to SI here:
+km/h, kN, kW, %, kN/(km/h) and kN/(km/h)^2. Curvatures are ``[position, radius at start, radius
+at end]`` rows (a clothoid when the radii differ; ``"infinity"`` = straight; the sign only gives
+the direction, so the curve resistance uses ``|1/R|``). Tunnels are ``[start, length,
+cross-section]``. What TTOBench does not give is set so that the term vanishes, and said so in the
+train's name: no auxiliary power, no curve resistance, constant efficiencies (``a = c = 0``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .line import CurveSection, Line, StepProfile, Station, Tunnel
+from .train import Capacity, Davis, LinearEfficiency, Train, TunnelResistance
+from .units import KMH_PER_MPS, kmh_to_mps, permil_to_ratio
+
+_FACTORS = {  # unit -> factor to SI
+    "m": 1.0, "kg": 1.0, "-": 1.0, "m^2": 1.0, "s": 1.0,
+    "km/h": 1.0 / KMH_PER_MPS, "kN": 1e3, "kW": 1e3, "%": 1e-2, "permil": 1e-3,
+    "kN/(km/h)": 1e3 * KMH_PER_MPS, "kN/(km/h)^2": 1e3 * KMH_PER_MPS**2,
+}
+
+
+def _read(path: Path) -> dict:
+    try:
+        data = json.loads(Path(path).read_text())
+    except OSError as exc:
+        raise InputError(str(path), None, f"cannot read file: {exc.strerror or exc}") from exc
+    except json.JSONDecodeError as exc:
+        raise InputError(str(path), None, f"not valid JSON: {exc}") from exc
+    if not isinstance(data, dict):
+        raise InputError(str(path), "top level", "must be a JSON object")
+    return data
+
+
+def _scalar(data: dict, key: str, src: str, expected_units: tuple[str, ...], default=None) -> float:
+    if key not in data:
+        if default is not None:
+            return default
+        raise InputError(src, key, "missing key")
+    entry = data[key]
+    unit = entry.get("unit") if isinstance(entry, dict) else None
+    if unit not in expected_units:
+        raise InputError(src, f"{key}.unit", f"expected one of {expected_units}, got {unit!r}")
+    value = entry.get("value")
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise InputError(src, f"{key}.value", f"must be a finite number, got {value!r}")
+    return float(value) * _FACTORS[unit]
+
+
+def _rows(data: dict, key: str, src: str, units: dict[str, str], required: bool = True) -> list[list]:
+    if key not in data:
+        if required:
+            raise InputError(src, key, "missing key")
+        return []
+    entry = data[key]
+    got = entry.get("units") if isinstance(entry, dict) else None
+    if not isinstance(got, dict):
+        raise InputError(src, f"{key}.units", "missing units")
+    for name, unit in units.items():
+        if got.get(name) != unit:
+            raise InputError(src, f"{key}.units.{name}", f"expected {unit!r}, got {got.get(name)!r}")
+    values = entry.get("values")
+    if not isinstance(values, list) or (required and not values):
+        raise InputError(src, f"{key}.values", "must be a non-empty list of rows")
+    return values
+
+
+def _radius_to_curvature(value, src: str, field: str) -> float:
+    if isinstance(value, str) and value.strip().lower() in ("infinity", "inf"):
+        return 0.0
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or value == 0 or not math.isfinite(value):
+        raise InputError(src, field, f"radius must be a non-zero number or 'infinity', got {value!r}")
+    return 1.0 / abs(float(value))
+
+
+def load_ttobench_track(path: str | Path) -> Line:
+    path = Path(path)
+    src = str(path)
+    data = _read(path)
+    track_id = str(data.get("metadata", {}).get("id") or path.stem)
+    stop_entry = data.get("stops")
+    if not isinstance(stop_entry, dict) or stop_entry.get("unit") != "m" or not stop_entry.get("values"):
+        raise InputError(src, "stops", "must give 'unit': 'm' and a non-empty list of positions")
+    stops = [float(x) for x in stop_entry["values"]]
+    if any(b <= a for a, b in zip(stops, stops[1:])):
+        raise InputError(src, "stops.values", "stop positions must be strictly increasing")
+    length = stops[-1]
+
+    def step(key, value_unit_name, value_unit, convert):
+        rows = _rows(data, key, src, {"position": "m", value_unit_name: value_unit})
+        starts = np.array([float(r[0]) for r in rows])
+        values = np.array([convert(float(r[1])) for r in rows])
+        if starts[0] != 0.0 or np.any(np.diff(starts) <= 0) or starts[-1] >= length:
+            raise InputError(src, f"{key}.values", "positions must start at 0, increase and stay before the last stop")
+        return StepProfile(starts, values)
+
+    gradients = step("gradients", "slope", "permil", permil_to_ratio)
+    limits = step("speed limits", "velocity", "km/h", kmh_to_mps)
+    curves = []
+    rows = _rows(data, "curvatures", src, {"position": "m", "radius at start": "m", "radius at end": "m"},
+                 required=False)
+    for i, row in enumerate(rows):
+        start = float(row[0])
+        end = float(rows[i + 1][0]) if i + 1 < len(rows) else length
+        k0 = _radius_to_curvature(row[1], src, f"curvatures.values[{i}][1]")
+        k1 = _radius_to_curvature(row[2], src, f"curvatures.values[{i}][2]")
+        if end <= start:
+            raise InputError(src, f"curvatures.values[{i}]", "positions must increase")
+        if k0 > 0 or k1 > 0:
+            curves.append(CurveSection(start, end, k0, k1))
+    tunnels = []
+    rows = _rows(data, "tunnels", src, {"position": "m", "length": "m", "cross section": "m^2"}, required=False)
+    for i, (start, tlen, section) in enumerate(rows):
+        if tlen <= 0 or start < 0 or start + tlen > length:
+            raise InputError(src, f"tunnels.values[{i}]", "tunnel must have a positive length inside the track")
+        tunnels.append(Tunnel(float(start), float(start) + float(tlen), float(section)))
+    altitude = _scalar(data, "altitude", src, ("m",), default=0.0)
+    stations = tuple(Station(f"stop {i} ({p:g} m)", p) for i, p in enumerate(stops))
+    return Line(line_id=track_id, name=f"TTOBench {track_id}", length_m=length, gradients=gradients,
+                speed_limits=limits, curves=tuple(curves), tunnels=tuple(tunnels), stations=stations,
+                start_altitude_m=altitude, source=src)
+
+
+def load_ttobench_train(path: str | Path) -> Train:
+    path = Path(path)
+    src = str(path)
+    data = _read(path)
+    train_id = str(data.get("metadata", {}).get("id") or path.stem)
+    mass = _scalar(data, "mass", src, ("kg",))
+    rho = _scalar(data, "rho", src, ("%",), default=0.0)
+    eta_t = _scalar(data, "efficiency traction", src, ("%",))
+    eta_r = _scalar(data, "efficiency reg brake", src, ("%",))
+    if not (0 < eta_t <= 1 and 0 <= eta_r <= 1):
+        raise InputError(src, "efficiency traction", "efficiencies must lie in (0, 100] %")
+    tunnel = []
+    if "tunnel resistance" in data:
+        for i, (section, coeff) in enumerate(_rows(data, "tunnel resistance", src,
+                                                   {"cross section": "m^2", "coefficient": "kN/(km/h)^2"})):
+            tunnel.append(TunnelResistance(float(section), float(coeff) * _FACTORS["kN/(km/h)^2"]))
+    vmax = _scalar(data, "max speed", src, ("km/h",), default=-1.0)
+    cars = int(_scalar(data, "num coaches", src, ("-",), default=1.0))
+    return Train(
+        train_id=train_id,
+        name=f"TTOBench {train_id} (no auxiliary power, no curve resistance, constant efficiencies)",
+        mass_kg=mass, rotating_mass_factor=1.0 + rho,
+        length_m=_scalar(data, "length", src, ("m",), default=0.0),  # 0: a point mass when not given
+        cars=max(cars, 1),
+        davis=Davis(_scalar(data, "rolling resistance r0", src, ("kN",)),
+                    _scalar(data, "rolling resistance r1", src, ("kN/(km/h)",)),
+                    _scalar(data, "rolling resistance r2", src, ("kN/(km/h)^2",))),
+        traction=Capacity(_scalar(data, "max traction force", src, ("kN",)),
+                          _scalar(data, "max traction power", src, ("kW",))),
+        electric_brake=Capacity(_scalar(data, "max reg braking force", src, ("kN",)),
+                                _scalar(data, "max reg braking power", src, ("kW",))),
+        pneumatic_brake_force_n=_scalar(data, "max pn braking force", src, ("kN",), default=0.0),
+        traction_efficiency=LinearEfficiency(0.0, eta_t), recovery_efficiency=LinearEfficiency(0.0, eta_r),
+        aux_power_w=0.0, curve_resistance_k_m=0.0,
+        max_speed_mps=vmax if vmax > 0 else None, tunnel_resistance=tuple(tunnel), source=src,
+    )
