@@ -27,10 +27,24 @@ quiet_pip() { "$VPY" -m pip "$@" 2> >(grep -v "is ignored: it is neither a file 
 up_to_date() { [[ -f $STAMPS/$1 && $(cat "$STAMPS/$1") == "$2" ]]; }
 mark() { mkdir -p "$STAMPS"; printf '%s' "$2" > "$STAMPS/$1"; }
 
+# Build tools for msg/ (present on most development machines; installed from Debian when root).
+missing=()
+command -v cmake >/dev/null || missing+=(cmake)
+command -v g++ >/dev/null || missing+=(g++)
+if (( ${#missing[@]} )); then
+  if [[ $(id -u) == 0 ]] && command -v apt-get >/dev/null; then
+    log "installing ${missing[*]} from Debian"
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}" >/dev/null
+  else
+    log "error: ${missing[*]} not found; install them (Debian: apt-get install cmake g++) and re-run"
+    exit 1
+  fi
+fi
+
 if [[ ! -x $VENV/bin/python ]]; then
   log "creating virtual environment $VENV with $PYTHON"
   "$PYTHON" -c 'import sys; assert sys.version_info[:2] == (3, 11), "Python 3.11 is required (the ROS 2 Jazzy wheels are cp311), found " + sys.version' 
-  "$PYTHON" -m venv "$VENV"
+  "$PYTHON" -m venv "$VENV" || { log "error: could not create a venv (Debian: apt-get install python3-venv)"; exit 1; }
 fi
 VPY=$VENV/bin/python
 

@@ -15,7 +15,7 @@ import numpy as np
 import yaml
 
 from .errors import InputError
-from .line import CurveSection, Line, StepProfile, Station, Tunnel
+from .line import CurveSection, Line, Station, StepProfile, Tunnel
 from .train import Capacity, Davis, LinearEfficiency, Train, TunnelResistance
 from .units import kmh_to_mps, mps_to_kmh, permil_to_ratio
 
@@ -138,7 +138,8 @@ def _interval_rows(check: _Checker, rows: list, key: str, length_m: float):
         if end > length_m:
             check.fail(f"{key}[{i}][1] (end_m)", f"position {end:g} m is beyond length_m {length_m:g}")
         if start < previous_end:
-            check.fail(f"{key}[{i}]", f"overlaps or is not sorted after the previous row (which ends at {previous_end:g} m)")
+            check.fail(f"{key}[{i}]",
+                       f"overlaps or is not sorted after the previous row (which ends at {previous_end:g} m)")
         previous_end = end
         out.append((start, end, row[2:]))
     return out
@@ -175,13 +176,16 @@ def load_line(path: str | Path) -> Line:
         radius = check.number(rest[0], f"curves[{i}][2] (radius_m)")
         if radius < MIN_CURVE_RADIUS_M:
             check.fail(f"curves[{i}][2] (radius_m)",
-                       f"radius {radius:g} m is under {MIN_CURVE_RADIUS_M:g} m (not a main line; use a positive radius)")
+                       f"radius {radius:g} m is under {MIN_CURVE_RADIUS_M:g} m "
+                       "(not a main line; give a positive radius)")
         curves.append(CurveSection(start, end, 1.0 / radius, 1.0 / radius))
 
     tunnels = []
     tunnel_rows = check.rows(data.get("tunnels") or [], "tunnels", (2, 3), False)
     for i, (start, end, rest) in enumerate(_interval_rows(check, tunnel_rows, "tunnels", length_m)):
-        section = check.number(rest[0], f"tunnels[{i}][2] (cross_section_m2)", minimum=0.0, exclusive=True) if rest else None
+        section = None
+        if rest:
+            section = check.number(rest[0], f"tunnels[{i}][2] (cross_section_m2)", minimum=0.0, exclusive=True)
         tunnels.append(Tunnel(start, end, section))
 
     stations = []
@@ -261,7 +265,9 @@ def load_train(path: str | Path) -> Train:
     aux = num(data, "aux_power_w", "", minimum=0.0)
     k_curve = num(data, "curve_resistance_k_m", "", minimum=0.0)
     vmax = data.get("max_speed_kmh")
-    vmax_mps = kmh_to_mps(check.number(vmax, "max_speed_kmh", minimum=0.0, exclusive=True)) if vmax is not None else None
+    vmax_mps = None
+    if vmax is not None:
+        vmax_mps = kmh_to_mps(check.number(vmax, "max_speed_kmh", minimum=0.0, exclusive=True))
     tunnel = []
     rows = check.rows(data.get("tunnel_resistance") or [], "tunnel_resistance", (2,), False)
     for i, (section, c) in enumerate(rows):

@@ -6,12 +6,12 @@ auxiliaries still draw ``P_aux``; coasting draws ``P_aux``. Positive = drawn fro
 
 from __future__ import annotations
 
-from numba import njit
+from ._jit import jit_inline
 
 MIN_TRACTION_EFFICIENCY = 0.05  # guards eta_T against a calibrated line crossing zero
 
 
-@njit(cache=True, inline="always")
+@jit_inline
 def traction_efficiency(a_per_w, b, factor, traction_power_w):
     """``eta_T(P_T) = (a P_T + b) * factor`` (eq. 7 with the paper's correction factor), in (0, 1]."""
     eta = (a_per_w * traction_power_w + b) * factor
@@ -22,7 +22,7 @@ def traction_efficiency(a_per_w, b, factor, traction_power_w):
     return eta
 
 
-@njit(cache=True, inline="always")
+@jit_inline
 def recovery_efficiency(c_per_w, d, factor, braking_power_w):
     """``eta_R(P_B) = (c P_B + d) * factor`` (eq. 8 with the paper's correction factor), in [0, 1]."""
     eta = (c_per_w * braking_power_w + d) * factor
@@ -33,7 +33,7 @@ def recovery_efficiency(c_per_w, d, factor, braking_power_w):
     return eta
 
 
-@njit(cache=True, inline="always")
+@jit_inline
 def electric_power_w(traction_power_w, electric_brake_power_w, aux_power_w,
                      a_per_w, b, traction_factor, c_per_w, d, recovery_factor):
     """Net electric power at the pantograph (eqs. 9-10): + drawn, - fed back."""

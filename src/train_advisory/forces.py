@@ -9,25 +9,25 @@ train (downhill).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from ._jit import jit_inline
 from .units import STANDARD_GRAVITY_MPS2 as G
 
 
-@njit(cache=True, inline="always")
+@jit_inline
 def davis_force_n(a_n, b_n_per_mps, c_n_per_mps2, speed_mps, wind_along_track_mps):
     """Davis running resistance ``A + B v + C (v - v_w)|v - v_w|`` (eq. 3); ``v_w`` > 0 is a tailwind."""
     relative = speed_mps - wind_along_track_mps
     return a_n + b_n_per_mps * speed_mps + c_n_per_mps2 * relative * abs(relative)
 
 
-@njit(cache=True, inline="always")
+@jit_inline
 def tunnel_drag_n(c_tunnel_n_per_mps2, speed_mps):
     """Extra aerodynamic drag inside tunnels, ``c v|v|`` (TTOBench tunnel resistance)."""
     return c_tunnel_n_per_mps2 * speed_mps * abs(speed_mps)
 
 
-@njit(cache=True, inline="always")
+@jit_inline
 def curve_force_n(mass_kg, curve_k_m, mean_curvature_per_m):
     """Curve resistance summed over the cars, ``sum_a m_a g k / R(s_a)`` (eq. 4).
 
@@ -36,13 +36,13 @@ def curve_force_n(mass_kg, curve_k_m, mean_curvature_per_m):
     return mass_kg * G * curve_k_m * mean_curvature_per_m
 
 
-@njit(cache=True, inline="always")
+@jit_inline
 def gradient_force_n(mass_kg, mean_sin_slope):
     """Weight along the track summed over the cars, ``-sum_a m_a g sin(theta(s_a))`` (eq. 5)."""
     return -mass_kg * G * mean_sin_slope
 
 
-@njit(cache=True, inline="always")
+@jit_inline
 def capacity_force_n(max_force_n, max_power_w, speed_mps):
     """Speed-dependent capacity ``min(F_max, P_max / v)`` (traction, or electric braking)."""
     if speed_mps * max_force_n <= max_power_w:
@@ -50,7 +50,7 @@ def capacity_force_n(max_force_n, max_power_w, speed_mps):
     return max_power_w / speed_mps
 
 
-@njit(cache=True, inline="always")
+@jit_inline
 def brake_split_n(demand_n, electric_capacity_n):
     """Split a braking demand: the electric (regenerative) brake first, the pneumatic for the rest.
 

@@ -20,8 +20,9 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
 
+from ._jit import jit, jit_inline
 from .energy import electric_power_w
 from .forces import brake_split_n, capacity_force_n, curve_force_n, davis_force_n, gradient_force_n, tunnel_drag_n
 
@@ -63,7 +64,7 @@ class ModelParams(NamedTuple):
     curve_k_m: float
 
 
-@njit(cache=True, inline="always")
+@jit_inline
 def _lookup(table, step_m, s):
     """Linear interpolation of the profile columns at head position s; limit from the cell."""
     x = s / step_m
@@ -79,12 +80,12 @@ def _lookup(table, step_m, s):
             g * table[i, 2] + f * table[i + 1, 2], g * table[i, 3] + f * table[i + 1, 3], table[i, 4])
 
 
-@njit(cache=True)
+@jit
 def speed_limit_at(table, step_m, s):
     return _lookup(table, step_m, s)[4]
 
 
-@njit(cache=True, inline="always")
+@jit_inline
 def resistance_n(p, table, step_m, s, v):
     """Davis + tunnel + curve resistance, and the weight force, at (s, v)."""
     sin_slope, curvature, wind, tunnel_c, _ = _lookup(table, step_m, s)
@@ -93,7 +94,7 @@ def resistance_n(p, table, step_m, s, v):
     return resist, gradient_force_n(p.mass_kg, sin_slope)
 
 
-@njit(cache=True, inline="always")
+@jit_inline
 def derivatives(p, table, step_m, s, v, u, out):
     """Fill ``out`` with the state derivative at (s, v) under command u; returns the acceleration."""
     speed = v if v > 0.0 else 0.0
@@ -123,7 +124,7 @@ def derivatives(p, table, step_m, s, v, u, out):
     return accel
 
 
-@njit(cache=True, inline="always")
+@jit_inline
 def _segment_u(u_seg, seg_origin_m, seg_length_m, s):
     k = int((s - seg_origin_m) / seg_length_m)
     if k < 0:
@@ -134,7 +135,7 @@ def _segment_u(u_seg, seg_origin_m, seg_length_m, s):
     return u_seg[k]
 
 
-@njit(cache=True, inline="always")
+@jit_inline
 def _target_u(p, table, step_m, target, s, v, dt, u_min, u_max):
     """Command that reaches the tabulated target speed at the position one step ahead."""
     s_ahead = s + v * dt
@@ -145,9 +146,10 @@ def _target_u(p, table, step_m, target, s, v, dt, u_min, u_max):
     elif x >= n - 1:
         v_target = target[n - 1]
     else:
+        # the lower of the two neighbours, not an interpolation: a limit step must not be smeared
+        # over the cell in front of it
         i = int(x)
-        f = x - i
-        v_target = (1.0 - f) * target[i] + f * target[i + 1]
+        v_target = target[i] if target[i] < target[i + 1] else target[i + 1]
     if v_target < STOP_OVERSHOOT_MPS:
         # aim below zero near a stop, else the approach to v = 0 is only asymptotic
         v_target -= STOP_OVERSHOOT_MPS
@@ -166,7 +168,7 @@ def _target_u(p, table, step_m, target, s, v, dt, u_min, u_max):
     return u
 
 
-@njit(cache=True)
+@jit
 def rk4_step(p, table, step_m, mode, u_seg, seg_origin_m, seg_length_m, u_hold, x, dt, k1, k2, k3, k4, tmp, out):
     """One RK4 step of length dt from state x into out. In MODE_TARGET u_hold is used at every
     stage; in MODE_SEGMENTS u follows the stage position. Returns the acceleration at the start."""
@@ -192,7 +194,7 @@ def rk4_step(p, table, step_m, mode, u_seg, seg_origin_m, seg_length_m, u_hold, 
     return a0
 
 
-@njit(cache=True)
+@jit
 def run(p, table, step_m, mode, u_seg, seg_origin_m, seg_length_m, target, u_min, u_max,
         s0, v0, t0, dt, t_limit, s_end, record, rec):
     """Integrate until the train stops, passes ``s_end`` or reaches ``t_limit``.
@@ -273,7 +275,7 @@ def run(p, table, step_m, mode, u_seg, seg_origin_m, seg_length_m, target, u_min
     return status, n_rec, t, max_over, over_int, x
 
 
-@njit(cache=True, parallel=True)
+@jit(parallel=True)
 def run_batch(p, table, step_m, u_batch, seg_origin_m, seg_length_m, s0, v0, t0, dt, t_limit, s_end, out):
     """Run every row of ``u_batch`` (n_pop, n_segments); ``out`` (n_pop, BATCH_COLS) receives
     [status, t, s, v, max_overspeed, overspeed_integral, E_cons, E_regen, W_T, W_Be, W_Bp, W_res, W_weight]."""

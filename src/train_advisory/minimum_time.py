@@ -15,8 +15,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
+from ._jit import jit
 from .errors import InputError
 from .forces import capacity_force_n
 from .kernel import resistance_n
@@ -27,7 +27,7 @@ DEFAULT_BRAKE_FRACTION = 0.95
 DEFAULT_HOLD_MARGIN_MPS = 0.1 / 3.6  # aim 0.1 km/h under the ceiling: discrete tracking never crosses it
 
 
-@njit(cache=True)
+@jit
 def _ceiling(p, table, step_m, i_start, i_dest, brake_fraction):
     n = table.shape[0]
     v = np.zeros(n)
@@ -86,7 +86,8 @@ def minimum_time_run(sim: Simulator, origin_m: float, destination_m: float, *,
     line = sim.line
     if not (0.0 <= origin_m < destination_m <= line.length_m):
         raise InputError(line.source or line.line_id, "journey",
-                         f"need 0 <= origin < destination <= {line.length_m:g} m, got {origin_m:g} -> {destination_m:g}")
+                         f"need 0 <= origin < destination <= {line.length_m:g} m, "
+                         f"got {origin_m:g} -> {destination_m:g}")
     ceiling = speed_ceiling(sim, origin_m, destination_m, brake_fraction, hold_margin_mps)
     traj = sim.run(ceiling, origin_m)
     if traj.status != "stopped":

@@ -16,8 +16,8 @@ line.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, Union
 
 import numpy as np
 
@@ -76,7 +76,7 @@ class SpeedTargetPolicy:
 
 
 Policy = Callable[[float, float, float], float]
-DriverInput = Union[SegmentCommand, SpeedTargetPolicy, Policy]
+DriverInput = SegmentCommand | SpeedTargetPolicy | Policy
 
 
 @dataclass(frozen=True)
@@ -184,7 +184,7 @@ class Simulator:
         self.profile = profile
         self.params = model_params(train)
 
-    def with_train(self, train: Train) -> "Simulator":
+    def with_train(self, train: Train) -> Simulator:
         """Same line, wind and grid, another train (e.g. another mass); reuses the profile when the
         train's geometry is unchanged."""
         return Simulator(self.line, train, self.wind, dt_s=self.dt_s, grid_step_m=self.profile.step_m,

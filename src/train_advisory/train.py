@@ -73,11 +73,11 @@ class Train:
     recovery_efficiency_factor: float = 1.0
     source: str = field(default="", compare=False)
 
-    def replace(self, **changes) -> "Train":
+    def replace(self, **changes) -> Train:
         """A copy with some fields changed (``dataclasses.replace``)."""
         return dataclasses.replace(self, **changes)
 
-    def with_mass(self, mass_kg: float) -> "Train":
+    def with_mass(self, mass_kg: float) -> Train:
         return self.replace(mass_kg=float(mass_kg))
 
     def tunnel_c_n_per_mps2(self, cross_section_m2: float | None) -> float:

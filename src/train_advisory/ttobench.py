@@ -6,6 +6,8 @@ at end]`` rows (a clothoid when the radii differ; ``"infinity"`` = straight; the
 the direction, so the curve resistance uses ``|1/R|``). Tunnels are ``[start, length,
 cross-section]``. What TTOBench does not give is set so that the term vanishes, and said so in the
 train's name: no auxiliary power, no curve resistance, constant efficiencies (``a = c = 0``).
+TTOBench's maximum acceleration and deceleration cap the force capacities (``F <= m (1 + rho) a``),
+since the model bounds forces, not accelerations.
 """
 
 from __future__ import annotations
@@ -17,12 +19,12 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .line import CurveSection, Line, StepProfile, Station, Tunnel
+from .line import CurveSection, Line, Station, StepProfile, Tunnel
 from .train import Capacity, Davis, LinearEfficiency, Train, TunnelResistance
 from .units import KMH_PER_MPS, kmh_to_mps, permil_to_ratio
 
 _FACTORS = {  # unit -> factor to SI
-    "m": 1.0, "kg": 1.0, "-": 1.0, "m^2": 1.0, "s": 1.0,
+    "m": 1.0, "kg": 1.0, "-": 1.0, "m^2": 1.0, "s": 1.0, "m/s^2": 1.0,
     "km/h": 1.0 / KMH_PER_MPS, "kN": 1e3, "kW": 1e3, "%": 1e-2, "permil": 1e-3,
     "kN/(km/h)": 1e3 * KMH_PER_MPS, "kN/(km/h)^2": 1e3 * KMH_PER_MPS**2,
 }
@@ -142,10 +144,19 @@ def load_ttobench_train(path: str | Path) -> Train:
         raise InputError(src, "efficiency traction", "efficiencies must lie in (0, 100] %")
     tunnel = []
     if "tunnel resistance" in data:
-        for i, (section, coeff) in enumerate(_rows(data, "tunnel resistance", src,
-                                                   {"cross section": "m^2", "coefficient": "kN/(km/h)^2"})):
+        for section, coeff in _rows(data, "tunnel resistance", src,
+                                    {"cross section": "m^2", "coefficient": "kN/(km/h)^2"}):
             tunnel.append(TunnelResistance(float(section), float(coeff) * _FACTORS["kN/(km/h)^2"]))
     vmax = _scalar(data, "max speed", src, ("km/h",), default=-1.0)
+    # TTOBench bounds the acceleration and deceleration; the model bounds forces, so the force
+    # capacities are capped at what gives those accelerations on the flat
+    inertia = mass * (1.0 + rho)
+    a_max = _scalar(data, "max acceleration", src, ("m/s^2",), default=math.inf)
+    d_max = _scalar(data, "max deceleration", src, ("m/s^2",), default=math.inf)
+    traction_force = min(_scalar(data, "max traction force", src, ("kN",)), inertia * a_max)
+    ebrake_force = min(_scalar(data, "max reg braking force", src, ("kN",)), inertia * d_max)
+    pn_force = min(_scalar(data, "max pn braking force", src, ("kN",), default=0.0),
+                   max(inertia * d_max - ebrake_force, 0.0))
     cars = int(_scalar(data, "num coaches", src, ("-",), default=1.0))
     return Train(
         train_id=train_id,
@@ -156,11 +167,9 @@ def load_ttobench_train(path: str | Path) -> Train:
         davis=Davis(_scalar(data, "rolling resistance r0", src, ("kN",)),
                     _scalar(data, "rolling resistance r1", src, ("kN/(km/h)",)),
                     _scalar(data, "rolling resistance r2", src, ("kN/(km/h)^2",))),
-        traction=Capacity(_scalar(data, "max traction force", src, ("kN",)),
-                          _scalar(data, "max traction power", src, ("kW",))),
-        electric_brake=Capacity(_scalar(data, "max reg braking force", src, ("kN",)),
-                                _scalar(data, "max reg braking power", src, ("kW",))),
-        pneumatic_brake_force_n=_scalar(data, "max pn braking force", src, ("kN",), default=0.0),
+        traction=Capacity(traction_force, _scalar(data, "max traction power", src, ("kW",))),
+        electric_brake=Capacity(ebrake_force, _scalar(data, "max reg braking power", src, ("kW",))),
+        pneumatic_brake_force_n=pn_force,
         traction_efficiency=LinearEfficiency(0.0, eta_t), recovery_efficiency=LinearEfficiency(0.0, eta_r),
         aux_power_w=0.0, curve_resistance_k_m=0.0,
         max_speed_mps=vmax if vmax > 0 else None, tunnel_resistance=tuple(tunnel), source=src,

@@ -22,11 +22,11 @@ class WindProfile:
     along_track_mps: np.ndarray
 
     @staticmethod
-    def calm() -> "WindProfile":
+    def calm() -> WindProfile:
         return WindProfile(np.array([0.0]), np.array([0.0]))
 
     @staticmethod
-    def from_arrays(position_m, along_track_mps, source: str = "wind profile") -> "WindProfile":
+    def from_arrays(position_m, along_track_mps, source: str = "wind profile") -> WindProfile:
         pos = np.asarray(position_m, dtype=float)
         wind = np.asarray(along_track_mps, dtype=float)
         if pos.ndim != 1 or wind.ndim != 1 or len(pos) != len(wind):
