@@ -61,7 +61,7 @@ fi
 msg_key=$(digest <(printf '%s' "$deps_key") <(cd "$ROOT/msg" && find . -type f | sort | xargs cat))
 if ! up_to_date msg "$msg_key"; then
   log "building the interface package msg/ (train_advisory_msgs) with cmake"
-  rm -rf "$BUILD"
+  rm -rf "$BUILD"; mkdir -p "$(dirname "$BUILD")"
   export AMENT_PREFIX_PATH=$VENV
   cmake -S "$ROOT/msg" -B "$BUILD" -DCMAKE_INSTALL_PREFIX="$VENV" -DCMAKE_PREFIX_PATH="$VENV" \
     -DPython3_EXECUTABLE="$VPY" -DBUILD_TESTING=OFF -DCMAKE_BUILD_TYPE=Release > "$BUILD.configure.log" 2>&1 \
