@@ -1,0 +1,21 @@
+# train-advisory on Debian bookworm (Python 3.11), set up exactly as the README's first command.
+# Not built in development (no Docker engine there); kept correct by construction: it runs
+# scripts/setup.sh, the same idempotent set-up a user runs by hand.
+#
+#   docker build -f docker/Dockerfile -t train-advisory .
+#   docker run --rm train-advisory                      # simulates the default journey
+#   docker run --rm train-advisory bash scripts/test.sh # the test suite
+FROM debian:bookworm-slim
+
+RUN apt-get update \
+ && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends \
+      python3 python3-venv python3-dev cmake g++ make ca-certificates \
+ && rm -rf /var/lib/apt/lists/*
+
+WORKDIR /opt/train-advisory
+COPY . .
+RUN bash scripts/setup.sh
+
+ENV ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
+    PATH=/opt/train-advisory/.venv/bin:$PATH
+CMD ["train-advisory", "simulate"]
