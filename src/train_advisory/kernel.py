@@ -32,7 +32,8 @@ MODE_TARGET = 1
 STATUS_STOPPED = 0      # the train came to a stand (v = 0)
 STATUS_TIME_LIMIT = 1   # still running at the time limit (the paper's "stopped at t_f")
 STATUS_END_OF_LINE = 2  # the head passed the end of the line
-STATUS_NAMES = ("stopped", "time_limit", "end_of_line")
+STATUS_PAUSED = 3       # internal: reached s_pause (see run)
+STATUS_NAMES = ("stopped", "time_limit", "end_of_line", "paused")
 
 N_STATE = 9
 BATCH_COLS = 13
@@ -196,24 +197,24 @@ def rk4_step(p, table, step_m, mode, u_seg, seg_origin_m, seg_length_m, u_hold, 
 
 @jit
 def run(p, table, step_m, mode, u_seg, seg_origin_m, seg_length_m, target, u_min, u_max,
-        s0, v0, t0, dt, t_limit, s_end, record, rec):
-    """Integrate until the train stops, passes ``s_end`` or reaches ``t_limit``.
+        x_init, t0, dt, t_limit, s_end, record, rec, s_pause=np.inf):
+    """Integrate from state ``x_init`` at ``t0`` until the train stops, passes ``s_end`` or
+    reaches ``t_limit`` — or, with ``s_pause``, until a step would end at or past ``s_pause``:
+    then the state at that step's start is returned with STATUS_PAUSED.
 
-    ``rec`` is a (n_max, REC_COLS) array [t, s, v, a, u, power, E_cons, E_regen] filled when ``record``; the final state
-    goes into ``final`` (N_STATE) and the scalars are returned:
-    (status, n_records, t_final, max_overspeed_mps, overspeed_integral_m).
+    ``rec`` is a (n_max, REC_COLS) array [t, s, v, a, u, power, E_cons, E_regen] filled when
+    ``record``. Returns (status, n_records, t_final, max_overspeed_mps, overspeed_integral_m,
+    final state).
     """
-    x = np.zeros(N_STATE)
+    x = x_init.copy()
     y = np.zeros(N_STATE)
     k1 = np.zeros(N_STATE)
     k2 = np.zeros(N_STATE)
     k3 = np.zeros(N_STATE)
     k4 = np.zeros(N_STATE)
     tmp = np.zeros(N_STATE)
-    x[I_S] = s0
-    x[I_V] = v0
     t = t0
-    max_over = v0 - speed_limit_at(table, step_m, s0)
+    max_over = x[I_V] - speed_limit_at(table, step_m, x[I_S])
     over_int = 0.0
     n_rec = 0
     n_max = rec.shape[0]
@@ -229,6 +230,9 @@ def run(p, table, step_m, mode, u_seg, seg_origin_m, seg_length_m, target, u_min
         else:
             u = _segment_u(u_seg, seg_origin_m, seg_length_m, x[I_S])
         a0 = rk4_step(p, table, step_m, mode, u_seg, seg_origin_m, seg_length_m, u, x, h, k1, k2, k3, k4, tmp, y)
+        if y[I_S] >= s_pause:
+            status = STATUS_PAUSED
+            break
         if record and n_rec < n_max:
             rec[n_rec, 0] = t
             rec[n_rec, 1] = x[I_S]
@@ -275,17 +279,84 @@ def run(p, table, step_m, mode, u_seg, seg_origin_m, seg_length_m, target, u_min
     return status, n_rec, t, max_over, over_int, x
 
 
+@jit
+def _stop_error(p, table, step_m, u, base, k0, delta, seg_origin_m, seg_length_m, x, t, dt, t_limit, s_end, dest,
+                rec):
+    for k in range(k0, u.shape[0]):
+        v = base[k - k0] + delta
+        u[k] = 1.0 if v > 1.0 else (-1.0 if v < -1.0 else v)
+    status, _, t_end, max_over, over_int, y = run(p, table, step_m, MODE_SEGMENTS, u, seg_origin_m, seg_length_m,
+                                                  np.zeros(1), -1.0, 1.0, x, t, dt, t_limit, s_end, False, rec)
+    if status == STATUS_STOPPED:
+        err = y[I_S] - dest
+    else:
+        err = 1e6  # still running at the time limit or past the end: too far
+    return err, status, t_end, max_over, over_int, y
+
+
+@jit
+def run_stop_at(p, table, step_m, u, seg_origin_m, seg_length_m, x0, t0, dt, t_limit, s_end, dest, n_adapt):
+    """Run a segment command whose last ``n_adapt`` segments are adapted to stop at ``dest``.
+
+    The run pauses at the start of the step that enters the first adapted segment; from there an
+    offset ``delta`` added to those segments' ``u`` (clipped to [-1, 1]) is found by bisection so
+    the train stops at ``dest`` — the paper's adaptation of trajectories, extended to the stop
+    position. ``u`` is overwritten with the adapted command. A run that stops or times out before
+    the adapted segments is returned as it is."""
+    rec = np.zeros((1, REC_COLS))
+    n = u.shape[0]
+    k0 = n - n_adapt if n_adapt < n else 1
+    pause_at = seg_origin_m + k0 * seg_length_m
+    status, _, t, max_over, over_int, x = run(p, table, step_m, MODE_SEGMENTS, u, seg_origin_m, seg_length_m,
+                                              np.zeros(1), -1.0, 1.0, x0, t0, dt, t_limit, s_end, False, rec,
+                                              pause_at)
+    if status != STATUS_PAUSED:
+        return status, t, max_over, over_int, x
+    base = u[k0:].copy()
+    lo = -2.0
+    hi = 2.0
+    best_err, st, t1, mo1, oi1, y1 = _stop_error(p, table, step_m, u, base, k0, lo, seg_origin_m, seg_length_m, x, t,
+                                                 dt, t_limit, s_end, dest, rec)
+    best_delta = lo
+    if best_err < 0.0:
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            err, st_m, t_m, mo_m, oi_m, y_m = _stop_error(p, table, step_m, u, base, k0, mid, seg_origin_m,
+                                                          seg_length_m, x, t, dt, t_limit, s_end, dest, rec)
+            if abs(err) < abs(best_err):
+                best_err, best_delta, st, t1, mo1, oi1, y1 = err, mid, st_m, t_m, mo_m, oi_m, y_m
+            if err < 0.0:
+                lo = mid
+            else:
+                hi = mid
+            if abs(err) < 0.05 or hi - lo < 1e-9:
+                break
+    for k in range(k0, n):
+        v = base[k - k0] + best_delta
+        u[k] = 1.0 if v > 1.0 else (-1.0 if v < -1.0 else v)
+    return st, t1, max(max_over, mo1), over_int + oi1, y1
+
+
 @jit(parallel=True)
-def run_batch(p, table, step_m, u_batch, seg_origin_m, seg_length_m, s0, v0, t0, dt, t_limit, s_end, out):
+def run_batch(p, table, step_m, u_batch, seg_origin_m, seg_length_m, s0, v0, t0, dt, t_limit, s_end, dest,
+              n_adapt, out):
     """Run every row of ``u_batch`` (n_pop, n_segments); ``out`` (n_pop, BATCH_COLS) receives
-    [status, t, s, v, max_overspeed, overspeed_integral, E_cons, E_regen, W_T, W_Be, W_Bp, W_res, W_weight]."""
+    [status, t, s, v, max_overspeed, overspeed_integral, E_cons, E_regen, W_T, W_Be, W_Bp, W_res,
+    W_weight]. With ``dest`` finite, each run's last ``n_adapt`` segments are adapted to stop
+    there (:func:`run_stop_at`) and ``u_batch`` is overwritten with the commands as run."""
     n_pop = u_batch.shape[0]
-    dummy_target = np.zeros(1)
     for i in prange(n_pop):
-        rec = np.zeros((1, REC_COLS))
-        status, _, t, max_over, over_int, x = run(p, table, step_m, MODE_SEGMENTS, u_batch[i], seg_origin_m,
-                                                  seg_length_m, dummy_target, -1.0, 1.0, s0, v0, t0, dt,
-                                                  t_limit, s_end, False, rec)
+        x0 = np.zeros(N_STATE)
+        x0[I_S] = s0
+        x0[I_V] = v0
+        if np.isfinite(dest):
+            status, t, max_over, over_int, x = run_stop_at(p, table, step_m, u_batch[i], seg_origin_m, seg_length_m,
+                                                           x0, t0, dt, t_limit, s_end, dest, n_adapt)
+        else:
+            rec = np.zeros((1, REC_COLS))
+            status, _, t, max_over, over_int, x = run(p, table, step_m, MODE_SEGMENTS, u_batch[i], seg_origin_m,
+                                                      seg_length_m, np.zeros(1), -1.0, 1.0, x0, t0, dt, t_limit,
+                                                      s_end, False, rec)
         out[i, 0] = status
         out[i, 1] = t
         out[i, 2] = x[I_S]

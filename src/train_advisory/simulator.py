@@ -146,6 +146,7 @@ class BatchResult:
     overspeed_integral_m: np.ndarray
     consumed_j: np.ndarray
     regenerated_j: np.ndarray
+    commands: np.ndarray  # (n_pop, n_segments) the commands as run (adapted when stop_at_m was given)
 
     @property
     def net_energy_j(self) -> np.ndarray:
@@ -207,10 +208,11 @@ class Simulator:
             u_min, u_max = float(driver.u_min), float(driver.u_max)
         else:
             raise TypeError(f"unsupported driver input {type(driver).__name__}")
+        x0 = np.zeros(kernel.N_STATE)
+        x0[kernel.I_S], x0[kernel.I_V] = start_m, start_speed_mps
         status, n, _, max_over, over_int, x = kernel.run(
             self.params, self.profile.table, self.profile.step_m, mode, u_seg, float(seg0), float(seglen),
-            target, u_min, u_max, float(start_m), float(start_speed_mps), float(start_time_s), self.dt_s,
-            t_limit, self.line.length_m, True, rec)
+            target, u_min, u_max, x0, float(start_time_s), self.dt_s, t_limit, self.line.length_m, True, rec)
         return self._trajectory(rec[:n], status, max_over, over_int, x)
 
     def _trajectory(self, rec, status, max_over, over_int, x) -> Trajectory:
@@ -269,17 +271,22 @@ class Simulator:
     # -- a population of segment commands ----------------------------------------------------------
     def run_batch(self, u_batch: np.ndarray, *, segment_start_m: float, segment_length_m: float, start_m: float,
                   start_speed_mps: float = 0.0, start_time_s: float = 0.0,
-                  time_limit_s: float | None = None) -> BatchResult:
+                  time_limit_s: float | None = None, stop_at_m: float | None = None,
+                  adapt_segments: int = 1) -> BatchResult:
         """Evaluate every row of ``u_batch`` (n_pop × n_segments) in one call, in parallel over
-        numba's threads (``numba.set_num_threads`` sets how many)."""
-        u_batch = np.ascontiguousarray(np.clip(np.asarray(u_batch, dtype=float), -1.0, 1.0))
+        numba's threads (``numba.set_num_threads`` sets how many).
+
+        With ``stop_at_m``, the command of each run's last ``adapt_segments`` segments is offset
+        (bisection) so the train stops there; ``BatchResult.commands`` holds the commands as run."""
+        u_batch = np.array(np.clip(np.asarray(u_batch, dtype=float), -1.0, 1.0), order="C")
         if u_batch.ndim != 2:
             raise ValueError("u_batch must be a 2-D array (n_pop, n_segments)")
         t_limit = start_time_s + DEFAULT_TIME_LIMIT_S if time_limit_s is None else float(time_limit_s)
         out = np.zeros((u_batch.shape[0], kernel.BATCH_COLS))
         kernel.run_batch(self.params, self.profile.table, self.profile.step_m, u_batch, float(segment_start_m),
                          float(segment_length_m), float(start_m), float(start_speed_mps), float(start_time_s),
-                         self.dt_s, t_limit, self.line.length_m, out)
+                         self.dt_s, t_limit, self.line.length_m, np.inf if stop_at_m is None else float(stop_at_m),
+                         int(adapt_segments), out)
         return BatchResult(status=out[:, 0].astype(int), arrival_time_s=out[:, 1], final_position_m=out[:, 2],
                            final_speed_mps=out[:, 3], max_overspeed_mps=out[:, 4], overspeed_integral_m=out[:, 5],
-                           consumed_j=out[:, 6], regenerated_j=out[:, 7])
+                           consumed_j=out[:, 6], regenerated_j=out[:, 7], commands=u_batch)

@@ -1,0 +1,163 @@
+"""The optimisation problem of the paper's §3.1 on the segment command.
+
+Minimise the net electric energy over ``u`` (piecewise constant over segments of
+``segment_length_m``) subject to: never over the speed limit; arrive at the destination; arrive
+stopped; arrive at the scheduled time. The simulation runs until the train stops or until the
+scheduled arrival time (the paper's double adaptation: a train still running then is stopped
+there and fails the position and speed constraints).
+
+Every candidate gets its constraint residuals in a :class:`Residuals`, and the constraints as
+``g <= 0`` values, scaled by their tolerances, for the augmented Lagrangian.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InputError
+from .simulator import BatchResult, SegmentCommand, Simulator, Trajectory
+from .units import J_PER_KWH
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """When a plan counts as meeting its constraints (the acceptance of the optimiser issue)."""
+
+    arrival_time_s: float = 5.0
+    final_position_m: float = 10.0
+    final_speed_mps: float = 0.5
+    overspeed_mps: float = 0.5 / 3.6
+
+
+@dataclass(frozen=True)
+class Residuals:
+    """Constraint residuals of one run; ``feasible`` against the problem's tolerances."""
+
+    arrival_time_error_s: float
+    final_position_error_m: float
+    final_speed_mps: float
+    max_overspeed_mps: float
+    feasible: bool
+
+    def as_dict(self) -> dict:
+        return {"arrival_time_error_s": self.arrival_time_error_s,
+                "final_position_error_m": self.final_position_error_m,
+                "final_speed_mps": self.final_speed_mps, "max_overspeed_mps": self.max_overspeed_mps}
+
+
+@dataclass(frozen=True)
+class JourneyProblem:
+    """From (``start_m``, ``start_speed_mps``, ``start_time_s``) to a stop at ``destination_m`` at
+    ``arrival_time_s``. Segments are laid from ``segment_origin_m`` (the journey's origin, also when
+    replanning from mid-journey, so segment boundaries stay put)."""
+
+    sim: Simulator
+    start_m: float
+    destination_m: float
+    arrival_time_s: float
+    start_speed_mps: float = 0.0
+    start_time_s: float = 0.0
+    segment_length_m: float = 200.0
+    segment_origin_m: float | None = None
+    tolerances: Tolerances = Tolerances()
+    stop_adaptation_m: float = 2000.0   # length before the destination whose command is adapted to stop there
+
+    def __post_init__(self):
+        where = self.sim.line.source or self.sim.line.line_id
+        if not (0.0 <= self.start_m < self.destination_m):
+            raise InputError(where, "journey", f"destination {self.destination_m:g} m is not ahead of "
+                                               f"{self.start_m:g} m")
+        if self.destination_m > self.sim.line.length_m:
+            raise InputError(where, "journey", f"destination {self.destination_m:g} m is beyond the end of the "
+                                               f"line ({self.sim.line.length_m:g} m)")
+        if not self.arrival_time_s > self.start_time_s:
+            raise InputError(where, "arrival_time_s", "the scheduled arrival is not after the start time")
+        if not self.segment_length_m > 0:
+            raise InputError(where, "segment_length_m", "must be > 0")
+        if self.segment_origin_m is None:
+            object.__setattr__(self, "segment_origin_m", float(self.start_m))
+
+    # -- segments ---------------------------------------------------------------------------------
+    @property
+    def first_segment(self) -> int:
+        return int(np.floor((self.start_m - self.segment_origin_m) / self.segment_length_m + 1e-9))
+
+    @property
+    def n_segments(self) -> int:
+        """Segments from the one holding ``start_m`` to the one holding the destination."""
+        last = int(np.ceil((self.destination_m - self.segment_origin_m) / self.segment_length_m - 1e-9))
+        return max(last - self.first_segment, 1)
+
+    @property
+    def segment_start_m(self) -> float:
+        return self.segment_origin_m + self.first_segment * self.segment_length_m
+
+    def segment_bounds_m(self) -> np.ndarray:
+        b = self.segment_start_m + np.arange(self.n_segments + 1) * self.segment_length_m
+        b[0] = max(b[0], self.start_m)
+        b[-1] = min(b[-1], self.destination_m)
+        return b
+
+    def command(self, u: np.ndarray) -> SegmentCommand:
+        return SegmentCommand(self.segment_start_m, self.segment_length_m, np.clip(u, -1.0, 1.0))
+
+    @property
+    def running_time_s(self) -> float:
+        return self.arrival_time_s - self.start_time_s
+
+    # -- evaluation -------------------------------------------------------------------------------
+    def simulate(self, u: np.ndarray, time_limit_s: float | None = None) -> Trajectory:
+        return self.sim.run(self.command(u), self.start_m, start_speed_mps=self.start_speed_mps,
+                            start_time_s=self.start_time_s,
+                            time_limit_s=self.arrival_time_s if time_limit_s is None else time_limit_s)
+
+    def simulate_batch(self, u_batch: np.ndarray, adapt_stop: bool = True) -> BatchResult:
+        """Simulate a population; with ``adapt_stop`` the command over the last
+        ``stop_adaptation_m`` of each run is offset so the train stops at the destination
+        (``BatchResult.commands`` holds the commands as run)."""
+        return self.sim.run_batch(u_batch, segment_start_m=self.segment_start_m,
+                                  segment_length_m=self.segment_length_m, start_m=self.start_m,
+                                  start_speed_mps=self.start_speed_mps, start_time_s=self.start_time_s,
+                                  time_limit_s=self.arrival_time_s,
+                                  stop_at_m=self.destination_m if adapt_stop else None,
+                                  adapt_segments=self.adapt_segments)
+
+    @property
+    def adapt_segments(self) -> int:
+        return max(1, min(self.n_segments - 1, int(np.ceil(self.stop_adaptation_m / self.segment_length_m))))
+
+    def residuals(self, arrival_time_s, final_position_m, final_speed_mps, max_overspeed_mps) -> Residuals:
+        tol = self.tolerances
+        r = Residuals(
+            arrival_time_error_s=float(arrival_time_s - self.arrival_time_s),
+            final_position_error_m=float(final_position_m - self.destination_m),
+            final_speed_mps=float(final_speed_mps), max_overspeed_mps=float(max(max_overspeed_mps, 0.0)),
+            feasible=False)
+        feasible = (abs(r.arrival_time_error_s) <= tol.arrival_time_s
+                    and abs(r.final_position_error_m) <= tol.final_position_m
+                    and r.final_speed_mps <= tol.final_speed_mps and r.max_overspeed_mps <= tol.overspeed_mps)
+        return Residuals(**{**r.__dict__, "feasible": bool(feasible)})
+
+    def trajectory_residuals(self, traj: Trajectory) -> Residuals:
+        return self.residuals(traj.arrival_time_s, traj.final_position_m, traj.final_speed_mps,
+                              traj.max_overspeed_mps)
+
+    def constraint_values(self, batch: BatchResult) -> np.ndarray:
+        """(n_pop, 5) constraint values, feasible when <= 0, each in units of half its tolerance:
+        position too far / too short, still moving, arrived too early, overspeed."""
+        tol = self.tolerances
+        pos_err = batch.final_position_m - self.destination_m
+        early = self.arrival_time_s - batch.arrival_time_s
+        half = 0.5
+        return np.column_stack([
+            (pos_err - half * tol.final_position_m) / (half * tol.final_position_m),
+            (-pos_err - half * tol.final_position_m) / (half * tol.final_position_m),
+            (batch.final_speed_mps - half * tol.final_speed_mps) / (half * tol.final_speed_mps),
+            (early - half * tol.arrival_time_s) / (half * tol.arrival_time_s),
+            batch.overspeed_integral_m / 1.0 + np.maximum(batch.max_overspeed_mps, 0.0) / tol.overspeed_mps,
+        ])
+
+    def energy_kwh(self, batch: BatchResult) -> np.ndarray:
+        return batch.net_energy_j / J_PER_KWH
