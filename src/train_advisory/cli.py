@@ -146,6 +146,114 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+class ProgressBar:
+    """A one-line progress bar on stderr (only when stderr is a terminal, or forced)."""
+
+    def __init__(self, total: int, label: str, enabled: bool | None = None, width: int = 30):
+        self.total = max(total, 1)
+        self.label = label
+        self.width = width
+        self.enabled = sys.stderr.isatty() if enabled is None else enabled
+        self.done = 0
+
+    def update(self, done: int, note: str = ""):
+        previous = int(100 * self.done / self.total)
+        self.done = min(done, self.total)
+        if not self.enabled or (int(100 * self.done / self.total) == previous and self.done < self.total):
+            return
+        filled = int(self.width * self.done / self.total)
+        sys.stderr.write(f"\r{self.label} [{'#' * filled}{'.' * (self.width - filled)}] "
+                         f"{100 * self.done / self.total:5.1f}% {note}   ")
+        sys.stderr.flush()
+
+    def close(self):
+        if self.enabled:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def cmd_optimize(args) -> int:
+    from .baseline import timetable_run
+    from .executors import make_executor
+    from .minimum_time import minimum_time_run
+    from .optimizer import OptimizerSettings, optimize
+    from .plan import Plan
+    from .problem import JourneyProblem
+    from .simulator import Simulator
+
+    line, train, wind, origin, destination, running_time = _journey_setup(args)
+    if args.margin is not None and args.running_time is not None:
+        raise InputError("--margin", None, "give either --running-time or --margin, not both")
+    sim = Simulator(line, train, wind)
+    fastest = minimum_time_run(sim, origin, destination)
+    if args.margin is not None:
+        if args.margin < 0:
+            raise InputError("--margin", None, f"must be >= 0 %, got {args.margin:g}")
+        running_time = fastest.running_time_s * (1 + args.margin / 100)
+    if running_time is None:
+        raise InputError("--running-time", None, "give --running-time, --margin or a journey with a scheduled time")
+    if running_time < fastest.running_time_s:
+        raise InputError("--running-time", None, f"{running_time:.1f} s is below the minimum running time "
+                                                 f"{fastest.running_time_s:.1f} s of this journey")
+    settings = OptimizerSettings.load(args.settings or bundled.config_dir() / "optimizer.yaml")
+    if args.seed is not None:
+        settings = OptimizerSettings(**{**settings.__dict__, "seed": args.seed})
+    problem = JourneyProblem(sim, origin, destination, running_time, segment_length_m=args.segment_length)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    executor = make_executor(args.executor)
+    total_iterations = sum(p.max_iterations for p in settings.phases)
+    bar = ProgressBar(total_iterations, "optimize", enabled=True if args.progress else None)
+    count = {"n": 0}
+
+    def progress(rec):
+        count["n"] += 1
+        best = f"{rec.best_feasible_kwh:.1f} kWh" if np.isfinite(rec.best_feasible_kwh) else "no feasible yet"
+        bar.update(count["n"], f"phase {rec.phase + 1}/{len(settings.phases)} best {best}")
+
+    try:
+        result = optimize(problem, settings, executor=executor, progress=progress)
+    finally:
+        bar.close()
+        executor.close()
+    plan = Plan.from_command(problem, result.u, result.trajectory)
+    baseline = timetable_run(sim, origin, destination, running_time)
+    extra = {
+        "baseline_energy_kwh": round(j_to_kwh(baseline.trajectory.net_energy_j), 3),
+        "saving_pct": round(100 * (1 - plan.energy_j / baseline.trajectory.net_energy_j), 3),
+        "minimum_running_time_s": round(fastest.running_time_s, 3),
+        "start_energy_kwh": round(result.start_energy_kwh, 3),
+        "evaluations": result.evaluations,
+        "optimize_wall_s": round(result.wall_s, 3),
+        "executor": executor.name,
+    }
+    runs = {"optimised": plan.trajectory, "baseline (timetable driving)": baseline.trajectory}
+    if args.reference:
+        from .reference_dp import GridSettings, solve_reference
+        ref = solve_reference(problem, GridSettings(*REFERENCE_GRIDS[args.reference]))
+        extra["reference_energy_kwh"] = round(ref.energy_kwh, 3)
+        extra["gap_pct"] = round(100 * (plan.energy_j / ref.energy_j - 1), 3)
+        extra["reference_grid"] = ref.grid.__dict__
+    plan.write_json(out / "plan.json", **extra)
+    from . import plots
+    plots.fig6_population(result.history, out / "fig6_population.png")
+    plots.fig7_compare(runs, sim.profile, out / "fig7_speed_energy.png")
+    plots.fig8_altitude(plan.trajectory, line, sim.profile, out / "fig8_speed_altitude.png")
+    r = plan.residuals
+    print(f"plan: {plan.energy_kwh:.1f} kWh in {plan.running_time_s:.1f} s "
+          f"(baseline {extra['baseline_energy_kwh']:.1f} kWh, saving {extra['saving_pct']:.1f} %"
+          + (f", reference {extra['reference_energy_kwh']:.1f} kWh, gap {extra['gap_pct']:.2f} %" if args.reference
+             else "") + ")")
+    print(f"residuals: arrival {r.arrival_time_error_s:+.2f} s, position {r.final_position_error_m:+.2f} m, "
+          f"final speed {r.final_speed_mps:.2f} m/s, overspeed {r.max_overspeed_mps * 3.6:.2f} km/h"
+          f" -> {'feasible' if r.feasible else 'NOT feasible'}")
+    print(f"wrote {out / 'plan.json'} and 3 figures ({result.evaluations} evaluations, {result.wall_s:.1f} s)")
+    return 0 if r.feasible else 1
+
+
+REFERENCE_GRIDS = {"coarse": (0.5, 21, 4), "fine": (0.25, 41, 8)}
+
+
 def _add_journey_args(p: argparse.ArgumentParser):
     p.add_argument("--line", help="line file (YAML, or TTOBench track JSON); default: the journey's line")
     p.add_argument("--train", help="train file (YAML, or TTOBench train JSON); default: the journey's train")
@@ -167,6 +275,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dt", type=float, default=0.5, help="RK4 time step, s (default 0.5)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("optimize", help="energy-optimal plan with CMA-ES: plan.json and figures")
+    _add_journey_args(p)
+    p.add_argument("--margin", type=float, help="running time = minimum running time + PCT %%")
+    p.add_argument("--segment-length", type=float, default=200.0, help="segment length, m (default 200)")
+    p.add_argument("--executor", help="threads (default), processes[:N] or dask://HOST:PORT")
+    p.add_argument("--reference", choices=sorted(REFERENCE_GRIDS), help="also solve the DP reference and report "
+                                                                        "the gap")
+    p.add_argument("--settings", help="optimiser settings YAML (default config/optimizer.yaml)")
+    p.add_argument("--seed", type=int, help="random seed (overrides the settings)")
+    p.add_argument("--progress", action="store_true", help="show the progress bar even when not on a terminal")
+    p.add_argument("--out", required=True, help="output folder")
+    p.set_defaults(func=cmd_optimize)
     return parser
 
 

@@ -91,14 +91,15 @@ def _run_segment(p, table, step_m, target, u, seg0, seglen, seg_end, is_last, x0
 
 @jit
 def follow_profile(p, table, step_m, target, seg0, seglen, k_first, n_seg, s0, v0, t0, dt, dest, t_max,
-                   pulse_glide):
+                   pulse_glide, v_pulse):
     """Segment commands u[k_first : k_first + n_seg]: on each segment the largest u that keeps the
     train under ``target``; on the last one the u that stops it at ``dest``.
 
-    With ``pulse_glide`` a segment gets full traction if that stays under the target, else
-    coasting if that does, and only then the largest braking command that does: the train
-    alternates full power and coasting under the target instead of holding it at part power,
-    which is what an efficiency rising with power rewards (paper eq. 7 with a > 0)."""
+    With ``pulse_glide`` a segment gets full traction if the train enters it under ``v_pulse``
+    and that stays under the target, else coasting if that stays under the target, and only then
+    the largest braking command that does: the train alternates full power and coasting around
+    ``v_pulse`` instead of holding a speed at part power, which is what an efficiency rising with
+    power rewards (paper eq. 7 with a > 0)."""
     u = np.zeros(k_first + n_seg)
     x = np.zeros(N_STATE)
     x[I_S] = s0
@@ -115,9 +116,9 @@ def follow_profile(p, table, step_m, target, seg0, seglen, k_first, n_seg, s0, v
         hi = 1.0
         for j in range(k, u.shape[0]):
             u[j] = 1.0
-        need_search = is_last or _run_segment(p, table, step_m, target, u, seg0, seglen, seg_end, is_last, x, t,
-                                              dt, t_max, anchor) > 0.0
-        if need_search and pulse_glide:
+        need_search = is_last or (pulse_glide and x[I_V] >= v_pulse) or _run_segment(
+            p, table, step_m, target, u, seg0, seglen, seg_end, is_last, x, t, dt, t_max, anchor) > 0.0
+        if need_search and pulse_glide and not is_last:
             for j in range(k, u.shape[0]):
                 u[j] = 0.0
             if _run_segment(p, table, step_m, target, u, seg0, seglen, seg_end, is_last, x, t, dt, t_max,
@@ -218,13 +219,14 @@ def feasible_start(problem: JourneyProblem, *, max_iterations: int = 12,
     i_dest = int(np.floor(problem.destination_m / sim.profile.step_m))
 
     def build(v_cruise, ending, pulse_glide):
-        target = np.minimum(grid, v_cruise)
+        # pulse and glide: around the cruise speed, under the ceiling; else: the capped ceiling
+        target = grid if pulse_glide else np.minimum(grid, v_cruise)
         if ending is not None:
             target = np.minimum(target, ending)
         u = follow_profile(sim.params, sim.profile.table, sim.profile.step_m, target, problem.segment_origin_m,
                            problem.segment_length_m, problem.first_segment, problem.n_segments, problem.start_m,
                            problem.start_speed_mps, problem.start_time_s, sim.dt_s, problem.destination_m, t_max,
-                           pulse_glide)
+                           pulse_glide, v_cruise)
         traj = problem.simulate(u, time_limit_s=t_max)
         return u, traj
 
@@ -267,21 +269,23 @@ def feasible_start(problem: JourneyProblem, *, max_iterations: int = 12,
         return (v, u, traj), traj
 
     found, fastest = solve_cruise(None)
+    pulse, _ = solve_cruise(None, True)
     if found is None:
         raise InputError(where, "arrival_time_s",
                          f"cannot arrive at {problem.destination_m:g} m by {problem.arrival_time_s:.1f} s: the "
                          f"fastest feasible driving from {problem.start_m:g} m arrives at "
                          f"{fastest.arrival_time_s:.1f} s")
-    options = [(found, None)]
+    options = [(found, None)] + ([(pulse, None)] if pulse is not None else [])
     v_cruise = found[0]
     for frac in brake_fractions:
         if frac >= 1.0:
             continue
         v_brake = frac * v_cruise
         ending = coast_brake_curve(sim.params, sim.profile.table, sim.profile.step_m, i_start, i_dest, v_brake)
-        cand, _ = solve_cruise(ending, True)
-        if cand is not None:
-            options.append((cand, v_brake))
+        for pulse_glide in (False, True):
+            cand, _ = solve_cruise(ending, pulse_glide)
+            if cand is not None:
+                options.append((cand, v_brake))
     feasible = [(c, vb) for c, vb in options if problem.trajectory_residuals(c[2]).feasible
                 and c[2].arrival_time_s <= problem.arrival_time_s]
     pool = feasible or options

@@ -123,6 +123,12 @@ def optimize(problem: JourneyProblem, settings: OptimizerSettings, *, executor=N
     evaluations = 1
     stop_reason = "phases done"
     rng_seed = settings.seed
+    # One augmented Lagrangian for all phases, so the multipliers learnt in a phase carry over: a
+    # fresh one starts at lambda = 0 and lets the next phase wander into cheaper, infeasible
+    # commands first. Values come from the batch evaluation through this cache.
+    cache: dict[bytes, tuple[float, np.ndarray]] = {}
+    cfun = cma.ConstrainedFitnessAL(lambda x: cache[x.tobytes()][0], lambda x: list(cache[x.tobytes()][1]),
+                                    archives=False, logging=0)
 
     def out_of_time() -> bool:
         return settings.time_budget_s is not None and time.perf_counter() - t_start > settings.time_budget_s
@@ -135,14 +141,12 @@ def optimize(problem: JourneyProblem, settings: OptimizerSettings, *, executor=N
         dim = int(np.ceil(n / phase.block_segments))
         if dim < 2:
             continue
-        opts = {"seed": rng_seed + phase_index, "verbose": -9, "CMA_diagonal": phase.diagonal,
+        opts = {"seed": rng_seed + phase_index, "verbose": -9, "verb_log": 0, "CMA_diagonal": phase.diagonal,
                 "tolx": 0, "tolfun": 0, "tolflatfitness": 10**9, "tolstagnation": 10**9, "maxiter": phase.max_iterations}
         if settings.popsize:
             opts["popsize"] = int(settings.popsize)
         es = cma.CMAEvolutionStrategy(np.zeros(dim), phase.sigma0, opts)
-        cache: dict[bytes, tuple[float, np.ndarray]] = {}
-        cfun = cma.ConstrainedFitnessAL(lambda x: cache[x.tobytes()][0], lambda x: list(cache[x.tobytes()][1]),
-                                        archives=False)
+        cache.clear()
         scale = 100.0 / max(start_energy, 1e-9)  # energies in % of the start's
         for iteration in range(phase.max_iterations):
             X = np.array(es.ask())
