@@ -172,7 +172,105 @@ class ProgressBar:
             sys.stderr.flush()
 
 
+def cmd_optimize_legs(args) -> int:
+    """A TTOBench journey (stops with windows, timing points): planned leg by leg."""
+    from .baseline import timetable_run
+    from .executors import make_executor
+    from .legs import plan_legs
+    from .optimizer import OptimizerSettings
+    from .plan import Plan
+    from .simulator import Simulator, concatenate
+    from .ttobench import load_ttobench_journey, load_ttobench_track
+    from .wind import load_wind
+
+    journey = load_ttobench_journey(args.journey)
+    if args.line:
+        line = _load_line_any(args.line)
+    else:
+        track = bundled.config_dir() / "ttobench" / "tracks" / f"{journey.track_id}.json"
+        if not track.is_file():
+            raise InputError(args.journey, "metadata.associated track",
+                             f"no bundled track {journey.track_id!r}: give --line")
+        line = load_ttobench_track(track)
+    if not args.train:
+        raise InputError(args.journey, None, "a TTOBench journey names no train: give --train")
+    for flag in ("origin", "destination", "running_time", "margin"):
+        if getattr(args, flag) is not None:
+            raise InputError(f"--{flag.replace('_', '-')}", None, "the journey file sets the stops and times")
+    train = _load_train_any(args.train)
+    sim = Simulator(line, train, load_wind(args.wind) if args.wind else None)
+    settings = OptimizerSettings.load(args.settings or bundled.config_dir() / "optimizer.yaml")
+    executor = make_executor(args.executor)
+    bar = ProgressBar(len(journey.legs) * sum(p.max_iterations for p in settings.phases), "optimize",
+                      enabled=True if args.progress else None)
+    count = {"n": 0}
+
+    def progress(leg_index, rec):
+        count["n"] += 1
+        bar.update(count["n"], f"leg {leg_index + 1}/{len(journey.legs)}")
+
+    try:
+        legs = plan_legs(sim, journey, settings, executor=executor, segment_length_m=args.segment_length,
+                         progress=progress)
+    finally:
+        bar.close()
+        executor.close()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    leg_dicts, segments, baselines, plans = [], [], [], []
+    for i, lr in enumerate(legs):
+        plan = Plan.from_command(lr.problem, lr.result.u, lr.result.trajectory)
+        if lr.problem.timing_points and lr.result.start is not None:
+            # timetable driving ignores timing points; the start profile is that driving made to
+            # meet them, so it is the fair baseline here
+            base_traj = lr.result.start.trajectory
+        else:
+            base_traj = timetable_run(sim, lr.leg.origin_m, lr.leg.destination_m, lr.problem.running_time_s).trajectory
+        d = plan.to_dict(baseline_energy_kwh=round(j_to_kwh(base_traj.net_energy_j), 3),
+                         arrival_window_s=[lr.leg.arrival_earliest_s, lr.leg.arrival_latest_s],
+                         departure_s=lr.departure_s,
+                         timing_points=[w.__dict__ for w in lr.problem.timing_points],
+                         passing_time_s=[float(x) for x in lr.problem.passing(plan.trajectory)[0]])
+        segments += [{**s, "leg": i} for s in d.pop("segments")]
+        leg_dicts.append(d)
+        plans.append(plan)
+        baselines.append(base_traj)
+    energy = sum(p.energy_j for p in plans)
+    base_energy = sum(b.net_energy_j for b in baselines)
+    feasible = all(p.residuals.feasible for p in plans)
+    doc = {
+        "journey_id": journey.journey_id, "line_id": line.line_id, "train_id": train.train_id,
+        "totals": {"energy_kwh": round(j_to_kwh(energy), 3), "baseline_energy_kwh": round(j_to_kwh(base_energy), 3),
+                   "saving_pct": round(100 * (1 - energy / base_energy), 3),
+                   "running_time_s": round(plans[-1].trajectory.arrival_time_s - plans[0].start_time_s, 3),
+                   "arrival_time_error_s": max((p.residuals.arrival_time_error_s for p in plans), key=abs),
+                   "final_position_error_m": max((p.residuals.final_position_error_m for p in plans), key=abs),
+                   "final_speed_mps": max(p.residuals.final_speed_mps for p in plans),
+                   "max_overspeed_mps": max(p.residuals.max_overspeed_mps for p in plans),
+                   "feasible": feasible},
+        "legs": leg_dicts, "segments": segments,
+    }
+    (out / "plan.json").write_text(json.dumps(doc, indent=1))
+    from . import plots
+    optimised = concatenate([p.trajectory for p in plans])
+    plots.fig6_population([rec for lr in legs for rec in lr.result.history], out / "fig6_population.png")
+    plots.fig7_compare({"optimised": optimised, "baseline (timetable driving)": concatenate(baselines)},
+                       sim.profile, out / "fig7_speed_energy.png")
+    plots.fig8_altitude(optimised, line, sim.profile, out / "fig8_speed_altitude.png")
+    for i, (lr, plan) in enumerate(zip(legs, plans)):
+        r = plan.residuals
+        print(f"leg {i + 1}: {lr.leg.origin_m:g} -> {lr.leg.destination_m:g} m, depart {lr.departure_s:g} s, "
+              f"arrive {plan.trajectory.arrival_time_s:.1f} s (window {lr.leg.arrival_earliest_s}-"
+              f"{lr.leg.arrival_latest_s} s), {plan.energy_kwh:.2f} kWh, "
+              f"{'feasible' if r.feasible else 'NOT feasible'}")
+    print(f"journey: {j_to_kwh(energy):.2f} kWh (baseline {j_to_kwh(base_energy):.2f} kWh, saving "
+          f"{doc['totals']['saving_pct']:.1f} %); wrote {out / 'plan.json'} and 3 figures")
+    return 0 if feasible else 1
+
+
 def cmd_optimize(args) -> int:
+    if args.journey and args.journey.endswith(".json"):
+        return cmd_optimize_legs(args)
     from .baseline import timetable_run
     from .executors import make_executor
     from .minimum_time import minimum_time_run

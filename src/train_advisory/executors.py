@@ -21,7 +21,8 @@ from .problem import JourneyProblem
 from .simulator import BatchResult
 
 _FIELDS = ("status", "arrival_time_s", "final_position_m", "final_speed_mps", "max_overspeed_mps",
-           "overspeed_integral_m", "consumed_j", "regenerated_j", "commands")
+           "overspeed_integral_m", "consumed_j", "regenerated_j", "commands", "checkpoint_time_s",
+           "checkpoint_speed_mps")
 
 
 def concat(results: list[BatchResult]) -> BatchResult:

@@ -96,6 +96,7 @@ def follow_profile(p, table, step_m, target, seg0, seglen, k_first, n_seg, s0, v
     train under ``target``; on the last one the u that stops it at ``dest``.
 
     With ``pulse_glide`` a segment gets full traction if the train enters it under ``v_pulse``
+    (a speed profile on the same grid as ``target``)
     and that stays under the target, else coasting if that stays under the target, and only then
     the largest braking command that does: the train alternates full power and coasting around
     ``v_pulse`` instead of holding a speed at part power, which is what an efficiency rising with
@@ -116,7 +117,7 @@ def follow_profile(p, table, step_m, target, seg0, seglen, k_first, n_seg, s0, v
         hi = 1.0
         for j in range(k, u.shape[0]):
             u[j] = 1.0
-        need_search = is_last or (pulse_glide and x[I_V] >= v_pulse) or _run_segment(
+        need_search = is_last or (pulse_glide and x[I_V] >= _target_at(v_pulse, step_m, x[I_S])) or _run_segment(
             p, table, step_m, target, u, seg0, seglen, seg_end, is_last, x, t, dt, t_max, anchor) > 0.0
         if need_search and pulse_glide and not is_last:
             for j in range(k, u.shape[0]):
@@ -200,81 +201,127 @@ class FeasibleStart:
 BRAKE_SPEED_FRACTIONS = (1.0, 0.97, 0.93, 0.88, 0.8, 0.7, 0.55)
 
 
+def _secant(measure, aim, lo, hi, max_iterations, accept):
+    """Find v in [lo, hi] with measure(v)[0] close to ``aim`` (measure decreasing in v), by the
+    secant method safeguarded by bisection. measure(v) -> (time, payload). Returns the list of
+    tries [(v, time, payload)]."""
+    tried = [(hi, *measure(hi))]
+    v = 0.5 * (lo + hi)
+    for _ in range(max_iterations):
+        if abs(tried[-1][1] - aim) < accept:
+            break
+        t_v, payload = measure(v)
+        tried.append((v, t_v, payload))
+        if t_v > aim:
+            lo = v
+        else:
+            hi = v
+        below = [(vv, tt) for vv, tt, _ in tried if tt <= aim]
+        above = [(vv, tt) for vv, tt, _ in tried if aim < tt < np.inf]
+        v_next = 0.5 * (lo + hi)
+        if below and above:
+            (v1, t1), (v2, t2) = max(below, key=lambda q: q[1]), min(above, key=lambda q: q[1])
+            if t2 != t1:
+                cand = v1 + (aim - t1) * (v2 - v1) / (t2 - t1)
+                if lo < cand < hi:
+                    v_next = cand
+        v = v_next
+    return tried
+
+
 def feasible_start(problem: JourneyProblem, *, max_iterations: int = 12,
                    brake_fractions: tuple[float, ...] = BRAKE_SPEED_FRACTIONS) -> FeasibleStart:
     """A segment command meeting the problem's constraints, or an InputError saying why not.
 
     The profile is the timetable driving (the ceiling capped at a cruise speed), optionally
     ending with a coast and a regenerative brake; for each final braking speed the cruise speed
-    is solved for the arrival time, and the lowest-energy feasible command is kept.
+    is solved for the arrival time, and the lowest-energy feasible command is kept. Timing
+    points that the plain profile would pass too early get a lower cap on the stretch before
+    them, solved for a passing time just inside their window.
     """
     sim = problem.sim
     where = sim.line.source or sim.line.line_id
     ceiling = speed_ceiling(sim, problem.start_m, problem.destination_m)
-    grid = np.interp(sim.profile.position_m, ceiling.position_m, ceiling.speed_mps)
+    positions = sim.profile.position_m
+    grid = np.interp(positions, ceiling.position_m, ceiling.speed_mps)
     grid = np.maximum(grid - START_MARGIN_MPS, 0.0)
     v_top = float(np.max(grid))
     t_max = problem.start_time_s + 3 * problem.running_time_s + 600.0
     i_start = max(int(problem.start_m / sim.profile.step_m), 0)
     i_dest = int(np.floor(problem.destination_m / sim.profile.step_m))
+    v_low = max(1.0, min(problem.start_speed_mps, v_top) * 0.2)
+    prefix = np.full(len(positions), np.inf)  # caps fixed for the stretches before timing points
 
     def build(v_cruise, ending, pulse_glide):
+        cap = np.minimum(prefix, v_cruise)
         # pulse and glide: around the cruise speed, under the ceiling; else: the capped ceiling
-        target = grid if pulse_glide else np.minimum(grid, v_cruise)
+        target = np.minimum(grid, prefix) if pulse_glide else np.minimum(grid, cap)
         if ending is not None:
             target = np.minimum(target, ending)
         u = follow_profile(sim.params, sim.profile.table, sim.profile.step_m, target, problem.segment_origin_m,
                            problem.segment_length_m, problem.first_segment, problem.n_segments, problem.start_m,
                            problem.start_speed_mps, problem.start_time_s, sim.dt_s, problem.destination_m, t_max,
-                           pulse_glide, v_cruise)
+                           pulse_glide, cap)
         traj = problem.simulate(u, time_limit_s=t_max)
         return u, traj
+
+    # timing points passed too early: cap the stretch before each, in order
+    previous = problem.start_m
+    for window in problem.timing_points:
+        if window.earliest_s is None:
+            previous = window.position_m
+            continue
+        aim_w = window.earliest_s + (0.25 * (window.latest_s - window.earliest_s) if window.latest_s else 2.0)
+
+        def passing(v, w=window):
+            _, traj = build(v, None, False)
+            t_pass, _ = problem.passing(traj)
+            idx = problem.timing_points.index(w)
+            return (t_pass[idx] if np.isfinite(t_pass[idx]) else np.inf), None
+
+        if passing(v_top)[0] < window.earliest_s:
+            # dawdle over the first half of the stretch, then pass the point at speed
+            stretch = (positions >= previous - sim.profile.step_m) & (
+                positions < previous + 0.5 * (window.position_m - previous))
+            free = prefix.copy()
+
+            def passing_capped(v, w=window):
+                prefix[:] = free
+                prefix[stretch] = np.minimum(prefix[stretch], v)
+                return passing(v_top, w)
+
+            tried = _secant(passing_capped, aim_w, v_low, v_top, max_iterations, 1.0)
+            v_cap = min(tried, key=lambda q: abs(q[1] - aim_w))[0]
+            prefix[:] = free
+            prefix[stretch] = np.minimum(prefix[stretch], v_cap)
+        previous = window.position_m
 
     aim = problem.arrival_time_s - 1.0  # a little early: the optimiser stops a late train at t_f
     tol = problem.tolerances
 
     def solve_cruise(ending, pulse_glide=False):
-        """Secant/bisection on the cruise speed for an on-time arrival; None if even the top
-        speed is late."""
+        """The cruise speed for an on-time arrival; None if even the top speed is late."""
         u_fast, traj_fast = build(v_top, ending, pulse_glide)
         if traj_fast.status != "stopped" or traj_fast.arrival_time_s > problem.arrival_time_s + tol.arrival_time_s:
             return None, traj_fast
-        tried = [(v_top, traj_fast.arrival_time_s, u_fast, traj_fast)]
-        lo_v, hi_v = max(1.0, min(problem.start_speed_mps, v_top) * 0.2), v_top
-        v = 0.5 * (lo_v + hi_v)
-        for _ in range(max_iterations):
-            if abs(tried[-1][1] - aim) < 0.4:
-                break
+
+        def arrival(v):
             u, traj = build(v, ending, pulse_glide)
-            t_arr = traj.arrival_time_s if traj.status == "stopped" else np.inf
-            tried.append((v, t_arr, u, traj))
-            if t_arr > aim:
-                lo_v = v
-            else:
-                hi_v = v
-            # secant between the two tries closest to the aim on either side, safeguarded by bisection
-            below = [(vv, tt) for vv, tt, _, _ in tried if tt <= aim]
-            above = [(vv, tt) for vv, tt, _, _ in tried if aim < tt < np.inf]
-            v_next = 0.5 * (lo_v + hi_v)
-            if below and above:
-                (v1, t1), (v2, t2) = max(below, key=lambda q: q[1]), min(above, key=lambda q: q[1])
-                if t2 != t1:
-                    cand = v1 + (aim - t1) * (v2 - v1) / (t2 - t1)
-                    if lo_v < cand < hi_v:
-                        v_next = cand
-            v = v_next
-        stopped = [q for q in tried if q[3].status == "stopped"]
+            return (traj.arrival_time_s if traj.status == "stopped" else np.inf), (u, traj)
+
+        tried = _secant(arrival, aim, v_low, v_top, max_iterations, 0.4)
+        stopped = [q for q in tried if q[2][1].status == "stopped"]
         on_time = [q for q in stopped if q[1] <= problem.arrival_time_s - 0.05]
-        v, _, u, traj = max(on_time, key=lambda q: q[1]) if on_time else min(stopped, key=lambda q: abs(q[1] - aim))
+        v, _, (u, traj) = max(on_time, key=lambda q: q[1]) if on_time else min(stopped, key=lambda q: abs(q[1] - aim))
         return (v, u, traj), traj
 
     found, fastest = solve_cruise(None)
-    pulse, _ = solve_cruise(None, True)
     if found is None:
         raise InputError(where, "arrival_time_s",
                          f"cannot arrive at {problem.destination_m:g} m by {problem.arrival_time_s:.1f} s: the "
                          f"fastest feasible driving from {problem.start_m:g} m arrives at "
                          f"{fastest.arrival_time_s:.1f} s")
+    pulse, _ = solve_cruise(None, True)
     options = [(found, None)] + ([(pulse, None)] if pulse is not None else [])
     v_cruise = found[0]
     for frac in brake_fractions:

@@ -197,13 +197,14 @@ def rk4_step(p, table, step_m, mode, u_seg, seg_origin_m, seg_length_m, u_hold, 
 
 @jit
 def run(p, table, step_m, mode, u_seg, seg_origin_m, seg_length_m, target, u_min, u_max,
-        x_init, t0, dt, t_limit, s_end, record, rec, s_pause=np.inf):
+        x_init, t0, dt, t_limit, s_end, record, rec, cp_pos, cp_out, s_pause=np.inf):
     """Integrate from state ``x_init`` at ``t0`` until the train stops, passes ``s_end`` or
     reaches ``t_limit`` — or, with ``s_pause``, until a step would end at or past ``s_pause``:
     then the state at that step's start is returned with STATUS_PAUSED.
 
     ``rec`` is a (n_max, REC_COLS) array [t, s, v, a, u, power, E_cons, E_regen] filled when
-    ``record``. Returns (status, n_records, t_final, max_overspeed_mps, overspeed_integral_m,
+    ``record``. ``cp_out[j]`` receives [time, speed] when the head passes checkpoint
+    ``cp_pos[j]`` (sorted; rows already filled, i.e. not NaN, are kept). Returns (status, n_records, t_final, max_overspeed_mps, overspeed_integral_m,
     final state).
     """
     x = x_init.copy()
@@ -216,6 +217,10 @@ def run(p, table, step_m, mode, u_seg, seg_origin_m, seg_length_m, target, u_min
     t = t0
     max_over = x[I_V] - speed_limit_at(table, step_m, x[I_S])
     over_int = 0.0
+    for j in range(cp_pos.shape[0]):
+        if cp_pos[j] <= x[I_S] and np.isnan(cp_out[j, 0]):
+            cp_out[j, 0] = t0
+            cp_out[j, 1] = x[I_V]
     n_rec = 0
     n_max = rec.shape[0]
     status = STATUS_TIME_LIMIT
@@ -257,6 +262,11 @@ def run(p, table, step_m, mode, u_seg, seg_origin_m, seg_length_m, target, u_min
             max_over = over
         if over > 0.0:
             over_int += over * h
+        for j in range(cp_pos.shape[0]):
+            if x[I_S] < cp_pos[j] <= y[I_S]:
+                f = (cp_pos[j] - x[I_S]) / (y[I_S] - x[I_S])
+                cp_out[j, 0] = t + f * h
+                cp_out[j, 1] = x[I_V] + f * (y[I_V] - x[I_V])
         t += h
         for j in range(N_STATE):
             x[j] = y[j]
@@ -281,12 +291,13 @@ def run(p, table, step_m, mode, u_seg, seg_origin_m, seg_length_m, target, u_min
 
 @jit
 def _stop_error(p, table, step_m, u, base, k0, delta, seg_origin_m, seg_length_m, x, t, dt, t_limit, s_end, dest,
-                rec):
+                rec, cp_pos, cp_out):
     for k in range(k0, u.shape[0]):
         v = base[k - k0] + delta
         u[k] = 1.0 if v > 1.0 else (-1.0 if v < -1.0 else v)
     status, _, t_end, max_over, over_int, y = run(p, table, step_m, MODE_SEGMENTS, u, seg_origin_m, seg_length_m,
-                                                  np.zeros(1), -1.0, 1.0, x, t, dt, t_limit, s_end, False, rec)
+                                                  np.zeros(1), -1.0, 1.0, x, t, dt, t_limit, s_end, False, rec,
+                                                  cp_pos, cp_out)
     if status == STATUS_STOPPED:
         err = y[I_S] - dest
     else:
@@ -295,7 +306,8 @@ def _stop_error(p, table, step_m, u, base, k0, delta, seg_origin_m, seg_length_m
 
 
 @jit
-def run_stop_at(p, table, step_m, u, seg_origin_m, seg_length_m, x0, t0, dt, t_limit, s_end, dest, n_adapt):
+def run_stop_at(p, table, step_m, u, seg_origin_m, seg_length_m, x0, t0, dt, t_limit, s_end, dest, n_adapt,
+                cp_pos, cp_out):
     """Run a segment command whose last ``n_adapt`` segments are adapted to stop at ``dest``.
 
     The run pauses at the start of the step that enters the first adapted segment; from there an
@@ -309,20 +321,26 @@ def run_stop_at(p, table, step_m, u, seg_origin_m, seg_length_m, x0, t0, dt, t_l
     pause_at = seg_origin_m + k0 * seg_length_m
     status, _, t, max_over, over_int, x = run(p, table, step_m, MODE_SEGMENTS, u, seg_origin_m, seg_length_m,
                                               np.zeros(1), -1.0, 1.0, x0, t0, dt, t_limit, s_end, False, rec,
-                                              pause_at)
+                                              cp_pos, cp_out, pause_at)
     if status != STATUS_PAUSED:
         return status, t, max_over, over_int, x
+    # checkpoints past the pause are filled by each try; keep only those reached before it
+    cp_before = cp_out.copy()
+    scratch = cp_out.copy()
     base = u[k0:].copy()
     lo = -2.0
     hi = 2.0
+    scratch[:] = cp_before
     best_err, st, t1, mo1, oi1, y1 = _stop_error(p, table, step_m, u, base, k0, lo, seg_origin_m, seg_length_m, x, t,
-                                                 dt, t_limit, s_end, dest, rec)
+                                                 dt, t_limit, s_end, dest, rec, cp_pos, scratch)
     best_delta = lo
     if best_err < 0.0:
         for _ in range(40):
             mid = 0.5 * (lo + hi)
+            scratch[:] = cp_before
             err, st_m, t_m, mo_m, oi_m, y_m = _stop_error(p, table, step_m, u, base, k0, mid, seg_origin_m,
-                                                          seg_length_m, x, t, dt, t_limit, s_end, dest, rec)
+                                                          seg_length_m, x, t, dt, t_limit, s_end, dest, rec,
+                                                          cp_pos, scratch)
             if abs(err) < abs(best_err):
                 best_err, best_delta, st, t1, mo1, oi1, y1 = err, mid, st_m, t_m, mo_m, oi_m, y_m
             if err < 0.0:
@@ -331,32 +349,36 @@ def run_stop_at(p, table, step_m, u, seg_origin_m, seg_length_m, x0, t0, dt, t_l
                 hi = mid
             if abs(err) < 0.05 or hi - lo < 1e-9:
                 break
-    for k in range(k0, n):
-        v = base[k - k0] + best_delta
-        u[k] = 1.0 if v > 1.0 else (-1.0 if v < -1.0 else v)
+    cp_out[:] = cp_before
+    _stop_error(p, table, step_m, u, base, k0, best_delta, seg_origin_m, seg_length_m, x, t, dt, t_limit, s_end,
+                dest, rec, cp_pos, cp_out)  # sets u to the chosen command and fills the checkpoints
     return st, t1, max(max_over, mo1), over_int + oi1, y1
 
 
 @jit(parallel=True)
 def run_batch(p, table, step_m, u_batch, seg_origin_m, seg_length_m, s0, v0, t0, dt, t_limit, s_end, dest,
-              n_adapt, out):
+              n_adapt, cp_pos, out, cp_out):
     """Run every row of ``u_batch`` (n_pop, n_segments); ``out`` (n_pop, BATCH_COLS) receives
     [status, t, s, v, max_overspeed, overspeed_integral, E_cons, E_regen, W_T, W_Be, W_Bp, W_res,
     W_weight]. With ``dest`` finite, each run's last ``n_adapt`` segments are adapted to stop
-    there (:func:`run_stop_at`) and ``u_batch`` is overwritten with the commands as run."""
+    there (:func:`run_stop_at`) and ``u_batch`` is overwritten with the commands as run.
+    ``cp_out`` (n_pop, n_checkpoints, 2) receives the passing [time, speed] at ``cp_pos`` (NaN:
+    not reached)."""
     n_pop = u_batch.shape[0]
     for i in prange(n_pop):
         x0 = np.zeros(N_STATE)
         x0[I_S] = s0
         x0[I_V] = v0
+        cp_i = cp_out[i]
+        cp_i[:] = np.nan
         if np.isfinite(dest):
             status, t, max_over, over_int, x = run_stop_at(p, table, step_m, u_batch[i], seg_origin_m, seg_length_m,
-                                                           x0, t0, dt, t_limit, s_end, dest, n_adapt)
+                                                           x0, t0, dt, t_limit, s_end, dest, n_adapt, cp_pos, cp_i)
         else:
             rec = np.zeros((1, REC_COLS))
             status, _, t, max_over, over_int, x = run(p, table, step_m, MODE_SEGMENTS, u_batch[i], seg_origin_m,
                                                       seg_length_m, np.zeros(1), -1.0, 1.0, x0, t0, dt, t_limit,
-                                                      s_end, False, rec)
+                                                      s_end, False, rec, cp_pos, cp_i)
         out[i, 0] = status
         out[i, 1] = t
         out[i, 2] = x[I_S]

@@ -32,6 +32,28 @@ class Tolerances:
 
 
 @dataclass(frozen=True)
+class TimingWindow:
+    """Pass ``position_m`` between ``earliest_s`` and ``latest_s`` (either may be None), at a speed
+    within [``min_speed_mps``, ``max_speed_mps``] (either may be None)."""
+
+    position_m: float
+    earliest_s: float | None = None
+    latest_s: float | None = None
+    min_speed_mps: float | None = None
+    max_speed_mps: float | None = None
+
+    def violation(self, time_s: float, speed_mps: float) -> tuple[float, float]:
+        """(seconds outside the time window, m/s outside the speed window); 0 when inside."""
+        if not np.isfinite(time_s):
+            return np.inf, np.inf
+        dt = max((self.earliest_s - time_s) if self.earliest_s is not None else 0.0,
+                 (time_s - self.latest_s) if self.latest_s is not None else 0.0, 0.0)
+        dv = max((self.min_speed_mps - speed_mps) if self.min_speed_mps is not None else 0.0,
+                 (speed_mps - self.max_speed_mps) if self.max_speed_mps is not None else 0.0, 0.0)
+        return float(dt), float(dv)
+
+
+@dataclass(frozen=True)
 class Residuals:
     """Constraint residuals of one run; ``feasible`` against the problem's tolerances."""
 
@@ -40,11 +62,15 @@ class Residuals:
     final_speed_mps: float
     max_overspeed_mps: float
     feasible: bool
+    timing_window_error_s: float = 0.0       # worst time outside a timing window
+    timing_window_speed_error_mps: float = 0.0
 
     def as_dict(self) -> dict:
         return {"arrival_time_error_s": self.arrival_time_error_s,
                 "final_position_error_m": self.final_position_error_m,
-                "final_speed_mps": self.final_speed_mps, "max_overspeed_mps": self.max_overspeed_mps}
+                "final_speed_mps": self.final_speed_mps, "max_overspeed_mps": self.max_overspeed_mps,
+                "timing_window_error_s": self.timing_window_error_s,
+                "timing_window_speed_error_mps": self.timing_window_speed_error_mps}
 
 
 @dataclass(frozen=True)
@@ -63,6 +89,7 @@ class JourneyProblem:
     segment_origin_m: float | None = None
     tolerances: Tolerances = Tolerances()
     stop_adaptation_m: float = 2000.0   # length before the destination whose command is adapted to stop there
+    timing_points: tuple[TimingWindow, ...] = ()  # intermediate windows, sorted by position
 
     def __post_init__(self):
         where = self.sim.line.source or self.sim.line.line_id
@@ -122,42 +149,74 @@ class JourneyProblem:
                                   start_speed_mps=self.start_speed_mps, start_time_s=self.start_time_s,
                                   time_limit_s=self.arrival_time_s,
                                   stop_at_m=self.destination_m if adapt_stop else None,
-                                  adapt_segments=self.adapt_segments)
+                                  adapt_segments=self.adapt_segments,
+                                  checkpoints_m=[w.position_m for w in self.timing_points])
 
     @property
     def adapt_segments(self) -> int:
         return max(1, min(self.n_segments - 1, int(np.ceil(self.stop_adaptation_m / self.segment_length_m))))
 
-    def residuals(self, arrival_time_s, final_position_m, final_speed_mps, max_overspeed_mps) -> Residuals:
+    def residuals(self, arrival_time_s, final_position_m, final_speed_mps, max_overspeed_mps,
+                  passing_time_s=(), passing_speed_mps=()) -> Residuals:
         tol = self.tolerances
+        window_dt, window_dv = 0.0, 0.0
+        for w, t_pass, v_pass in zip(self.timing_points, passing_time_s, passing_speed_mps):
+            dt, dv = w.violation(t_pass, v_pass)
+            window_dt, window_dv = max(window_dt, dt), max(window_dv, dv)
         r = Residuals(
             arrival_time_error_s=float(arrival_time_s - self.arrival_time_s),
             final_position_error_m=float(final_position_m - self.destination_m),
             final_speed_mps=float(final_speed_mps), max_overspeed_mps=float(max(max_overspeed_mps, 0.0)),
-            feasible=False)
+            feasible=False, timing_window_error_s=window_dt, timing_window_speed_error_mps=window_dv)
         feasible = (abs(r.arrival_time_error_s) <= tol.arrival_time_s
                     and abs(r.final_position_error_m) <= tol.final_position_m
-                    and r.final_speed_mps <= tol.final_speed_mps and r.max_overspeed_mps <= tol.overspeed_mps)
+                    and r.final_speed_mps <= tol.final_speed_mps and r.max_overspeed_mps <= tol.overspeed_mps
+                    and window_dt <= 0.0 and window_dv <= 0.0)
         return Residuals(**{**r.__dict__, "feasible": bool(feasible)})
 
+    def passing(self, traj: Trajectory) -> tuple[np.ndarray, np.ndarray]:
+        """Passing time and speed of a trajectory at each timing point (NaN if not reached)."""
+        pos = np.array([w.position_m for w in self.timing_points])
+        reached = pos <= traj.final_position_m + 1e-9
+        t = np.where(reached, np.interp(pos, traj.position_m, traj.t_s), np.nan)
+        v = np.where(reached, np.interp(pos, traj.position_m, traj.speed_mps), np.nan)
+        return t, v
+
     def trajectory_residuals(self, traj: Trajectory) -> Residuals:
+        t_pass, v_pass = self.passing(traj)
         return self.residuals(traj.arrival_time_s, traj.final_position_m, traj.final_speed_mps,
-                              traj.max_overspeed_mps)
+                              traj.max_overspeed_mps, t_pass, v_pass)
 
     def constraint_values(self, batch: BatchResult) -> np.ndarray:
-        """(n_pop, 5) constraint values, feasible when <= 0, each in units of half its tolerance:
-        position too far / too short, still moving, arrived too early, overspeed."""
+        """(n_pop, 5 + 4 per timing point) constraint values, feasible when <= 0, each in units of
+        half its tolerance: position too far / too short, still moving, arrived too early,
+        overspeed; then for each timing point: passed too early / too late (units of 2.5 s), too
+        slow / too fast (units of 0.25 m/s)."""
         tol = self.tolerances
         pos_err = batch.final_position_m - self.destination_m
         early = self.arrival_time_s - batch.arrival_time_s
         half = 0.5
-        return np.column_stack([
+        cols = [
             (pos_err - half * tol.final_position_m) / (half * tol.final_position_m),
             (-pos_err - half * tol.final_position_m) / (half * tol.final_position_m),
             (batch.final_speed_mps - half * tol.final_speed_mps) / (half * tol.final_speed_mps),
             (early - half * tol.arrival_time_s) / (half * tol.arrival_time_s),
             batch.overspeed_integral_m / 1.0 + np.maximum(batch.max_overspeed_mps, 0.0) / tol.overspeed_mps,
-        ])
+        ]
+        unreached = 1e3
+        for j, w in enumerate(self.timing_points):
+            t_pass = batch.checkpoint_time_s[:, j]
+            v_pass = batch.checkpoint_speed_mps[:, j]
+            missing = np.isnan(t_pass)
+            for bound, sign, scale, values in ((w.earliest_s, -1.0, 2.5, t_pass), (w.latest_s, 1.0, 2.5, t_pass),
+                                               (w.min_speed_mps, -1.0, 0.25, v_pass),
+                                               (w.max_speed_mps, 1.0, 0.25, v_pass)):
+                if bound is None:
+                    cols.append(np.full(len(missing), -1.0))
+                else:
+                    # a margin of one unit inside the window
+                    cols.append(np.where(missing, unreached, sign * (values - bound) / scale + 1.0))
+        return np.column_stack(cols)
 
     def energy_kwh(self, batch: BatchResult) -> np.ndarray:
         return batch.net_energy_j / J_PER_KWH

@@ -30,6 +30,7 @@ from .wind import WindProfile
 
 DEFAULT_DT_S = 0.5              # paper §3.2: RK4 with dt = 0.5 s after a convergence analysis
 DEFAULT_TIME_LIMIT_S = 4 * 3600.0
+_NO_CHECKPOINTS = np.zeros(0)
 
 
 @dataclass(frozen=True)
@@ -134,6 +135,35 @@ class Trajectory:
         return self.consumed_j - self.regenerated_j
 
 
+def concatenate(trajectories: list[Trajectory]) -> Trajectory:
+    """Runs one after the other (legs of a journey) as one trajectory: energies accumulate, work
+    terms add up; the time gap between runs (a dwell) is kept in ``t_s``."""
+    cons, regen, parts = 0.0, 0.0, []
+    for traj in trajectories:
+        parts.append((traj, cons, regen))
+        cons += traj.consumed_total_j
+        regen += traj.regenerated_total_j
+    first = trajectories[0]
+    return Trajectory(
+        t_s=np.concatenate([p.t_s for p, _, _ in parts]),
+        position_m=np.concatenate([p.position_m for p, _, _ in parts]),
+        speed_mps=np.concatenate([p.speed_mps for p, _, _ in parts]),
+        accel_mps2=np.concatenate([p.accel_mps2 for p, _, _ in parts]),
+        u=np.concatenate([p.u for p, _, _ in parts]),
+        power_w=np.concatenate([p.power_w for p, _, _ in parts]),
+        consumed_j=np.concatenate([p.consumed_j + c for p, c, _ in parts]),
+        regenerated_j=np.concatenate([p.regenerated_j + r for p, _, r in parts]),
+        status=trajectories[-1].status,
+        max_overspeed_mps=max(tr.max_overspeed_mps for tr in trajectories),
+        overspeed_integral_m=sum(tr.overspeed_integral_m for tr in trajectories),
+        traction_work_j=sum(tr.traction_work_j for tr in trajectories),
+        electric_brake_work_j=sum(tr.electric_brake_work_j for tr in trajectories),
+        pneumatic_brake_work_j=sum(tr.pneumatic_brake_work_j for tr in trajectories),
+        resistance_work_j=sum(tr.resistance_work_j for tr in trajectories),
+        weight_work_j=sum(tr.weight_work_j for tr in trajectories) if first else 0.0,
+    )
+
+
 @dataclass(frozen=True)
 class BatchResult:
     """Final values of each run of a batch (arrays of length n_pop)."""
@@ -147,6 +177,8 @@ class BatchResult:
     consumed_j: np.ndarray
     regenerated_j: np.ndarray
     commands: np.ndarray  # (n_pop, n_segments) the commands as run (adapted when stop_at_m was given)
+    checkpoint_time_s: np.ndarray     # (n_pop, n_checkpoints) passing times, NaN where not reached
+    checkpoint_speed_mps: np.ndarray  # (n_pop, n_checkpoints) passing speeds
 
     @property
     def net_energy_j(self) -> np.ndarray:
@@ -212,7 +244,8 @@ class Simulator:
         x0[kernel.I_S], x0[kernel.I_V] = start_m, start_speed_mps
         status, n, _, max_over, over_int, x = kernel.run(
             self.params, self.profile.table, self.profile.step_m, mode, u_seg, float(seg0), float(seglen),
-            target, u_min, u_max, x0, float(start_time_s), self.dt_s, t_limit, self.line.length_m, True, rec)
+            target, u_min, u_max, x0, float(start_time_s), self.dt_s, t_limit, self.line.length_m, True, rec,
+            _NO_CHECKPOINTS, np.zeros((0, 2)))
         return self._trajectory(rec[:n], status, max_over, over_int, x)
 
     def _trajectory(self, rec, status, max_over, over_int, x) -> Trajectory:
@@ -272,21 +305,25 @@ class Simulator:
     def run_batch(self, u_batch: np.ndarray, *, segment_start_m: float, segment_length_m: float, start_m: float,
                   start_speed_mps: float = 0.0, start_time_s: float = 0.0,
                   time_limit_s: float | None = None, stop_at_m: float | None = None,
-                  adapt_segments: int = 1) -> BatchResult:
+                  adapt_segments: int = 1, checkpoints_m=()) -> BatchResult:
         """Evaluate every row of ``u_batch`` (n_pop × n_segments) in one call, in parallel over
         numba's threads (``numba.set_num_threads`` sets how many).
 
         With ``stop_at_m``, the command of each run's last ``adapt_segments`` segments is offset
-        (bisection) so the train stops there; ``BatchResult.commands`` holds the commands as run."""
+        (bisection) so the train stops there; ``BatchResult.commands`` holds the commands as run.
+        ``checkpoints_m`` (sorted positions) get their passing times and speeds recorded."""
         u_batch = np.array(np.clip(np.asarray(u_batch, dtype=float), -1.0, 1.0), order="C")
         if u_batch.ndim != 2:
             raise ValueError("u_batch must be a 2-D array (n_pop, n_segments)")
         t_limit = start_time_s + DEFAULT_TIME_LIMIT_S if time_limit_s is None else float(time_limit_s)
         out = np.zeros((u_batch.shape[0], kernel.BATCH_COLS))
+        cp_pos = np.asarray(checkpoints_m, dtype=float).reshape(-1)
+        cp_out = np.full((u_batch.shape[0], len(cp_pos), 2), np.nan)
         kernel.run_batch(self.params, self.profile.table, self.profile.step_m, u_batch, float(segment_start_m),
                          float(segment_length_m), float(start_m), float(start_speed_mps), float(start_time_s),
                          self.dt_s, t_limit, self.line.length_m, np.inf if stop_at_m is None else float(stop_at_m),
-                         int(adapt_segments), out)
+                         int(adapt_segments), cp_pos, out, cp_out)
         return BatchResult(status=out[:, 0].astype(int), arrival_time_s=out[:, 1], final_position_m=out[:, 2],
                            final_speed_mps=out[:, 3], max_overspeed_mps=out[:, 4], overspeed_integral_m=out[:, 5],
-                           consumed_j=out[:, 6], regenerated_j=out[:, 7], commands=u_batch)
+                           consumed_j=out[:, 6], regenerated_j=out[:, 7], commands=u_batch,
+                           checkpoint_time_s=cp_out[:, :, 0], checkpoint_speed_mps=cp_out[:, :, 1])

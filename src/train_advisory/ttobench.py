@@ -174,3 +174,73 @@ def load_ttobench_train(path: str | Path) -> Train:
         aux_power_w=0.0, curve_resistance_k_m=0.0,
         max_speed_mps=vmax if vmax > 0 else None, tunnel_resistance=tuple(tunnel), source=src,
     )
+
+
+def load_ttobench_journey(path: str | Path):
+    """A TTOBench journey: timing points ``[position, lower time, upper time, lower speed, upper
+    speed]`` (m, s, s, km/h, km/h; null = unbounded). A point with both speeds 0 is a stop; two
+    rows at the same position are the arrival and the departure windows of a stop with dwell.
+    Returns a :class:`~train_advisory.legs.MultiStopJourney` split into legs between stops."""
+    from .legs import Leg, MultiStopJourney
+    from .problem import TimingWindow
+
+    path = Path(path)
+    src = str(path)
+    data = _read(path)
+    meta = data.get("metadata", {})
+    rows = _rows(data, "timing points", src, {"position": "m", "lower time constraint": "s",
+                                               "upper time constraint": "s", "lower speed constraint": "km/h",
+                                               "upper speed constraint": "km/h"})
+
+    def num(value, i, j, what, convert=lambda x: x):
+        if value is None:
+            return None
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise InputError(src, f"timing points.values[{i}][{j}]", f"{what} must be a number or null, got {value!r}")
+        return float(convert(value))
+
+    points = []
+    for i, row in enumerate(rows):
+        if not isinstance(row, list) or len(row) != 5:
+            raise InputError(src, f"timing points.values[{i}]", f"must have 5 values, got {row!r}")
+        pos = num(row[0], i, 0, "position")
+        if pos is None:
+            raise InputError(src, f"timing points.values[{i}][0]", "position is required")
+        t_lo, t_hi = num(row[1], i, 1, "lower time"), num(row[2], i, 2, "upper time")
+        v_lo, v_hi = num(row[3], i, 3, "lower speed", kmh_to_mps), num(row[4], i, 4, "upper speed", kmh_to_mps)
+        if t_lo is not None and t_hi is not None and t_hi < t_lo:
+            raise InputError(src, f"timing points.values[{i}]", f"upper time {t_hi:g} s is before lower {t_lo:g} s")
+        if points and pos < points[-1][0]:
+            raise InputError(src, f"timing points.values[{i}][0]", "positions must not decrease")
+        points.append((pos, t_lo, t_hi, v_lo, v_hi, i))
+
+    def is_stop(pt):
+        return pt[3] == 0.0 and pt[4] == 0.0
+
+    if not points or not is_stop(points[0]) or not is_stop(points[-1]):
+        raise InputError(src, "timing points.values", "the first and last timing points must be stops (speed 0)")
+    legs = []
+    origin, departure = points[0][0], points[0][1] or 0.0
+    windows = []
+    k = 1
+    while k < len(points):
+        pt = points[k]
+        if is_stop(pt) and pt[0] > origin:
+            dep_window = None
+            if k + 1 < len(points) and points[k + 1][0] == pt[0]:
+                dep_window = points[k + 1]
+                k += 1
+            legs.append(Leg(origin_m=origin, destination_m=pt[0], earliest_departure_s=departure,
+                            arrival_earliest_s=pt[1], arrival_latest_s=pt[2], timing_points=tuple(windows)))
+            windows = []
+            origin = pt[0]
+            departure = (dep_window[1] if dep_window and dep_window[1] is not None else pt[1]) or 0.0
+            if dep_window is not None and legs:
+                legs[-1] = legs[-1].with_next_departure(dep_window[1], dep_window[2])
+        elif is_stop(pt):
+            raise InputError(src, f"timing points.values[{pt[5]}]", "a stop at the origin position of its leg")
+        else:
+            windows.append(TimingWindow(pt[0], pt[1], pt[2], pt[3], pt[4]))
+        k += 1
+    return MultiStopJourney(journey_id=str(meta.get("id") or path.stem),
+                            track_id=str(meta.get("associated track") or ""), legs=tuple(legs), source=src)
