@@ -11,6 +11,7 @@ Every executor has ``evaluate(problem, u_batch) -> BatchResult`` and ``close()``
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor
 
@@ -70,7 +71,9 @@ class ProcessPool:
     def evaluate(self, problem: JourneyProblem, u_batch: np.ndarray) -> BatchResult:
         if self._pool is None or self._problem_id != id(problem):
             self.close()
-            self._pool = ProcessPoolExecutor(self.workers, initializer=_init_worker, initargs=(problem,))
+            # spawn, not fork: numba's OpenMP threads make fork() unsafe in the parent
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
+                                             initializer=_init_worker, initargs=(problem,))
             self._problem_id = id(problem)
         chunks = np.array_split(u_batch, self.workers)
         return concat(list(self._pool.map(_worker_eval, [c for c in chunks if len(c)])))

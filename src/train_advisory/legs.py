@@ -34,7 +34,7 @@ class Leg:
     next_departure_earliest_s: float | None = None  # the departure window at the destination stop
     next_departure_latest_s: float | None = None
 
-    def with_next_departure(self, earliest, latest) -> "Leg":
+    def with_next_departure(self, earliest, latest) -> Leg:
         return dataclasses.replace(self, next_departure_earliest_s=earliest, next_departure_latest_s=latest)
 
 

@@ -51,7 +51,7 @@ class OptimizerSettings:
     seed: int = 1
 
     @staticmethod
-    def load(path: str | Path) -> "OptimizerSettings":
+    def load(path: str | Path) -> OptimizerSettings:
         src = str(path)
         try:
             data = yaml.safe_load(Path(path).read_text())

@@ -38,7 +38,7 @@ class Plan:
     trajectory: Trajectory = field(repr=False, compare=False)
 
     @staticmethod
-    def from_command(problem: JourneyProblem, u: np.ndarray, trajectory: Trajectory | None = None) -> "Plan":
+    def from_command(problem: JourneyProblem, u: np.ndarray, trajectory: Trajectory | None = None) -> Plan:
         traj = trajectory if trajectory is not None else problem.simulate(u)
         bounds = problem.segment_bounds_m()
         pos, order = np.unique(traj.position_m, return_index=True)

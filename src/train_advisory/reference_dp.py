@@ -15,7 +15,8 @@ discretisation:
 - the cost is ``E + lambda T`` (``E`` net energy, ``T`` running time); the value function is
   interpolated linearly in speed; ``lambda`` is bisected until ``T`` meets the scheduled time.
 
-It approximates the continuous optimum by three grids — speed step, control levels, sub-steps —
+``energy_kwh`` is corrected to the exact scheduled time with the multiplier. It approximates
+the continuous optimum by three grids — speed step, control levels, sub-steps —
 and converges as they are refined (``tests/test_reference_dp.py`` shows it). The policy is read
 forward from the exact start state, re-optimising at each real (off-grid) speed.
 """
@@ -208,12 +209,20 @@ class ReferenceSolution:
     grid: GridSettings
     iterations: int
 
+    scheduled_running_time_s: float = 0.0
+
+    @property
+    def energy_at_schedule_j(self) -> float:
+        """The energy corrected to the exact scheduled running time to first order: the
+        multiplier is dE/dT at the optimum, so E(T_s) ~ E(T) + lambda (T - T_s)."""
+        return self.energy_j + self.time_multiplier_j_per_s * (self.running_time_s - self.scheduled_running_time_s)
+
     @property
     def energy_kwh(self) -> float:
-        return self.energy_j / 3.6e6
+        return self.energy_at_schedule_j / 3.6e6
 
 
-def solve_reference(problem: JourneyProblem, grid: GridSettings = GridSettings(), *, time_tolerance_s: float = 0.5,
+def solve_reference(problem: JourneyProblem, grid: GridSettings = GridSettings(), *, time_tolerance_s: float = 0.2,
                     max_iterations: int = 40) -> ReferenceSolution:
     """DP optimum meeting the problem's running time (from a standing or moving start)."""
     sim = problem.sim
@@ -253,4 +262,5 @@ def solve_reference(problem: JourneyProblem, grid: GridSettings = GridSettings()
             lo = lam
     lam, u, v_at, t_at, e = best
     return ReferenceSolution(u=u, bounds_m=bounds, speed_mps=v_at, time_s=problem.start_time_s + t_at, energy_j=e,
-                             running_time_s=float(t_at[-1]), time_multiplier_j_per_s=lam, grid=grid, iterations=it)
+                             running_time_s=float(t_at[-1]), time_multiplier_j_per_s=lam, grid=grid, iterations=it,
+                             scheduled_running_time_s=target)

@@ -1,0 +1,159 @@
+"""The CMA-ES optimiser and the DP reference: constraints, savings, gap, structure, replanning."""
+
+import numpy as np
+import pytest
+from factories import flat_line, simple_train
+
+from train_advisory import bundled
+from train_advisory.baseline import timetable_run
+from train_advisory.errors import InputError
+from train_advisory.minimum_time import minimum_time_run
+from train_advisory.optimizer import OptimizerSettings, Phase, optimize
+from train_advisory.plan import Plan
+from train_advisory.problem import JourneyProblem
+from train_advisory.reference_dp import GridSettings, solve_reference
+from train_advisory.replan import STATUS_OK, replan
+from train_advisory.simulator import Simulator
+from train_advisory.ttobench import load_ttobench_track, load_ttobench_train
+
+SETTINGS = OptimizerSettings.load(bundled.config_dir() / "optimizer.yaml")
+TTO = bundled.config_dir() / "ttobench"
+
+
+@pytest.fixture(scope="module")
+def default_plan(bundled):
+    problem = JourneyProblem(bundled["sim"], bundled["origin_m"], bundled["destination_m"],
+                             bundled["journey"].scheduled_running_time_s)
+    return problem, optimize(problem, SETTINGS)
+
+
+def test_default_journey_plan_meets_every_constraint(default_plan):
+    problem, result = default_plan
+    traj = problem.simulate(result.u)
+    assert abs(traj.arrival_time_s - problem.arrival_time_s) <= 5.0
+    assert abs(traj.final_position_m - problem.destination_m) <= 10.0
+    assert traj.final_speed_mps < 0.5
+    limit = problem.sim.profile.speed_limit_mps(traj.position_m)
+    assert np.max(traj.speed_mps - limit) <= 0.5 / 3.6
+    assert result.residuals.feasible and traj.status == "stopped"
+
+
+def test_default_journey_plan_saves_energy_over_the_baseline(default_plan, bundled):
+    problem, result = default_plan
+    base = timetable_run(bundled["sim"], problem.start_m, problem.destination_m, problem.running_time_s)
+    assert result.energy_kwh < 0.95 * base.trajectory.net_energy_j / 3.6e6
+    assert result.energy_kwh < result.start_energy_kwh
+
+
+@pytest.fixture(scope="module")
+def small_journey():
+    line = load_ttobench_track(TTO / "tracks" / "CH_StGallen_Wil.json")
+    sim = Simulator(line, load_ttobench_train(TTO / "trains" / "CH_Stadler_FLIRT_TPF.json"))
+    t_min = minimum_time_run(sim, 0.0, 15_000.0).running_time_s
+    return JourneyProblem(sim, 0.0, 15_000.0, 1.1 * t_min)
+
+
+GAP_PCT = 1.0  # stated gap of CMA-ES to the DP reference on the small journey
+
+
+def test_cma_es_is_within_the_stated_gap_of_the_reference(small_journey):
+    result = optimize(small_journey, SETTINGS)
+    ref = solve_reference(small_journey, GridSettings(0.25, 41, 8))
+    assert result.residuals.feasible
+    gap = 100 * (result.energy_kwh / ref.energy_kwh - 1)
+    assert gap <= GAP_PCT, gap
+    assert abs(ref.running_time_s - small_journey.running_time_s) < 1.0
+
+
+def test_the_reference_converges_under_grid_refinement(small_journey):
+    grids = [GridSettings(1.0, 11, 2), GridSettings(0.5, 21, 4), GridSettings(0.25, 41, 8)]
+    energies = [solve_reference(small_journey, g).energy_kwh for g in grids]
+    steps = np.abs(np.diff(energies))
+    assert steps[1] < 0.5 * steps[0], energies
+    assert steps[1] < 0.005 * energies[-1]
+
+
+def test_the_reference_reproduces_optimal_control_structure_on_a_flat_track():
+    line = flat_line(20_000.0, limit_kmh=200.0)
+    sim = Simulator(line, simple_train(traction_efficiency=simple_train().traction_efficiency))
+    t_min = minimum_time_run(sim, 0.0, 15_000.0).running_time_s
+    problem = JourneyProblem(sim, 0.0, 15_000.0, 1.15 * t_min, segment_length_m=250.0)
+    ref = solve_reference(problem, GridSettings(0.5, 21, 4))
+    u = ref.u
+    # full power first, braking only at the end, and nothing but hold/coast (no braking) between
+    assert u[0] == 1.0 and u[1] == 1.0
+    braking = np.flatnonzero(u < 0)
+    assert len(braking) >= 1 and braking[0] >= len(u) - 8
+    assert np.all(np.diff(braking) == 1)                 # one braking phase, at the end
+    middle = u[np.argmax(u < 1.0):braking[0]]
+    assert np.all(middle >= 0.0)                          # hold (u > 0) and/or coast (u = 0)
+    assert np.sum(middle == 0.0) >= 2                     # it coasts before braking
+    assert np.all(middle[np.argmax(middle == 0.0):] == 0.0)  # once coasting, it coasts to the brake
+
+
+def test_replan_from_mid_journey_continues_the_plan(default_plan):
+    problem, result = default_plan
+    plan = Plan.from_command(problem, result.u, result.trajectory)
+    traj = result.trajectory
+    i = int(np.searchsorted(traj.position_m, 100_000.0))
+    state = JourneyProblem(problem.sim, traj.position_m[i], problem.destination_m, problem.arrival_time_s,
+                           start_speed_mps=traj.speed_mps[i] * 0.98, start_time_s=traj.t_s[i] + 3.0,
+                           segment_origin_m=problem.segment_origin_m)
+    res = replan(state, plan, budget_s=1.0)
+    assert res.status == STATUS_OK and res.warm_start_used
+    new = res.plan
+    assert new.residuals.feasible
+    assert abs(new.trajectory.arrival_time_s - problem.arrival_time_s) <= 5.0
+    assert new.residuals.max_overspeed_mps <= 0.5 / 3.6
+    # the same segment grid, and close to the previous plan on the segments ahead
+    assert np.all(np.isin(np.round(new.start_m[1:], 6), np.round(plan.start_m, 6)))
+    previous_u = np.array([plan.u_at(m) for m in 0.5 * (new.start_m + new.end_m)])
+    assert np.mean(np.abs(new.u - previous_u)) < 0.2
+
+
+def test_replan_says_when_the_schedule_cannot_be_met(default_plan):
+    problem, result = default_plan
+    late = JourneyProblem(problem.sim, 100_000.0, problem.destination_m, problem.arrival_time_s,
+                          start_speed_mps=40.0, start_time_s=problem.arrival_time_s - 200.0,
+                          segment_origin_m=problem.segment_origin_m)
+    res = replan(late, Plan.from_command(problem, result.u, result.trajectory), budget_s=1.0)
+    assert res.status == "infeasible" and "cannot arrive on time" in res.reason
+    assert res.plan is not None and res.plan.residuals.max_overspeed_mps <= 0.5 / 3.6
+
+
+def test_the_dask_executor_gives_the_local_result(small_journey):
+    distributed = pytest.importorskip("distributed")
+    from train_advisory.executors import DaskExecutor, KernelThreads
+    settings = OptimizerSettings(phases=(Phase(5, 0.1, False, 15),), seed=7)
+    local = optimize(small_journey, settings, executor=KernelThreads())
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None,
+                                  processes=True) as cluster:
+        executor = DaskExecutor(cluster.scheduler_address)
+        try:
+            remote = optimize(small_journey, settings, executor=executor)
+        finally:
+            executor.close()
+    np.testing.assert_array_equal(local.u, remote.u)
+    assert local.energy_kwh == remote.energy_kwh and local.evaluations == remote.evaluations
+
+
+def test_the_process_pool_gives_the_local_result(small_journey):
+    from train_advisory.executors import KernelThreads, ProcessPool
+    settings = OptimizerSettings(phases=(Phase(5, 0.1, False, 5),), seed=3)
+    pool = ProcessPool(2)
+    try:
+        remote = optimize(small_journey, settings, executor=pool)
+    finally:
+        pool.close()
+    local = optimize(small_journey, settings, executor=KernelThreads())
+    np.testing.assert_array_equal(local.u, remote.u)
+
+
+def test_impossible_requests_are_refused(bundled):
+    sim = bundled["sim"]
+    with pytest.raises(InputError, match="beyond the end of the line"):
+        JourneyProblem(sim, 51_900.0, 150_000.0, 1500.0)
+    with pytest.raises(InputError, match="cannot arrive at 131000 m by 900.0 s"):
+        optimize(JourneyProblem(sim, 51_900.0, 131_000.0, 900.0), SETTINGS)
+    with pytest.raises(InputError, match="not ahead"):
+        JourneyProblem(sim, 131_000.0, 51_900.0, 1500.0)
