@@ -285,7 +285,7 @@ def feasible_start(problem: JourneyProblem, *, max_iterations: int = 12,
                 positions < previous + 0.5 * (window.position_m - previous))
             free = prefix.copy()
 
-            def passing_capped(v, w=window):
+            def passing_capped(v, w=window, free=free, stretch=stretch):
                 prefix[:] = free
                 prefix[stretch] = np.minimum(prefix[stretch], v)
                 return passing(v_top, w)

@@ -204,8 +204,8 @@ def run(p, table, step_m, mode, u_seg, seg_origin_m, seg_length_m, target, u_min
 
     ``rec`` is a (n_max, REC_COLS) array [t, s, v, a, u, power, E_cons, E_regen] filled when
     ``record``. ``cp_out[j]`` receives [time, speed] when the head passes checkpoint
-    ``cp_pos[j]`` (sorted; rows already filled, i.e. not NaN, are kept). Returns (status, n_records, t_final, max_overspeed_mps, overspeed_integral_m,
-    final state).
+    ``cp_pos[j]`` (sorted; rows already filled, i.e. not NaN, are kept at the start). Returns
+    (status, n_records, t_final, max_overspeed_mps, overspeed_integral_m, final state).
     """
     x = x_init.copy()
     y = np.zeros(N_STATE)

@@ -141,8 +141,10 @@ def optimize(problem: JourneyProblem, settings: OptimizerSettings, *, executor=N
         dim = int(np.ceil(n / phase.block_segments))
         if dim < 2:
             continue
+        # stopping is ours (sigma threshold, iterations, time): pycma's own criteria are switched off
         opts = {"seed": rng_seed + phase_index, "verbose": -9, "verb_log": 0, "CMA_diagonal": phase.diagonal,
-                "tolx": 0, "tolfun": 0, "tolflatfitness": 10**9, "tolstagnation": 10**9, "maxiter": phase.max_iterations}
+                "tolx": 0, "tolfun": 0, "tolflatfitness": 10**9, "tolstagnation": 10**9,
+                "maxiter": phase.max_iterations}
         if settings.popsize:
             opts["popsize"] = int(settings.popsize)
         es = cma.CMAEvolutionStrategy(np.zeros(dim), phase.sigma0, opts)

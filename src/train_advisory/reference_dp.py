@@ -249,10 +249,9 @@ def solve_reference(problem: JourneyProblem, grid: GridSettings = GridSettings()
     if t_at[-1] > target + time_tolerance_s:
         raise ValueError(f"the reference DP cannot run in {target:.1f} s (fastest on its grid: {t_at[-1]:.1f} s)")
     best = (hi, u.copy(), v_at.copy(), t_at.copy(), e)
-    it = 0
-    for it in range(1, max_iterations + 1):
-        if abs(best[3][-1] - target) <= time_tolerance_s:
-            break
+    iterations = 0
+    while iterations < max_iterations and abs(best[3][-1] - target) > time_tolerance_s:
+        iterations += 1
         lam = 0.5 * (lo + hi)
         ok, u, v_at, t_at, e = solve(lam)
         if ok and t_at[-1] <= target + time_tolerance_s:
@@ -262,5 +261,5 @@ def solve_reference(problem: JourneyProblem, grid: GridSettings = GridSettings()
             lo = lam
     lam, u, v_at, t_at, e = best
     return ReferenceSolution(u=u, bounds_m=bounds, speed_mps=v_at, time_s=problem.start_time_s + t_at, energy_j=e,
-                             running_time_s=float(t_at[-1]), time_multiplier_j_per_s=lam, grid=grid, iterations=it,
-                             scheduled_running_time_s=target)
+                             running_time_s=float(t_at[-1]), time_multiplier_j_per_s=lam, grid=grid,
+                             iterations=iterations, scheduled_running_time_s=target)
