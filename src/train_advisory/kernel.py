@@ -38,6 +38,7 @@ STATUS_NAMES = ("stopped", "time_limit", "end_of_line", "paused")
 N_STATE = 9
 BATCH_COLS = 13
 STOP_OVERSHOOT_MPS = 0.5
+STOP_TOLERANCE_M = 0.1  # stop adaptation: accept a stop this close to the destination
 REC_COLS = 8
 I_S, I_V, I_E_CONS, I_E_REGEN, I_W_TRACTION, I_W_EBRAKE, I_W_PBRAKE, I_W_RESIST, I_W_WEIGHT = range(N_STATE)
 
@@ -328,27 +329,43 @@ def run_stop_at(p, table, step_m, u, seg_origin_m, seg_length_m, x0, t0, dt, t_l
     cp_before = cp_out.copy()
     scratch = cp_out.copy()
     base = u[k0:].copy()
+    # a try that runs 50 m past the destination has overshot: cut it there, it only needs a sign
+    s_end = min(s_end, dest + 50.0)
+    # root of err(delta) (stop position minus dest, increasing in delta): bisection while a
+    # bracket end has not stopped (err = 1e6), then the Illinois variant of regula falsi
     lo = -2.0
     hi = 2.0
     scratch[:] = cp_before
-    best_err, st, t1, mo1, oi1, y1 = _stop_error(p, table, step_m, u, base, k0, lo, seg_origin_m, seg_length_m, x, t,
-                                                 dt, t_limit, s_end, dest, rec, cp_pos, scratch)
+    err_lo, st, t1, mo1, oi1, y1 = _stop_error(p, table, step_m, u, base, k0, lo, seg_origin_m, seg_length_m, x, t,
+                                               dt, t_limit, s_end, dest, rec, cp_pos, scratch)
+    best_err = err_lo
     best_delta = lo
-    if best_err < 0.0:
+    if err_lo < 0.0:
+        err_hi = 1e6
+        side = 0
         for _ in range(40):
-            mid = 0.5 * (lo + hi)
+            if err_hi >= 1e5:
+                mid = 0.5 * (lo + hi)
+            else:
+                mid = hi - err_hi * (hi - lo) / (err_hi - err_lo)
             scratch[:] = cp_before
             err, st_m, t_m, mo_m, oi_m, y_m = _stop_error(p, table, step_m, u, base, k0, mid, seg_origin_m,
                                                           seg_length_m, x, t, dt, t_limit, s_end, dest, rec,
                                                           cp_pos, scratch)
             if abs(err) < abs(best_err):
                 best_err, best_delta, st, t1, mo1, oi1, y1 = err, mid, st_m, t_m, mo_m, oi_m, y_m
-            if err < 0.0:
-                lo = mid
-            else:
-                hi = mid
-            if abs(err) < 0.05 or hi - lo < 1e-9:
+            if abs(err) < STOP_TOLERANCE_M or hi - lo < 1e-9:
                 break
+            if err < 0.0:
+                lo, err_lo = mid, err
+                if side == -1 and err_hi < 1e5:
+                    err_hi *= 0.5
+                side = -1
+            else:
+                hi, err_hi = mid, err
+                if side == 1:
+                    err_lo *= 0.5
+                side = 1
     cp_out[:] = cp_before
     _stop_error(p, table, step_m, u, base, k0, best_delta, seg_origin_m, seg_length_m, x, t, dt, t_limit, s_end,
                 dest, rec, cp_pos, cp_out)  # sets u to the chosen command and fills the checkpoints

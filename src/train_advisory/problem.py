@@ -88,7 +88,7 @@ class JourneyProblem:
     segment_length_m: float = 200.0
     segment_origin_m: float | None = None
     tolerances: Tolerances = Tolerances()
-    stop_adaptation_m: float = 2000.0   # length before the destination whose command is adapted to stop there
+    stop_adaptation_m: float = 1000.0   # length before the destination whose command is adapted to stop there
     timing_points: tuple[TimingWindow, ...] = ()  # intermediate windows, sorted by position
 
     def __post_init__(self):
