@@ -34,6 +34,25 @@ with warnings.catch_warnings():
     import cma
 
 
+class _QuietAugmentedLagrangian(cma.constraints_handler.AugmentedLagrangian):
+    """pycma's augmented Lagrangian without its file loggers (they write ``outcmaes/`` into the
+    working directory of whoever runs the optimiser)."""
+
+    def _init_(self):
+        self.logging = 0
+        super()._init_()
+
+
+class _ConstrainedFitnessAL(cma.ConstrainedFitnessAL):
+    """``cma.ConstrainedFitnessAL`` with the quiet augmented Lagrangian above."""
+
+    @property
+    def al(self):
+        if not self._al and self.dimension:
+            self._al = _QuietAugmentedLagrangian(self.dimension)
+        return self._al
+
+
 @dataclass(frozen=True)
 class Phase:
     block_segments: int     # segments sharing one decision variable
@@ -127,8 +146,8 @@ def optimize(problem: JourneyProblem, settings: OptimizerSettings, *, executor=N
     # fresh one starts at lambda = 0 and lets the next phase wander into cheaper, infeasible
     # commands first. Values come from the batch evaluation through this cache.
     cache: dict[bytes, tuple[float, np.ndarray]] = {}
-    cfun = cma.ConstrainedFitnessAL(lambda x: cache[x.tobytes()][0], lambda x: list(cache[x.tobytes()][1]),
-                                    archives=False, logging=0)
+    cfun = _ConstrainedFitnessAL(lambda x: cache[x.tobytes()][0], lambda x: list(cache[x.tobytes()][1]),
+                                 archives=False)
 
     def out_of_time() -> bool:
         return settings.time_budget_s is not None and time.perf_counter() - t_start > settings.time_budget_s
