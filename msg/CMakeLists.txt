@@ -10,6 +10,9 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/EnergyMeter.msg"
   "msg/WindProfile.msg"
   "msg/RunInfo.msg"
+  "msg/Journey.msg"
+  "msg/AdvisoryPlan.msg"
+  "msg/Advice.msg"
   DEPENDENCIES std_msgs
 )
 

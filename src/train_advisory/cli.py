@@ -352,6 +352,62 @@ def cmd_optimize(args) -> int:
 REFERENCE_GRIDS = {"coarse": (0.5, 21, 4), "fine": (0.25, 41, 8)}
 
 
+def cmd_stack(args) -> int:
+    from .stack import Stack, load_stack
+    return Stack(load_stack(args.config)).run()
+
+
+def cmd_demo(args) -> int:
+    """The stack on the bundled line and default journey, the simulated train following the advice
+    in accelerated time; ends when the train has stopped, with a summary."""
+    import os
+    import random
+    import tempfile
+
+    from .baseline import timetable_run
+    from .simulator import Simulator
+    from .stack import NodeSpec, Stack, StackConfig
+
+    journey = load_journey(bundled.journey_path())
+    line = load_line(bundled.line_path(journey.line_id))
+    train = load_train(bundled.train_path(journey.train_id))
+    params = str(bundled.config_dir() / "nodes.yaml")
+    with tempfile.TemporaryDirectory(prefix="train-advisory-demo-") as tmp:
+        summary_file = os.path.join(tmp, "summary.json")
+        ros = ["--ros-args", "--params-file", params]
+        nodes = [
+            NodeSpec("wind", ["train-advisory-wind", *ros]),
+            NodeSpec("replanner", ["train-advisory-replanner", *ros]),
+            NodeSpec("simulated_train", ["train-advisory-simulated-train", *ros, "-p", f"rate:={args.rate}",
+                                         "-p", f"summary_file:={summary_file}",
+                                         "-p", f"exit_on_arrival:={'false' if args.keep_serving else 'true'}"],
+                     restart=False, exit_stack=True),
+        ]
+        domain = os.environ.get("ROS_DOMAIN_ID") or str(random.randint(30, 99))
+        print(f"demo: {journey.journey_id} on {line.name}, x{args.rate:g} simulated time, ROS_DOMAIN_ID={domain}",
+              flush=True)
+        code = Stack(StackConfig(nodes, {"ROS_DOMAIN_ID": domain})).run()
+        if not os.path.exists(summary_file):
+            print("demo: the simulated train did not arrive", file=sys.stderr)
+            return code or 1
+        summary = json.loads(Path(summary_file).read_text())
+    origin, destination = journey.positions_m(line)
+    base = timetable_run(Simulator(line, train), origin, destination, journey.scheduled_running_time_s)
+    summary["baseline_energy_kwh"] = j_to_kwh(base.trajectory.net_energy_j)
+    summary["net_energy_kwh"] = j_to_kwh(summary["net_energy_j"])
+    summary["saving_pct"] = 100 * (1 - summary["net_energy_kwh"] / summary["baseline_energy_kwh"])
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(f"demo: arrived {summary['arrival_time_error_s']:+.1f} s from the schedule, "
+              f"{summary['final_position_error_m']:+.1f} m from the stop, max overspeed "
+              f"{mps_to_kmh(summary['max_overspeed_mps']):.2f} km/h")
+        print(f"demo: {summary['net_energy_kwh']:.1f} kWh following the advice, against "
+              f"{summary['baseline_energy_kwh']:.1f} kWh for timetable driving on the same running time "
+              f"({summary['saving_pct']:.1f} % saved)")
+    return code
+
+
 def _add_journey_args(p: argparse.ArgumentParser):
     p.add_argument("--line", help="line file (YAML, or TTOBench track JSON); default: the journey's line")
     p.add_argument("--train", help="train file (YAML, or TTOBench train JSON); default: the journey's train")
@@ -386,6 +442,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--progress", action="store_true", help="show the progress bar even when not on a terminal")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=cmd_optimize)
+
+    p = sub.add_parser("stack", help="start the node stack from a YAML description (restarts, signals)")
+    p.add_argument("--config", required=True, help="stack YAML, e.g. config/stack/demo.yaml")
+    p.set_defaults(func=cmd_stack)
+
+    p = sub.add_parser("demo", help="the main job: the stack with a simulated train following the advice")
+    p.add_argument("--rate", type=float, default=10.0, help="simulated seconds per wall second (default 10)")
+    p.add_argument("--keep-serving", action="store_true", help="keep the stack up after the train has stopped")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=cmd_demo)
     return parser
 
 

@@ -1,0 +1,14 @@
+# The demo stack: wind forecast, replanner, and a simulated train that drives by the advice in
+# accelerated simulated time. `train-advisory stack --config config/stack/demo.yaml`
+# (`train-advisory demo` runs this and prints a summary).
+nodes:
+  - name: wind
+    command: [train-advisory-wind, --ros-args, --params-file, config/nodes.yaml]
+    restart: true
+  - name: replanner
+    command: [train-advisory-replanner, --ros-args, --params-file, config/nodes.yaml]
+    restart: true
+  - name: simulated_train
+    command: [train-advisory-simulated-train, --ros-args, --params-file, config/nodes.yaml]
+    restart: false
+    exit_stack: true

@@ -1,0 +1,17 @@
+# Advice.msg — what the driver should do now
+uint8 STATUS_OK=0
+uint8 STATUS_DEGRADED=1
+uint8 STATUS_STALE=2
+uint8 STATUS_INFEASIBLE=3
+uint8 STATUS_NONE=4
+std_msgs/Header header
+string plan_id
+uint8 status
+string action                # accelerate / hold / coast / brake / none
+float64 u                    # recommended command now, [-1, 1]
+float64 position_m
+float64 speed_mps            # measured
+float64 target_speed_mps     # planned speed here
+float64 time_ahead_s         # + ahead of the plan's schedule, - behind
+float64 predicted_energy_j   # plan's net energy for the rest of the journey
+float64 consumed_energy_j    # net energy metered since the start of the run

@@ -1,0 +1,1 @@
+"""ROS 2 nodes of the advisory stack. They translate between messages and core calls only."""

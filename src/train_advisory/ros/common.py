@@ -1,0 +1,109 @@
+"""Shared pieces of the nodes: QoS profiles, parameter declaration with descriptors, time, the
+Jazzy entry-point pattern."""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Callable
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType, SetParametersResult
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+# latched topics (a plan, a forecast, a journey): late subscribers get the last message
+LATCHED = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+STREAM = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
+                    durability=DurabilityPolicy.VOLATILE)
+
+TOPIC_STATE = "/train/state"
+TOPIC_ENERGY = "/train/energy"
+TOPIC_WIND = "/wind/forecast"
+TOPIC_JOURNEY = "/journey"
+TOPIC_PLAN = "/advisory/plan"
+TOPIC_ADVICE = "/advisory/advice"
+TOPIC_DIAGNOSTICS = "/diagnostics"
+
+
+def stamp_s(stamp) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def to_stamp(seconds: float):
+    from builtin_interfaces.msg import Time
+    sec = math.floor(seconds)
+    return Time(sec=int(sec), nanosec=int(round((seconds - sec) * 1e9)) % 1_000_000_000)
+
+
+class ParameterSpec:
+    """A declared parameter: default, description, optional range and validator."""
+
+    def __init__(self, default, description: str, *, low: float | None = None, high: float | None = None,
+                 check: Callable[[object], str | None] | None = None, read_only: bool = True):
+        self.default, self.description, self.low, self.high = default, description, low, high
+        self.check, self.read_only = check, read_only
+
+
+def declare(node: Node, specs: dict[str, ParameterSpec]) -> dict:
+    """Declare every parameter with a descriptor, validate the values given (--params-file,
+    -p ...) and return them; a bad value raises ValueError naming the parameter."""
+    values = {}
+    for name, spec in specs.items():
+        desc = ParameterDescriptor(description=spec.description, read_only=spec.read_only)
+        if isinstance(spec.default, float) and (spec.low is not None or spec.high is not None):
+            desc.type = ParameterType.PARAMETER_DOUBLE
+            desc.floating_point_range = [FloatingPointRange(
+                from_value=float(spec.low if spec.low is not None else -1e300),
+                to_value=float(spec.high if spec.high is not None else 1e300), step=0.0)]
+        value = node.declare_parameter(name, spec.default, desc).value
+        problem = _problem(spec, value)
+        if problem:
+            raise ValueError(f"parameter {node.get_name()}.{name}: {problem}")
+        values[name] = value
+
+    def on_set(params):
+        for p in params:
+            spec = specs.get(p.name)
+            if spec is not None:
+                problem = _problem(spec, p.value)
+                if problem:
+                    return SetParametersResult(successful=False, reason=f"{p.name}: {problem}")
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(on_set)
+    return values
+
+
+def _problem(spec: ParameterSpec, value) -> str | None:
+    if isinstance(spec.default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            return f"must be a finite number, got {value!r}"
+        if spec.low is not None and value < spec.low:
+            return f"must be >= {spec.low:g}, got {value:g}"
+        if spec.high is not None and value > spec.high:
+            return f"must be <= {spec.high:g}, got {value:g}"
+    return spec.check(value) if spec.check else None
+
+
+def spin_node(factory: Callable[[], Node], threads: int = 4) -> int:
+    """The Jazzy entry pattern: init, spin a multi-threaded executor, clean shutdown."""
+    rclpy.init(args=sys.argv)
+    node = None
+    try:
+        node = factory()
+        executor = MultiThreadedExecutor(num_threads=threads) if threads > 1 else SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:  # a bad parameter or input file
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

@@ -1,0 +1,192 @@
+"""A simulated train that drives by the advice (closed loop), in accelerated simulated time.
+
+It integrates the model (the same RK4 step as the simulator) with the advised ``u`` held over
+each step — corrected, as a driver would, towards the advised speed — and publishes ``/clock``,
+``/train/state`` and ``/train/energy``. It waits at the origin, clock stopped, until the first
+plan's advice arrives; when it has come to a stand at the destination it writes a JSON summary
+(if asked) and exits. Over the last ``stop_zone_m`` it stops at the platform by sight.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+import numpy as np
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from train_advisory_msgs.msg import Advice, EnergyMeter, TrainState
+
+from .. import bundled, kernel
+from ..config_files import load_line, load_train
+from ..journey import load_journey
+from ..simulator import Simulator
+from ..wind import load_wind
+from .common import STREAM, TOPIC_ADVICE, TOPIC_ENERGY, TOPIC_STATE, ParameterSpec, declare, spin_node, to_stamp
+
+PARAMS = {
+    "journey_file": ParameterSpec("", "journey YAML (default: the bundled default journey)"),
+    "line_file": ParameterSpec("", "line YAML (default: the journey's line)"),
+    "train_file": ParameterSpec("", "train YAML (default: the journey's train)"),
+    "wind_file": ParameterSpec("", "true wind the simulated train meets (default calm)"),
+    "mass_kg": ParameterSpec(0.0, "actual mass; 0 = the train file's", low=0.0),
+    "rate": ParameterSpec(10.0, "simulated seconds per wall second", low=0.1, high=1000.0),
+    "dt_s": ParameterSpec(0.5, "integration step, simulated s", low=0.01, high=2.0),
+    "state_every_steps": ParameterSpec(1, "publish /train/state every N steps"),
+    "energy_period_s": ParameterSpec(1.0, "publish /train/energy every this many simulated s", low=0.1),
+    "advice_timeout_s": ParameterSpec(5.0, "coast when the last advice is older (simulated s)", low=0.1),
+    "speed_gain_per_mps": ParameterSpec(0.1, "driver: u = advised u + gain (target speed - speed)", low=0.0,
+                                        high=10.0),
+    "stop_decel_mps2": ParameterSpec(0.8, "driver's stopping deceleration at the platform, m/s^2",
+                                     low=0.05, high=1.5),
+    "stop_zone_m": ParameterSpec(150.0, "driver stops by sight over this last distance, m", low=0.0),
+    "summary_file": ParameterSpec("", "write a JSON summary here on arrival"),
+    "exit_on_arrival": ParameterSpec(True, "exit once stopped at the destination"),
+}
+
+
+class SimulatedTrainNode(Node):
+    def __init__(self):
+        super().__init__("simulated_train")
+        self.p = declare(self, PARAMS)
+        journey = load_journey(self.p["journey_file"] or bundled.journey_path())
+        line = load_line(self.p["line_file"] or bundled.line_path(journey.line_id))
+        train = load_train(self.p["train_file"] or bundled.train_path(journey.train_id))
+        if self.p["mass_kg"] > 0:
+            train = train.with_mass(self.p["mass_kg"])
+        wind = load_wind(self.p["wind_file"]) if self.p["wind_file"] else None
+        self.sim = Simulator(line, train, wind, dt_s=self.p["dt_s"])
+        self.origin_m, self.destination_m = journey.positions_m(line)
+        self.scheduled_s = journey.scheduled_running_time_s
+        self.x = np.zeros(kernel.N_STATE)
+        self.x[kernel.I_S] = self.origin_m
+        self.scratch = [np.zeros(kernel.N_STATE) for _ in range(6)]
+        self.t = 0.0
+        self.u = 0.0
+        self.target_mps = 0.0
+        self.advice_t = -math.inf
+        self.started = False
+        self.moved = False
+        self.steps = 0
+        self.next_energy_t = 0.0
+        self.max_over = 0.0
+        self.done = False
+        self.pub_clock = self.create_publisher(ClockMsg, "/clock", 10)
+        self.pub_state = self.create_publisher(TrainState, TOPIC_STATE, STREAM)
+        self.pub_energy = self.create_publisher(EnergyMeter, TOPIC_ENERGY, STREAM)
+        self.create_subscription(Advice, TOPIC_ADVICE, self.on_advice, STREAM)
+        wall = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(self.p["dt_s"] / self.p["rate"], self.step, clock=wall)
+        self.get_logger().info(f"simulated train at {self.origin_m:g} m, waiting for advice; x{self.p['rate']:g}")
+
+    def on_advice(self, msg: Advice):
+        if msg.status in (Advice.STATUS_NONE,) or not math.isfinite(msg.u):
+            return
+        if not self.started:
+            self.get_logger().info("first advice received: departing")
+            self.start_wall = time.monotonic()
+        self.u = float(np.clip(msg.u, -1.0, 1.0))
+        self.target_mps = float(msg.target_speed_mps) if math.isfinite(msg.target_speed_mps) else 0.0
+        self.advice_t = self.t
+        self.started = True
+
+    def publish(self):
+        stamp = to_stamp(self.t)
+        self.pub_clock.publish(ClockMsg(clock=stamp))
+        if self.steps % max(int(self.p["state_every_steps"]), 1) == 0:
+            st = TrainState(position_m=float(self.x[kernel.I_S]), speed_mps=float(self.x[kernel.I_V]))
+            st.header.stamp, st.header.frame_id = stamp, "line"
+            self.pub_state.publish(st)
+        if self.t >= self.next_energy_t:
+            en = EnergyMeter(consumed_j=float(self.x[kernel.I_E_CONS]), regenerated_j=float(self.x[kernel.I_E_REGEN]))
+            en.header.stamp = stamp
+            self.pub_energy.publish(en)
+            self.next_energy_t = self.t + self.p["energy_period_s"]
+
+    def step(self):
+        if self.done:
+            return
+        if not self.started:
+            self.publish()  # clock stays at 0 until the first plan
+            return
+        # a driver follows the advised command and corrects towards the advised speed
+        u = 0.0
+        if self.t - self.advice_t <= self.p["advice_timeout_s"]:
+            u = float(np.clip(self.u + self.p["speed_gain_per_mps"] * (self.target_mps - self.x[kernel.I_V]),
+                              -1.0, 1.0))
+        stopping = self.stopping_command()
+        if stopping is not None:
+            u = stopping
+        y = np.zeros(kernel.N_STATE)
+        sim = self.sim
+        kernel.rk4_step(sim.params, sim.profile.table, sim.profile.step_m, kernel.MODE_TARGET, np.zeros(1), 0.0, 1.0,
+                        u, self.x, sim.dt_s, *self.scratch[:5], y)
+        h = sim.dt_s
+        if y[kernel.I_V] <= 0.0 and self.x[kernel.I_V] > 0.0:
+            theta = self.x[kernel.I_V] / (self.x[kernel.I_V] - y[kernel.I_V])
+            y = self.x + theta * (y - self.x)
+            y[kernel.I_V] = 0.0
+            h *= theta
+        y[kernel.I_V] = max(y[kernel.I_V], 0.0)
+        self.x = y
+        self.t += h
+        self.steps += 1
+        self.moved = self.moved or self.x[kernel.I_V] > 0.5
+        over = self.x[kernel.I_V] - kernel.speed_limit_at(sim.profile.table, sim.profile.step_m, self.x[kernel.I_S])
+        self.max_over = max(self.max_over, over)
+        self.publish()
+        if self.moved and self.x[kernel.I_V] == 0.0:
+            self.arrive()
+
+    def stopping_command(self) -> float | None:
+        """A driver stops at the platform by sight. Within ``stop_zone_m`` of the destination, or
+        whenever the train is faster than the speed from which a ``stop_decel_mps2`` braking stops
+        it there, the command tracks that stopping speed one step ahead (braking harder or
+        releasing the brake, whatever the advice); ``None`` elsewhere."""
+        s, v = self.x[kernel.I_S], self.x[kernel.I_V]
+        dt = self.sim.dt_s
+        gap = self.destination_m - s
+        ahead = max(gap - v * dt, 0.0)
+        allowed = math.sqrt(2.0 * self.p["stop_decel_mps2"] * ahead)
+        if gap > self.p["stop_zone_m"] and v <= allowed:
+            return None
+        if allowed < kernel.STOP_OVERSHOOT_MPS:
+            allowed -= kernel.STOP_OVERSHOOT_MPS  # aim below zero: else the stop is only approached
+        p = self.sim.params
+        inertia = p.mass_kg * p.rotating_mass_factor
+        force = (allowed - v) / dt * inertia + p.davis_a_n  # resistance at creeping speed: A
+        if force >= 0.0:
+            capacity = min(p.traction_max_force_n, p.traction_max_power_w / max(v, 0.1))
+        else:
+            capacity = min(p.ebrake_max_force_n, p.ebrake_max_power_w / max(v, 0.1)) + p.pneumatic_max_force_n
+        return float(np.clip(force / capacity, -1.0, 1.0))
+
+    def arrive(self):
+        self.done = True
+        self.next_energy_t = 0.0
+        self.publish()
+        summary = {
+            "arrival_time_s": self.t, "scheduled_arrival_time_s": self.scheduled_s,
+            "arrival_time_error_s": self.t - (self.scheduled_s or 0.0),
+            "final_position_m": float(self.x[kernel.I_S]), "destination_m": self.destination_m,
+            "final_position_error_m": float(self.x[kernel.I_S] - self.destination_m),
+            "max_overspeed_mps": max(self.max_over, 0.0),
+            "consumed_j": float(self.x[kernel.I_E_CONS]), "regenerated_j": float(self.x[kernel.I_E_REGEN]),
+            "net_energy_j": float(self.x[kernel.I_E_CONS] - self.x[kernel.I_E_REGEN]),
+        }
+        wall = time.monotonic() - self.start_wall
+        summary["wall_s"] = wall
+        self.get_logger().info(f"arrived at {self.t:.1f} s, {summary['final_position_m']:.1f} m, "
+                               f"{summary['net_energy_j'] / 3.6e6:.1f} kWh, {wall:.1f} s wall "
+                               f"(x{self.t / max(wall, 1e-9):.1f})")
+        if self.p["summary_file"]:
+            with open(self.p["summary_file"], "w") as fh:
+                json.dump(summary, fh, indent=2)
+        if self.p["exit_on_arrival"]:
+            self.context.try_shutdown()
+
+
+def main() -> int:
+    return spin_node(SimulatedTrainNode, threads=1)

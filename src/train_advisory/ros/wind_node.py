@@ -1,0 +1,36 @@
+"""The wind node: publishes the forecast projected on the track, latched, from a file."""
+
+from __future__ import annotations
+
+from rclpy.node import Node
+from train_advisory_msgs.msg import WindProfile
+
+from ..wind import WindProfile as CoreWind
+from ..wind import load_wind
+from .common import LATCHED, TOPIC_WIND, ParameterSpec, declare, spin_node, to_stamp
+
+PARAMS = {
+    "wind_file": ParameterSpec("", "wind file (YAML/JSON: position_m, along_track_mps); empty = calm"),
+    "republish_period_s": ParameterSpec(0.0, "republish this often (0 = once; the topic is latched)", low=0.0),
+}
+
+
+class WindNode(Node):
+    def __init__(self):
+        super().__init__("wind")
+        self.p = declare(self, PARAMS)
+        self.wind = load_wind(self.p["wind_file"]) if self.p["wind_file"] else CoreWind.calm()
+        self.pub = self.create_publisher(WindProfile, TOPIC_WIND, LATCHED)
+        self.publish()
+        if self.p["republish_period_s"] > 0:
+            self.create_timer(self.p["republish_period_s"], self.publish)
+
+    def publish(self):
+        msg = WindProfile(position_m=self.wind.position_m.tolist(), along_track_mps=self.wind.along_track_mps.tolist())
+        msg.header.stamp = to_stamp(self.get_clock().now().nanoseconds * 1e-9)
+        msg.header.frame_id = "line"
+        self.pub.publish(msg)
+
+
+def main() -> int:
+    return spin_node(WindNode, threads=1)

@@ -1,0 +1,160 @@
+"""The node stack over real DDS between processes (loopback only, a ROS_DOMAIN_ID per test)."""
+
+import json
+import math
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+rclpy = pytest.importorskip("rclpy")
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from train_advisory_msgs.msg import Advice, TrainState  # noqa: E402
+
+from train_advisory import bundled  # noqa: E402
+from train_advisory.errors import InputError  # noqa: E402
+from train_advisory.ros.common import STREAM, to_stamp  # noqa: E402
+from train_advisory.stack import load_stack  # noqa: E402
+
+BIN = Path(sys.executable).parent
+PARAMS = str(bundled.config_dir() / "nodes.yaml")
+
+
+def env_for(domain: int) -> dict:
+    return {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_DOMAIN_ID": str(domain)}
+
+
+class Probe:
+    """A test-side rclpy node on its own context and domain."""
+
+    def __init__(self, domain: int):
+        self.ctx = rclpy.context.Context()
+        rclpy.init(context=self.ctx, domain_id=domain)
+        self.node = rclpy.create_node("test_probe", context=self.ctx)
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+
+    def spin_until(self, predicate, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.1)
+            if predicate():
+                return True
+        return False
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+def test_demo_closed_loop_arrives_on_time_with_less_energy():
+    proc = subprocess.run([str(BIN / "train-advisory"), "demo", "--rate", "10", "--json"], capture_output=True,
+                          text=True, timeout=600, env=env_for(51))
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    summary = json.loads(proc.stdout[proc.stdout.index("{"):])
+    assert abs(summary["arrival_time_error_s"]) <= 10.0, summary
+    assert abs(summary["final_position_error_m"]) <= 10.0, summary
+    assert summary["max_overspeed_mps"] <= 0.5 / 3.6
+    assert summary["net_energy_kwh"] < summary["baseline_energy_kwh"]
+
+
+def test_a_killed_replanner_is_restarted_and_advice_resumes(tmp_path):
+    config = {"nodes": [
+        {"name": "replanner", "command": ["train-advisory-replanner", "--ros-args", "--params-file", PARAMS]},
+        {"name": "simulated_train", "command": ["train-advisory-simulated-train", "--ros-args", "--params-file",
+                                                PARAMS, "-p", "rate:=2.0"], "restart": False},
+    ]}
+    cfg = tmp_path / "stack.yaml"
+    cfg.write_text(yaml.safe_dump(config))
+    stack = subprocess.Popen([str(BIN / "train-advisory"), "stack", "--config", str(cfg)], stdout=subprocess.PIPE,
+                             stderr=subprocess.STDOUT, text=True, env=env_for(52))
+    probe = Probe(52)
+    lines = []
+    import threading
+    reader = threading.Thread(target=lambda: lines.extend(iter(stack.stdout.readline, "")), daemon=True)
+    reader.start()
+    try:
+        got = []
+        probe.node.create_subscription(Advice, "/advisory/advice", lambda m: got.append(m), STREAM)
+        assert probe.spin_until(lambda: any(m.status == Advice.STATUS_OK for m in got), 90), "no advice"
+        # the stack prints the pids it started
+        pid = int(next(re.search(r"started replanner \(pid (\d+)\)", x).group(1) for x in list(lines)
+                       if "started replanner" in x))
+        os.kill(pid, signal.SIGKILL)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not any("restarting replanner" in x for x in list(lines)):
+            time.sleep(0.2)
+        assert any("restarting replanner" in x for x in list(lines)), lines
+        got.clear()
+        assert probe.spin_until(lambda: any(m.status == Advice.STATUS_OK for m in got), 90), "advice did not resume"
+    finally:
+        probe.close()
+        stack.send_signal(signal.SIGINT)
+        stack.wait(timeout=30)
+        reader.join(timeout=5)
+    assert stack.returncode == 0
+    assert any("stopped" in x for x in lines)
+
+
+def test_the_replanner_rejects_bad_states_and_stays_up():
+    node = subprocess.Popen([str(BIN / "train-advisory-replanner"), "--ros-args", "--params-file", PARAMS, "-p",
+                             "use_sim_time:=false", "-p", "initial_budget_s:=2.0"], env=env_for(53),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    probe = Probe(53)
+    try:
+        diags = []
+        probe.node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: diags.append(m), STREAM)
+        pub = probe.node.create_publisher(TrainState, "/train/state", STREAM)
+
+        def send(position, speed, stamp):
+            msg = TrainState(position_m=position, speed_mps=speed)
+            msg.header.stamp = to_stamp(stamp)
+            pub.publish(msg)
+
+        assert probe.spin_until(lambda: pub.get_subscription_count() > 0, 30)
+        now = time.time()
+        send(60_000.0, 50.0, now)
+        send(60_100.0, math.nan, now + 0.1)        # NaN speed
+        send(60_100.0, -3.0, now + 0.2)            # negative speed
+        send(55_000.0, 50.0, now + 0.3)            # position jumping back
+        send(60_200.0, 50.0, now - 100.0)          # time going backwards
+
+        def values():
+            if not diags:
+                return {}
+            return {kv.key: kv.value for kv in diags[-1].status[0].values}
+
+        assert probe.spin_until(lambda: int(values().get("rejected_inputs", 0)) >= 4, 20), values()
+        assert "goes back" in values()["last_rejection"]
+        # still alive and answering, and stale state is flagged once the stream stops
+        time.sleep(3.5)
+        diags.clear()
+        assert probe.spin_until(lambda: bool(diags) and "stale" in diags[-1].status[0].message, 20)
+        assert node.poll() is None
+    finally:
+        probe.close()
+        node.send_signal(signal.SIGINT)
+        node.communicate(timeout=30)
+
+
+@pytest.mark.parametrize("text, fragment", [
+    ("nodes: []\n", "non-empty list of nodes"),
+    ("nodes:\n  - {name: a, command: [x]}\n  - {name: a, command: [y]}\n", "duplicate node name 'a'"),
+    ("nodes:\n  - {name: a, command: x}\n", "command: must be a non-empty list"),
+    ("nodes:\n  - {name: a, command: [x], restrat: true}\n", "restrat: unknown key"),
+    ("nodes: [\n", "not valid YAML"),
+])
+def test_bad_stack_files(tmp_path, text, fragment):
+    path = tmp_path / "s.yaml"
+    path.write_text(text)
+    with pytest.raises(InputError) as info:
+        load_stack(path)
+    assert fragment in str(info.value) and str(path) in str(info.value)
