@@ -3,7 +3,7 @@
 # scripts/setup.sh, the same idempotent set-up a user runs by hand.
 #
 #   docker build -f docker/Dockerfile -t train-advisory .
-#   docker run --rm train-advisory                      # simulates the default journey
+#   docker run --rm train-advisory                      # the main job: train-advisory demo
 #   docker run --rm train-advisory bash scripts/test.sh # the test suite
 FROM debian:bookworm-slim
 
@@ -18,4 +18,4 @@ RUN bash scripts/setup.sh
 
 ENV ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
     PATH=/opt/train-advisory/.venv/bin:$PATH
-CMD ["train-advisory", "simulate"]
+CMD ["train-advisory", "demo"]
