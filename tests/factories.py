@@ -5,8 +5,6 @@ from __future__ import annotations
 import numpy as np
 
 from train_advisory import bundled
-from train_advisory.config_files import load_line, load_train
-from train_advisory.journey import load_journey
 from train_advisory.line import CurveSection, Line, StepProfile
 from train_advisory.train import Capacity, Davis, LinearEfficiency, Train
 from train_advisory.units import kmh_to_mps
@@ -33,7 +31,4 @@ def simple_train(**changes) -> Train:
 
 
 def bundled_setup():
-    journey = load_journey(bundled.journey_path())
-    line = load_line(bundled.line_path(journey.line_id))
-    train = load_train(bundled.train_path(journey.train_id))
-    return journey, line, train
+    return bundled.journey_setup()

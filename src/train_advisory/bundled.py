@@ -37,3 +37,14 @@ def train_path(train_id: str) -> Path:
 
 def journey_path(journey_id: str = DEFAULT_JOURNEY) -> Path:
     return _find("journeys", journey_id)
+
+
+def journey_setup(journey_file=None, line_file=None, train_file=None):
+    """(journey, line, train): the journey file (default: the bundled default journey) and its
+    line and train from config/, unless files are given."""
+    from .config_files import load_line, load_train
+    from .journey import load_journey
+    journey = load_journey(journey_file or journey_path())
+    line = load_line(line_file or line_path(journey.line_id))
+    train = load_train(train_file or train_path(journey.train_id))
+    return journey, line, train

@@ -368,9 +368,7 @@ def cmd_demo(args) -> int:
     from .simulator import Simulator
     from .stack import NodeSpec, Stack, StackConfig
 
-    journey = load_journey(bundled.journey_path())
-    line = load_line(bundled.line_path(journey.line_id))
-    train = load_train(bundled.train_path(journey.train_id))
+    journey, line, train = bundled.journey_setup()
     params = str(bundled.config_dir() / "nodes.yaml")
     with tempfile.TemporaryDirectory(prefix="train-advisory-demo-") as tmp:
         summary_file = os.path.join(tmp, "summary.json")

@@ -126,6 +126,24 @@ def _interp(values, v, dv):
     return (1.0 - f) * a + f * b
 
 
+@jit
+def _best_control(p, table, step_m, bounds, k, v, controls, substeps, lam, next_value, dv):
+    """The control level minimising E + lambda T + V_{k+1} on segment k from speed v.
+    Returns (cost, index or -1, v_end, dt, dE)."""
+    best, best_c, best_v, best_dt, best_de = INF, -1, 0.0, 0.0, 0.0
+    for c in range(controls.shape[0]):
+        ok, v_end, dt, de, _ = _segment(p, table, step_m, bounds[k], bounds[k + 1], v, controls[c], substeps, False)
+        if not ok:
+            continue
+        nxt = _interp(next_value, v_end, dv)
+        if nxt >= INF:
+            continue
+        cost = de + lam * dt + nxt
+        if cost < best:
+            best, best_c, best_v, best_dt, best_de = cost, c, v_end, dt, de
+    return best, best_c, best_v, best_dt, best_de
+
+
 @jit(parallel=True)
 def _backward(p, table, step_m, bounds, speeds, controls, substeps, lam, value_out):
     n_seg = bounds.shape[0] - 1
@@ -137,19 +155,8 @@ def _backward(p, table, step_m, bounds, speeds, controls, substeps, lam, value_o
         value_out[n_seg - 1, j] = de + lam * dt if ok else INF
     for k in range(n_seg - 2, -1, -1):
         for j in prange(m):
-            best = INF
-            for c in range(controls.shape[0]):
-                ok, v_end, dt, de, _ = _segment(p, table, step_m, bounds[k], bounds[k + 1], speeds[j], controls[c],
-                                                substeps, False)
-                if not ok:
-                    continue
-                nxt = _interp(value_out[k + 1], v_end, dv)
-                if nxt >= INF:
-                    continue
-                cost = de + lam * dt + nxt
-                if cost < best:
-                    best = cost
-            value_out[k, j] = best
+            value_out[k, j] = _best_control(p, table, step_m, bounds, k, speeds[j], controls, substeps, lam,
+                                            value_out[k + 1], dv)[0]
 
 
 @jit
@@ -163,22 +170,8 @@ def _forward(p, table, step_m, bounds, speeds, controls, substeps, lam, value, v
     v = v0
     v_at[0] = v0
     for k in range(n_seg - 1):
-        best = INF
-        best_c = -1
-        best_v = 0.0
-        best_dt = 0.0
-        best_de = 0.0
-        for c in range(controls.shape[0]):
-            ok, v_end, dt, de, _ = _segment(p, table, step_m, bounds[k], bounds[k + 1], v, controls[c], substeps,
-                                            False)
-            if not ok:
-                continue
-            nxt = _interp(value[k + 1], v_end, dv)
-            if nxt >= INF:
-                continue
-            cost = de + lam * dt + nxt
-            if cost < best:
-                best, best_c, best_v, best_dt, best_de = cost, c, v_end, dt, de
+        _, best_c, best_v, best_dt, best_de = _best_control(p, table, step_m, bounds, k, v, controls, substeps, lam,
+                                                            value[k + 1], dv)
         if best_c < 0:
             return False, u, v_at, t_at, e_total
         u[k] = controls[best_c]

@@ -23,9 +23,7 @@ from rclpy.node import Node
 from train_advisory_msgs.msg import Advice, AdvisoryPlan, EnergyMeter, Journey, TrainState, WindProfile
 
 from .. import advisor, bundled
-from ..config_files import load_line, load_train
 from ..errors import InputError
-from ..journey import load_journey
 from ..optimizer import OptimizerSettings
 from ..plan import Plan
 from ..problem import JourneyProblem
@@ -81,9 +79,8 @@ class ReplannerNode(Node):
     def __init__(self):
         super().__init__("replanner")
         self.p = declare(self, PARAMS)
-        journey = load_journey(self.p["journey_file"] or bundled.journey_path())
-        line = load_line(self.p["line_file"] or bundled.line_path(journey.line_id))
-        train = load_train(self.p["train_file"] or bundled.train_path(journey.train_id))
+        journey, line, train = bundled.journey_setup(self.p["journey_file"], self.p["line_file"],
+                                                     self.p["train_file"])
         self.line, self.train = line, train
         self.sim = Simulator(line, train)
         origin, destination = journey.positions_m(line)

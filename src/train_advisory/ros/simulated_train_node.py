@@ -20,8 +20,6 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from train_advisory_msgs.msg import Advice, EnergyMeter, TrainState
 
 from .. import bundled, kernel
-from ..config_files import load_line, load_train
-from ..journey import load_journey
 from ..simulator import Simulator
 from ..wind import load_wind
 from .common import STREAM, TOPIC_ADVICE, TOPIC_ENERGY, TOPIC_STATE, ParameterSpec, declare, spin_node, to_stamp
@@ -51,9 +49,8 @@ class SimulatedTrainNode(Node):
     def __init__(self):
         super().__init__("simulated_train")
         self.p = declare(self, PARAMS)
-        journey = load_journey(self.p["journey_file"] or bundled.journey_path())
-        line = load_line(self.p["line_file"] or bundled.line_path(journey.line_id))
-        train = load_train(self.p["train_file"] or bundled.train_path(journey.train_id))
+        journey, line, train = bundled.journey_setup(self.p["journey_file"], self.p["line_file"],
+                                                     self.p["train_file"])
         if self.p["mass_kg"] > 0:
             train = train.with_mass(self.p["mass_kg"])
         wind = load_wind(self.p["wind_file"]) if self.p["wind_file"] else None
