@@ -158,3 +158,41 @@ def test_bad_stack_files(tmp_path, text, fragment):
     with pytest.raises(InputError) as info:
         load_stack(path)
     assert fragment in str(info.value) and str(path) in str(info.value)
+
+
+def test_a_replan_over_budget_keeps_the_last_plan_marked_degraded():
+    from train_advisory_msgs.msg import AdvisoryPlan
+
+    from train_advisory.ros.common import LATCHED
+    start = time.time()
+    node = subprocess.Popen([str(BIN / "train-advisory-replanner"), "--ros-args", "--params-file", PARAMS, "-p",
+                             "use_sim_time:=false", "-p", f"departure_time_s:={start + 5.0}", "-p",
+                             "replan_budget_s:=0.01", "-p", "replan_period_s:=0.2"], env=env_for(54),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    probe = Probe(54)
+    try:
+        plans = []
+        probe.node.create_subscription(AdvisoryPlan, "/advisory/plan", lambda m: plans.append(m), LATCHED)
+        pub = probe.node.create_publisher(TrainState, "/train/state", STREAM)
+        origin = 51_900.0
+
+        def keep_sending():
+            msg = TrainState(position_m=origin, speed_mps=0.0)
+            msg.header.stamp = to_stamp(time.time())
+            pub.publish(msg)
+            return False
+
+        probe.node.create_timer(0.1, keep_sending)
+        assert probe.spin_until(lambda: any(p.status == AdvisoryPlan.STATUS_OK for p in plans), 90), \
+            [p.status for p in plans]
+        first_ok = next(p for p in plans if p.status == AdvisoryPlan.STATUS_OK)
+        assert probe.spin_until(lambda: plans[-1].status == AdvisoryPlan.STATUS_DEGRADED, 30)
+        degraded = plans[-1]
+        assert "budget" in degraded.status_reason
+        # the last valid plan is kept, not replaced by the over-budget one
+        assert degraded.plan_id == first_ok.plan_id and list(degraded.u) == list(first_ok.u)
+        assert degraded.max_overspeed_mps <= 0.5 / 3.6
+    finally:
+        probe.close()
+        node.send_signal(signal.SIGINT)
+        node.communicate(timeout=30)
