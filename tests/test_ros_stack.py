@@ -196,3 +196,41 @@ def test_a_replan_over_budget_keeps_the_last_plan_marked_degraded():
         probe.close()
         node.send_signal(signal.SIGINT)
         node.communicate(timeout=30)
+
+
+def test_the_recorder_writes_a_bag_that_rosbags_reads(tmp_path):
+    from rosbags.rosbag2 import Reader
+
+    from train_advisory.bags import typestore
+    out = tmp_path / "run"
+    rec = subprocess.Popen([str(BIN / "train-advisory-recorder"), "--ros-args", "-p", f"output_dir:={out}"],
+                           env=env_for(55), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    wind = subprocess.Popen([str(BIN / "train-advisory-wind")], env=env_for(55))
+    probe = Probe(55)
+    try:
+        pub = probe.node.create_publisher(TrainState, "/train/state", STREAM)
+        sent = 0
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and sent < 40:
+            msg = TrainState(position_m=1000.0 + sent, speed_mps=20.0)
+            msg.header.stamp = to_stamp(100.0 + sent)
+            pub.publish(msg)
+            sent += 1 if pub.get_subscription_count() > 0 else 0
+            probe.executor.spin_once(timeout_sec=0.05)
+        time.sleep(1.0)
+    finally:
+        probe.close()
+        for p in (rec, wind):
+            p.send_signal(signal.SIGINT)
+            p.wait(timeout=30)
+    meta = yaml.safe_load((out / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["version"] == 9 and meta["storage_identifier"] == "mcap"
+    store = typestore()
+    with Reader(out) as reader:
+        topics = {c.topic: c.msgtype for c in reader.connections}
+        states = [store.deserialize_cdr(raw, c.msgtype) for c, _, raw in reader.messages()
+                  if c.topic == "/train/state"]
+    assert topics["/train/state"] == "train_advisory_msgs/msg/TrainState"
+    assert topics["/wind/forecast"] == "train_advisory_msgs/msg/WindProfile"  # latched, published before
+    assert len(states) >= 30
+    assert states[-1].speed_mps == 20.0 and states[-1].position_m >= 1029.0
