@@ -234,3 +234,51 @@ def test_the_recorder_writes_a_bag_that_rosbags_reads(tmp_path):
     assert topics["/wind/forecast"] == "train_advisory_msgs/msg/WindProfile"  # latched, published before
     assert len(states) >= 30
     assert states[-1].speed_mps == 20.0 and states[-1].position_m >= 1029.0
+
+
+def _write_run_bag(path):
+    from rclpy.serialization import serialize_message
+    from train_advisory_msgs.msg import RunInfo
+
+    from train_advisory.bags import BagWriter
+    bag = BagWriter(path)
+    info = RunInfo(run_id="r1", line_id="lgv_rhin_rhone_est", train_id="tgv_dasye", mass_kg=424000.0)
+    bag.write("/run/info", "train_advisory_msgs/msg/RunInfo", 1_000_000_000, serialize_message(info))
+    for i in range(50):
+        st = TrainState(position_m=1000.0 + 10 * i, speed_mps=10.0)
+        st.header.stamp = to_stamp(1.0 + 0.2 * i)
+        bag.write("/train/state", "train_advisory_msgs/msg/TrainState", int((1.0 + 0.2 * i) * 1e9),
+                  serialize_message(st))
+    bag.close()
+
+
+def test_the_bag_player_replays_with_clock_and_latched_topics(tmp_path):
+    from rosgraph_msgs.msg import Clock as ClockMsg
+    from train_advisory_msgs.msg import RunInfo
+
+    from train_advisory.ros.common import LATCHED
+    bag = tmp_path / "run"
+    _write_run_bag(bag)
+    probe = Probe(56)
+    states, clocks, infos = [], [], []
+    probe.node.create_subscription(TrainState, "/train/state", states.append, STREAM)
+    probe.node.create_subscription(ClockMsg, "/clock", clocks.append, 10)
+    player = subprocess.Popen([str(BIN / "train-advisory-bag-player"), "--ros-args", "-p", f"bag:={bag}", "-p",
+                               "rate:=5.0", "-p", "start_offset_s:=2.0", "-p", "exit_at_end:=false"],
+                              env=env_for(56), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert probe.spin_until(lambda: bool(states) and states[-1].position_m >= 1490.0, 30), len(states)
+        # a late subscriber still gets the latched run info
+        probe.node.create_subscription(RunInfo, "/run/info", infos.append, LATCHED)
+        assert probe.spin_until(lambda: bool(infos), 10)
+    finally:
+        probe.close()
+        player.send_signal(signal.SIGINT)
+        player.communicate(timeout=30)
+    positions = [s.position_m for s in states]
+    assert positions == sorted(positions)
+    # the bag starts at 1 s; a 2 s offset skips the states stamped before 3 s (the first 10);
+    # of the 40 others, the first may go out before discovery has matched the probe (volatile topic)
+    assert min(positions) >= 1100.0 and positions[-1] == pytest.approx(1490.0) and len(positions) >= 38
+    assert infos[0].run_id == "r1"
+    assert clocks and 2.9 <= clocks[-1].clock.sec + clocks[-1].clock.nanosec * 1e-9 <= 12.0

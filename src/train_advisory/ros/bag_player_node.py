@@ -1,0 +1,89 @@
+"""The bag player: replays a rosbag2 folder (metadata.yaml + MCAP, CDR) with ``/clock``.
+
+Messages are published as raw CDR in bag-time order, paced at ``rate`` times real time, from
+``start_offset_s`` into the bag; ``/clock`` follows the bag time so nodes with ``use_sim_time``
+see the recorded time. Latched topics (run info, wind forecast, plans) are published with the
+latched QoS, so subscribers that join late still get them.
+"""
+
+from __future__ import annotations
+
+import time
+
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rosbags.rosbag2 import Reader
+from rosgraph_msgs.msg import Clock as ClockMsg
+
+from ..errors import InputError
+from .common import LATCHED, STREAM, ParameterSpec, declare, spin_node, to_stamp
+from .recorder_node import message_class
+
+PARAMS = {
+    "bag": ParameterSpec("", "rosbag2 folder to play", check=lambda v: None if v else "required"),
+    "rate": ParameterSpec(1.0, "bag seconds per wall second", low=0.01, high=1000.0),
+    "start_offset_s": ParameterSpec(0.0, "start this far into the bag, s", low=0.0),
+    "publish_clock": ParameterSpec(True, "publish /clock from the bag time"),
+    "latched_topics": ParameterSpec(["/run/info", "/wind/forecast", "/journey", "/advisory/plan"],
+                                    "topics published with the latched QoS"),
+    "exit_at_end": ParameterSpec(True, "exit when the bag has been played"),
+}
+
+
+class BagPlayerNode(Node):
+    def __init__(self):
+        super().__init__("bag_player")
+        self.p = declare(self, PARAMS)
+        try:
+            self.reader = Reader(self.p["bag"])
+            self.reader.open()
+        except Exception as exc:  # noqa: BLE001 - rosbags raises several types for a bad folder
+            raise InputError(self.p["bag"], None, f"cannot open the bag: {exc}") from exc
+        self.pubs = {}
+        for conn in self.reader.connections:
+            if conn.topic not in self.pubs:
+                qos = LATCHED if conn.topic in self.p["latched_topics"] else STREAM
+                self.pubs[conn.topic] = self.create_publisher(message_class(conn.msgtype), conn.topic, qos)
+        self.clock_pub = self.create_publisher(ClockMsg, "/clock", 10)
+        self.messages = self.reader.messages()
+        self.t0_bag = self.reader.start_time + int(self.p["start_offset_s"] * 1e9)
+        self.t0_wall = time.monotonic() + 0.5  # let subscribers discover us first
+        self.pending = None
+        self.played = 0
+        self.create_timer(0.005, self.play, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(f"playing {self.p['bag']} ({self.reader.message_count} messages) "
+                               f"x{self.p['rate']:g}")
+
+    def play(self):
+        bag_now = self.t0_bag + int((time.monotonic() - self.t0_wall) * self.p["rate"] * 1e9)
+        if bag_now < self.t0_bag:
+            return
+        if self.p["publish_clock"]:
+            self.clock_pub.publish(ClockMsg(clock=to_stamp(bag_now * 1e-9)))
+        while True:
+            if self.pending is None:
+                try:
+                    self.pending = next(self.messages)
+                except StopIteration:
+                    self.get_logger().info(f"played {self.played} messages")
+                    if self.p["exit_at_end"]:
+                        self.context.try_shutdown()
+                    return
+            conn, stamp_ns, raw = self.pending
+            if stamp_ns < self.t0_bag:
+                if conn.topic not in self.p["latched_topics"]:
+                    self.pending = None
+                    continue  # before the start offset; latched topics are still delivered
+            elif stamp_ns > bag_now:
+                return
+            self.pubs[conn.topic].publish(bytes(raw))
+            self.played += 1
+            self.pending = None
+
+    def destroy_node(self):
+        self.reader.close()
+        return super().destroy_node()
+
+
+def main() -> int:
+    return spin_node(BagPlayerNode, threads=1)
