@@ -197,6 +197,19 @@ def rk4_step(p, table, step_m, mode, u_seg, seg_origin_m, seg_length_m, u_hold, 
 
 
 @jit
+def settle_stop(x, y, h):
+    """If the step x -> y (length h) ends at or below zero speed, move y back to the instant the
+    train came to a stand (linear in v) and return that shorter step length; else return h."""
+    if y[I_V] > 0.0:
+        return h
+    theta = x[I_V] / (x[I_V] - y[I_V]) if x[I_V] > 0.0 else 0.0
+    for j in range(N_STATE):
+        y[j] = x[j] + theta * (y[j] - x[j])
+    y[I_V] = 0.0
+    return theta * h
+
+
+@jit
 def run(p, table, step_m, mode, u_seg, seg_origin_m, seg_length_m, target, u_min, u_max,
         x_init, t0, dt, t_limit, s_end, record, rec, cp_pos, cp_out, s_pause=np.inf):
     """Integrate from state ``x_init`` at ``t0`` until the train stops, passes ``s_end`` or
@@ -249,15 +262,8 @@ def run(p, table, step_m, mode, u_seg, seg_origin_m, seg_length_m, target, u_min
             rec[n_rec, 6] = x[I_E_CONS]
             rec[n_rec, 7] = x[I_E_REGEN]
             n_rec += 1
-        stopped = False
-        if y[I_V] <= 0.0:
-            # came to a stand inside the step: interpolate the stopping instant linearly in v
-            theta = x[I_V] / (x[I_V] - y[I_V]) if x[I_V] > 0.0 else 0.0
-            for j in range(N_STATE):
-                y[j] = x[j] + theta * (y[j] - x[j])
-            y[I_V] = 0.0
-            h = theta * h
-            stopped = True
+        stopped = y[I_V] <= 0.0
+        h = settle_stop(x, y, h)
         over = y[I_V] - speed_limit_at(table, step_m, y[I_S])
         if over > max_over:
             max_over = over

@@ -280,11 +280,7 @@ class Simulator:
             rows.append((t, x[kernel.I_S], x[kernel.I_V], a0, u, k1[kernel.I_E_CONS] - k1[kernel.I_E_REGEN],
                          x[kernel.I_E_CONS], x[kernel.I_E_REGEN]))
             stopped = y[kernel.I_V] <= 0.0
-            if stopped:
-                theta = x[kernel.I_V] / (x[kernel.I_V] - y[kernel.I_V]) if x[kernel.I_V] > 0 else 0.0
-                y[:] = x + theta * (y - x)
-                y[kernel.I_V] = 0.0
-                h *= theta
+            h = kernel.settle_stop(x, y, h)
             over = y[kernel.I_V] - kernel.speed_limit_at(table, step, y[kernel.I_S])
             max_over = max(max_over, over)
             over_int += max(over, 0.0) * h

@@ -121,11 +121,8 @@ class SimulatedTrainNode(Node):
         kernel.rk4_step(sim.params, sim.profile.table, sim.profile.step_m, kernel.MODE_TARGET, np.zeros(1), 0.0, 1.0,
                         u, self.x, sim.dt_s, *self.scratch[:5], y)
         h = sim.dt_s
-        if y[kernel.I_V] <= 0.0 and self.x[kernel.I_V] > 0.0:
-            theta = self.x[kernel.I_V] / (self.x[kernel.I_V] - y[kernel.I_V])
-            y = self.x + theta * (y - self.x)
-            y[kernel.I_V] = 0.0
-            h *= theta
+        if self.x[kernel.I_V] > 0.0:  # a standing train's clock still runs: no stop to settle then
+            h = kernel.settle_stop(self.x, y, h)
         y[kernel.I_V] = max(y[kernel.I_V], 0.0)
         self.x = y
         self.t += h
