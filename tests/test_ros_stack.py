@@ -209,13 +209,13 @@ def test_the_recorder_writes_a_bag_that_rosbags_reads(tmp_path):
     probe = Probe(55)
     try:
         pub = probe.node.create_publisher(TrainState, "/train/state", STREAM)
-        sent = 0
-        deadline = time.monotonic() + 20
-        while time.monotonic() < deadline and sent < 40:
+        # the recorder subscribes once it has discovered the topic; give the match a moment to settle
+        assert probe.spin_until(lambda: pub.get_subscription_count() > 0, 20)
+        probe.spin_until(lambda: False, 1.0)
+        for sent in range(40):
             msg = TrainState(position_m=1000.0 + sent, speed_mps=20.0)
             msg.header.stamp = to_stamp(100.0 + sent)
             pub.publish(msg)
-            sent += 1 if pub.get_subscription_count() > 0 else 0
             probe.executor.spin_once(timeout_sec=0.05)
         time.sleep(1.0)
     finally:
