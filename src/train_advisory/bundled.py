@@ -48,3 +48,16 @@ def journey_setup(journey_file=None, line_file=None, train_file=None):
     line = load_line(line_file or line_path(journey.line_id))
     train = load_train(train_file or train_path(journey.train_id))
     return journey, line, train
+
+
+def bags_dir() -> Path:
+    return PROJECT_ROOT / "bags"
+
+
+def bundled_runs() -> tuple[list[Path], list[Path]]:
+    """The bundled measured runs split into (identification, validation), per ``bags/split.yaml``."""
+    import yaml
+
+    split = yaml.safe_load((bags_dir() / "split.yaml").read_text())
+    runs = bags_dir() / "runs"
+    return [runs / r for r in split["identification"]], [runs / r for r in split["validation"]]

@@ -406,6 +406,82 @@ def cmd_demo(args) -> int:
     return code
 
 
+def cmd_calibrate(args) -> int:
+    """Calibrate the train on measured runs, search the effect the model lacks, write the report."""
+    from .calibration_report import calibrate_runs, load_settings, write_outputs
+    from .measured_run import read_runs
+
+    if not args.runs and not args.validate:
+        ident_paths, valid_paths = bundled.bundled_runs()
+        print(f"calibrate: the bundled runs ({len(ident_paths)} identification, {len(valid_paths)} validation; "
+              f"bags/split.yaml)", flush=True)
+    elif not args.runs:
+        raise InputError("--runs", None, "give the identification bags with --runs BAG [BAG ...]")
+    else:
+        ident_paths, valid_paths = args.runs, args.validate or []
+    settings_path = args.settings or str(bundled.config_dir() / "calibration.yaml")
+    cal_settings, search_settings = load_settings(settings_path)
+    line = _load_line_any(args.line) if args.line else None
+    train = _load_train_any(args.train) if args.train else None
+    bar = ProgressBar(len(ident_paths) + len(valid_paths) + 24, "calibrate",
+                      enabled=True if args.progress else None)
+    done = [0]
+
+    def step(note: str):
+        done[0] += 1
+        bar.update(done[0], note)
+
+    ident = read_runs(ident_paths, line, train)
+    step("identification bags read")
+    valid = read_runs(valid_paths, line, train)
+    step("validation bags read")
+    rejected = ident.errors + valid.errors
+    for err in rejected:
+        print(f"calibrate: skipped bag: {err}", file=sys.stderr)
+    runs_i, runs_v = ident.runs, valid.runs
+    if not runs_i:
+        bar.close()
+        raise InputError("--runs", None, "no usable identification run (every bag was rejected)")
+    nominal = train or runs_i[0].train.with_mass(runs_i[0].train.mass_kg)
+    if train is None:
+        from .config_files import load_train
+        nominal = load_train(bundled.train_path(runs_i[0].train.train_id))
+    other = [r for r in runs_i + runs_v if r.train.train_id != nominal.train_id]
+    for r in other:
+        print(f"calibrate: skipped run {r.run_id}: train {r.train.train_id}, not {nominal.train_id}", file=sys.stderr)
+    runs_i = [r for r in runs_i if r not in other]
+    runs_v = [r for r in runs_v if r not in other]
+    report = calibrate_runs(runs_i, runs_v, nominal, cal_settings, search_settings, rejected, progress=step)
+    step("figures")
+    files = write_outputs(report, args.out, plots=not args.no_plots)
+    bar.update(bar.total, "done")
+    bar.close()
+    d = report.to_dict()
+    err = d["error_pct"]
+
+    def f(x):
+        return "   -  " if x is None else f"{x:6.2f}"
+
+    print(f"calibrate: {len(runs_i)} identification, {len(runs_v)} validation runs, {len(rejected)} bags rejected; "
+          f"{report.wall_s:.1f} s")
+    print("  energy error (%)   identification  validation")
+    for name in ("nominal", "calibrated", "with_effects"):
+        print(f"  {name:<18} {f(err[name]['identification'])}          {f(err[name]['validation'])}")
+    sel = d["effects"]["selected"]
+    if sel:
+        for e in sel:
+            params = ", ".join(f"{k}={v:.4g}" for k, v in e["parameters"].items())
+            print(f"  effect found: {e['id']} ({params}), held-out error "
+                  f"-{e['evidence']['error_reduction_pct']:.0f} %")
+    else:
+        print("  effect found: none")
+    if d["effects"]["unexplained"]:
+        print(f"  residual unexplained: {' '.join(d['effects']['notes'])}")
+    print(f"  wrote {', '.join(str(files[k]) for k in ('report', 'train'))}"
+          + (f", {files['markdown']}" if "markdown" in files else ""))
+    return 0
+
+
 def _add_journey_args(p: argparse.ArgumentParser):
     p.add_argument("--line", help="line file (YAML, or TTOBench track JSON); default: the journey's line")
     p.add_argument("--train", help="train file (YAML, or TTOBench train JSON); default: the journey's train")
@@ -444,6 +520,18 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("stack", help="start the node stack from a YAML description (restarts, signals)")
     p.add_argument("--config", required=True, help="stack YAML, e.g. config/stack/demo.yaml")
     p.set_defaults(func=cmd_stack)
+
+    p = sub.add_parser("calibrate", help="calibrate the train on measured runs (bags), find the missing effect")
+    p.add_argument("--runs", nargs="+", metavar="BAG", help="identification bags (rosbag2 folders); default: the "
+                   "bundled runs of bags/split.yaml")
+    p.add_argument("--validate", nargs="+", metavar="BAG", default=[], help="validation bags, never used to fit")
+    p.add_argument("--line", help="line file; default: config/lines/<RunInfo.line_id>.yaml")
+    p.add_argument("--train", help="train file; default: config/trains/<RunInfo.train_id>.yaml")
+    p.add_argument("--settings", help="calibration settings YAML (default config/calibration.yaml)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG figures and report.md")
+    p.add_argument("--progress", action="store_true", help="show the progress bar even when not on a terminal")
+    p.add_argument("--out", required=True, help="output folder")
+    p.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser("demo", help="the main job: the stack with a simulated train following the advice")
     p.add_argument("--rate", type=float, default=10.0, help="simulated seconds per wall second (default 10)")

@@ -16,7 +16,7 @@ import yaml
 
 from .errors import InputError
 from .line import CurveSection, Line, Station, StepProfile, Tunnel
-from .train import Capacity, Davis, LinearEfficiency, Train, TunnelResistance
+from .train import Capacity, Davis, LinearEfficiency, ModelEffects, Train, TunnelResistance
 from .units import kmh_to_mps, mps_to_kmh, permil_to_ratio
 
 MIN_CURVE_RADIUS_M = 100.0
@@ -212,7 +212,19 @@ def load_line(path: str | Path) -> Line:
 
 TRAIN_KEYS = {"train_id", "name", "mass_kg", "rotating_mass_factor", "length_m", "cars", "davis", "traction",
               "electric_brake", "pneumatic_brake", "efficiency", "aux_power_w", "curve_resistance_k_m",
-              "max_speed_kmh", "tunnel_resistance", "efficiency_corrections"}
+              "max_speed_kmh", "tunnel_resistance", "efficiency_corrections", "effects"}
+
+# effects: key -> (minimum, maximum) accepted; None = unbounded on that side. Units in the names.
+EFFECT_KEYS = {
+    "tunnel_extra_c_n_per_mps2": (0.0, None),
+    "mass_offset_kg": (None, None),
+    "aux_per_traction_power": (0.0, 1.0),
+    "regen_max_power_w": (0.0, None),
+    "wind_offset_mps": (-60.0, 60.0),
+    "meter_delay_s": (-60.0, 60.0),
+    "adhesion_max_force_n": (0.0, None),
+    "traction_efficiency_per_mps": (-0.01, 0.01),
+}
 
 
 def load_train(path: str | Path) -> Train:
@@ -279,13 +291,27 @@ def load_train(path: str | Path) -> Train:
     check.no_unknown_keys(corr, {"traction", "recovery"}, "efficiency_corrections")
     f_t = check.number(corr.get("traction", 1.0), "efficiency_corrections.traction", minimum=0.0, exclusive=True)
     f_r = check.number(corr.get("recovery", 1.0), "efficiency_corrections.recovery", minimum=0.0, exclusive=True)
+    effects = _load_effects(data.get("effects") or {}, check, mass)
     return Train(
         train_id=train_id, name=str(name), mass_kg=mass, rotating_mass_factor=k_corr, length_m=length, cars=cars,
         davis=davis, traction=traction, electric_brake=ebrake, pneumatic_brake_force_n=pneumatic,
         traction_efficiency=eta_t, recovery_efficiency=eta_r, aux_power_w=aux, curve_resistance_k_m=k_curve,
         max_speed_mps=vmax_mps, tunnel_resistance=tuple(tunnel), traction_efficiency_factor=f_t,
-        recovery_efficiency_factor=f_r, source=str(path),
+        recovery_efficiency_factor=f_r, effects=effects, source=str(path),
     )
+
+
+def _load_effects(section, check: _Checker, mass_kg: float) -> ModelEffects:
+    check.mapping(section, "effects")
+    check.no_unknown_keys(section, set(EFFECT_KEYS), "effects")
+    values = {}
+    for key, (low, high) in EFFECT_KEYS.items():
+        if section.get(key) is None:
+            continue
+        values[key] = check.number(section[key], f"effects.{key}", minimum=low, maximum=high)
+    if mass_kg + values.get("mass_offset_kg", 0.0) <= 0.0:
+        check.fail("effects.mass_offset_kg", f"offset {values['mass_offset_kg']:g} kg leaves no mass")
+    return ModelEffects(**values)
 
 
 def train_to_dict(train: Train) -> dict:
@@ -313,6 +339,9 @@ def train_to_dict(train: Train) -> dict:
     if (train.traction_efficiency_factor, train.recovery_efficiency_factor) != (1.0, 1.0):
         out["efficiency_corrections"] = {"traction": train.traction_efficiency_factor,
                                          "recovery": train.recovery_efficiency_factor}
+    effects = train.effects.non_neutral()
+    if effects:
+        out["effects"] = {k: float(v) for k, v in effects.items()}
     return out
 
 

@@ -6,6 +6,8 @@ auxiliaries still draw ``P_aux``; coasting draws ``P_aux``. Positive = drawn fro
 
 from __future__ import annotations
 
+import numpy as np
+
 from ._jit import jit_inline
 
 MIN_TRACTION_EFFICIENCY = 0.05  # guards eta_T against a calibrated line crossing zero
@@ -35,11 +37,17 @@ def recovery_efficiency(c_per_w, d, factor, braking_power_w):
 
 @jit_inline
 def electric_power_w(traction_power_w, electric_brake_power_w, aux_power_w,
-                     a_per_w, b, traction_factor, c_per_w, d, recovery_factor):
-    """Net electric power at the pantograph (eqs. 9-10): + drawn, - fed back."""
+                     a_per_w, b, traction_factor, c_per_w, d, recovery_factor,
+                     aux_per_traction_power=0.0, regen_max_power_w=np.inf):
+    """Net electric power at the pantograph (eqs. 9-10): + drawn, - fed back.
+
+    Beyond the paper (``ModelEffects``): auxiliaries that draw ``aux_per_traction_power * P_T``
+    on top of ``P_aux``, and a cap ``regen_max_power_w`` on what the catenary takes back."""
     power = aux_power_w
     if traction_power_w > 0.0:
         power += traction_power_w / traction_efficiency(a_per_w, b, traction_factor, traction_power_w)
+        power += aux_per_traction_power * traction_power_w
     if electric_brake_power_w > 0.0:
-        power -= recovery_efficiency(c_per_w, d, recovery_factor, electric_brake_power_w) * electric_brake_power_w
+        fed_back = recovery_efficiency(c_per_w, d, recovery_factor, electric_brake_power_w) * electric_brake_power_w
+        power -= fed_back if fed_back < regen_max_power_w else regen_max_power_w
     return power

@@ -64,6 +64,13 @@ class ModelParams(NamedTuple):
     eta_r_factor: float
     aux_power_w: float
     curve_k_m: float
+    # ModelEffects (train.py); neutral values leave the paper's model unchanged
+    tunnel_extra_c_n_per_mps2: float
+    wind_offset_mps: float
+    aux_per_traction_power: float
+    regen_max_power_w: float
+    adhesion_max_force_n: float
+    eta_t_per_mps: float
 
 
 @jit_inline
@@ -72,14 +79,16 @@ def _lookup(table, step_m, s):
     x = s / step_m
     n = table.shape[0]
     if x <= 0.0:
-        return table[0, 0], table[0, 1], table[0, 2], table[0, 3], table[0, 4]
+        return table[0, 0], table[0, 1], table[0, 2], table[0, 3], table[0, 4], table[0, 5]
     i = int(x)
     if i >= n - 1:
-        return table[n - 1, 0], table[n - 1, 1], table[n - 1, 2], table[n - 1, 3], table[n - 1, 4]
+        return (table[n - 1, 0], table[n - 1, 1], table[n - 1, 2], table[n - 1, 3], table[n - 1, 4],
+                table[n - 1, 5])
     f = x - i
     g = 1.0 - f
     return (g * table[i, 0] + f * table[i + 1, 0], g * table[i, 1] + f * table[i + 1, 1],
-            g * table[i, 2] + f * table[i + 1, 2], g * table[i, 3] + f * table[i + 1, 3], table[i, 4])
+            g * table[i, 2] + f * table[i + 1, 2], g * table[i, 3] + f * table[i + 1, 3], table[i, 4],
+            g * table[i, 5] + f * table[i + 1, 5])
 
 
 @jit
@@ -90,10 +99,26 @@ def speed_limit_at(table, step_m, s):
 @jit_inline
 def resistance_n(p, table, step_m, s, v):
     """Davis + tunnel + curve resistance, and the weight force, at (s, v)."""
-    sin_slope, curvature, wind, tunnel_c, _ = _lookup(table, step_m, s)
-    resist = (davis_force_n(p.davis_a_n, p.davis_b_n_per_mps, p.davis_c_n_per_mps2, v, wind)
-              + tunnel_drag_n(tunnel_c, v) + curve_force_n(p.mass_kg, p.curve_k_m, curvature))
+    sin_slope, curvature, wind, tunnel_c, _, tunnel_fraction = _lookup(table, step_m, s)
+    resist = (davis_force_n(p.davis_a_n, p.davis_b_n_per_mps, p.davis_c_n_per_mps2, v, wind + p.wind_offset_mps)
+              + tunnel_drag_n(tunnel_c + p.tunnel_extra_c_n_per_mps2 * tunnel_fraction, v)
+              + curve_force_n(p.mass_kg, p.curve_k_m, curvature))
     return resist, gradient_force_n(p.mass_kg, sin_slope)
+
+
+@jit_inline
+def traction_capacity_n(p, v):
+    """The most traction force at speed v: motors (force, power) and adhesion."""
+    cap = capacity_force_n(p.traction_max_force_n, p.traction_max_power_w, v)
+    return cap if cap < p.adhesion_max_force_n else p.adhesion_max_force_n
+
+
+@jit_inline
+def pantograph_power_w(p, traction_n, ebrake_n, speed):
+    """Electric power at the pantograph for these forces at this speed (+ drawn)."""
+    return electric_power_w(traction_n * speed, ebrake_n * speed, p.aux_power_w, p.eta_t_a_per_w,
+                            p.eta_t_b + p.eta_t_per_mps * speed, p.eta_t_factor, p.eta_r_c_per_w, p.eta_r_d,
+                            p.eta_r_factor, p.aux_per_traction_power, p.regen_max_power_w)
 
 
 @jit_inline
@@ -105,15 +130,14 @@ def derivatives(p, table, step_m, s, v, u, out):
     ebrake = 0.0
     pbrake = 0.0
     if u > 0.0:
-        traction = u * capacity_force_n(p.traction_max_force_n, p.traction_max_power_w, speed)
+        traction = u * traction_capacity_n(p, speed)
     elif u < 0.0:
         e_cap = capacity_force_n(p.ebrake_max_force_n, p.ebrake_max_power_w, speed)
         ebrake, pbrake = brake_split_n(-u * (e_cap + p.pneumatic_max_force_n), e_cap)
     accel = (traction - ebrake - pbrake - resist + weight) / (p.mass_kg * p.rotating_mass_factor)
     if speed <= 0.0 and accel < 0.0:
         accel = 0.0  # a standing train does not roll backwards under resistance or brakes
-    power = electric_power_w(traction * speed, ebrake * speed, p.aux_power_w, p.eta_t_a_per_w, p.eta_t_b,
-                             p.eta_t_factor, p.eta_r_c_per_w, p.eta_r_d, p.eta_r_factor)
+    power = pantograph_power_w(p, traction, ebrake, speed)
     out[I_S] = speed
     out[I_V] = accel
     out[I_E_CONS] = power if power > 0.0 else 0.0
@@ -159,7 +183,7 @@ def _target_u(p, table, step_m, target, s, v, dt, u_min, u_max):
     resist, weight = resistance_n(p, table, step_m, s + 0.5 * v * dt, v)
     need = p.mass_kg * p.rotating_mass_factor * (v_target - v) / dt + resist - weight
     if need >= 0.0:
-        u = need / capacity_force_n(p.traction_max_force_n, p.traction_max_power_w, v)
+        u = need / traction_capacity_n(p, v)
     else:
         e_cap = capacity_force_n(p.ebrake_max_force_n, p.ebrake_max_power_w, v)
         u = need / (e_cap + p.pneumatic_max_force_n)

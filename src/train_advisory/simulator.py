@@ -186,8 +186,9 @@ class BatchResult:
 
 
 def model_params(train: Train) -> ModelParams:
+    fx = train.effects
     return ModelParams(
-        mass_kg=train.mass_kg, rotating_mass_factor=train.rotating_mass_factor,
+        mass_kg=train.actual_mass_kg, rotating_mass_factor=train.rotating_mass_factor,
         davis_a_n=train.davis.a_n, davis_b_n_per_mps=train.davis.b_n_per_mps,
         davis_c_n_per_mps2=train.davis.c_n_per_mps2,
         traction_max_force_n=train.traction.max_force_n, traction_max_power_w=train.traction.max_power_w,
@@ -198,6 +199,9 @@ def model_params(train: Train) -> ModelParams:
         eta_r_c_per_w=train.recovery_efficiency.slope_per_w, eta_r_d=train.recovery_efficiency.intercept,
         eta_r_factor=train.recovery_efficiency_factor,
         aux_power_w=train.aux_power_w, curve_k_m=train.curve_resistance_k_m,
+        tunnel_extra_c_n_per_mps2=fx.tunnel_extra_c_n_per_mps2, wind_offset_mps=fx.wind_offset_mps,
+        aux_per_traction_power=fx.aux_per_traction_power, regen_max_power_w=fx.regen_max_power_w,
+        adhesion_max_force_n=fx.adhesion_max_force_n, eta_t_per_mps=fx.traction_efficiency_per_mps,
     )
 
 

@@ -30,7 +30,8 @@ COL_CURVATURE = 1      # mean over cars of 1/R, 1/m
 COL_WIND = 2           # mean over cars of the along-track wind, m/s (+ tailwind)
 COL_TUNNEL_C = 3       # extra drag coefficient from the cars inside tunnels, N/(m/s)^2
 COL_SPEED_LIMIT = 4    # speed limit for the whole train, m/s (piecewise constant per cell)
-N_COLS = 5
+COL_TUNNEL_FRACTION = 5  # fraction of the cars inside a tunnel (for ModelEffects.tunnel_extra_c_n_per_mps2)
+N_COLS = 6
 
 
 @dataclass(frozen=True)
@@ -73,9 +74,11 @@ def build_track_profile(line: Line, train: Train, wind: WindProfile | None = Non
         table[:, COL_CURVATURE] += line.curvature_per_m(pos)
         table[:, COL_WIND] += wind(pos)
         for tunnel in line.tunnels:
+            inside = (pos >= tunnel.start_m) & (pos < tunnel.end_m)
+            table[:, COL_TUNNEL_FRACTION] += np.where(inside, 1.0 / train.cars, 0.0)
             c = train.tunnel_c_n_per_mps2(tunnel.cross_section_m2)
             if c > 0.0:
-                table[:, COL_TUNNEL_C] += np.where((pos >= tunnel.start_m) & (pos < tunnel.end_m), c / train.cars, 0.0)
+                table[:, COL_TUNNEL_C] += np.where(inside, c / train.cars, 0.0)
     table[:, :COL_TUNNEL_C] /= train.cars
 
     limit = np.full(n, np.inf)

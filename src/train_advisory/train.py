@@ -8,6 +8,7 @@ efficiencies ``eta_T = a P_T + b`` and ``eta_R = c P_B + d`` (eqs. 7-8).
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 
 
@@ -48,6 +49,44 @@ class TunnelResistance:
 
 
 @dataclass(frozen=True)
+class ModelEffects:
+    """Physical terms beyond the paper's model, found by calibration (:mod:`train_advisory.effects`
+    is the library that tests for them). Every default is neutral: a train without an ``effects``
+    section behaves exactly as the paper's model.
+
+    - ``tunnel_extra_c_n_per_mps2``: extra quadratic drag ``c f v|v|`` where ``f`` is the fraction
+      of the cars inside a tunnel (on top of any ``tunnel_resistance`` table).
+    - ``mass_offset_kg``: the actual mass is the declared one plus this offset.
+    - ``aux_per_traction_power``: auxiliaries draw ``P_aux + k P_T`` (cooling that follows traction).
+    - ``regen_max_power_w``: electric power fed back to the catenary is capped (not receptive);
+      the braking force is unchanged, the surplus is burnt in the rheostats.
+    - ``wind_offset_mps``: along-track wind the forecast does not have (+ tailwind).
+    - ``meter_delay_s``: the energy meter's clock lags the kinematics by this much. A measurement
+      term: calibration shifts the meter by it, the simulator and optimiser do not use it.
+    - ``adhesion_max_force_n``: traction force capped (wet rail), below the motors' capacity.
+    - ``traction_efficiency_per_mps``: ``eta_T`` gains ``e v`` (speed-dependent losses).
+    """
+
+    tunnel_extra_c_n_per_mps2: float = 0.0
+    mass_offset_kg: float = 0.0
+    aux_per_traction_power: float = 0.0
+    regen_max_power_w: float = math.inf
+    wind_offset_mps: float = 0.0
+    meter_delay_s: float = 0.0
+    adhesion_max_force_n: float = math.inf
+    traction_efficiency_per_mps: float = 0.0
+
+    def replace(self, **changes) -> ModelEffects:
+        return dataclasses.replace(self, **changes)
+
+    def non_neutral(self) -> dict[str, float]:
+        """The fields that differ from their neutral value."""
+        neutral = ModelEffects()
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                if getattr(self, f.name) != getattr(neutral, f.name)}
+
+
+@dataclass(frozen=True)
 class Train:
     """A train; the mass is spread evenly over ``cars`` cars whose centres are evenly spaced
     behind the head over ``length_m``."""
@@ -71,6 +110,7 @@ class Train:
     # The paper's two efficiency corrections (§2.3): multiply eta_T and eta_R; 1 = no correction.
     traction_efficiency_factor: float = 1.0
     recovery_efficiency_factor: float = 1.0
+    effects: ModelEffects = ModelEffects()
     source: str = field(default="", compare=False)
 
     def replace(self, **changes) -> Train:
@@ -78,7 +118,16 @@ class Train:
         return dataclasses.replace(self, **changes)
 
     def with_mass(self, mass_kg: float) -> Train:
+        """The same train with another declared mass (``effects.mass_offset_kg`` still applies)."""
         return self.replace(mass_kg=float(mass_kg))
+
+    @property
+    def actual_mass_kg(self) -> float:
+        """The mass the physics uses: declared plus the calibrated offset."""
+        return self.mass_kg + self.effects.mass_offset_kg
+
+    def with_effects(self, **changes) -> Train:
+        return self.replace(effects=self.effects.replace(**changes))
 
     def tunnel_c_n_per_mps2(self, cross_section_m2: float | None) -> float:
         """Extra drag coefficient in a tunnel: linear in the cross-section between the tabulated

@@ -152,7 +152,7 @@ class SimulatedTrainNode(Node):
         inertia = p.mass_kg * p.rotating_mass_factor
         force = (allowed - v) / dt * inertia + p.davis_a_n  # resistance at creeping speed: A
         if force >= 0.0:
-            capacity = min(p.traction_max_force_n, p.traction_max_power_w / max(v, 0.1))
+            capacity = min(p.traction_max_force_n, p.traction_max_power_w / max(v, 0.1), p.adhesion_max_force_n)
         else:
             capacity = min(p.ebrake_max_force_n, p.ebrake_max_power_w / max(v, 0.1)) + p.pneumatic_max_force_n
         return float(np.clip(force / capacity, -1.0, 1.0))

@@ -1,0 +1,288 @@
+"""Generate "measured" runs: a truth model drives the bundled line and a recorder writes bags.
+
+This is the stand-in for a fleet's on-board recorders. It lives apart from the calibration code
+(``train_advisory.calibration`` and friends never import it nor read its settings): calibration
+only sees the bags, exactly as it would see bags recorded on a real train.
+
+The truth model is the nominal train file with
+
+- its calibration parameters moved (Davis A, B, C, the efficiency lines, the auxiliary power), so
+  identification has something to find, and
+- *undeclared effects*: ``ModelEffects`` terms (``tunnel_drag`` in the bundled runs) that the
+  nominal train file does not have, and optionally ``section_power`` — extra power drawn over a
+  stretch of line, an effect that is deliberately **not** in the calibration's effect library
+  (tests use it to check that calibration says "unexplained" instead of picking a wrong effect).
+
+Drivers of several styles (how close to the limit they cruise, how hard they pull and brake, how
+early they coast) drive each run in closed loop against the truth model (RK4, 0.5 s). The recorder
+samples the kinematics at about 4 Hz with jitter and noise and the energy meter at 1 Hz, quantised
+and possibly delayed (``meter_delay_s``). Bags follow the contract of ``bags/README.md``:
+``/run/info`` first, ``/wind/forecast``, ``/train/state``, ``/train/energy``; the driver command
+is not recorded.
+
+    python bags/run_generator.py                 # rewrite the bundled bags from bags/generator.yaml
+    python bags/run_generator.py --settings X.yaml --out DIR
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from train_advisory.bags import BagWriter, typestore
+from train_advisory.bundled import line_path, train_path
+from train_advisory.config_files import load_line, load_train
+from train_advisory.simulator import Simulator
+from train_advisory.track_profile import COL_SPEED_LIMIT
+from train_advisory.train import Davis, LinearEfficiency, Train
+from train_advisory.wind import WindProfile
+
+HERE = Path(__file__).resolve().parent
+DEFAULT_SETTINGS = HERE / "generator.yaml"
+EPOCH_NS = 1_772_352_000 * 10**9  # 2026-03-01T08:00:00Z, the first run's departure
+
+
+@dataclass(frozen=True)
+class DriverStyle:
+    """How a driver drives: cruise at ``cruise_fraction`` of the limit, pull at ``traction_level``,
+    brake at ``brake_decel_mps2`` and coast over the last ``coast_m`` before the final braking."""
+
+    name: str
+    cruise_fraction: float = 0.97
+    traction_level: float = 1.0
+    brake_decel_mps2: float = 0.5
+    coast_m: float = 0.0
+    gain_per_mps: float = 1.5
+
+
+@dataclass(frozen=True)
+class Recorder:
+    """The on-board recorder: sampling, jitter, noise and quantisation."""
+
+    state_period_s: float = 0.25
+    state_jitter_s: float = 0.05
+    position_noise_m: float = 0.3
+    speed_noise_mps: float = 0.03
+    meter_period_s: float = 1.0
+    meter_quantum_j: float = 0.1 * 3.6e6   # 0.1 kWh
+    meter_delay_s: float = 0.0             # the meter's clock lags the kinematics
+
+
+@dataclass(frozen=True)
+class Truth:
+    """The truth model: relative changes of the nominal parameters, ModelEffects values and the
+    out-of-library ``section_power`` (start_m, end_m, power_w)."""
+
+    relative: dict = field(default_factory=dict)   # e.g. {"a_n": 0.12} = A is 12 % higher
+    effects: dict = field(default_factory=dict)    # ModelEffects fields
+    section_power: tuple | None = None
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    run_id: str
+    departure_m: float
+    arrival_m: float
+    driver: DriverStyle
+    mass_kg: float
+    wind_mps: float            # mean along-track wind of the forecast (+ tailwind)
+    wind_swing_mps: float = 0.0  # amplitude of its variation along the line
+
+
+def truth_train(nominal: Train, truth: Truth) -> Train:
+    r = {k: 1.0 + float(v) for k, v in truth.relative.items()}
+    unknown = set(r) - {"a_n", "b_n_per_mps", "c_n_per_mps2", "a_eta", "b_eta", "c_eta", "d_eta", "aux_power_w"}
+    if unknown:
+        raise ValueError(f"truth.relative: unknown parameters {sorted(unknown)}")
+    d, et, er = nominal.davis, nominal.traction_efficiency, nominal.recovery_efficiency
+    train = nominal.replace(
+        davis=Davis(d.a_n * r.get("a_n", 1.0), d.b_n_per_mps * r.get("b_n_per_mps", 1.0),
+                    d.c_n_per_mps2 * r.get("c_n_per_mps2", 1.0)),
+        traction_efficiency=LinearEfficiency(et.slope_per_w * r.get("a_eta", 1.0), et.intercept * r.get("b_eta", 1.0)),
+        recovery_efficiency=LinearEfficiency(er.slope_per_w * r.get("c_eta", 1.0), er.intercept * r.get("d_eta", 1.0)),
+        aux_power_w=nominal.aux_power_w * r.get("aux_power_w", 1.0),
+    )
+    if "curve_resistance_k_m" in truth.effects:   # a Train field, not a ModelEffects one
+        train = train.replace(curve_resistance_k_m=float(truth.effects["curve_resistance_k_m"]))
+    fx = {k: v for k, v in truth.effects.items() if k not in ("meter_delay_s", "curve_resistance_k_m")}
+    return train.with_effects(**fx) if fx else train
+
+
+def forecast(line_length_m: float, spec: RunSpec) -> WindProfile:
+    pos = np.linspace(0.0, line_length_m, 15)
+    along = spec.wind_mps + spec.wind_swing_mps * np.sin(2 * np.pi * pos / 60_000.0 + len(spec.run_id))
+    return WindProfile.from_arrays(pos, along)
+
+
+class Driver:
+    """A human-like closed-loop driver: follows a target speed with a proportional gain."""
+
+    def __init__(self, sim: Simulator, spec: RunSpec):
+        self.style = spec.driver
+        prof = sim.profile
+        self.step = prof.step_m
+        target = prof.table[:, COL_SPEED_LIMIT] * self.style.cruise_fraction
+        n = len(target)
+        i_stop = min(int(spec.arrival_m / self.step), n - 1)
+        target[i_stop:] = 0.0
+        b = self.style.brake_decel_mps2
+        for i in range(i_stop - 1, -1, -1):  # braking curves in front of every drop
+            target[i] = min(target[i], np.sqrt(target[i + 1] ** 2 + 2 * b * self.step))
+        self.target = target
+        self.brake_start_m = self._last_brake_start(i_stop)
+        self.arrival_m = spec.arrival_m
+
+    def _last_brake_start(self, i_stop: int) -> float:
+        t = self.target
+        i = i_stop - 1
+        while i > 0 and t[i - 1] > t[i]:
+            i -= 1
+        return i * self.step
+
+    def __call__(self, s: float, v: float, t: float) -> float:
+        st = self.style
+        i = min(int((s + v * 0.5) / self.step), len(self.target) - 1)
+        vt = self.target[i]
+        if self.arrival_m - s < 150.0:
+            vt -= 0.5  # aim below zero for the last metres, else the stop is only approached
+        if self.brake_start_m - st.coast_m <= s < self.brake_start_m and v <= vt + 0.3:
+            return 0.0  # coasting before the final braking
+        u = st.gain_per_mps * (vt - v)
+        return float(np.clip(u, -1.0, st.traction_level))
+
+
+def simulate(line, nominal: Train, truth: Truth, spec: RunSpec):
+    train = truth_train(nominal, truth).with_mass(spec.mass_kg)
+    wind = forecast(line.length_m, spec)
+    sim = Simulator(line, train, wind)
+    traj = sim.run(Driver(sim, spec), start_m=spec.departure_m, time_limit_s=3 * 3600.0)
+    consumed, regenerated = traj.consumed_j.copy(), traj.regenerated_j.copy()
+    if truth.section_power is not None:
+        s0, s1, p_w = truth.section_power
+        inside = (traj.position_m >= s0) & (traj.position_m < s1)
+        extra = np.concatenate([[0.0], np.cumsum(np.diff(traj.t_s) * p_w * inside[:-1])])
+        consumed = consumed + extra
+    return traj, consumed, regenerated, wind
+
+
+def measure(traj, consumed, regenerated, recorder: Recorder, rng: np.random.Generator, t_end_s: float):
+    """Sample what the recorder would have written (times from the run's start)."""
+    n = int(t_end_s / recorder.state_period_s) + 2
+    t_state = np.arange(n) * recorder.state_period_s + rng.uniform(-1, 1, n) * recorder.state_jitter_s
+    t_state = np.sort(np.clip(t_state, 0.0, t_end_s))
+    t_state = np.unique(np.round(t_state, 3))
+    pos = np.interp(t_state, traj.t_s, traj.position_m) + rng.normal(0, recorder.position_noise_m, len(t_state))
+    speed = np.interp(t_state, traj.t_s, traj.speed_mps)
+    speed = np.maximum(speed + rng.normal(0, recorder.speed_noise_mps, len(t_state)) * (speed > 0.05), 0.0)
+    t_meter = np.arange(0.0, t_end_s + 1e-9, recorder.meter_period_s)
+    lagged = t_meter - recorder.meter_delay_s  # a lagging meter shows what was true a while ago
+    q = recorder.meter_quantum_j
+    cons = np.floor(np.interp(lagged, traj.t_s, consumed, left=0.0) / q) * q
+    regen = np.floor(np.interp(lagged, traj.t_s, regenerated, left=0.0) / q) * q
+    return t_state, pos, speed, t_meter, cons, regen
+
+
+def _stamp(store, t_ns: int):
+    Time = store.types["builtin_interfaces/msg/Time"]
+    Header = store.types["std_msgs/msg/Header"]
+    return Header(stamp=Time(sec=int(t_ns // 10**9), nanosec=int(t_ns % 10**9)), frame_id="")
+
+
+def write_bag(path: Path, spec: RunSpec, line, train_id: str, scheduled_s: float, wind: WindProfile,
+              samples, start_ns: int) -> None:
+    store = typestore()
+    T = store.types
+    t_state, pos, speed, t_meter, cons, regen = samples
+    if path.exists():
+        shutil.rmtree(path)
+    w = BagWriter(path)
+    pfx = "train_advisory_msgs/msg/"
+
+    def put(topic, typ, t_ns, msg):
+        w.write(topic, pfx + typ, t_ns, store.serialize_cdr(msg, pfx + typ))
+
+    info = T[pfx + "RunInfo"](header=_stamp(store, start_ns), run_id=spec.run_id, line_id=line.line_id,
+                              train_id=train_id, mass_kg=float(spec.mass_kg),
+                              departure_position_m=float(spec.departure_m),
+                              arrival_position_m=float(spec.arrival_m), scheduled_running_time_s=float(scheduled_s))
+    put("/run/info", "RunInfo", start_ns, info)
+    put("/wind/forecast", "WindProfile", start_ns + 1,
+        T[pfx + "WindProfile"](header=_stamp(store, start_ns + 1), position_m=np.asarray(wind.position_m, float),
+                               along_track_mps=np.asarray(wind.along_track_mps, float)))
+    events = [(int(start_ns + round(t * 1e9)), 0, i) for i, t in enumerate(t_state)]
+    events += [(int(start_ns + round(t * 1e9)), 1, i) for i, t in enumerate(t_meter)]
+    for t_ns, kind, i in sorted(events):
+        t_ns = max(t_ns, start_ns + 2)
+        if kind == 0:
+            put("/train/state", "TrainState", t_ns, T[pfx + "TrainState"](
+                header=_stamp(store, t_ns), position_m=float(pos[i]), speed_mps=float(speed[i])))
+        else:
+            put("/train/energy", "EnergyMeter", t_ns, T[pfx + "EnergyMeter"](
+                header=_stamp(store, t_ns), consumed_j=float(cons[i]), regenerated_j=float(regen[i])))
+    w.close()
+
+
+@dataclass(frozen=True)
+class GeneratedRun:
+    run_id: str
+    path: Path
+    running_time_s: float
+    net_energy_j: float
+    stop_error_m: float
+
+
+def generate(settings: dict, out_dir: Path, line=None, nominal: Train | None = None) -> list[GeneratedRun]:
+    """Generate every run of ``settings`` (the structure of bags/generator.yaml) into ``out_dir``."""
+    line = line or load_line(line_path(settings.get("line_id", "lgv_rhin_rhone_est")))
+    nominal = nominal or load_train(train_path(settings.get("train_id", "tgv_dasye")))
+    truth_s = settings.get("truth", {})
+    truth = Truth(relative=truth_s.get("relative", {}), effects=truth_s.get("effects", {}),
+                  section_power=tuple(truth_s["section_power"]) if truth_s.get("section_power") else None)
+    rec_s = dict(settings.get("recorder", {}))
+    if "meter_delay_s" in truth.effects:
+        rec_s["meter_delay_s"] = truth.effects["meter_delay_s"]
+    recorder = Recorder(**rec_s)
+    drivers = {name: DriverStyle(name=name, **d) for name, d in settings["drivers"].items()}
+    rng = np.random.default_rng(int(settings.get("seed", 1)))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    made = []
+    for k, r in enumerate(settings["runs"]):
+        spec = RunSpec(run_id=r["run_id"], departure_m=line.resolve_position(r["from"]),
+                       arrival_m=line.resolve_position(r["to"]), driver=drivers[r["driver"]],
+                       mass_kg=float(r.get("mass_kg", nominal.mass_kg)), wind_mps=float(r.get("wind_mps", 0.0)),
+                       wind_swing_mps=float(r.get("wind_swing_mps", 0.0)))
+        traj, cons, regen, wind = simulate(line, nominal, truth, spec)
+        if traj.status != "stopped":
+            raise RuntimeError(f"run {spec.run_id}: the driver did not stop ({traj.status})")
+        samples = measure(traj, cons, regen, recorder, rng, traj.running_time_s)
+        scheduled = 60.0 * np.ceil(traj.running_time_s * 1.02 / 60.0)
+        path = out_dir / spec.run_id
+        write_bag(path, spec, line, nominal.train_id, scheduled, wind, samples, EPOCH_NS + k * 7200 * 10**9)
+        made.append(GeneratedRun(spec.run_id, path, traj.running_time_s, float(cons[-1] - regen[-1]),
+                                 traj.final_position_m - spec.arrival_m))
+    return made
+
+
+def load_settings(path: Path) -> dict:
+    return yaml.safe_load(Path(path).read_text())
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--settings", type=Path, default=DEFAULT_SETTINGS)
+    ap.add_argument("--out", type=Path, default=HERE / "runs")
+    args = ap.parse_args(argv)
+    for run in generate(load_settings(args.settings), args.out):
+        print(f"{run.run_id}: {run.running_time_s:.0f} s, {run.net_energy_j / 3.6e6:.0f} kWh, "
+              f"stopped {run.stop_error_m:+.1f} m from the platform -> {run.path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
