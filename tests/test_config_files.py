@@ -39,6 +39,16 @@ def test_a_saved_train_loads_back_equal(tmp_path):
     assert again == train
 
 
+def test_a_train_with_effects_saves_and_loads_back_equal(tmp_path):
+    train = load_train(bundled.train_path("tgv_dasye")).with_effects(
+        tunnel_extra_c_n_per_mps2=8.0, regen_max_power_w=3e6, meter_delay_s=-2.5, mass_offset_kg=1.5e4)
+    save_train(train, tmp_path / "t.yaml")
+    again = load_train(tmp_path / "t.yaml")
+    assert again == train
+    assert again.actual_mass_kg == train.mass_kg + 1.5e4
+    assert "adhesion_max_force_n" not in (tmp_path / "t.yaml").read_text()   # neutral values are not written
+
+
 def _write(tmp_path, data, name="f.yaml"):
     path = tmp_path / name
     path.write_text(yaml.safe_dump(data) if not isinstance(data, str) else data)
@@ -103,6 +113,11 @@ TRAIN_CASES = {
                           "outside (0, 1]"),
     "not a mapping": (lambda d: d.update(davis=[1, 2, 3]), "davis", "must be a mapping"),
     "unknown nested key": (lambda d: d["davis"].update(d_n=1.0), "davis.d_n", "unknown key"),
+    "unknown effect": (lambda d: d.update(effects={"tunnel_drag": 3.0}), "effects.tunnel_drag", "unknown key"),
+    "effect out of range": (lambda d: d.update(effects={"aux_per_traction_power": 2.0}),
+                            "effects.aux_per_traction_power", "<= 1"),
+    "effect leaves no mass": (lambda d: d.update(effects={"mass_offset_kg": -1e9}), "effects.mass_offset_kg",
+                              "no mass"),
     "no brakes": (lambda d: (d["electric_brake"].update(max_force_n=0), d["pneumatic_brake"].update(max_force_n=0)),
                   "pneumatic_brake.max_force_n", "no braking"),
 }

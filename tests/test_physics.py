@@ -1,5 +1,7 @@
 """Physics truths of the model and the integrator (no snapshots)."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from factories import flat_line, simple_train
@@ -215,3 +217,49 @@ def test_a_python_policy_matches_the_equivalent_command():
     traj_pol = sim.run(lambda s, v, t: 0.7, 0.0, time_limit_s=300.0)
     assert traj_pol.final_position_m == pytest.approx(traj_cmd.final_position_m, rel=1e-12)
     assert traj_pol.net_energy_j == pytest.approx(traj_cmd.net_energy_j, rel=1e-12)
+
+
+# -- ModelEffects: each term acts where it should, in the single run and in the batch kernel -------
+def _cruise(train, line=None, start_speed_mps=60.0, u=0.6, seconds=120.0):
+    line = line or flat_line()
+    sim = Simulator(line, train)
+    cmd = SegmentCommand.constant(1000.0, line.length_m, u)
+    traj = sim.run(cmd, start_m=1000.0, start_speed_mps=start_speed_mps, time_limit_s=seconds)
+    batch = sim.run_batch(cmd.u[None, :], segment_start_m=1000.0, segment_length_m=cmd.segment_length_m,
+                          start_m=1000.0, start_speed_mps=start_speed_mps, time_limit_s=seconds)
+    assert batch.final_speed_mps[0] == pytest.approx(traj.final_speed_mps, rel=1e-9)
+    assert batch.net_energy_j[0] == pytest.approx(traj.net_energy_j, rel=1e-9)
+    return traj
+
+
+def test_model_effects_act_in_the_kernel():
+    from train_advisory.line import Tunnel
+
+    base = simple_train()
+    ref = _cruise(base)
+    tunnel_line = dataclasses.replace(flat_line(), tunnels=(Tunnel(1000.0, 20000.0, 100.0),))
+    assert _cruise(base, tunnel_line).final_speed_mps == pytest.approx(ref.final_speed_mps, rel=1e-12)
+    assert _cruise(base.with_effects(tunnel_extra_c_n_per_mps2=8.0), tunnel_line).final_speed_mps \
+        < ref.final_speed_mps - 0.5
+    assert _cruise(base.with_effects(mass_offset_kg=80e3), start_speed_mps=5.0).final_speed_mps \
+        < _cruise(base, start_speed_mps=5.0).final_speed_mps - 1.0
+    more_aux = _cruise(base.with_effects(aux_per_traction_power=0.05))
+    assert more_aux.final_speed_mps == pytest.approx(ref.final_speed_mps)
+    assert more_aux.net_energy_j == pytest.approx(ref.net_energy_j + 0.05 * ref.traction_work_j, rel=1e-3)
+    headwind = _cruise(base.with_effects(wind_offset_mps=-10.0))
+    assert headwind.final_speed_mps < ref.final_speed_mps - 0.3
+    gripless = _cruise(base.with_effects(adhesion_max_force_n=100e3), start_speed_mps=2.0, u=1.0, seconds=20.0)
+    full = _cruise(base, start_speed_mps=2.0, u=1.0, seconds=20.0)
+    assert gripless.final_speed_mps < 0.6 * full.final_speed_mps
+    better = _cruise(base.with_effects(traction_efficiency_per_mps=5e-4))
+    assert better.net_energy_j < ref.net_energy_j and better.final_speed_mps == pytest.approx(ref.final_speed_mps)
+
+
+def test_regeneration_cap_limits_the_power_fed_back_not_the_braking():
+    base = simple_train()
+    free = _cruise(base, start_speed_mps=70.0, u=-0.3, seconds=40.0)
+    capped = _cruise(base.with_effects(regen_max_power_w=1.0e6), start_speed_mps=70.0, u=-0.3, seconds=40.0)
+    assert capped.final_speed_mps == pytest.approx(free.final_speed_mps)
+    assert capped.regenerated_total_j < free.regenerated_total_j
+    fed_back_w = -(capped.power_w - base.aux_power_w)
+    assert fed_back_w.max() <= 1.0e6 + 1.0

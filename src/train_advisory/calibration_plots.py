@@ -174,10 +174,11 @@ def write_markdown(report: CalibrationReport, out: Path, files: dict[str, Path])
     if sel:
         for e in sel:
             params = ", ".join(f"{k} = {v:.4g}" for k, v in e["parameters"].items())
+            ev = e["evidence"]
             lines.append(f"- **{e['id']}** selected: {params}; held-out error "
-                         f"{e['evidence']['held_out_error_without_pct']:.3f} → {e['evidence']['held_out_error_pct']:.3f} % "
-                         f"({e['evidence']['error_reduction_pct']:.1f} % lower, {e['evidence']['improved_runs']:.0%} "
-                         f"of held-out runs better, ΔBIC {e['evidence']['delta_bic']:.0f})")
+                         f"{ev['held_out_error_without_pct']:.3f} → {ev['held_out_error_pct']:.3f} % "
+                         f"({ev['error_reduction_pct']:.1f} % lower, {ev['improved_runs']:.0%} "
+                         f"of held-out runs better, ΔBIC {ev['delta_bic']:.0f})")
     else:
         lines.append("- no effect selected")
     lines.append(f"- residual unexplained: **{fx['unexplained']}** "
@@ -186,8 +187,9 @@ def write_markdown(report: CalibrationReport, out: Path, files: dict[str, Path])
               "|---|---|---|---|---|---|"]
     for c in fx["candidates"]:
         params = ", ".join(f"{k} = {v:.4g}" for k, v in c["parameters"].items())
+        verdict = "**selected**" if c["selected"] else c["reason"]
         lines.append(f"| {c['id']} | {c['error_reduction_pct']:.1f} | {c['evidence']['improved_runs']:.0%} | "
-                     f"{c['evidence']['delta_bic']:.0f} | {params} | {'**selected**' if c['selected'] else c['reason']} |")
+                     f"{c['evidence']['delta_bic']:.0f} | {params} | {verdict} |")
     lines += ["", "## Parameters", "", "| parameter | nominal | identified | with effects | sensitivity ±10 % |",
               "|---|---|---|---|---|"]
     for n in d["parameters"]["identified"]:

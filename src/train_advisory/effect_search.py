@@ -185,7 +185,7 @@ def search(models: list[RunModel], nominal: Train, calibrated: Identification,
         passing = [e for e in evidence if e[0]]
         best = max(passing, key=lambda e: e[3].error_reduction_pct) if passing else None
         round_ev = []
-        for ok, fit, cv, ev in evidence:
+        for *_, ev in evidence:
             if best is not None and ev.id == best[3].id:
                 ev = CandidateEvidence(**{**ev.__dict__, "selected": True})
             round_ev.append(ev)

@@ -36,7 +36,8 @@ def least_squares(fun: Callable[[np.ndarray], np.ndarray], x0, lower, upper, *, 
     mu = 1e-3
     converged = False
     it = 0
-    for it in range(1, max_iter + 1):
+    while it < max_iter:
+        it += 1
         jac = np.empty((len(r), len(x)))
         for j in range(len(x)):
             h = diff_step if x[j] + diff_step <= upper[j] else -diff_step

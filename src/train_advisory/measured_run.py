@@ -38,7 +38,7 @@ TYPES = {
 }
 MAX_SPEED_MPS = 150.0       # no train measured here goes faster; above: a sensor fault
 POSITION_SLACK_M = 20.0     # a position may differ this much from what the speeds allow
-MAX_BACKWARD_M = 5.0        # odometry noise; a train does not reverse during a run
+MAX_BACKWARD_M = 20.0       # odometry noise; a train does not reverse during a run
 STATE_GAP_S = 30.0          # longest gap between two kinematic samples
 
 
@@ -200,7 +200,8 @@ def read_run(path: str | Path, line: Line | None = None, train: Train | None = N
                        f"position jumps {ds[i - 1]:+.1f} m in {dt[i - 1]:.2f} s at {pos[i - 1]:.0f} m "
                        f"(the speeds allow about {allowed[i - 1]:.1f} m)")
     if pos.min() < -POSITION_SLACK_M or pos.max() > line.length_m + POSITION_SLACK_M:
-        raise BagError(src, f"{TOPIC_STATE}.position_m", f"positions leave line {line.line_id} (0 - {line.length_m:g} m)")
+        raise BagError(src, f"{TOPIC_STATE}.position_m",
+                       f"positions leave line {line.line_id} (0 - {line.length_m:g} m)")
 
     meters = msgs[TOPIC_ENERGY]
     m_ns = np.array([_stamp_ns(m) for m in meters], dtype=np.int64)

@@ -1,0 +1,78 @@
+"""Calibration benchmark: `train-advisory calibrate` on the bundled runs (bags/split.yaml), its wall
+time (target <= 60 s on the 2-core development machine) and the error figures. Prints one JSON
+object; times are medians over ``--repeat`` runs in this process (the numba compile of the first
+run is reported apart as ``first_call_s``).
+
+    .venv/bin/python benchmarks/bench_calibration.py [--repeat 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import tempfile
+import time
+
+from train_advisory import calibration as cal
+from train_advisory.bundled import bundled_runs, train_path
+from train_advisory.calibration_report import calibrate_runs, write_outputs
+from train_advisory.config_files import load_train
+from train_advisory.measured_run import read_runs
+
+
+def once(ident_paths, valid_paths, nominal, plots: bool) -> dict:
+    t0 = time.perf_counter()
+    ident = read_runs(ident_paths)
+    valid = read_runs(valid_paths)
+    t_read = time.perf_counter() - t0
+    report = calibrate_runs(ident.runs, valid.runs, nominal)
+    t_cal = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory() as tmp:
+        write_outputs(report, tmp, plots=plots)
+    return {"read_s": t_read, "calibrate_wall_s": t_cal, "with_outputs_s": time.perf_counter() - t0,
+            "report": report}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    ident_paths, valid_paths = bundled_runs()
+    nominal = load_train(train_path("tgv_dasye"))
+    t0 = time.perf_counter()
+    first = once(ident_paths, valid_paths, nominal, plots=False)
+    first_call = time.perf_counter() - t0
+    runs = [once(ident_paths, valid_paths, nominal, plots=True) for _ in range(args.repeat)]
+    report = runs[-1]["report"]
+    models = report.identification
+    t = time.perf_counter()
+    n_eval = 200
+    for _ in range(n_eval):
+        for m in models:
+            m.residual(report.calibrated.train)
+    eval_ms = 1e3 * (time.perf_counter() - t) / n_eval
+    d = report.to_dict()
+    out = {
+        "runs": {"identification": len(d["runs"]["identification"]), "validation": len(d["runs"]["validation"])},
+        "first_call_s": round(first_call, 2),
+        "calibrate_wall_s": round(statistics.median(r["calibrate_wall_s"] for r in runs), 2),
+        "read_bags_s": round(statistics.median(r["read_s"] for r in runs), 2),
+        "calibrate_with_figures_s": round(statistics.median(r["with_outputs_s"] for r in runs), 2),
+        "target_calibrate_wall_s": 60.0,
+        "model_evaluation_ms": round(eval_ms, 2),
+        "identification_fit_evaluations": report.calibrated.fit.evaluations,
+        "error_pct": {k: {s: (round(v, 3) if v is not None else None) for s, v in e.items()}
+                      for k, e in d["error_pct"].items()},
+        "effects_selected": [e["id"] for e in d["effects"]["selected"]],
+        "unexplained": d["effects"]["unexplained"],
+        "samples_per_run": int(statistics.median(len(m.sample_position_m) for m in models)),
+        "spacing_m": cal.SAMPLE_SPACING_M,
+        "repeat": args.repeat,
+    }
+    del first
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()

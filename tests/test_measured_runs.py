@@ -1,0 +1,154 @@
+"""Reading measured-run bags: the contract, and a clear error for every kind of bad bag."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from train_advisory.bags import BagWriter, typestore
+from train_advisory.bundled import bundled_runs
+from train_advisory.measured_run import BagError, read_run, read_runs
+
+PFX = "train_advisory_msgs/msg/"
+
+
+@pytest.fixture(scope="module")
+def good():
+    ident, _ = bundled_runs()
+    return read_run(next(p for p in ident if "vil_bes" in p.name))
+
+
+def write(path: Path, run, *, skip=(), info_overrides=None, states=None, meters=None, info=True):
+    """Rewrite a measured run as a bag (rosbags), with changes."""
+    store = typestore()
+    T = store.types
+
+    def header(t_ns):
+        return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=t_ns // 10**9,
+                                                                               nanosec=t_ns % 10**9), frame_id="")
+
+    w = BagWriter(path)
+    t0 = run.start_stamp_ns
+
+    def put(topic, typ, t_ns, msg):
+        w.write(topic, PFX + typ, t_ns, store.serialize_cdr(msg, PFX + typ))
+
+    if info and "/run/info" not in skip:
+        fields = dict(run_id=run.run_id, line_id=run.line.line_id, train_id=run.train.train_id,
+                      mass_kg=run.train.mass_kg, departure_position_m=run.departure_m,
+                      arrival_position_m=run.arrival_m, scheduled_running_time_s=run.scheduled_running_time_s)
+        fields.update(info_overrides or {})
+        put("/run/info", "RunInfo", t0, T[PFX + "RunInfo"](header=header(t0), **fields))
+    if "/wind/forecast" not in skip:
+        put("/wind/forecast", "WindProfile", t0, T[PFX + "WindProfile"](
+            header=header(t0), position_m=run.wind.position_m, along_track_mps=run.wind.along_track_mps))
+    t, s, v = states if states is not None else (run.state_t_s, run.position_m, run.speed_mps)
+    if "/train/state" not in skip:
+        # the recorder's log time only grows; the header stamps are what the train said
+        for ti, log_t, si, vi in zip(t, np.maximum.accumulate(t), s, v):
+            t_ns = t0 + int(round(ti * 1e9))
+            put("/train/state", "TrainState", t0 + int(round(log_t * 1e9)), T[PFX + "TrainState"](
+                header=header(t_ns), position_m=float(si), speed_mps=float(vi)))
+    tm, c, r = meters if meters is not None else (run.meter_t_s, run.consumed_j, run.regenerated_j)
+    if "/train/energy" not in skip:
+        for ti, ci, ri in zip(tm, c, r):
+            t_ns = t0 + int(round(ti * 1e9))
+            put("/train/energy", "EnergyMeter", t_ns, T[PFX + "EnergyMeter"](
+                header=header(t_ns), consumed_j=float(ci), regenerated_j=float(ri)))
+    w.close()
+    return path
+
+
+def test_bundled_bag_follows_the_contract(good):
+    assert good.line.line_id == "lgv_rhin_rhone_est" and good.train.train_id == "tgv_dasye"
+    assert 3.0 < len(good.state_t_s) / good.duration_s < 5.0          # a few Hz
+    assert 0.9 < len(good.meter_t_s) / good.duration_s < 1.1          # about 1 Hz
+    assert np.all(np.diff(good.consumed_j) >= 0) and np.all(np.diff(good.regenerated_j) >= 0)
+    assert good.net_j[-1] > 0 and good.regenerated_j[-1] > 0
+    assert good.position_m[0] == pytest.approx(good.departure_m, abs=2.0)
+    assert good.position_m[-1] == pytest.approx(good.arrival_m, abs=5.0)
+
+
+def test_a_rewritten_bag_reads_back_the_same(tmp_path, good):
+    again = read_run(write(tmp_path / "copy", good))
+    assert again.run_id == good.run_id
+    np.testing.assert_allclose(again.position_m, good.position_m)
+    np.testing.assert_allclose(again.consumed_j, good.consumed_j)
+    mcap = next((tmp_path / "copy").glob("*.mcap"))
+    assert read_run(mcap).run_id == good.run_id   # the MCAP file itself names the bag too
+
+
+def _bad_cases(good):
+    t, s, v = good.state_t_s.copy(), good.position_m.copy(), good.speed_mps.copy()
+    nan_v = v.copy()
+    nan_v[100] = np.nan
+    neg_v = v.copy()
+    neg_v[200] = -3.0
+    t_back = t.copy()
+    t_back[300] = t_back[298]
+    t_back[301] = t_back[297]
+    jump = s.copy()
+    jump[400:] += 800.0
+    return {
+        "missing topic": (dict(skip=("/train/energy",)), "/train/energy", "missing topic"),
+        "no RunInfo": (dict(info=False), "/run/info", "no RunInfo"),
+        "NaN speed": (dict(states=(t, s, nan_v)), "/train/state[100].speed_mps", "nan"),
+        "negative speed": (dict(states=(t, s, neg_v)), "/train/state[200].speed_mps", "-3 m/s"),
+        "time backwards": (dict(states=(t_back, s, v)), "/train/state[300].header.stamp", "backwards"),
+        "position jump": (dict(states=(t, jump, v)), "/train/state[400].position_m", "jumps"),
+        "unknown line": (dict(info_overrides={"line_id": "no_such_line"}), "/run/info.line_id", "no_such_line"),
+        "meter decreasing": (dict(meters=(good.meter_t_s, good.consumed_j[::-1].copy(), good.regenerated_j)),
+                             "/train/energy", "must not decrease"),
+    }
+
+
+@pytest.mark.parametrize("case", ["missing topic", "no RunInfo", "NaN speed", "negative speed", "time backwards",
+                                  "position jump", "unknown line", "meter decreasing"])
+def test_a_bad_bag_is_a_clear_error_and_the_others_are_still_read(tmp_path, good, case):
+    kwargs, field, problem = _bad_cases(good)[case]
+    bad = write(tmp_path / "bad", good, **kwargs)
+    with pytest.raises(BagError) as info:
+        read_run(bad)
+    assert info.value.source == str(bad)
+    assert field in (info.value.field or "")
+    assert problem.lower() in str(info.value).lower()
+    ok = write(tmp_path / "ok", good)
+    result = read_runs([bad, ok])
+    assert [r.run_id for r in result.runs] == [good.run_id]
+    assert len(result.errors) == 1 and result.errors[0].source == str(bad)
+
+
+def test_a_truncated_mcap_is_a_clear_error(tmp_path, good):
+    bag = tmp_path / "cut"
+    shutil.copytree(good.bag, bag)
+    mcap = next(bag.glob("*.mcap"))
+    data = mcap.read_bytes()
+    mcap.write_bytes(data[: len(data) // 2])
+    with pytest.raises(BagError, match="truncated or corrupt"):
+        read_run(bag)
+
+
+def test_an_empty_bag_is_a_clear_error(tmp_path, good):
+    bag = tmp_path / "empty"
+    BagWriter(bag).close()
+    with pytest.raises(BagError, match="empty bag"):
+        read_run(bag)
+
+
+def test_not_a_bag_and_no_bag(tmp_path):
+    with pytest.raises(BagError, match="no such bag"):
+        read_run(tmp_path / "nothing")
+    (tmp_path / "folder").mkdir()
+    with pytest.raises(BagError, match="not a rosbag2 folder"):
+        read_run(tmp_path / "folder")
+
+
+def test_the_same_run_twice_is_reported(tmp_path, good):
+    a = write(tmp_path / "a", good)
+    b = write(tmp_path / "b", good)
+    result = read_runs([a, b])
+    assert len(result.runs) == 1
+    assert "given twice" in str(result.errors[0])
