@@ -7,5 +7,5 @@ bash "$ROOT/scripts/setup.sh"
 # DDS discovery stays on this machine, in tests and CI alike; tests pick their own ROS_DOMAIN_IDs.
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 cd "$ROOT"
-.venv/bin/ruff check src tests benchmarks scripts
+.venv/bin/ruff check src tests benchmarks scripts bags
 exec .venv/bin/python -m pytest "$@"

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._jit import jit
+from ._jit import jit, jit_inline
 from .forces import brake_split_n, capacity_force_n
 from .kernel import ModelParams, pantograph_power_w, resistance_n, traction_capacity_n
 from .measured_run import MeasuredRun
@@ -105,69 +105,53 @@ def smooth_kinematics(run: MeasuredRun, dt_s: float = DT_S, smoothing_s: float =
     return Kinematics(t, s_s, v_s, a)
 
 
+@jit_inline
+def _needed_forces(p, table, step_m, s, v, a):
+    """The forces that make the model follow (s, v, a): (u, traction, electric brake, pneumatic
+    brake, traction shortfall), all >= 0 but u."""
+    speed = v if v > 0.0 else 0.0
+    if speed <= STANDING_MPS and a <= 0.0:
+        return 0.0, 0.0, 0.0, 0.0, 0.0
+    resist, weight = resistance_n(p, table, step_m, s, speed)
+    need = p.mass_kg * p.rotating_mass_factor * a + resist - weight
+    if need > 0.0:
+        # not capped: noise on a train at full traction would bias the energy low
+        cap = traction_capacity_n(p, speed)
+        if need > cap:
+            return 1.0, need, 0.0, 0.0, need - cap
+        return need / cap, need, 0.0, 0.0, 0.0
+    e_cap = capacity_force_n(p.ebrake_max_force_n, p.ebrake_max_power_w, speed)
+    total = e_cap + p.pneumatic_max_force_n
+    demand = -need if -need < total else total
+    ebrake, pbrake = brake_split_n(demand, e_cap)
+    return -demand / total, 0.0, ebrake, pbrake, 0.0
+
+
 @jit
 def reconstruct(p: ModelParams, table, step_m, s, v, a, out):
     """Fill ``out`` (n, N_OUT) with [u, traction, electric brake, pneumatic brake, power, shortfall]."""
-    inertia = p.mass_kg * p.rotating_mass_factor
     for i in range(s.shape[0]):
-        speed = v[i] if v[i] > 0.0 else 0.0
-        traction = 0.0
-        ebrake = 0.0
-        pbrake = 0.0
-        u = 0.0
-        short = 0.0
-        if speed > STANDING_MPS or a[i] > 0.0:
-            resist, weight = resistance_n(p, table, step_m, s[i], speed)
-            need = inertia * a[i] + resist - weight
-            if need > 0.0:
-                # not capped: noise on a train at full traction would bias the energy low
-                cap = traction_capacity_n(p, speed)
-                traction = need
-                short = need - cap if need > cap else 0.0
-                u = need / cap if need < cap else 1.0
-            else:
-                e_cap = capacity_force_n(p.ebrake_max_force_n, p.ebrake_max_power_w, speed)
-                demand = -need
-                total = e_cap + p.pneumatic_max_force_n
-                if demand > total:
-                    demand = total
-                ebrake, pbrake = brake_split_n(demand, e_cap)
-                u = -demand / total
+        u, traction, ebrake, pbrake, short = _needed_forces(p, table, step_m, s[i], v[i], a[i])
         out[i, I_U] = u
         out[i, I_TRACTION] = traction
         out[i, I_EBRAKE] = ebrake
         out[i, I_PBRAKE] = pbrake
-        out[i, I_POWER] = pantograph_power_w(p, traction, ebrake, speed)
+        out[i, I_POWER] = pantograph_power_w(p, traction, ebrake, v[i] if v[i] > 0.0 else 0.0)
         out[i, I_SHORTFALL] = short
 
 
 @jit
 def net_energy_at(p: ModelParams, table, step_m, s, v, a, dt, idx, frac, out):
     """Cumulative net electric energy of the reconstructed run at the sample instants
-    ``t_k = (idx[k] + frac[k]) dt`` into ``out``: the fast path of calibration (no arrays kept)."""
-    inertia = p.mass_kg * p.rotating_mass_factor
-    n = s.shape[0]
+    ``t_k = (idx[k] + frac[k]) dt`` into ``out`` (power linear over each step): the fast path of
+    calibration, no arrays kept."""
     energy = 0.0
     prev = 0.0
     k = 0
     m = idx.shape[0]
-    for i in range(n):
-        speed = v[i] if v[i] > 0.0 else 0.0
-        traction = 0.0
-        ebrake = 0.0
-        if speed > STANDING_MPS or a[i] > 0.0:
-            resist, weight = resistance_n(p, table, step_m, s[i], speed)
-            need = inertia * a[i] + resist - weight
-            if need > 0.0:
-                traction = need
-            else:
-                e_cap = capacity_force_n(p.ebrake_max_force_n, p.ebrake_max_power_w, speed)
-                demand = -need
-                total = e_cap + p.pneumatic_max_force_n
-                if demand > total:
-                    demand = total
-                ebrake = demand if demand < e_cap else e_cap
-        power = pantograph_power_w(p, traction, ebrake, speed)
+    for i in range(s.shape[0]):
+        _, traction, ebrake, _, _ = _needed_forces(p, table, step_m, s[i], v[i], a[i])
+        power = pantograph_power_w(p, traction, ebrake, v[i] if v[i] > 0.0 else 0.0)
         if i > 0:
             step = 0.5 * (power + prev) * dt
             while k < m and idx[k] == i - 1:
