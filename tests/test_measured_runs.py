@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import shutil
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -152,3 +153,64 @@ def test_the_same_run_twice_is_reported(tmp_path, good):
     result = read_runs([a, b])
     assert len(result.runs) == 1
     assert "given twice" in str(result.errors[0])
+
+
+def _msgdef(name: str) -> str:
+    """ros2msg schema text with its dependencies, as MCAP writers store it."""
+    share = Path(sys.prefix) / "share"
+    root = Path(__file__).resolve().parents[1] / "msg" / "msg"
+    sep = "=" * 80
+    text = (root / f"{name}.msg").read_text()
+    if "Header" in text:
+        text += f"\n{sep}\nMSG: std_msgs/Header\n" + (share / "std_msgs/msg/Header.msg").read_text()
+        text += f"\n{sep}\nMSG: builtin_interfaces/Time\n" + (share / "builtin_interfaces/msg/Time.msg").read_text()
+    return text
+
+
+def test_a_bare_mcap_written_by_another_tool_reads_the_same(tmp_path, good):
+    """An MCAP file from the ``mcap`` library's ROS 2 writer (no rosbag2 metadata.yaml)."""
+    from mcap.writer import CompressionType
+    from mcap_ros2.writer import Writer
+
+    path = tmp_path / "other_tool.mcap"
+    t0 = good.start_stamp_ns
+
+    def header(t_ns):
+        return {"stamp": {"sec": t_ns // 10**9, "nanosec": t_ns % 10**9}, "frame_id": ""}
+
+    with path.open("wb") as f:
+        w = Writer(f, compression=CompressionType.LZ4)
+        schema = {n: w.register_msgdef(PFX + n, _msgdef(n)) for n in ("RunInfo", "WindProfile", "TrainState",
+                                                                     "EnergyMeter")}
+        w.write_message("/run/info", schema["RunInfo"], {
+            "header": header(t0), "run_id": "from_mcap", "line_id": good.line.line_id, "train_id": good.train.train_id,
+            "mass_kg": good.train.mass_kg, "departure_position_m": good.departure_m,
+            "arrival_position_m": good.arrival_m, "scheduled_running_time_s": good.scheduled_running_time_s},
+            log_time=t0)
+        w.write_message("/wind/forecast", schema["WindProfile"], {
+            "header": header(t0), "position_m": good.wind.position_m.tolist(),
+            "along_track_mps": good.wind.along_track_mps.tolist()}, log_time=t0)
+        events = [(t0 + int(round(t * 1e9)), "s", i) for i, t in enumerate(good.state_t_s)]
+        events += [(t0 + int(round(t * 1e9)), "e", i) for i, t in enumerate(good.meter_t_s)]
+        for t_ns, kind, i in sorted(events):
+            if kind == "s":
+                w.write_message("/train/state", schema["TrainState"], {
+                    "header": header(t_ns), "position_m": float(good.position_m[i]),
+                    "speed_mps": float(good.speed_mps[i])}, log_time=t_ns)
+            else:
+                w.write_message("/train/energy", schema["EnergyMeter"], {
+                    "header": header(t_ns), "consumed_j": float(good.consumed_j[i]),
+                    "regenerated_j": float(good.regenerated_j[i])}, log_time=t_ns)
+        w.finish()
+    run = read_run(path)
+    assert run.run_id == "from_mcap" and run.bag == path
+    np.testing.assert_allclose(run.position_m, good.position_m)
+    np.testing.assert_allclose(run.speed_mps, good.speed_mps)
+    np.testing.assert_allclose(run.net_j, good.net_j)
+    np.testing.assert_allclose(run.state_t_s, good.state_t_s, atol=1e-9)
+    # and a truncated one is a clear error there too
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 3])
+    with pytest.raises(BagError, match="truncated or corrupt"):
+        read_run(cut)

@@ -4,7 +4,9 @@ The bag contract (``bags/README.md``): ``/run/info`` (RunInfo, once, first), ``/
 (WindProfile, at least once), ``/train/state`` (TrainState, a few Hz, not necessarily regular) and
 ``/train/energy`` (EnergyMeter, about 1 Hz, cumulative, quantised). Times are the header stamps.
 The driver command is not in the bag. Bags written by other tools are read the same way (rosbags'
-reader; the message definitions are this project's, registered by :func:`bags.typestore`).
+reader; the message definitions are this project's, registered by :func:`bags.typestore`); a bare
+MCAP file without rosbag2's ``metadata.yaml`` (Foxglove, ``mcap`` writers) is decoded with the
+ros2msg schemas it carries.
 
 Every problem raises :class:`BagError` naming the bag, the topic (and message index) and what is
 wrong; :func:`read_runs` collects those errors and goes on with the other bags.
@@ -85,17 +87,43 @@ def _stamp_ns(msg) -> int:
     return int(msg.header.stamp.sec) * 10**9 + int(msg.header.stamp.nanosec)
 
 
-def _bag_folder(path: Path) -> Path:
-    if path.is_file() and path.suffix == ".mcap" and (path.parent / "metadata.yaml").is_file():
-        return path.parent
+def _bag_location(path: Path) -> Path:
+    """The rosbag2 folder, or a bare MCAP file (as written by tools without rosbag2's metadata)."""
+    if path.is_file() and path.suffix == ".mcap":
+        return path.parent if (path.parent / "metadata.yaml").is_file() else path
     if not path.exists():
         raise BagError(str(path), None, "no such bag")
     if not path.is_dir() or not (path / "metadata.yaml").is_file():
-        raise BagError(str(path), None, "not a rosbag2 folder (expected a folder with metadata.yaml and an MCAP file)")
+        raise BagError(str(path), None, "not a rosbag2 folder (expected a folder with metadata.yaml and an MCAP "
+                                        "file) nor an .mcap file")
     return path
 
 
+def _read_bare_mcap(path: Path) -> dict[str, list]:
+    """An MCAP file on its own: messages decoded with the ros2msg schemas the file carries."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    src = str(path)
+    out: dict[str, list] = {}
+    try:
+        with path.open("rb") as f:
+            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            for schema, channel, _, msg in reader.iter_decoded_messages(topics=list(TYPES), log_time_order=True):
+                want = TYPES[channel.topic]
+                if schema is None or schema.name != want:
+                    raise BagError(src, channel.topic, f"has type {schema.name if schema else '?'}, expected {want}")
+                out.setdefault(channel.topic, []).append(msg)
+    except BagError:
+        raise
+    except Exception as exc:  # the mcap reader raises many kinds on a damaged file
+        raise BagError(src, None, f"cannot be read ({type(exc).__name__}: {exc}); truncated or corrupt MCAP?") from exc
+    return out
+
+
 def _read_messages(folder: Path) -> dict[str, list]:
+    if folder.is_file():
+        return _read_bare_mcap(folder)
     from rosbags.highlevel import AnyReader
 
     src = str(folder)
@@ -141,7 +169,7 @@ def _check_series(src: str, topic: str, t_ns: np.ndarray, values: dict[str, np.n
 
 def read_run(path: str | Path, line: Line | None = None, train: Train | None = None) -> MeasuredRun:
     """Read and check one bag; ``line``/``train`` default to ``config/`` entries named by RunInfo."""
-    folder = _bag_folder(Path(path))
+    folder = _bag_location(Path(path))
     src = str(folder)
     msgs = _read_messages(folder)
     if not msgs:
@@ -218,7 +246,7 @@ def read_run(path: str | Path, line: Line | None = None, train: Train | None = N
 
     t0 = int(t_ns[0])
     return MeasuredRun(
-        run_id=str(info.run_id) or folder.name, bag=folder, line=line, train=train.with_mass(float(info.mass_kg)),
+        run_id=str(info.run_id) or folder.stem, bag=folder, line=line, train=train.with_mass(float(info.mass_kg)),
         wind=wind, departure_m=dep, arrival_m=arr, scheduled_running_time_s=float(info.scheduled_running_time_s),
         state_t_s=(t_ns - t0) / 1e9, position_m=pos, speed_mps=speed, meter_t_s=(m_ns - t0) / 1e9,
         consumed_j=cons, regenerated_j=regen, start_stamp_ns=t0,
