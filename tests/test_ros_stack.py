@@ -282,3 +282,65 @@ def test_the_bag_player_replays_with_clock_and_latched_topics(tmp_path):
     assert min(positions) >= 1100.0 and positions[-1] == pytest.approx(1490.0) and len(positions) >= 38
     assert infos[0].run_id == "r1"
     assert clocks and 2.9 <= clocks[-1].clock.sec + clocks[-1].clock.nanosec * 1e-9 <= 12.0
+
+
+def test_a_bundled_measured_run_replayed_through_the_nodes_gets_plans_and_advice():
+    """End to end: the bag player replays a bundled measured run (bags/runs/) into the replanner;
+    plans and advice come out, and the first plan matches a direct call of the replanner's core."""
+    from train_advisory_msgs.msg import AdvisoryPlan
+
+    from train_advisory.measured_run import read_run
+    from train_advisory.optimizer import OptimizerSettings
+    from train_advisory.problem import JourneyProblem
+    from train_advisory.replan import replan
+    from train_advisory.ros.common import LATCHED
+    from train_advisory.simulator import Simulator
+
+    ident, _ = bundled.bundled_runs()
+    bag = next(p for p in ident if "bes_bel_steady" in p.name)   # the default journey, Besancon -> Belfort
+    run = read_run(bag)
+    journey, line, train = bundled.journey_setup()
+    departure_s = run.start_stamp_ns / 1e9
+    arrival_s = departure_s + journey.scheduled_running_time_s
+    settings = OptimizerSettings.load(bundled.config_dir() / "optimizer.yaml")
+    direct = replan(JourneyProblem(Simulator(line, train.with_mass(train.mass_kg), run.wind), run.departure_m,
+                                   run.arrival_m, arrival_s, start_time_s=departure_s,
+                                   segment_origin_m=run.departure_m), None, budget_s=20.0, settings=settings)
+    assert direct.status == "ok"
+
+    env = env_for(57)
+    replanner = subprocess.Popen([str(BIN / "train-advisory-replanner"), "--ros-args", "--params-file", PARAMS,
+                                  "-p", f"departure_time_s:={departure_s}"], env=env,
+                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    probe = Probe(57)
+    player = None
+    plans, advice = [], []
+    try:
+        probe.node.create_subscription(AdvisoryPlan, "/advisory/plan", plans.append, LATCHED)
+        probe.node.create_subscription(Advice, "/advisory/advice", advice.append, STREAM)
+        assert probe.spin_until(lambda: probe.node.count_publishers("/advisory/advice") > 0, 30)
+        player = subprocess.Popen([str(BIN / "train-advisory-bag-player"), "--ros-args", "-p", f"bag:={bag}",
+                                   "-p", "rate:=10.0", "-p", "exit_at_end:=false"], env=env,
+                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        assert probe.spin_until(lambda: any(p.status == AdvisoryPlan.STATUS_OK for p in plans), 90), \
+            [(p.status, p.status_reason) for p in plans]
+        # the train of the bag moves on; the advice follows it, with the meter's energy
+        assert probe.spin_until(lambda: bool(advice) and advice[-1].position_m > run.departure_m + 5000.0
+                                and advice[-1].consumed_energy_j > 0.0, 60)
+    finally:
+        probe.close()
+        for proc in (player, replanner):
+            if proc is not None:
+                proc.send_signal(signal.SIGINT)
+                proc.communicate(timeout=30)
+    first = next(p for p in plans if p.status == AdvisoryPlan.STATUS_OK)
+    assert first.destination_m == pytest.approx(run.arrival_m)
+    assert first.planned_from_position_m == pytest.approx(run.departure_m, abs=5.0)
+    assert first.max_overspeed_mps <= 0.5 / 3.6
+    assert abs(first.arrival_time_error_s) <= 10.0
+    assert first.predicted_energy_j == pytest.approx(direct.plan.energy_j, rel=0.03)
+    moving = [a for a in advice if a.speed_mps > 1.0 and a.plan_id]
+    assert moving and all(-1.0 <= a.u <= 1.0 and math.isfinite(a.time_ahead_s) for a in moving)
+    assert all(a.target_speed_mps > 0.0 for a in moving)
+    positions = [a.position_m for a in moving]
+    assert positions == sorted(positions)
