@@ -26,3 +26,13 @@ wind:
   ros__parameters:
     use_sim_time: true
     wind_file: ""             # "" = calm
+rosbridge:
+  ros__parameters:
+    host: 127.0.0.1           # this machine only; an onboard display on another host needs its address
+    port: 9090                # rosbridge's default; the driver display is served on the same port
+    readable_topics: [/train/state, /train/energy, /wind/forecast, /journey, /advisory/plan, /advisory/advice, /diagnostics]
+    writable_topics: [/journey]   # consumers are read-only except for a new journey
+    max_frame_bytes: 65536
+    max_messages_per_s: 50.0
+    max_clients: 200
+    max_queue_length: 100

@@ -7,6 +7,8 @@
 #      build image's include dirs; see ../shared/notes/ros2-from-pip.md, obstacle 4)
 #   3. msg/ (train_advisory_msgs) is built with cmake and installed into .venv
 #   4. this package is installed into .venv in editable mode (console script train-advisory)
+#   5. roslibjs (npm package roslib, pinned) into .venv/share/train-advisory for the driver
+#      display; the bridge serves it with the page (npm comes from Debian when missing and root)
 #
 # Every step is skipped when its inputs have not changed since it last ran (stamp files under
 # .venv/.stamps hold a hash of the inputs), so a re-run takes about a second.
@@ -31,6 +33,7 @@ mark() { mkdir -p "$STAMPS"; printf '%s' "$2" > "$STAMPS/$1"; }
 missing=()
 command -v cmake >/dev/null || missing+=(cmake)
 command -v g++ >/dev/null || missing+=(g++)
+command -v npm >/dev/null || missing+=(npm)
 "$PYTHON" -c 'import os, sys, sysconfig; sys.exit(not os.path.exists(os.path.join(sysconfig.get_paths()["include"], "Python.h")))' \
   || missing+=(python3-dev)
 if (( ${#missing[@]} )); then
@@ -78,5 +81,12 @@ if ! up_to_date package "$pkg_key"; then
   log "installing train_advisory (editable) into $VENV"
   quiet_pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e "$ROOT"
   mark package "$pkg_key"
+fi
+ROSLIBJS=roslib@1.4.1   # the UMD build (build/roslib.min.js) loads with a plain <script> tag
+if ! up_to_date roslibjs "$ROSLIBJS" || [[ ! -f $VENV/share/train-advisory/node_modules/roslib/build/roslib.min.js ]]; then
+  log "installing $ROSLIBJS (npm) for the driver display"
+  mkdir -p "$VENV/share/train-advisory"
+  npm install --prefix "$VENV/share/train-advisory" --no-audit --no-fund --no-save --loglevel=error "$ROSLIBJS" >/dev/null
+  mark roslibjs "$ROSLIBJS"
 fi
 log "ready: $VENV/bin/train-advisory"

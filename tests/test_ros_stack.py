@@ -4,6 +4,7 @@ import json
 import math
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -55,11 +56,42 @@ class Probe:
         rclpy.try_shutdown(context=self.ctx)
 
 
-def test_demo_closed_loop_arrives_on_time_with_less_energy():
-    proc = subprocess.run([str(BIN / "train-advisory"), "demo", "--rate", "10", "--json"], capture_output=True,
-                          text=True, timeout=600, env=env_for(51))
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    summary = json.loads(proc.stdout[proc.stdout.index("{"):])
+def test_demo_closed_loop_arrives_on_time_with_less_energy_and_the_display_follows(tmp_path):
+    from browser import Chromium, free_port
+
+    port = free_port()
+    proc = subprocess.Popen([str(BIN / "train-advisory"), "demo", "--rate", "10", "--json", "--port", str(port)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env_for(51))
+    shown = []
+    have_browser = bool(shutil.which("chromium") or os.environ.get("CI"))  # CI has it (scripts/test.sh)
+    try:
+        browser = Chromium(tmp_path) if have_browser else None
+        try:
+            deadline = time.monotonic() + 120
+            while browser and time.monotonic() < deadline:   # the page loads once the bridge is up
+                try:
+                    browser.call("Page.navigate", url=f"http://127.0.0.1:{port}/")
+                except RuntimeError:
+                    pass
+                time.sleep(1.0)
+                if browser.display().get("conn") == "connected":
+                    break
+            while browser and time.monotonic() < deadline and len({v["speed"] for v in shown if v["speed"] != "–"}) < 4:
+                shown.append(browser.display())
+                time.sleep(1.0)
+        finally:
+            if browser:
+                browser.close()
+        out, err = proc.communicate(timeout=600)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, out[-3000:] + err[-3000:]
+    if have_browser:
+        speeds = [float(v["speed"]) for v in shown if v.get("speed") not in (None, "–")]
+        assert len(set(speeds)) >= 4 and max(speeds) > 0, shown   # the display follows the simulated train
+        assert any(v["action"] in ("ACCELERATE", "HOLD", "COAST", "BRAKE") for v in shown)
+    summary = json.loads(out[out.index("{"):])
     assert abs(summary["arrival_time_error_s"]) <= 10.0, summary
     assert abs(summary["final_position_error_m"]) <= 10.0, summary
     assert summary["max_overspeed_mps"] <= 0.5 / 3.6

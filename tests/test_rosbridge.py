@@ -12,6 +12,7 @@ import time
 import pytest
 
 rclpy = pytest.importorskip("rclpy")
+from browser import Chromium, free_port  # noqa: E402
 from test_ros_stack import BIN, Probe, env_for  # noqa: E402
 from train_advisory_msgs.msg import Advice, Journey  # noqa: E402
 from websockets.sync.client import connect  # noqa: E402
@@ -19,12 +20,6 @@ from websockets.sync.client import connect  # noqa: E402
 from train_advisory.ros.common import LATCHED, STREAM  # noqa: E402
 
 DOMAIN = 58
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")
@@ -225,3 +220,62 @@ def test_http_serves_the_driver_display_and_404s(bridge):
     with pytest.raises(urllib.error.HTTPError) as info:
         urllib.request.urlopen(f"http://127.0.0.1:{bridge['port']}/../../etc/passwd", timeout=10)
     assert info.value.code == 404
+
+
+def test_the_driver_display_connects_and_follows_the_train_in_chromium(bridge, tmp_path):
+    import base64
+
+    from train_advisory_msgs.msg import AdvisoryPlan
+
+    probe = bridge["probe"]
+    pub_advice = probe.node.create_publisher(Advice, "/advisory/advice", STREAM)
+    pub_plan = probe.node.create_publisher(AdvisoryPlan, "/advisory/plan", LATCHED)
+    starts = [60_000.0 + 200.0 * k for k in range(60)]
+    pub_plan.publish(AdvisoryPlan(plan_id="p1", journey_id="besancon_belfort", status=AdvisoryPlan.STATUS_OK,
+                                  planned_from_position_m=60_000.0, destination_m=131_000.0,
+                                  segment_start_m=starts, segment_end_m=[s + 200.0 for s in starts],
+                                  u=[0.5] * 60, planned_speed_mps=[80.0 - 0.2 * k for k in range(60)],
+                                  passing_time_s=[2.5 * k for k in range(60)],
+                                  speed_limit_mps=[88.9 if k < 30 else 83.3 for k in range(60)],
+                                  predicted_energy_j=900 * 3.6e6))
+    browser = Chromium(tmp_path)
+    try:
+        browser.call("Page.enable")
+        browser.call("Page.navigate", url=f"http://127.0.0.1:{bridge['port']}/")
+
+        speed_kmh = []
+
+        def shows(i, **kw):
+            a = Advice(plan_id="p1", status=kw.get("status", Advice.STATUS_OK), action=kw.get("action", "coast"),
+                       u=0.0, position_m=60_000.0 + 50.0 * i, speed_mps=70.0 + 0.5 * i, target_speed_mps=72.0,
+                       time_ahead_s=-4.0, consumed_energy_j=3.6e6 * i, predicted_energy_j=800 * 3.6e6)
+            pub_advice.publish(a)
+            probe.executor.spin_once(timeout_sec=0.25)
+            v = browser.display()
+            speed_kmh.append(v.get("speed"))
+            return v
+
+        deadline = time.monotonic() + 45
+        i, v = 0, {}
+        while time.monotonic() < deadline:
+            v = shows(i)
+            i += 1
+            if v.get("conn") == "connected" and v.get("speed") not in (None, "–") and "besancon" in v.get("journey"):
+                break
+        assert v.get("conn") == "connected", v
+        first = float(v["speed"])
+        for _ in range(12):       # the train moves on: the display follows
+            v = shows(i)
+            i += 1
+        assert float(v["speed"]) > first, (first, v)
+        assert v["action"] == "COAST" and v["status"] == "PLAN OK" and "behind" in v["ahead"]
+        assert "hidden" in v["banner"]
+        shot = browser.call("Page.captureScreenshot", format="png")["data"]
+        (tmp_path / "dmi.png").write_bytes(base64.b64decode(shot))
+        # stale advice is visible at a glance
+        for _ in range(6):
+            v = shows(i, status=Advice.STATUS_STALE, action="none")
+            i += 1
+        assert v["status"] == "PLAN STALE" and "stale" in v["banner"]
+    finally:
+        browser.close()

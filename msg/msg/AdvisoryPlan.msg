@@ -18,6 +18,7 @@ float64[] segment_end_m
 float64[] u
 float64[] planned_speed_mps  # planned speed and passing (clock) time at the segment start
 float64[] passing_time_s
+float64[] speed_limit_mps    # per segment: the lowest limit for the whole train over it
 float64 predicted_energy_j   # net energy from planned_from_position_m to the destination
 float64 arrival_time_error_s
 float64 final_position_error_m

@@ -376,6 +376,7 @@ def cmd_demo(args) -> int:
         nodes = [
             NodeSpec("wind", ["train-advisory-wind", *ros]),
             NodeSpec("replanner", ["train-advisory-replanner", *ros]),
+            NodeSpec("rosbridge", ["train-advisory-bridge", *ros, "-p", f"port:={args.port}"]),
             NodeSpec("simulated_train", ["train-advisory-simulated-train", *ros, "-p", f"rate:={args.rate}",
                                          "-p", f"summary_file:={summary_file}",
                                          "-p", f"exit_on_arrival:={'false' if args.keep_serving else 'true'}"],
@@ -383,6 +384,8 @@ def cmd_demo(args) -> int:
         ]
         domain = os.environ.get("ROS_DOMAIN_ID") or str(random.randint(30, 99))
         print(f"demo: {journey.journey_id} on {line.name}, x{args.rate:g} simulated time, ROS_DOMAIN_ID={domain}",
+              flush=True)
+        print(f"demo: driver display at http://127.0.0.1:{args.port}/ (rosbridge ws://127.0.0.1:{args.port})",
               flush=True)
         code = Stack(StackConfig(nodes, {"ROS_DOMAIN_ID": domain})).run()
         if not os.path.exists(summary_file):
@@ -536,6 +539,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="the main job: the stack with a simulated train following the advice")
     p.add_argument("--rate", type=float, default=10.0, help="simulated seconds per wall second (default 10)")
     p.add_argument("--keep-serving", action="store_true", help="keep the stack up after the train has stopped")
+    p.add_argument("--port", type=int, default=9090, help="rosbridge and driver display port (default 9090)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=cmd_demo)
     return parser

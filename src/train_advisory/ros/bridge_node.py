@@ -81,7 +81,10 @@ PARAMS = {
     "max_clients": ParameterSpec(200, "connections at once; more are refused with HTTP 503"),
     "max_queue_length": ParameterSpec(100, "largest queue_length a subscription may ask for"),
     "dmi_dir": ParameterSpec("", "folder of the driver display served over HTTP (default: the package's)"),
+    "roslibjs_file": ParameterSpec("", "roslib.min.js served as /roslib.min.js (default: the one setup.sh "
+                                       "installs into the venv)"),
 }
+ROSLIBJS = Path(sys.prefix) / "share" / "train-advisory" / "node_modules" / "roslib" / "build" / "roslib.min.js"
 
 
 class BridgeNode(Node):
@@ -365,7 +368,12 @@ class Bridge:
         path = request.path.split("?", 1)[0]
         rel = "index.html" if path in ("/", "") else path.lstrip("/")
         target = (self.dmi_dir / rel).resolve()
-        if self.dmi_dir.resolve() not in target.parents or not target.is_file():
+        if rel == "roslib.min.js":
+            target = Path(self.p["roslibjs_file"]) if self.p["roslibjs_file"] else ROSLIBJS
+            if not target.is_file():
+                return respond(HTTPStatus.NOT_FOUND, f"roslibjs not installed at {target}: run scripts/setup.sh\n"
+                                                     .encode())
+        elif self.dmi_dir.resolve() not in target.parents or not target.is_file():
             return respond(HTTPStatus.NOT_FOUND, f"not found: {path}\n".encode())
         ctype = mimetypes.guess_type(target.name)[0] or "application/octet-stream"
         return respond(HTTPStatus.OK, target.read_bytes(), ctype)

@@ -29,6 +29,7 @@ from ..plan import Plan
 from ..problem import JourneyProblem
 from ..replan import STATUS_INFEASIBLE, STATUS_OK, replan
 from ..simulator import Simulator
+from ..track_profile import COL_SPEED_LIMIT
 from ..wind import WindProfile as CoreWind
 from .common import (
     LATCHED,
@@ -257,10 +258,18 @@ class ReplannerNode(Node):
             msg.u = plan.u.tolist()
             msg.planned_speed_mps = plan.speed_mps.tolist()
             msg.passing_time_s = plan.passing_time_s.tolist()
+            msg.speed_limit_mps = self._segment_limits(plan.start_m, plan.end_m)
             msg.predicted_energy_j = plan.energy_j
             msg.arrival_time_error_s, msg.final_position_error_m = r.arrival_time_error_s, r.final_position_error_m
             msg.final_speed_mps, msg.max_overspeed_mps = r.final_speed_mps, r.max_overspeed_mps
         self.pub_plan.publish(msg)
+
+    def _segment_limits(self, start_m, end_m) -> list[float]:
+        prof = self.sim.profile
+        limit = prof.table[:, COL_SPEED_LIMIT]
+        lo = np.clip((np.asarray(start_m) / prof.step_m).astype(int), 0, len(limit) - 1)
+        hi = np.clip(np.ceil(np.asarray(end_m) / prof.step_m).astype(int), 1, len(limit))
+        return [float(limit[a:max(b, a + 1)].min()) for a, b in zip(lo, hi)]
 
     def publish_advice(self, state, now):
         with self.lock:

@@ -1,0 +1,143 @@
+// Driver display: connects to the stack's rosbridge endpoint (same host and port as this page)
+// with roslibjs, and shows the advice, the plan ahead and the plan status. SI on the wire; km/h
+// and kWh on the screen only.
+"use strict";
+
+const KMH_PER_MPS = 3.6;
+const J_PER_KWH = 3.6e6;
+const AHEAD_M = 10000;
+const STATUS = ["ok", "degraded", "stale", "infeasible", "none"];
+const $ = (id) => document.getElementById(id);
+
+const state = { plan: null, advice: null, lastAdvice: 0 };
+window.dmi = state;  // for tests and curious integrators
+
+function fmt(x, digits) {
+  return Number.isFinite(x) ? x.toFixed(digits) : "–";
+}
+
+function setStatus(code, reason) {
+  const name = STATUS[code] || "none";
+  const badge = $("plan-status");
+  badge.className = "badge " + name;
+  badge.textContent = name === "none" ? "NO PLAN" : "PLAN " + name.toUpperCase();
+  badge.title = reason || "";
+  const banner = $("banner");
+  if (name === "degraded" || name === "stale" || name === "infeasible") {
+    banner.className = "banner " + name;
+    banner.textContent = {
+      degraded: "Plan degraded — last valid plan kept",
+      stale: "Train data stale — advice not reliable",
+      infeasible: "Schedule cannot be met — fastest plan shown",
+    }[name] + (reason ? ": " + reason : "");
+  } else {
+    banner.className = "banner hidden";
+  }
+}
+
+function onAdvice(a) {
+  state.advice = a;
+  state.lastAdvice = Date.now();
+  const action = a.action || "none";
+  $("action").className = "action " + action;
+  $("action").textContent = action === "none" ? "—" : action.toUpperCase();
+  $("u").textContent = fmt(a.u, 2);
+  $("speed").textContent = fmt(a.speed_mps * KMH_PER_MPS, 0);
+  $("target").textContent = fmt(a.target_speed_mps * KMH_PER_MPS, 0);
+  const ahead = a.time_ahead_s;
+  $("ahead").textContent = Number.isFinite(ahead)
+    ? (ahead >= 0 ? "+" : "−") + Math.abs(ahead).toFixed(0) + " s " + (ahead >= 0 ? "ahead" : "behind") : "–";
+  $("position").textContent = fmt(a.position_m / 1000, 2);
+  $("consumed").textContent = fmt(a.consumed_energy_j / J_PER_KWH, 1);
+  $("predicted").textContent = fmt(a.predicted_energy_j / J_PER_KWH, 1);
+  setStatus(a.status, state.plan ? state.plan.status_reason : "");
+  draw();
+}
+
+function onPlan(p) {
+  state.plan = p;
+  $("journey").textContent = `${p.journey_id}: to ${fmt(p.destination_m / 1000, 1)} km, predicted ` +
+    `${fmt(p.predicted_energy_j / J_PER_KWH, 0)} kWh, arrival error ${fmt(p.arrival_time_error_s, 1)} s`;
+  if (!state.advice) setStatus(p.status, p.status_reason);
+  draw();
+}
+
+function draw() {
+  const canvas = $("profile");
+  const ctx = canvas.getContext("2d");
+  const w = canvas.width, h = canvas.height, pad = 30;
+  ctx.clearRect(0, 0, w, h);
+  const p = state.plan, a = state.advice;
+  if (!p || !p.segment_start_m || p.segment_start_m.length === 0) {
+    ctx.fillStyle = "#777";
+    ctx.fillText("no plan yet", w / 2 - 30, h / 2);
+    return;
+  }
+  const s0 = a && Number.isFinite(a.position_m) && a.position_m > 0 ? a.position_m : p.planned_from_position_m;
+  const s1 = Math.min(s0 + AHEAD_M, p.destination_m);
+  const vmax = Math.max(...(p.speed_limit_mps || []).filter(Number.isFinite), ...p.planned_speed_mps, 1) * 1.1;
+  const x = (s) => pad + (w - 2 * pad) * (s - s0) / Math.max(s1 - s0, 1);
+  const y = (v) => h - pad - (h - 2 * pad) * v / vmax;
+  ctx.strokeStyle = "#333";
+  for (let kmh = 50; kmh < vmax * KMH_PER_MPS; kmh += 50) {
+    ctx.beginPath(); ctx.moveTo(pad, y(kmh / KMH_PER_MPS)); ctx.lineTo(w - pad, y(kmh / KMH_PER_MPS)); ctx.stroke();
+    ctx.fillStyle = "#666"; ctx.fillText(String(kmh), 2, y(kmh / KMH_PER_MPS) + 4);
+  }
+  const n = p.segment_start_m.length;
+  if (p.speed_limit_mps && p.speed_limit_mps.length === n) {
+    ctx.strokeStyle = "#ff5050"; ctx.lineWidth = 2; ctx.beginPath();
+    let first = true;
+    for (let i = 0; i < n; i++) {
+      const a0 = Math.max(p.segment_start_m[i], s0), a1 = Math.min(p.segment_end_m[i], s1);
+      if (a1 <= a0) continue;
+      const v = p.speed_limit_mps[i];
+      if (first) { ctx.moveTo(x(a0), y(v)); first = false; } else { ctx.lineTo(x(a0), y(v)); }
+      ctx.lineTo(x(a1), y(v));
+    }
+    ctx.stroke();
+  }
+  ctx.strokeStyle = "#5ab0ff"; ctx.lineWidth = 2.5; ctx.beginPath();
+  let started = false;
+  for (let i = 0; i < n; i++) {
+    const s = p.segment_start_m[i];
+    if (s < s0 - 200 || s > s1) continue;
+    const px = x(Math.max(s, s0)), py = y(p.planned_speed_mps[i]);
+    if (!started) { ctx.moveTo(px, py); started = true; } else { ctx.lineTo(px, py); }
+  }
+  ctx.stroke();
+  if (a && Number.isFinite(a.speed_mps)) {
+    ctx.fillStyle = "#ffd400";
+    ctx.beginPath(); ctx.arc(x(s0), y(a.speed_mps), 6, 0, 2 * Math.PI); ctx.fill();
+  }
+  ctx.fillStyle = "#888";
+  ctx.fillText(`${fmt(s0 / 1000, 1)} km`, pad, h - 8);
+  ctx.fillText(`${fmt(s1 / 1000, 1)} km`, w - pad - 50, h - 8);
+}
+
+function connect() {
+  const ros = new ROSLIB.Ros({ url: `ws://${location.host}` });
+  ros.on("connection", () => {
+    $("connection").className = "badge ok";
+    $("connection").textContent = "connected";
+    new ROSLIB.Topic({ ros, name: "/advisory/advice", messageType: "train_advisory_msgs/msg/Advice",
+                       throttle_rate: 200, queue_length: 1 }).subscribe(onAdvice);
+    new ROSLIB.Topic({ ros, name: "/advisory/plan", messageType: "train_advisory_msgs/msg/AdvisoryPlan",
+                       queue_length: 1 }).subscribe(onPlan);
+  });
+  ros.on("error", () => { $("connection").className = "badge bad"; $("connection").textContent = "error"; });
+  ros.on("close", () => {
+    $("connection").className = "badge bad";
+    $("connection").textContent = "disconnected";
+    setTimeout(connect, 2000);
+  });
+}
+
+// advice that stops coming is stale, whatever its last status said
+setInterval(() => {
+  if (state.advice && Date.now() - state.lastAdvice > 3000) {
+    setStatus(2, "no advice for " + ((Date.now() - state.lastAdvice) / 1000).toFixed(0) + " s");
+  }
+}, 1000);
+
+$("ahead-km").textContent = String(AHEAD_M / 1000);
+connect();
