@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -376,3 +377,48 @@ def test_a_bundled_measured_run_replayed_through_the_nodes_gets_plans_and_advice
     assert all(a.target_speed_mps > 0.0 for a in moving)
     positions = [a.position_m for a in moving]
     assert positions == sorted(positions)
+
+
+def test_the_track_position_node_publishes_a_measured_run_as_live_odometry():
+    from train_advisory_msgs.msg import EnergyMeter
+
+    from train_advisory.measured_run import read_run
+    ident, _ = bundled.bundled_runs()
+    bag = next(p for p in ident if "vil_bes" in p.name)
+    run = read_run(bag)
+    probe = Probe(59)
+    states, meters = [], []
+    probe.node.create_subscription(TrainState, "/train/state", states.append, STREAM)
+    probe.node.create_subscription(EnergyMeter, "/train/energy", meters.append, STREAM)
+    start = time.time()
+    node = subprocess.Popen([str(BIN / "train-advisory-track-position"), "--ros-args", "-p", f"bag:={bag}", "-p",
+                             "rate:=100.0", "-p", "start_offset_s:=600.0"], env=env_for(59),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert probe.spin_until(lambda: node.poll() is not None, 60)
+        probe.spin_until(lambda: False, 1.0)   # the last messages in flight
+    finally:
+        probe.close()
+        if node.poll() is None:
+            node.kill()
+    out = node.communicate(timeout=10)[0]
+    assert node.returncode == 0, out
+    expected = int((run.state_t_s >= 600.0).sum())
+    assert 0.9 * expected <= len(states) <= expected     # the first may go out before the match
+    positions = [m.position_m for m in states]
+    assert positions[-1] == pytest.approx(run.position_m[-1])
+    assert min(positions) >= run.position_m[np.searchsorted(run.state_t_s, 600.0)] - 1.0
+    stamps = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in states]
+    assert stamps == sorted(stamps) and start <= stamps[0] <= time.time()   # re-stamped: a train running now
+    # recorded intervals at 100x
+    span = stamps[-1] - stamps[0]
+    assert span == pytest.approx((run.state_t_s[-1] - 600.0) / 100.0, rel=0.1)
+    assert meters and meters[-1].consumed_j == pytest.approx(run.consumed_j[-1])
+
+
+def test_the_track_position_node_names_a_bad_bag_and_exits_2(tmp_path):
+    bad = tmp_path / "nothing"
+    proc = subprocess.run([str(BIN / "train-advisory-track-position"), "--ros-args", "-p", f"bag:={bad}"],
+                          env=env_for(59), capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert str(bad) in proc.stderr and "no such bag" in proc.stderr
