@@ -4,12 +4,13 @@
 #
 #   docker build -f docker/Dockerfile -t train-advisory .
 #   docker run --rm train-advisory                      # the main job: train-advisory demo
-#   docker run --rm train-advisory bash scripts/test.sh # the test suite
+#   docker run --rm train-advisory bash scripts/test.sh # the test suite (installs chromium as root)
+#   docker compose -f docker/compose.yaml up --build    # the stack with the display on 127.0.0.1:9090
 FROM debian:bookworm-slim
 
 RUN apt-get update \
  && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends \
-      python3 python3-venv python3-dev cmake g++ make ca-certificates \
+      python3 python3-venv python3-dev cmake g++ make npm ca-certificates \
  && rm -rf /var/lib/apt/lists/*
 
 WORKDIR /opt/train-advisory

@@ -25,6 +25,7 @@ def generate_launch_description():
         Node(executable="train-advisory-wind", name="wind", parameters=[PARAMS], respawn=True),
         Node(executable="train-advisory-replanner", name="replanner", parameters=[PARAMS], respawn=True,
              respawn_delay=0.5),
+        Node(executable="train-advisory-bridge", name="rosbridge", parameters=[PARAMS], respawn=True),
         Node(executable="train-advisory-simulated-train", name="simulated_train",
              parameters=[PARAMS, {"rate": rate}]),
     ])

@@ -1,4 +1,4 @@
-# The demo stack: wind forecast, replanner, and a simulated train that drives by the advice in
+# The demo stack: wind forecast, replanner, rosbridge endpoint with the driver display, and a simulated train that drives by the advice in
 # accelerated simulated time. `train-advisory stack --config config/stack/demo.yaml`
 # (`train-advisory demo` runs this and prints a summary).
 nodes:
@@ -7,6 +7,9 @@ nodes:
     restart: true
   - name: replanner
     command: [train-advisory-replanner, --ros-args, --params-file, config/nodes.yaml]
+    restart: true
+  - name: rosbridge          # the driver display on http://127.0.0.1:9090/, rosbridge v2 on ws://127.0.0.1:9090
+    command: [train-advisory-bridge, --ros-args, --params-file, config/nodes.yaml]
     restart: true
   - name: simulated_train
     command: [train-advisory-simulated-train, --ros-args, --params-file, config/nodes.yaml]

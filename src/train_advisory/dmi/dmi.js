@@ -45,8 +45,8 @@ function onAdvice(a) {
   $("speed").textContent = fmt(a.speed_mps * KMH_PER_MPS, 0);
   $("target").textContent = fmt(a.target_speed_mps * KMH_PER_MPS, 0);
   const ahead = a.time_ahead_s;
-  $("ahead").textContent = Number.isFinite(ahead)
-    ? (ahead >= 0 ? "+" : "−") + Math.abs(ahead).toFixed(0) + " s " + (ahead >= 0 ? "ahead" : "behind") : "–";
+  $("ahead").textContent = !Number.isFinite(ahead) ? "–" : Math.abs(ahead) < 0.5 ? "on time"
+    : (ahead >= 0 ? "+" : "−") + Math.abs(ahead).toFixed(0) + " s " + (ahead >= 0 ? "ahead" : "behind");
   $("position").textContent = fmt(a.position_m / 1000, 2);
   $("consumed").textContent = fmt(a.consumed_energy_j / J_PER_KWH, 1);
   $("predicted").textContent = fmt(a.predicted_energy_j / J_PER_KWH, 1);
