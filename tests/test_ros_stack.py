@@ -422,3 +422,28 @@ def test_the_track_position_node_names_a_bad_bag_and_exits_2(tmp_path):
                           env=env_for(59), capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert str(bad) in proc.stderr and "no such bag" in proc.stderr
+
+
+def test_the_wind_node_publishes_the_forecast_of_a_bag_latched():
+    from train_advisory_msgs.msg import WindProfile
+
+    from train_advisory.measured_run import read_run
+    from train_advisory.ros.common import LATCHED
+    ident, _ = bundled.bundled_runs()
+    run = read_run(ident[0])
+    node = subprocess.Popen([str(BIN / "train-advisory-wind"), "--ros-args", "-p", f"bag:={ident[0]}"],
+                            env=env_for(60), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    probe = Probe(60)
+    got = []
+    try:
+        time.sleep(2.0)   # subscribe late: the forecast is latched
+        probe.node.create_subscription(WindProfile, "/wind/forecast", got.append, LATCHED)
+        assert probe.spin_until(lambda: bool(got), 20)
+    finally:
+        probe.close()
+        node.send_signal(signal.SIGINT)
+        node.communicate(timeout=30)
+    assert list(got[0].along_track_mps) == pytest.approx(list(run.wind.along_track_mps))
+    bad = subprocess.run([str(BIN / "train-advisory-wind"), "--ros-args", "-p", "bag:=/nonexistent"],
+                         env=env_for(60), capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "/nonexistent" in bad.stderr
