@@ -133,7 +133,11 @@ def test_inverse_method_reproduces_the_measured_speed(tmp_path):
 def test_calibrate_cli_on_the_bundled_runs_names_the_generators_effect(tmp_path, capsys):
     out = tmp_path / "cal"
     assert cli_main(["calibrate", "--out", str(out)]) == 0
-    report = json.loads((out / "report.json").read_text())
+
+    def no_nan(token):
+        raise AssertionError(f"report.json holds {token}: not JSON")
+
+    report = json.loads((out / "report.json").read_text(), parse_constant=no_nan)
     ident, valid = bundled_runs()
     assert report["runs"]["identification"] == [p.name for p in ident]
     assert report["runs"]["validation"] == [p.name for p in valid]

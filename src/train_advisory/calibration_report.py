@@ -143,7 +143,8 @@ def write_outputs(report: CalibrationReport, out_dir: str | Path, plots: bool = 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = {"report": out / "report.json", "train": out / "calibrated_train.yaml"}
-    files["report"].write_text(json.dumps(report.to_dict(), indent=2, default=_json_default) + "\n")
+    files["report"].write_text(json.dumps(_finite(report.to_dict()), indent=2, default=_json_default,
+                                          allow_nan=False) + "\n")
     sel = ", ".join(e.id for e in report.search.selected) or "none"
     save_train(calibrated_train(report), files["train"],
                header=f"Calibrated by train-advisory calibrate on runs: "
@@ -154,6 +155,17 @@ def write_outputs(report: CalibrationReport, out_dir: str | Path, plots: bool = 
         files.update(write_figures(report, out))
         files["markdown"] = write_markdown(report, out, files)
     return files
+
+
+def _finite(x):
+    """NaN and infinities as null: JSON has neither."""
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    if isinstance(x, (float, np.floating)) and not np.isfinite(x):
+        return None
+    return x
 
 
 def _json_default(x):

@@ -155,6 +155,13 @@ def search(models: list[RunModel], nominal: Train, calibrated: Identification,
         for cand in remaining:
             if progress:
                 progress(cand.id)
+            if not cand.identifiable:   # no energy signature: nothing to fit, nothing to select
+                evidence.append((False, None, None, CandidateEvidence(
+                    id=cand.id, parameters=cand.start_values(nominal), fit_error_pct=float("nan"),
+                    cv_error_pct=float(base_cv.mean() * 100), base_cv_error_pct=float(base_cv.mean() * 100),
+                    error_reduction_pct=0.0, improved_runs=0.0, delta_bic=0.0, at_bound=False, identifiable=False,
+                    reason="no energy signature under the inverse method: not identifiable from these data")))
+                continue
             effects = tuple(chosen) + (cand,)
             fit = identify(models, nominal, calibration, effects, start=_scanned_start(models, current, cand))
             cv = held_out_errors(models, nominal, calibration, effects, fit)
