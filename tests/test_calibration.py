@@ -149,6 +149,9 @@ def test_calibrate_cli_on_the_bundled_runs_names_the_generators_effect(tmp_path,
     assert set(report["parameters"]["identified"]) == {"a_n", "b_n_per_mps", "c_n_per_mps2", "a_eta", "b_eta",
                                                        "c_eta", "d_eta", "aux_power_w"}
     assert len(report["sensitivity"]) == 11
+    inverse = report["inverse_method"]
+    assert set(inverse) == set(report["runs"]["identification"] + report["runs"]["validation"])
+    assert all(v["speed_rms_mps"] < 0.3 and v["traction_shortfall_share"] < 0.1 for v in inverse.values()), inverse
     assert report["calibrate_wall_s"] > 0
     for name in ("report.md", "residual.png", "sensitivity.png", "calibrated_train.yaml"):
         assert (out / name).stat().st_size > 0

@@ -50,6 +50,7 @@ class CalibrationReport:
     search: SearchResult
     rejected: list[BagError] = field(default_factory=list)
     wall_s: float = 0.0
+    inverse_fit: dict = field(default_factory=dict)   # run id -> how well the reconstructed command fits
 
     @property
     def with_effects(self) -> Train:
@@ -108,6 +109,7 @@ class CalibrationReport:
                 "residual_structure_ratio": s.structure_ratio,
                 "notes": list(s.notes),
             },
+            "inverse_method": self.inverse_fit,
             "calibrate_wall_s": self.wall_s,
         }
 
@@ -129,8 +131,28 @@ def calibrate_runs(identification: list[MeasuredRun], validation: list[MeasuredR
     calibrated = identify(ident, nominal, calibration)
     result = search(ident, nominal, calibrated, library(nominal), calibration, search_settings,
                     progress=lambda cid: step(f"effect {cid}"))
+    step("inverse method check")
+    fits = {m.run_id: inverse_fit(m, result.final.train) for m in ident + valid}
     return CalibrationReport(ident, valid, nominal, sens, calibrated, result, list(rejected or []),
-                             time.perf_counter() - t0)
+                             time.perf_counter() - t0, fits)
+
+
+def inverse_fit(model: RunModel, train: Train) -> dict:
+    """How well the command reconstructed for ``train`` reproduces the run when simulated (RK4)."""
+    from .inverse import check_forward, invert
+
+    sim = model.sim.with_train(model.train_for(train))
+    result = invert(model.run, sim, model.kin)
+    traj = check_forward(result, sim)
+    v_meas = np.interp(traj.t_s, model.kin.t_s, model.kin.speed_mps)
+    s_meas = np.interp(traj.t_s, model.kin.t_s, model.kin.position_m)
+    moving = result.kinematics.speed_mps > 0.05
+    return {"speed_rms_mps": float(np.sqrt(np.mean((traj.speed_mps - v_meas) ** 2))),
+            "position_max_error_m": float(np.max(np.abs(traj.position_m - s_meas))),
+            # the share of the run where the measurement needs > 3 % more traction than the model has
+            # (noise around full traction stays below that)
+            "traction_shortfall_share": float(np.mean(result.shortfall_n[moving] > 0.03 * result.traction_n[moving]))
+            if moving.any() else 0.0}
 
 
 def calibrated_train(report: CalibrationReport) -> Train:
