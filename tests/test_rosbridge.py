@@ -279,3 +279,39 @@ def test_the_driver_display_connects_and_follows_the_train_in_chromium(bridge, t
         assert v["status"] == "PLAN STALE" and "stale" in v["banner"]
     finally:
         browser.close()
+
+
+def test_a_bad_bridge_parameter_is_named_and_exits_2():
+    proc = subprocess.run([str(BIN / "train-advisory-bridge"), "--ros-args", "-p", "readable_topics:=[/nope]",
+                           "-p", f"port:={free_port()}"], env=env_for(DOMAIN + 1), capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 2
+    assert "rosbridge.readable_topics" in proc.stderr and "/nope" in proc.stderr
+
+
+def test_clients_over_the_limit_are_refused_and_the_others_kept():
+    from websockets.exceptions import InvalidStatus
+
+    port = free_port()
+    proc = subprocess.Popen([str(BIN / "train-advisory-bridge"), "--ros-args", "-p", f"port:={port}",
+                             "-p", "max_clients:=2"], env=env_for(DOMAIN + 1),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
+                break
+            except OSError:
+                time.sleep(0.2)
+        url = f"ws://127.0.0.1:{port}"
+        with connect(url) as a, connect(url) as b:
+            with pytest.raises(InvalidStatus) as info:
+                connect(url)
+            assert info.value.response.status_code == 503
+            for ws in (a, b):
+                ws.send(json.dumps({"op": "call_service", "service": "/rosapi/get_time"}))
+                assert recv_json(ws)["result"] is True
+    finally:
+        proc.terminate()
+        proc.communicate(timeout=30)
