@@ -49,6 +49,7 @@ class TrackPositionNode(Node):
         self.t0_run = self.events[0][0]
         self.t0_wall = time.monotonic() + 0.5   # let subscribers discover us first
         self.t0_clock = None
+        self.done_at = None
         self.create_timer(0.005, self.play, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"track position from {r.bag} (run {r.run_id}, {r.duration_s:.0f} s, "
                                f"{len(r.state_t_s)} states) x{self.p['rate']:g}")
@@ -75,8 +76,11 @@ class TrackPositionNode(Node):
                 msg.header.stamp = self.stamp(t)
                 self.pub_energy.publish(msg)
         if self.next >= len(self.events) and self.p["exit_at_end"]:
-            self.get_logger().info(f"run {r.run_id} played")
-            self.context.try_shutdown()
+            if self.done_at is None:
+                self.done_at = time.monotonic()
+                self.get_logger().info(f"run {r.run_id} played")
+            elif time.monotonic() - self.done_at > 1.0:   # let the last messages reach the subscribers
+                self.context.try_shutdown()
 
 
 def main() -> int:
