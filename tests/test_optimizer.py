@@ -157,3 +157,16 @@ def test_impossible_requests_are_refused(bundled):
         optimize(JourneyProblem(sim, 51_900.0, 131_000.0, 900.0), SETTINGS)
     with pytest.raises(InputError, match="not ahead"):
         JourneyProblem(sim, 131_000.0, 51_900.0, 1500.0)
+
+
+def test_a_start_a_little_behind_the_origin_belongs_to_the_first_segment(default_plan):
+    """Odometry noise at the platform: a train standing 0.3 m behind the journey's origin (found
+    by the bag-replay test, where it crashed the first plan)."""
+    problem, result = default_plan
+    origin = problem.segment_origin_m
+    behind = JourneyProblem(problem.sim, origin - 0.3, problem.destination_m, problem.arrival_time_s,
+                            start_time_s=problem.start_time_s, segment_origin_m=origin)
+    assert behind.first_segment == 0 and behind.n_segments == problem.n_segments
+    assert behind.segment_bounds_m()[0] == origin
+    res = replan(behind, Plan.from_command(problem, result.u, result.trajectory), budget_s=2.0)
+    assert res.plan is not None and res.plan.residuals.feasible

@@ -318,9 +318,10 @@ def test_the_bag_player_replays_with_clock_and_latched_topics(tmp_path):
 
 
 def test_a_bundled_measured_run_replayed_through_the_nodes_gets_plans_and_advice():
-    """End to end: the bag player replays a bundled measured run (bags/runs/) into the replanner;
-    plans and advice come out, and the first plan matches a direct call of the replanner's core."""
-    from train_advisory_msgs.msg import AdvisoryPlan
+    """End to end: the bag player replays a bundled measured run (bags/runs/) into the replanner,
+    which gets the run's journey on /journey as an integrator would send it; plans and advice come
+    out, and the first plan matches a direct call of the replanner's core."""
+    from train_advisory_msgs.msg import AdvisoryPlan, Journey
 
     from train_advisory.measured_run import read_run
     from train_advisory.optimizer import OptimizerSettings
@@ -332,15 +333,20 @@ def test_a_bundled_measured_run_replayed_through_the_nodes_gets_plans_and_advice
     ident, _ = bundled.bundled_runs()
     bag = next(p for p in ident if "bes_bel_steady" in p.name)   # the default journey, Besancon -> Belfort
     run = read_run(bag)
-    journey, line, train = bundled.journey_setup()
+    _, line, train = bundled.journey_setup()
     departure_s = run.start_stamp_ns / 1e9
-    arrival_s = departure_s + journey.scheduled_running_time_s
+    arrival_s = departure_s + run.scheduled_running_time_s   # the run's own timetable (RunInfo)
     settings = OptimizerSettings.load(bundled.config_dir() / "optimizer.yaml")
-    # the same call in this process first: it compiles the kernels into numba's cache, so the
-    # replanner process does not spend the first minute compiling while the bag runs on
-    replan(JourneyProblem(Simulator(line, train, run.wind), run.departure_m, run.arrival_m, arrival_s,
-                          start_time_s=departure_s, segment_origin_m=run.departure_m), None, budget_s=20.0,
-           settings=settings)
+    # a plan in another process first: it compiles the kernels into numba's cache, so the
+    # replanner does not spend its first minute compiling while the bag runs on (and no numba
+    # worker threads of this process compete with the nodes for the two cores meanwhile)
+    subprocess.run([sys.executable, "-c", "from train_advisory.cli import main; import sys; "
+                    "sys.exit(main(['simulate', '--json']))"], check=True, capture_output=True, timeout=300)
+    subprocess.run([sys.executable, "-c", "from train_advisory import bundled; from train_advisory.replan import "
+                    "replan; from train_advisory.problem import JourneyProblem; from train_advisory.simulator import "
+                    "Simulator; j, line, train = bundled.journey_setup(); replan(JourneyProblem(Simulator(line, "
+                    "train), 51900.0, 131000.0, 1200.0), None, budget_s=3.0)"], check=True, capture_output=True,
+                   timeout=300)
 
     env = env_for(57)
     replanner = subprocess.Popen([str(BIN / "train-advisory-replanner"), "--ros-args", "--params-file", PARAMS,
@@ -352,9 +358,14 @@ def test_a_bundled_measured_run_replayed_through_the_nodes_gets_plans_and_advice
     try:
         probe.node.create_subscription(AdvisoryPlan, "/advisory/plan", plans.append, LATCHED)
         probe.node.create_subscription(Advice, "/advisory/advice", advice.append, STREAM)
-        assert probe.spin_until(lambda: probe.node.count_publishers("/advisory/advice") > 0, 30)
+        journey = probe.node.create_publisher(Journey, "/journey", LATCHED)
+        assert probe.spin_until(lambda: journey.get_subscription_count() > 0, 30)
+        journey.publish(Journey(journey_id=run.run_id, line_id=line.line_id, train_id=train.train_id,
+                                origin_m=run.departure_m, destination_m=run.arrival_m,
+                                departure_time_s=departure_s, scheduled_arrival_time_s=arrival_s))
+        probe.spin_until(lambda: False, 1.0)
         player = subprocess.Popen([str(BIN / "train-advisory-bag-player"), "--ros-args", "-p", f"bag:={bag}",
-                                   "-p", "rate:=10.0", "-p", "exit_at_end:=false"], env=env,
+                                   "-p", "rate:=5.0", "-p", "exit_at_end:=false"], env=env,
                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         assert probe.spin_until(lambda: any(p.status == AdvisoryPlan.STATUS_OK for p in plans), 90), \
             [(p.status, p.status_reason) for p in plans]
@@ -368,10 +379,11 @@ def test_a_bundled_measured_run_replayed_through_the_nodes_gets_plans_and_advice
                 proc.send_signal(signal.SIGINT)
                 proc.communicate(timeout=30)
     first = next(p for p in plans if p.status == AdvisoryPlan.STATUS_OK)
-    assert first.destination_m == pytest.approx(run.arrival_m)
+    assert first.journey_id == run.run_id and first.destination_m == pytest.approx(run.arrival_m)
+    assert first.scheduled_arrival_time_s == pytest.approx(arrival_s)
     # planned from the state the replanner had then: the bag runs on while the first plan is made
     t_plan = first.planned_from_time_s - departure_s
-    assert 0.0 <= t_plan < 120.0 and run.departure_m <= first.planned_from_position_m < run.departure_m + 5000.0
+    assert 0.0 <= t_plan < 120.0 and run.departure_m - 5.0 <= first.planned_from_position_m < run.departure_m + 5000.0
     v_plan = float(np.interp(t_plan, run.state_t_s, run.speed_mps))
     s_plan = first.planned_from_position_m
     direct = replan(JourneyProblem(Simulator(line, train, run.wind), s_plan, run.arrival_m, arrival_s,

@@ -109,7 +109,9 @@ class JourneyProblem:
     # -- segments ---------------------------------------------------------------------------------
     @property
     def first_segment(self) -> int:
-        return int(np.floor((self.start_m - self.segment_origin_m) / self.segment_length_m + 1e-9))
+        """The segment holding ``start_m``; a start a little behind the origin (odometry noise at
+        the platform) belongs to the first segment, which the command extends backwards."""
+        return max(int(np.floor((self.start_m - self.segment_origin_m) / self.segment_length_m + 1e-9)), 0)
 
     @property
     def n_segments(self) -> int:

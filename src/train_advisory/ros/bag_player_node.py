@@ -24,6 +24,8 @@ PARAMS = {
     "rate": ParameterSpec(1.0, "bag seconds per wall second", low=0.01, high=1000.0),
     "start_offset_s": ParameterSpec(0.0, "start this far into the bag, s", low=0.0),
     "publish_clock": ParameterSpec(True, "publish /clock from the bag time"),
+    "clock_hz": ParameterSpec(40.0, "how often /clock is published, wall Hz (ros2 bag play's default: 40)",
+                              low=1.0, high=1000.0),
     "latched_topics": ParameterSpec(["/run/info", "/wind/forecast", "/journey", "/advisory/plan"],
                                     "topics published with the latched QoS"),
     "exit_at_end": ParameterSpec(True, "exit when the bag has been played"),
@@ -50,6 +52,7 @@ class BagPlayerNode(Node):
         self.t0_wall = time.monotonic() + 0.5  # let subscribers discover us first
         self.pending = None
         self.played = 0
+        self.next_clock = 0.0
         self.create_timer(0.005, self.play, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"playing {self.p['bag']} ({self.reader.message_count} messages) "
                                f"x{self.p['rate']:g}")
@@ -58,8 +61,11 @@ class BagPlayerNode(Node):
         bag_now = self.t0_bag + int((time.monotonic() - self.t0_wall) * self.p["rate"] * 1e9)
         if bag_now < self.t0_bag:
             return
-        if self.p["publish_clock"]:
+        now = time.monotonic()
+        if self.p["publish_clock"] and now >= self.next_clock:
+            # every /clock message wakes the timers of every use_sim_time node: not more than needed
             self.clock_pub.publish(ClockMsg(clock=to_stamp(bag_now * 1e-9)))
+            self.next_clock = now + 1.0 / self.p["clock_hz"]
         while True:
             if self.pending is None:
                 try:
