@@ -207,3 +207,28 @@ def test_calibration_settings_errors_name_the_key(tmp_path):
     p.write_text("effects: {bogus: 1}\n")
     with pytest.raises(InputError, match="bogus"):
         load_settings(p)
+
+
+def test_calibrate_cli_skips_runs_of_another_train(tmp_path, monkeypatch, capsys):
+    import shutil
+
+    import yaml
+    from test_measured_runs import write
+
+    from train_advisory.measured_run import read_run
+
+    config = tmp_path / "config"
+    shutil.copytree(PROJECT_ROOT / "config", config)
+    other = yaml.safe_load((config / "trains" / "tgv_dasye.yaml").read_text())
+    other["train_id"] = "tgv_other"
+    (config / "trains" / "tgv_other.yaml").write_text(yaml.safe_dump(other))
+    monkeypatch.setenv("TRAIN_ADVISORY_CONFIG", str(config))
+    ident, valid = bundled_runs()
+    foreign = write(tmp_path / "foreign", read_run(valid[0]), info_overrides={"train_id": "tgv_other",
+                                                                                 "run_id": "foreign"})
+    out = tmp_path / "cal"
+    assert cli_main(["calibrate", "--runs", *map(str, ident[:3]), "--validate", str(foreign), "--no-plots",
+                     "--out", str(out)]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["runs"]["validation"] == [] and len(report["runs"]["identification"]) == 3
+    assert "skipped run foreign: train tgv_other, not tgv_dasye" in capsys.readouterr().err

@@ -22,22 +22,27 @@ from train_advisory.ros.common import LATCHED, STREAM  # noqa: E402
 DOMAIN = 58
 
 
-@pytest.fixture(scope="module")
-def bridge():
-    port = free_port()
-    proc = subprocess.Popen([str(BIN / "train-advisory-bridge"), "--ros-args", "-p", f"port:={port}",
-                             "-p", "max_frame_bytes:=4096", "-p", "max_messages_per_s:=200.0"],
-                            env=env_for(DOMAIN), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+def start_bridge(port: int, domain: int, *params: str) -> subprocess.Popen:
+    """A bridge process on 127.0.0.1:port, once it accepts connections."""
+    args = [str(BIN / "train-advisory-bridge"), "--ros-args", "-p", f"port:={port}"]
+    for p in params:
+        args += ["-p", p]
+    proc = subprocess.Popen(args, env=env_for(domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     deadline = time.monotonic() + 30
     while time.monotonic() < deadline:
         try:
             socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
-            break
+            return proc
         except OSError:
             time.sleep(0.2)
-    else:
-        proc.kill()
-        pytest.fail(f"bridge did not start: {proc.communicate()[0]}")
+    proc.kill()
+    pytest.fail(f"bridge did not start: {proc.communicate()[0]}")
+
+
+@pytest.fixture(scope="module")
+def bridge():
+    port = free_port()
+    proc = start_bridge(port, DOMAIN, "max_frame_bytes:=4096", "max_messages_per_s:=200.0")
     probe = Probe(DOMAIN)
     yield {"port": port, "url": f"ws://127.0.0.1:{port}", "probe": probe, "proc": proc}
     probe.close()
@@ -293,17 +298,8 @@ def test_clients_over_the_limit_are_refused_and_the_others_kept():
     from websockets.exceptions import InvalidStatus
 
     port = free_port()
-    proc = subprocess.Popen([str(BIN / "train-advisory-bridge"), "--ros-args", "-p", f"port:={port}",
-                             "-p", "max_clients:=2"], env=env_for(DOMAIN + 1),
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = start_bridge(port, DOMAIN + 1, "max_clients:=2")
     try:
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            try:
-                socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
-                break
-            except OSError:
-                time.sleep(0.2)
         url = f"ws://127.0.0.1:{port}"
         with connect(url) as a, connect(url) as b:
             with pytest.raises(InvalidStatus) as info:

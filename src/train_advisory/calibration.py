@@ -86,27 +86,16 @@ class RunModel:
         self._idx = np.minimum(np.floor(x).astype(np.int64), len(self.kin.t_s) - 2)
         self._frac = x - self._idx
         self._out = np.zeros(len(self._idx))
-        self._measured_cache: dict[float, np.ndarray] = {}
 
     @property
     def run_id(self) -> str:
         return self.run.run_id
 
-    def measured_at(self, meter_delay_s: float = 0.0, t_s: np.ndarray | None = None) -> np.ndarray:
-        """The meter's net energy at the kinematic instants (default: the samples), since the
-        start; a meter lagging by ``meter_delay_s`` shows at ``t + delay`` what was true at t."""
-        if t_s is None:
-            cached = self._measured_cache.get(meter_delay_s)
-            if cached is not None:
-                return cached
-        t = self.sample_t_s if t_s is None else t_s
-        net = self.run.net_j
-        e = np.interp(t + meter_delay_s, self.run.meter_t_s, net) - np.interp(meter_delay_s, self.run.meter_t_s, net)
-        if t_s is None:
-            if len(self._measured_cache) > 64:
-                self._measured_cache.clear()
-            self._measured_cache[meter_delay_s] = e
-        return e
+    def measured_at(self, meter_delay_s: float = 0.0) -> np.ndarray:
+        """The meter's net energy at the sample instants, since the start; a meter lagging by
+        ``meter_delay_s`` shows at ``t + delay`` what was true at t."""
+        t, net = self.run.meter_t_s, self.run.net_j
+        return np.interp(self.sample_t_s + meter_delay_s, t, net) - np.interp(meter_delay_s, t, net)
 
     def train_for(self, train: Train) -> Train:
         return train.with_mass(self.run.train.mass_kg)

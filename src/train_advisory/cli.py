@@ -445,15 +445,13 @@ def cmd_calibrate(args) -> int:
     if not runs_i:
         bar.close()
         raise InputError("--runs", None, "no usable identification run (every bag was rejected)")
-    nominal = train or runs_i[0].train.with_mass(runs_i[0].train.mass_kg)
-    if train is None:
-        from .config_files import load_train
-        nominal = load_train(bundled.train_path(runs_i[0].train.train_id))
-    other = [r for r in runs_i + runs_v if r.train.train_id != nominal.train_id]
-    for r in other:
-        print(f"calibrate: skipped run {r.run_id}: train {r.train.train_id}, not {nominal.train_id}", file=sys.stderr)
-    runs_i = [r for r in runs_i if r not in other]
-    runs_v = [r for r in runs_v if r not in other]
+    nominal = train or load_train(bundled.train_path(runs_i[0].train.train_id))
+    for r in runs_i + runs_v:
+        if r.train.train_id != nominal.train_id:
+            print(f"calibrate: skipped run {r.run_id}: train {r.train.train_id}, not {nominal.train_id}",
+                  file=sys.stderr)
+    runs_i = [r for r in runs_i if r.train.train_id == nominal.train_id]
+    runs_v = [r for r in runs_v if r.train.train_id == nominal.train_id]
     report = calibrate_runs(runs_i, runs_v, nominal, cal_settings, search_settings, rejected, progress=step)
     step("figures")
     files = write_outputs(report, args.out, plots=not args.no_plots)

@@ -26,6 +26,7 @@ rough part of the residual along the line is reported as a second, scale-free in
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -194,7 +195,7 @@ def search(models: list[RunModel], nominal: Train, calibrated: Identification,
         round_ev = []
         for *_, ev in evidence:
             if best is not None and ev.id == best[3].id:
-                ev = CandidateEvidence(**{**ev.__dict__, "selected": True})
+                ev = dataclasses.replace(ev, selected=True)
             round_ev.append(ev)
         rounds.append(round_ev)
         if best is None:

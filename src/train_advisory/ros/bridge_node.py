@@ -132,7 +132,6 @@ class Client:
     subs: dict = field(default_factory=dict)
     wake: asyncio.Event = field(default_factory=asyncio.Event)
     last_rate_error: float = 0.0
-    dropped: int = 0
 
 
 class Bridge:
@@ -144,7 +143,6 @@ class Bridge:
         self.clients: set[Client] = set()
         self.latest: dict[str, str] = {}    # last JSON per latched topic, for late subscribers
         self.next_id = 0
-        self.counts = collections.Counter()
         self.dmi_dir = Path(self.p["dmi_dir"]) if self.p["dmi_dir"] else DMI_DIR
 
     # -- ROS -> clients -------------------------------------------------------------------------
@@ -167,9 +165,7 @@ class Bridge:
             if sub.flush is None:
                 sub.flush = self.loop.call_later(sub.throttle_s - (now - sub.last_sent), self.flush, client, topic)
             return
-        if len(sub.queue) == sub.queue.maxlen:
-            client.dropped += 1
-        sub.queue.append(text)
+        sub.queue.append(text)   # a full queue drops its oldest message
         sub.last_sent = now
         client.wake.set()
 
@@ -198,7 +194,6 @@ class Bridge:
         await client.ws.send(json.dumps(obj, allow_nan=False))
 
     async def error(self, client: Client, message: str, req_id=None) -> None:
-        self.counts["errors"] += 1
         obj = {"op": "status", "level": "error", "msg": message}
         if req_id is not None:
             obj["id"] = req_id
@@ -239,7 +234,6 @@ class Bridge:
         if handler is None:
             return await self.error(client, f"unknown op {op!r} (supported: subscribe, unsubscribe, advertise, "
                                             f"unadvertise, publish, call_service)", req_id)
-        self.counts[op] += 1
         await handler(client, req, req_id)
 
     def _check_type(self, topic: str, req: dict) -> str | None:

@@ -20,6 +20,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from train_advisory_msgs.msg import Advice, EnergyMeter, TrainState
 
 from .. import bundled, kernel
+from ..forces import capacity_force_n
 from ..simulator import Simulator
 from ..wind import load_wind
 from .common import STREAM, TOPIC_ADVICE, TOPIC_ENERGY, TOPIC_STATE, ParameterSpec, declare, spin_node, to_stamp
@@ -152,9 +153,10 @@ class SimulatedTrainNode(Node):
         inertia = p.mass_kg * p.rotating_mass_factor
         force = (allowed - v) / dt * inertia + p.davis_a_n  # resistance at creeping speed: A
         if force >= 0.0:
-            capacity = min(p.traction_max_force_n, p.traction_max_power_w / max(v, 0.1), p.adhesion_max_force_n)
+            capacity = kernel.traction_capacity_n(p, max(v, 0.1))
         else:
-            capacity = min(p.ebrake_max_force_n, p.ebrake_max_power_w / max(v, 0.1)) + p.pneumatic_max_force_n
+            e_cap = capacity_force_n(p.ebrake_max_force_n, p.ebrake_max_power_w, max(v, 0.1))
+            capacity = e_cap + p.pneumatic_max_force_n
         return float(np.clip(force / capacity, -1.0, 1.0))
 
     def arrive(self):
