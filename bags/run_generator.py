@@ -1,7 +1,7 @@
 """Generate "measured" runs: a truth model drives the bundled line and a recorder writes bags.
 
 This is the stand-in for a fleet's on-board recorders. It lives apart from the calibration code
-(``train_advisory.calibration`` and friends never import it nor read its settings): calibration
+(``train_advisory.calibration`` never import it nor read its settings): calibration
 only sees the bags, exactly as it would see bags recorded on a real train.
 
 The truth model is the nominal train file with
@@ -35,13 +35,13 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from train_advisory.bags import BagWriter, typestore
-from train_advisory.bundled import line_path, train_path
-from train_advisory.config_files import load_line, load_train
-from train_advisory.simulator import Simulator
-from train_advisory.track_profile import COL_SPEED_LIMIT
-from train_advisory.train import Davis, LinearEfficiency, Train
-from train_advisory.wind import WindProfile
+from train_advisory.io.config_files import load_line, load_train
+from train_advisory.io.resources import line_path, train_path
+from train_advisory.io.rosbag import BagWriter, typestore
+from train_advisory.model.track_profile import COL_SPEED_LIMIT
+from train_advisory.model.train import Davis, LinearEfficiency, Train
+from train_advisory.model.wind import WindProfile
+from train_advisory.sim.simulator import Simulator
 
 HERE = Path(__file__).resolve().parent
 DEFAULT_SETTINGS = HERE / "generator.yaml"

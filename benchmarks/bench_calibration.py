@@ -14,11 +14,11 @@ import statistics
 import tempfile
 import time
 
-from train_advisory import calibration as cal
-from train_advisory.bundled import bundled_runs, train_path
-from train_advisory.calibration_report import calibrate_runs, write_outputs
-from train_advisory.config_files import load_train
-from train_advisory.measured_run import read_runs
+from train_advisory.calibration import identification as cal
+from train_advisory.calibration.report import calibrate_runs, write_outputs
+from train_advisory.io.config_files import load_train
+from train_advisory.io.measured_run import read_runs
+from train_advisory.io.resources import bundled_runs, train_path
 
 
 def once(ident_paths, valid_paths, nominal, plots: bool) -> dict:

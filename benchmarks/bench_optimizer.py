@@ -16,18 +16,18 @@ import time
 
 import numpy as np
 
-from train_advisory import bundled
-from train_advisory.baseline import timetable_run
-from train_advisory.config_files import load_line, load_train
-from train_advisory.executors import KernelThreads, ProcessPool
-from train_advisory.journey import load_journey
-from train_advisory.minimum_time import minimum_time_run
-from train_advisory.optimizer import OptimizerSettings, optimize
-from train_advisory.plan import Plan
-from train_advisory.problem import JourneyProblem
-from train_advisory.reference_dp import GridSettings, solve_reference
-from train_advisory.replan import replan
-from train_advisory.simulator import Simulator
+from train_advisory.io import resources as bundled
+from train_advisory.io.config_files import load_line, load_train
+from train_advisory.io.journey_file import load_journey
+from train_advisory.onboard.replan import replan
+from train_advisory.planning.executors import KernelThreads, ProcessPool
+from train_advisory.planning.minimum_time import minimum_time_run
+from train_advisory.planning.optimizer import OptimizerSettings, optimize
+from train_advisory.planning.plan import Plan
+from train_advisory.planning.problem import JourneyProblem
+from train_advisory.planning.reference import GridSettings, solve_reference
+from train_advisory.planning.timetable import timetable_run
+from train_advisory.sim.simulator import Simulator
 
 REFERENCE_GRID = GridSettings(0.25, 41, 8)
 

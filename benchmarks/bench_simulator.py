@@ -20,11 +20,11 @@ import time
 import numba
 import numpy as np
 
-from train_advisory import bundled
-from train_advisory.baseline import timetable_run
-from train_advisory.config_files import load_line, load_train
-from train_advisory.minimum_time import minimum_time_run
-from train_advisory.simulator import SegmentCommand, Simulator
+from train_advisory.io import resources as bundled
+from train_advisory.io.config_files import load_line, load_train
+from train_advisory.planning.minimum_time import minimum_time_run
+from train_advisory.planning.timetable import timetable_run
+from train_advisory.sim.simulator import SegmentCommand, Simulator
 
 SEGMENT_M = 200.0
 

@@ -7,7 +7,7 @@ os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 from factories import bundled_setup  # noqa: E402
 
-from train_advisory.simulator import Simulator  # noqa: E402
+from train_advisory.sim.simulator import Simulator  # noqa: E402
 
 
 @pytest.fixture(scope="session")

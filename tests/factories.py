@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from train_advisory import bundled
-from train_advisory.line import CurveSection, Line, StepProfile
-from train_advisory.train import Capacity, Davis, LinearEfficiency, Train
+from train_advisory.io import resources as bundled
+from train_advisory.model.line import CurveSection, Line, StepProfile
+from train_advisory.model.train import Capacity, Davis, LinearEfficiency, Train
 from train_advisory.units import kmh_to_mps
 
 

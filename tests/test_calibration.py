@@ -13,13 +13,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from train_advisory import calibration as cal
-from train_advisory.bundled import PROJECT_ROOT, bundled_runs
-from train_advisory.calibration_report import calibrate_runs
-from train_advisory.cli import main as cli_main
-from train_advisory.config_files import load_train
-from train_advisory.measured_run import read_runs
+from train_advisory.app.cli import main as cli_main
+from train_advisory.calibration import identification as cal
+from train_advisory.calibration.report import calibrate_runs
+from train_advisory.io.config_files import load_train
+from train_advisory.io.measured_run import read_runs
+from train_advisory.io.resources import bundled_runs
 
+PROJECT_ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(PROJECT_ROOT / "bags"))
 import run_generator as gen  # noqa: E402
 
@@ -118,7 +119,7 @@ def test_sensitivity_table_has_the_eleven_parameters_and_sensible_signs(tmp_path
 
 
 def test_inverse_method_reproduces_the_measured_speed(tmp_path):
-    from train_advisory.inverse import check_forward, invert
+    from train_advisory.calibration.inverse import check_forward, invert
 
     ident, _ = generate(tmp_path, effects={})
     model = cal.RunModel(ident[3])
@@ -160,8 +161,8 @@ def test_calibrate_cli_on_the_bundled_runs_names_the_generators_effect(tmp_path,
     assert "effect found: tunnel_drag" in capsys.readouterr().out
 
     # the effect is a real term of the model from the calibrated train file on
-    from train_advisory.bundled import journey_setup
-    from train_advisory.simulator import SegmentCommand, Simulator
+    from train_advisory.io.resources import journey_setup
+    from train_advisory.sim.simulator import SegmentCommand, Simulator
     calibrated = load_train(out / "calibrated_train.yaml")
     assert calibrated.effects.tunnel_extra_c_n_per_mps2 == pytest.approx(8.0, rel=0.15)
     _, line, _ = journey_setup()
@@ -194,7 +195,7 @@ def test_calibrate_cli_without_a_usable_run_is_a_clear_error(tmp_path, capsys):
 
 
 def test_calibration_settings_errors_name_the_key(tmp_path):
-    from train_advisory.calibration_report import load_settings
+    from train_advisory.calibration.report import load_settings
     from train_advisory.errors import InputError
 
     p = tmp_path / "c.yaml"
@@ -215,7 +216,7 @@ def test_calibrate_cli_skips_runs_of_another_train(tmp_path, monkeypatch, capsys
     import yaml
     from test_measured_runs import write
 
-    from train_advisory.measured_run import read_run
+    from train_advisory.io.measured_run import read_run
 
     config = tmp_path / "config"
     shutil.copytree(PROJECT_ROOT / "config", config)

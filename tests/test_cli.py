@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from train_advisory.bundled import config_dir
+from train_advisory.io.resources import config_dir
 
 EXE = Path(sys.executable).with_name("train-advisory")
 

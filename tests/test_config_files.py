@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 import yaml
 
-from train_advisory import bundled
-from train_advisory.cli import load_command_file
-from train_advisory.config_files import load_line, load_train, save_train
 from train_advisory.errors import InputError
-from train_advisory.journey import load_journey
-from train_advisory.wind import load_wind
+from train_advisory.io import resources as bundled
+from train_advisory.io.command_file import load_command_file
+from train_advisory.io.config_files import load_line, load_train, save_train
+from train_advisory.io.journey_file import load_journey
+from train_advisory.io.wind_file import load_wind
 
 LINE = yaml.safe_load(bundled.line_path("lgv_rhin_rhone_est").read_text())
 TRAIN = yaml.safe_load(bundled.train_path("tgv_dasye").read_text())

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import yaml
 
-from train_advisory.stack import load_stack
+from train_advisory.app.supervisor import load_stack
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPTS = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"])

@@ -8,12 +8,12 @@ from pathlib import Path
 
 import pytest
 
-from train_advisory import bundled
 from train_advisory.errors import InputError
-from train_advisory.legs import plan_legs
-from train_advisory.optimizer import OptimizerSettings
-from train_advisory.simulator import Simulator
-from train_advisory.ttobench import load_ttobench_journey, load_ttobench_track, load_ttobench_train
+from train_advisory.io import resources as bundled
+from train_advisory.io.ttobench import load_ttobench_journey, load_ttobench_track, load_ttobench_train
+from train_advisory.planning.multi_stop import plan_legs
+from train_advisory.planning.optimizer import OptimizerSettings
+from train_advisory.sim.simulator import Simulator
 
 TTO = bundled.config_dir() / "ttobench"
 FEASIBLE = bundled.config_dir() / "journeys" / "stgallen_wil_two_legs.json"

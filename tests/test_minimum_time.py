@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from factories import flat_line, simple_train
 
-from train_advisory.baseline import timetable_run
 from train_advisory.errors import InputError
-from train_advisory.minimum_time import minimum_time_run
-from train_advisory.simulator import Simulator
+from train_advisory.planning.minimum_time import minimum_time_run
+from train_advisory.planning.timetable import timetable_run
+from train_advisory.sim.simulator import Simulator
 
 
 def test_minimum_time_run_never_exceeds_the_limit_and_stops_at_the_destination(bundled):

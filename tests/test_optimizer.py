@@ -4,17 +4,17 @@ import numpy as np
 import pytest
 from factories import flat_line, simple_train
 
-from train_advisory import bundled
-from train_advisory.baseline import timetable_run
 from train_advisory.errors import InputError
-from train_advisory.minimum_time import minimum_time_run
-from train_advisory.optimizer import OptimizerSettings, Phase, optimize
-from train_advisory.plan import Plan
-from train_advisory.problem import JourneyProblem
-from train_advisory.reference_dp import GridSettings, solve_reference
-from train_advisory.replan import STATUS_OK, replan
-from train_advisory.simulator import Simulator
-from train_advisory.ttobench import load_ttobench_track, load_ttobench_train
+from train_advisory.io import resources as bundled
+from train_advisory.io.ttobench import load_ttobench_track, load_ttobench_train
+from train_advisory.onboard.replan import STATUS_OK, replan
+from train_advisory.planning.minimum_time import minimum_time_run
+from train_advisory.planning.optimizer import OptimizerSettings, Phase, optimize
+from train_advisory.planning.plan import Plan
+from train_advisory.planning.problem import JourneyProblem
+from train_advisory.planning.reference import GridSettings, solve_reference
+from train_advisory.planning.timetable import timetable_run
+from train_advisory.sim.simulator import Simulator
 
 SETTINGS = OptimizerSettings.load(bundled.config_dir() / "optimizer.yaml")
 TTO = bundled.config_dir() / "ttobench"
@@ -123,7 +123,7 @@ def test_replan_says_when_the_schedule_cannot_be_met(default_plan):
 
 def test_the_dask_executor_gives_the_local_result(small_journey):
     distributed = pytest.importorskip("distributed")
-    from train_advisory.executors import DaskExecutor, KernelThreads
+    from train_advisory.planning.executors import DaskExecutor, KernelThreads
     settings = OptimizerSettings(phases=(Phase(5, 0.1, False, 15),), seed=7)
     local = optimize(small_journey, settings, executor=KernelThreads())
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None,
@@ -138,7 +138,7 @@ def test_the_dask_executor_gives_the_local_result(small_journey):
 
 
 def test_the_process_pool_gives_the_local_result(small_journey):
-    from train_advisory.executors import KernelThreads, ProcessPool
+    from train_advisory.planning.executors import KernelThreads, ProcessPool
     settings = OptimizerSettings(phases=(Phase(5, 0.1, False, 5),), seed=3)
     pool = ProcessPool(2)
     try:

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 from factories import flat_line, simple_train
 
-from train_advisory import kernel
-from train_advisory.minimum_time import minimum_time_run
-from train_advisory.simulator import SegmentCommand, Simulator
-from train_advisory.track_profile import COL_SIN_SLOPE, car_offsets_m
-from train_advisory.train import Davis
+from train_advisory.model.track_profile import COL_SIN_SLOPE, car_offsets_m
+from train_advisory.model.train import Davis
+from train_advisory.planning.minimum_time import minimum_time_run
+from train_advisory.sim import kernel
+from train_advisory.sim.simulator import SegmentCommand, Simulator
 from train_advisory.units import STANDARD_GRAVITY_MPS2 as G
 
 
@@ -177,7 +177,7 @@ def test_a_standing_train_does_not_roll_back():
 
 
 def test_wind_changes_the_aerodynamic_force():
-    from train_advisory.wind import WindProfile
+    from train_advisory.model.wind import WindProfile
     line = flat_line(100_000.0)
     train = simple_train()
     cmd = SegmentCommand.constant(0.0, line.length_m, 0.6)
@@ -233,7 +233,7 @@ def _cruise(train, line=None, start_speed_mps=60.0, u=0.6, seconds=120.0):
 
 
 def test_model_effects_act_in_the_kernel():
-    from train_advisory.line import Tunnel
+    from train_advisory.model.line import Tunnel
 
     base = simple_train()
     ref = _cruise(base)

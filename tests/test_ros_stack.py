@@ -20,10 +20,10 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from train_advisory_msgs.msg import Advice, TrainState  # noqa: E402
 
-from train_advisory import bundled  # noqa: E402
+from train_advisory.app.supervisor import load_stack  # noqa: E402
 from train_advisory.errors import InputError  # noqa: E402
+from train_advisory.io import resources as bundled  # noqa: E402
 from train_advisory.ros.common import STREAM, to_stamp  # noqa: E402
-from train_advisory.stack import load_stack  # noqa: E402
 
 BIN = Path(sys.executable).parent
 PARAMS = str(bundled.config_dir() / "nodes.yaml")
@@ -234,7 +234,7 @@ def test_a_replan_over_budget_keeps_the_last_plan_marked_degraded():
 def test_the_recorder_writes_a_bag_that_rosbags_reads(tmp_path):
     from rosbags.rosbag2 import Reader
 
-    from train_advisory.bags import typestore
+    from train_advisory.io.rosbag import typestore
     out = tmp_path / "run"
     rec = subprocess.Popen([str(BIN / "train-advisory-recorder"), "--ros-args", "-p", f"output_dir:={out}"],
                            env=env_for(55), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -273,7 +273,7 @@ def _write_run_bag(path):
     from rclpy.serialization import serialize_message
     from train_advisory_msgs.msg import RunInfo
 
-    from train_advisory.bags import BagWriter
+    from train_advisory.io.rosbag import BagWriter
     bag = BagWriter(path)
     info = RunInfo(run_id="r1", line_id="lgv_rhin_rhone_est", train_id="tgv_dasye", mass_kg=424000.0)
     bag.write("/run/info", "train_advisory_msgs/msg/RunInfo", 1_000_000_000, serialize_message(info))
@@ -323,12 +323,12 @@ def test_a_bundled_measured_run_replayed_through_the_nodes_gets_plans_and_advice
     out, and the first plan matches a direct call of the replanner's core."""
     from train_advisory_msgs.msg import AdvisoryPlan, Journey
 
-    from train_advisory.measured_run import read_run
-    from train_advisory.optimizer import OptimizerSettings
-    from train_advisory.problem import JourneyProblem
-    from train_advisory.replan import replan
+    from train_advisory.io.measured_run import read_run
+    from train_advisory.onboard.replan import replan
+    from train_advisory.planning.optimizer import OptimizerSettings
+    from train_advisory.planning.problem import JourneyProblem
     from train_advisory.ros.common import LATCHED
-    from train_advisory.simulator import Simulator
+    from train_advisory.sim.simulator import Simulator
 
     ident, _ = bundled.bundled_runs()
     bag = next(p for p in ident if "bes_bel_steady" in p.name)   # the default journey, Besancon -> Belfort
@@ -340,11 +340,13 @@ def test_a_bundled_measured_run_replayed_through_the_nodes_gets_plans_and_advice
     # a plan in another process first: it compiles the kernels into numba's cache, so the
     # replanner does not spend its first minute compiling while the bag runs on (and no numba
     # worker threads of this process compete with the nodes for the two cores meanwhile)
-    subprocess.run([sys.executable, "-c", "from train_advisory.cli import main; import sys; "
+    subprocess.run([sys.executable, "-c", "from train_advisory.app.cli import main; import sys; "
                     "sys.exit(main(['simulate', '--json']))"], check=True, capture_output=True, timeout=300)
-    subprocess.run([sys.executable, "-c", "from train_advisory import bundled; from train_advisory.replan import "
-                    "replan; from train_advisory.problem import JourneyProblem; from train_advisory.simulator import "
-                    "Simulator; j, line, train = bundled.journey_setup(); replan(JourneyProblem(Simulator(line, "
+    subprocess.run([sys.executable, "-c", "from train_advisory.io import resources as bundled; "
+                    "from train_advisory.onboard.replan import replan; "
+                    "from train_advisory.planning.problem import JourneyProblem; "
+                    "from train_advisory.sim.simulator import Simulator; "
+                    "j, line, train = bundled.journey_setup(); replan(JourneyProblem(Simulator(line, "
                     "train), 51900.0, 131000.0, 1200.0), None, budget_s=3.0)"], check=True, capture_output=True,
                    timeout=300)
 
@@ -403,7 +405,7 @@ def test_a_bundled_measured_run_replayed_through_the_nodes_gets_plans_and_advice
 def test_the_track_position_node_publishes_a_measured_run_as_live_odometry():
     from train_advisory_msgs.msg import EnergyMeter
 
-    from train_advisory.measured_run import read_run
+    from train_advisory.io.measured_run import read_run
     ident, _ = bundled.bundled_runs()
     bag = next(p for p in ident if "vil_bes" in p.name)
     run = read_run(bag)
@@ -448,7 +450,7 @@ def test_the_track_position_node_names_a_bad_bag_and_exits_2(tmp_path):
 def test_the_wind_node_publishes_the_forecast_of_a_bag_latched():
     from train_advisory_msgs.msg import WindProfile
 
-    from train_advisory.measured_run import read_run
+    from train_advisory.io.measured_run import read_run
     from train_advisory.ros.common import LATCHED
     ident, _ = bundled.bundled_runs()
     run = read_run(ident[0])

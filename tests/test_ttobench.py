@@ -6,11 +6,11 @@ import json
 import numpy as np
 import pytest
 
-from train_advisory.bundled import config_dir
 from train_advisory.errors import InputError
-from train_advisory.minimum_time import minimum_time_run
-from train_advisory.simulator import Simulator
-from train_advisory.ttobench import load_ttobench_track, load_ttobench_train
+from train_advisory.io.resources import config_dir
+from train_advisory.io.ttobench import load_ttobench_track, load_ttobench_train
+from train_advisory.planning.minimum_time import minimum_time_run
+from train_advisory.sim.simulator import Simulator
 
 TTOBENCH = config_dir() / "ttobench"
 TRACKS = sorted((TTOBENCH / "tracks").glob("*.json"))
@@ -68,7 +68,7 @@ def test_tunnel_resistance_applies_inside_tunnels_only():
     line = load_ttobench_track(TTOBENCH / "tracks" / "00_reference_with_tunnels.json")
     train = load_ttobench_train(TTOBENCH / "trains" / "CH_Stadler_FLIRT_TPF.json")
     sim = Simulator(line, train)
-    from train_advisory.track_profile import COL_TUNNEL_C
+    from train_advisory.model.track_profile import COL_TUNNEL_C
     c = sim.profile.column(COL_TUNNEL_C, np.array([6000.0, 7600.0, 22000.0]))
     assert c[0] == 0.0
     assert c[1] == pytest.approx(0.0005579 * 1e3 * 3.6**2)       # 40 m^2 tunnel

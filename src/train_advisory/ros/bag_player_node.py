@@ -15,9 +15,9 @@ from rclpy.node import Node
 from rosbags.rosbag2 import Reader
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-from ..errors import InputError
-from .common import LATCHED, STREAM, ParameterSpec, declare, spin_node, to_stamp
-from .recorder_node import message_class
+from train_advisory.errors import InputError
+from train_advisory.ros.common import LATCHED, STREAM, ParameterSpec, declare, spin_node, to_stamp
+from train_advisory.ros.recorder_node import message_class
 
 PARAMS = {
     "bag": ParameterSpec("", "rosbag2 folder to play", check=lambda v: None if v else "required"),

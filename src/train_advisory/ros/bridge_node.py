@@ -33,7 +33,8 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
-from .common import (
+from train_advisory.io.resources import dmi_dir
+from train_advisory.ros.common import (
     LATCHED,
     STREAM,
     TOPIC_ADVICE,
@@ -46,7 +47,7 @@ from .common import (
     ParameterSpec,
     declare,
 )
-from .msg_json import MessageFieldError, from_json, message_class, normalise_type, to_json
+from train_advisory.ros.msg_json import MessageFieldError, from_json, message_class, normalise_type, to_json
 
 TOPIC_TYPES = {
     TOPIC_STATE: "train_advisory_msgs/msg/TrainState",
@@ -60,7 +61,7 @@ TOPIC_TYPES = {
     "/clock": "rosgraph_msgs/msg/Clock",
 }
 LATCHED_TOPICS = {TOPIC_WIND, TOPIC_JOURNEY, TOPIC_PLAN, "/run/info"}
-DMI_DIR = Path(__file__).resolve().parents[1] / "dmi"
+DMI_DIR = dmi_dir()
 
 
 def _topic_list(value):

@@ -8,8 +8,8 @@ import threading
 
 from rclpy.node import Node
 
-from ..bags import BagWriter
-from .common import LATCHED, STREAM, ParameterSpec, declare, spin_node
+from train_advisory.io.rosbag import BagWriter
+from train_advisory.ros.common import LATCHED, STREAM, ParameterSpec, declare, spin_node
 
 PARAMS = {
     "output_dir": ParameterSpec("", "new rosbag2 folder to write (must not exist)",

@@ -22,16 +22,16 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from train_advisory_msgs.msg import Advice, AdvisoryPlan, EnergyMeter, Journey, TrainState, WindProfile
 
-from .. import advisor, bundled
-from ..errors import InputError
-from ..optimizer import OptimizerSettings
-from ..plan import Plan
-from ..problem import JourneyProblem
-from ..replan import STATUS_INFEASIBLE, STATUS_OK, replan
-from ..simulator import Simulator
-from ..track_profile import COL_SPEED_LIMIT
-from ..wind import WindProfile as CoreWind
-from .common import (
+from train_advisory.errors import InputError
+from train_advisory.io import resources as bundled
+from train_advisory.model.track_profile import COL_SPEED_LIMIT
+from train_advisory.model.wind import WindProfile as CoreWind
+from train_advisory.onboard import advice as advisor
+from train_advisory.onboard.replan import STATUS_INFEASIBLE, STATUS_OK, replan
+from train_advisory.planning.optimizer import OptimizerSettings
+from train_advisory.planning.plan import Plan
+from train_advisory.planning.problem import JourneyProblem
+from train_advisory.ros.common import (
     LATCHED,
     STREAM,
     TOPIC_ADVICE,
@@ -47,6 +47,7 @@ from .common import (
     stamp_s,
     to_stamp,
 )
+from train_advisory.sim.simulator import Simulator
 
 STATUS = {"ok": AdvisoryPlan.STATUS_OK, "degraded": AdvisoryPlan.STATUS_DEGRADED, "stale": AdvisoryPlan.STATUS_STALE,
           "infeasible": AdvisoryPlan.STATUS_INFEASIBLE, "none": AdvisoryPlan.STATUS_NONE}

@@ -19,11 +19,21 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from train_advisory_msgs.msg import Advice, EnergyMeter, TrainState
 
-from .. import bundled, kernel
-from ..forces import capacity_force_n
-from ..simulator import Simulator
-from ..wind import load_wind
-from .common import STREAM, TOPIC_ADVICE, TOPIC_ENERGY, TOPIC_STATE, ParameterSpec, declare, spin_node, to_stamp
+from train_advisory.io import resources as bundled
+from train_advisory.io.wind_file import load_wind
+from train_advisory.model.forces import capacity_force_n
+from train_advisory.ros.common import (
+    STREAM,
+    TOPIC_ADVICE,
+    TOPIC_ENERGY,
+    TOPIC_STATE,
+    ParameterSpec,
+    declare,
+    spin_node,
+    to_stamp,
+)
+from train_advisory.sim import kernel
+from train_advisory.sim.simulator import Simulator
 
 PARAMS = {
     "journey_file": ParameterSpec("", "journey YAML (default: the bundled default journey)"),

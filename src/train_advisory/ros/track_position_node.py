@@ -16,9 +16,9 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from train_advisory_msgs.msg import EnergyMeter, TrainState
 
-from ..errors import InputError
-from ..measured_run import read_run
-from .common import STREAM, TOPIC_ENERGY, TOPIC_STATE, ParameterSpec, declare, spin_node, to_stamp
+from train_advisory.errors import InputError
+from train_advisory.io.measured_run import read_run
+from train_advisory.ros.common import STREAM, TOPIC_ENERGY, TOPIC_STATE, ParameterSpec, declare, spin_node, to_stamp
 
 PARAMS = {
     "bag": ParameterSpec("", "measured-run bag (rosbag2 folder or .mcap file)",

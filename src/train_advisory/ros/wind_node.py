@@ -6,9 +6,9 @@ from __future__ import annotations
 from rclpy.node import Node
 from train_advisory_msgs.msg import WindProfile
 
-from ..wind import WindProfile as CoreWind
-from ..wind import load_wind
-from .common import LATCHED, TOPIC_WIND, ParameterSpec, declare, spin_node, to_stamp
+from train_advisory.io.wind_file import load_wind
+from train_advisory.model.wind import WindProfile as CoreWind
+from train_advisory.ros.common import LATCHED, TOPIC_WIND, ParameterSpec, declare, spin_node, to_stamp
 
 PARAMS = {
     "wind_file": ParameterSpec("", "wind file (YAML/JSON: position_m, along_track_mps); empty = calm"),
@@ -24,7 +24,7 @@ class WindNode(Node):
         if self.p["wind_file"] and self.p["bag"]:
             raise ValueError("parameters wind.wind_file and wind.bag: give one source, not both")
         if self.p["bag"]:
-            from ..measured_run import read_run
+            from train_advisory.io.measured_run import read_run
             self.wind = read_run(self.p["bag"]).wind   # a bad bag: an error naming it, exit 2
         else:
             self.wind = load_wind(self.p["wind_file"]) if self.p["wind_file"] else CoreWind.calm()

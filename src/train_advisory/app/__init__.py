@@ -1,0 +1,1 @@
+"""Applications: the command line and the stack supervisor."""

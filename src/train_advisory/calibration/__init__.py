@@ -1,0 +1,1 @@
+"""Calibration on measured runs: inverse method, identification, effects, report."""

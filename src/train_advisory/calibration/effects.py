@@ -1,0 +1,87 @@
+"""The library of candidate effects: physical terms the paper's model may lack.
+
+Each candidate is a model term with its own parameters, in SI, and a rule to put it into a
+:class:`~train_advisory.model.train.Train` (most set a :class:`~train_advisory.model.train.ModelEffects`
+field, ``curve_resistance`` corrects ``curve_resistance_k_m``). Calibration fits each candidate on
+top of the calibrated model and keeps the ones that predict held-out runs better
+(:mod:`train_advisory.calibration.effect_search`); the chosen ones are written into the calibrated train file,
+so the simulator and the optimiser use them from then on.
+
+``adhesion_limit`` caps the traction force. Under the inverse method the measured kinematics are
+imposed, so a cap the real train already obeyed changes no energy: it has no energy signature and
+cannot be identified from these data (``identifiable = False``); its evidence is the envelope of
+the reconstructed traction force, reported for a human to judge.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from train_advisory.model.train import Train
+
+
+@dataclass(frozen=True)
+class EffectParameter:
+    name: str          # the ModelEffects field (or Train field) it sets; the unit is in the name
+    start: float       # where the fit starts
+    scale: float       # a plausible size of the parameter (the fit's unit step)
+    lower: float
+    upper: float
+
+
+@dataclass(frozen=True)
+class EffectCandidate:
+    id: str
+    description: str
+    parameters: tuple[EffectParameter, ...]
+    setter: Callable[[Train, dict[str, float]], Train]
+    identifiable: bool = True
+
+    def apply(self, train: Train, values: dict[str, float]) -> Train:
+        return self.setter(train, values)
+
+    def start_values(self, train: Train) -> dict[str, float]:
+        return {p.name: p.start for p in self.parameters}
+
+
+def _effects(train: Train, values: dict[str, float]) -> Train:
+    return train.with_effects(**values)
+
+
+def _curve(train: Train, values: dict[str, float]) -> Train:
+    return train.replace(curve_resistance_k_m=values["curve_resistance_k_m"])
+
+
+def library(nominal: Train) -> tuple[EffectCandidate, ...]:
+    """The candidates, with start values and bounds scaled to the train."""
+    m = nominal.mass_kg
+    p_regen = max(nominal.electric_brake.max_power_w * nominal.recovery_efficiency.intercept, 1.0)
+    f_max = nominal.traction.max_force_n
+    return (
+        EffectCandidate("tunnel_drag", "extra aerodynamic drag c f v|v| in tunnels (f: share of cars inside)",
+                        (EffectParameter("tunnel_extra_c_n_per_mps2", 0.0, 2.0, 0.0, 60.0),), _effects),
+        EffectCandidate("mass_offset", "the actual mass differs from the declared one",
+                        (EffectParameter("mass_offset_kg", 0.0, 0.02 * m, -0.2 * m, 0.2 * m),), _effects),
+        EffectCandidate("aux_power_traction", "auxiliaries draw k P_T more under traction (cooling)",
+                        (EffectParameter("aux_per_traction_power", 0.0, 0.01, 0.0, 0.3),), _effects),
+        EffectCandidate("regen_limit", "power fed back to the catenary is capped (not receptive)",
+                        (EffectParameter("regen_max_power_w", 0.8 * p_regen, 0.1 * p_regen, 0.0, 2.0 * p_regen),),
+                        _effects),
+        EffectCandidate("curve_resistance", "curve resistance coefficient k of m g k / R wrong or missing",
+                        (EffectParameter("curve_resistance_k_m", nominal.curve_resistance_k_m, 0.3, 0.0, 10.0),),
+                        _curve),
+        EffectCandidate("wind_offset", "an along-track wind the forecast does not have (+ tailwind)",
+                        (EffectParameter("wind_offset_mps", 0.0, 1.0, -20.0, 20.0),), _effects),
+        EffectCandidate("meter_delay", "the energy meter's clock lags the kinematics",
+                        (EffectParameter("meter_delay_s", 0.0, 1.0, -30.0, 30.0),), _effects),
+        EffectCandidate("adhesion_limit", "traction force capped below the motors' capacity (wet rail)",
+                        (EffectParameter("adhesion_max_force_n", f_max, 0.05 * f_max, 0.2 * f_max, f_max),),
+                        _effects, identifiable=False),
+        EffectCandidate("speed_dependent_efficiency", "traction efficiency eta_T gains e v",
+                        (EffectParameter("traction_efficiency_per_mps", 0.0, 2e-4, -3e-3, 3e-3),), _effects),
+    )
+
+
+def candidate_ids(nominal: Train) -> list[str]:
+    return [c.id for c in library(nominal)]

@@ -1,0 +1,236 @@
+"""The whole calibration of measured runs, as one named result, and its files.
+
+    report = calibrate_runs(ident_runs, valid_runs, nominal)     # MeasuredRun lists
+    write_outputs(report, out_dir)   # report.json, calibrated_train.yaml, PNG figures, report.md
+
+Steps: the nominal model's error; sensitivity of the energy to the 11 parameters (±10 %); the 8
+parameters identified on the identification runs (regularised toward the nominal); the effect
+search on the calibrated model's residual (:mod:`train_advisory.calibration.effect_search`); the error of the
+three models (nominal, calibrated, calibrated with the selected effects) on identification and
+validation runs. Validation runs are never used to fit.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from train_advisory.calibration.effect_search import SearchResult, SearchSettings, search
+from train_advisory.calibration.effects import library
+from train_advisory.calibration.identification import (
+    CALIBRATED,
+    DESCRIPTIONS,
+    CalibrationSettings,
+    Identification,
+    RunModel,
+    SensitivityRow,
+    errors_pct,
+    identify,
+    mean_error_pct,
+    parameters_of,
+    prepare,
+    sensitivity,
+)
+from train_advisory.io.config_files import save_train
+from train_advisory.io.measured_run import BagError, MeasuredRun
+from train_advisory.model.train import Train
+
+
+@dataclass(frozen=True)
+class CalibrationReport:
+    identification: list[RunModel]
+    validation: list[RunModel]
+    nominal: Train
+    sensitivity: list[SensitivityRow]
+    calibrated: Identification
+    search: SearchResult
+    rejected: list[BagError] = field(default_factory=list)
+    wall_s: float = 0.0
+    inverse_fit: dict = field(default_factory=dict)   # run id -> how well the reconstructed command fits
+
+    @property
+    def with_effects(self) -> Train:
+        return self.search.final.train
+
+    def models(self) -> dict[str, Train]:
+        return {"nominal": self.nominal, "calibrated": self.calibrated.train, "with_effects": self.with_effects}
+
+    def error_pct(self) -> dict[str, dict[str, float | None]]:
+        out = {}
+        for name, train in self.models().items():
+            out[name] = {"identification": mean_error_pct(self.identification, train),
+                         "validation": mean_error_pct(self.validation, train) if self.validation else None}
+        return out
+
+    def per_run_error_pct(self) -> dict[str, dict[str, float]]:
+        runs = self.identification + self.validation
+        return {name: errors_pct(runs, train) for name, train in self.models().items()}
+
+    def to_dict(self) -> dict:
+        s = self.search
+        ids = [e.id for e in s.selected]
+
+        def evidence(e):
+            return {"error_reduction_pct": e.error_reduction_pct, "held_out_error_pct": e.cv_error_pct,
+                    "held_out_error_without_pct": e.base_cv_error_pct, "improved_runs": e.improved_runs,
+                    "delta_bic": e.delta_bic, "fit_error_pct": e.fit_error_pct, "at_bound": e.at_bound}
+
+        last = {}
+        for rnd in s.rounds:      # the latest round each candidate was judged in
+            for e in rnd:
+                last[e.id] = e
+        candidates = [{"id": e.id, "error_reduction_pct": e.error_reduction_pct, "score": e.score,
+                       "selected": e.id in ids, "identifiable": e.identifiable, "parameters": e.parameters,
+                       "reason": e.reason, "evidence": evidence(e)} for e in last.values()]
+        candidates.sort(key=lambda c: -c["score"])
+        return {
+            "runs": {"identification": [m.run_id for m in self.identification],
+                     "validation": [m.run_id for m in self.validation],
+                     "rejected": [{"bag": e.source, "field": e.field, "problem": e.problem} for e in self.rejected]},
+            "parameters": {"nominal": parameters_of(self.nominal), "identified": dict(self.calibrated.values),
+                           "with_effects": dict(s.final.values),
+                           "descriptions": {n: DESCRIPTIONS[n] for n in CALIBRATED}},
+            "sensitivity": {r.parameter: r.magnitude_pct for r in self.sensitivity},
+            "sensitivity_detail": {r.parameter: {"nominal": r.nominal, "minus_10_pct": r.minus_pct,
+                                                 "plus_10_pct": r.plus_pct} for r in self.sensitivity},
+            "error_pct": self.error_pct(),
+            "per_run_error_pct": self.per_run_error_pct(),
+            "effects": {
+                "selected": [{"id": e.id, "parameters": e.parameters, "evidence": evidence(e)} for e in s.selected],
+                "candidates": candidates,
+                "rounds": [[{"id": e.id, "error_reduction_pct": e.error_reduction_pct, "selected": e.selected}
+                            for e in rnd] for rnd in s.rounds],
+                "unexplained": s.unexplained,
+                "held_out_error_pct": {"calibrated": s.base_cv_error_pct, "with_effects": s.final_cv_error_pct},
+                "residual_structure_ratio": s.structure_ratio,
+                "notes": list(s.notes),
+            },
+            "inverse_method": self.inverse_fit,
+            "calibrate_wall_s": self.wall_s,
+        }
+
+
+def calibrate_runs(identification: list[MeasuredRun], validation: list[MeasuredRun], nominal: Train,
+                   calibration: CalibrationSettings | None = None, search_settings: SearchSettings | None = None,
+                   rejected: list[BagError] | None = None, progress=None) -> CalibrationReport:
+    """Calibrate ``nominal`` on ``identification`` runs; judge on ``validation`` runs."""
+    t0 = time.perf_counter()
+    if not identification:
+        raise ValueError("calibration needs at least one identification run")
+    step = progress or (lambda label: None)
+    step("preparing runs")
+    ident = prepare(identification)
+    valid = prepare(validation)
+    step("sensitivity")
+    sens = sensitivity(ident, nominal)
+    step("identification")
+    calibrated = identify(ident, nominal, calibration)
+    result = search(ident, nominal, calibrated, library(nominal), calibration, search_settings,
+                    progress=lambda cid: step(f"effect {cid}"))
+    step("inverse method check")
+    fits = {m.run_id: inverse_fit(m, result.final.train) for m in ident + valid}
+    return CalibrationReport(ident, valid, nominal, sens, calibrated, result, list(rejected or []),
+                             time.perf_counter() - t0, fits)
+
+
+def inverse_fit(model: RunModel, train: Train) -> dict:
+    """How well the command reconstructed for ``train`` reproduces the run when simulated (RK4)."""
+    from train_advisory.calibration.inverse import check_forward, invert
+
+    sim = model.sim.with_train(model.train_for(train))
+    result = invert(model.run, sim, model.kin)
+    traj = check_forward(result, sim)
+    v_meas = np.interp(traj.t_s, model.kin.t_s, model.kin.speed_mps)
+    s_meas = np.interp(traj.t_s, model.kin.t_s, model.kin.position_m)
+    moving = result.kinematics.speed_mps > 0.05
+    return {"speed_rms_mps": float(np.sqrt(np.mean((traj.speed_mps - v_meas) ** 2))),
+            "position_max_error_m": float(np.max(np.abs(traj.position_m - s_meas))),
+            # the share of the run where the measurement needs > 3 % more traction than the model has
+            # (noise around full traction stays below that)
+            "traction_shortfall_share": float(np.mean(result.shortfall_n[moving] > 0.03 * result.traction_n[moving]))
+            if moving.any() else 0.0}
+
+
+def calibrated_train(report: CalibrationReport) -> Train:
+    """The train file's train with the identified values and the selected effects (declared mass
+    of the nominal file kept: each run states its own)."""
+    return report.with_effects.with_mass(report.nominal.mass_kg).replace(source="")
+
+
+def write_outputs(report: CalibrationReport, out_dir: str | Path, plots: bool = True) -> dict[str, Path]:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files = {"report": out / "report.json", "train": out / "calibrated_train.yaml"}
+    files["report"].write_text(json.dumps(_finite(report.to_dict()), indent=2, default=_json_default,
+                                          allow_nan=False) + "\n")
+    sel = ", ".join(e.id for e in report.search.selected) or "none"
+    save_train(calibrated_train(report), files["train"],
+               header=f"Calibrated by train-advisory calibrate on runs: "
+                      f"{', '.join(m.run_id for m in report.identification)}\n"
+                      f"Effects added: {sel}. Nominal file: {report.nominal.source}")
+    if plots:
+        from train_advisory.calibration.figures import write_figures, write_markdown
+        files.update(write_figures(report, out))
+        files["markdown"] = write_markdown(report, out, files)
+    return files
+
+
+def _finite(x):
+    """NaN and infinities as null: JSON has neither."""
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    if isinstance(x, (float, np.floating)) and not np.isfinite(x):
+        return None
+    return x
+
+
+def _json_default(x):
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
+
+
+def load_settings(path: str | Path) -> tuple[CalibrationSettings, SearchSettings]:
+    """Read ``config/calibration.yaml`` (format: ``config/README.md``)."""
+    from train_advisory.io.checker import read_yaml
+
+    data, check = read_yaml(Path(path))
+    check.no_unknown_keys(data, {"identification", "effects"}, "")
+    ident = data.get("identification") or {}
+    check.mapping(ident, "identification")
+    check.no_unknown_keys(ident, {"prior", "regularisation", "bound_sd"}, "identification")
+    default = CalibrationSettings()
+    prior = dict(default.prior)
+    given = ident.get("prior") or {}
+    check.mapping(given, "identification.prior")
+    check.no_unknown_keys(given, set(CALIBRATED), "identification.prior")
+    for k, v in given.items():
+        prior[k] = check.number(v, f"identification.prior.{k}", minimum=0.0, exclusive=True, maximum=10.0)
+    cal = CalibrationSettings(
+        prior=prior,
+        regularisation=check.number(ident.get("regularisation", default.regularisation),
+                                    "identification.regularisation", minimum=0.0),
+        bound_sd=check.number(ident.get("bound_sd", default.bound_sd), "identification.bound_sd",
+                              minimum=0.0, exclusive=True))
+    fx = data.get("effects") or {}
+    check.mapping(fx, "effects")
+    sd = SearchSettings()
+    check.no_unknown_keys(fx, {"min_reduction_pct", "min_consistency", "max_effects", "explained_error_pct"},
+                          "effects")
+    search_settings = SearchSettings(
+        min_reduction_pct=check.number(fx.get("min_reduction_pct", sd.min_reduction_pct), "effects.min_reduction_pct",
+                                       minimum=0.0, maximum=100.0),
+        min_consistency=check.number(fx.get("min_consistency", sd.min_consistency), "effects.min_consistency",
+                                     minimum=0.0, maximum=1.0),
+        max_effects=check.integer(fx.get("max_effects", sd.max_effects), "effects.max_effects", 0),
+        explained_error_pct=check.number(fx.get("explained_error_pct", sd.explained_error_pct),
+                                         "effects.explained_error_pct", minimum=0.0, exclusive=True))
+    return cal, search_settings

@@ -1,0 +1,2 @@
+"""Input and output at the edges: the one input checker, file formats, TTOBench, bags, the topic
+contract, bundled data."""

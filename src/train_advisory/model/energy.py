@@ -1,0 +1,53 @@
+"""Electric power at the pantograph (Nespoulous et al. 2021, §2.2 and §3.1, eqs. 7-10), in W.
+
+Traction draws ``P_T / eta_T(P_T) + P_aux``; electric braking returns ``eta_R(P_B) P_B`` and the
+auxiliaries still draw ``P_aux``; coasting draws ``P_aux``. Positive = drawn from the catenary.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from train_advisory._jit import jit_inline
+
+MIN_TRACTION_EFFICIENCY = 0.05  # guards eta_T against a calibrated line crossing zero
+
+
+@jit_inline
+def traction_efficiency(a_per_w, b, factor, traction_power_w):
+    """``eta_T(P_T) = (a P_T + b) * factor`` (eq. 7 with the paper's correction factor), in (0, 1]."""
+    eta = (a_per_w * traction_power_w + b) * factor
+    if eta < MIN_TRACTION_EFFICIENCY:
+        return MIN_TRACTION_EFFICIENCY
+    if eta > 1.0:
+        return 1.0
+    return eta
+
+
+@jit_inline
+def recovery_efficiency(c_per_w, d, factor, braking_power_w):
+    """``eta_R(P_B) = (c P_B + d) * factor`` (eq. 8 with the paper's correction factor), in [0, 1]."""
+    eta = (c_per_w * braking_power_w + d) * factor
+    if eta < 0.0:
+        return 0.0
+    if eta > 1.0:
+        return 1.0
+    return eta
+
+
+@jit_inline
+def electric_power_w(traction_power_w, electric_brake_power_w, aux_power_w,
+                     a_per_w, b, traction_factor, c_per_w, d, recovery_factor,
+                     aux_per_traction_power=0.0, regen_max_power_w=np.inf):
+    """Net electric power at the pantograph (eqs. 9-10): + drawn, - fed back.
+
+    Beyond the paper (``ModelEffects``): auxiliaries that draw ``aux_per_traction_power * P_T``
+    on top of ``P_aux``, and a cap ``regen_max_power_w`` on what the catenary takes back."""
+    power = aux_power_w
+    if traction_power_w > 0.0:
+        power += traction_power_w / traction_efficiency(a_per_w, b, traction_factor, traction_power_w)
+        power += aux_per_traction_power * traction_power_w
+    if electric_brake_power_w > 0.0:
+        fed_back = recovery_efficiency(c_per_w, d, recovery_factor, electric_brake_power_w) * electric_brake_power_w
+        power -= fed_back if fed_back < regen_max_power_w else regen_max_power_w
+    return power

@@ -1,0 +1,1 @@
+"""What runs on the train, without ROS: replanning, advice, and the replanner's session."""

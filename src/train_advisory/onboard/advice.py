@@ -1,0 +1,60 @@
+"""The onboard advisor's logic, without ROS: advice from a plan, and when to replan.
+
+The replanner node only moves messages in and out of these functions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from train_advisory.planning.plan import Plan
+
+ACTIONS = ("accelerate", "hold", "coast", "brake", "none")
+
+
+@dataclass(frozen=True)
+class Advice:
+    action: str
+    u: float
+    target_speed_mps: float
+    time_ahead_s: float   # + ahead of the plan's schedule, - behind
+
+
+def action_for(u: float, speed_mps: float, target_speed_mps: float) -> str:
+    """The driver-facing name of a command: full or rising power = accelerate, part power near
+    the target = hold, zero = coast, negative = brake."""
+    if u < -0.02:
+        return "brake"
+    if u <= 0.02:
+        return "coast"
+    if u >= 0.95 or speed_mps < target_speed_mps - 2.0:
+        return "accelerate"
+    return "hold"
+
+
+def advice(plan: Plan | None, position_m: float, speed_mps: float, time_s: float) -> Advice:
+    if plan is None:
+        return Advice("none", 0.0, 0.0, 0.0)
+    u = plan.u_at(position_m)
+    target = plan.speed_at(position_m)
+    ahead = plan.time_at(position_m) - time_s
+    return Advice(action_for(u, speed_mps, target), u, target, ahead)
+
+
+@dataclass(frozen=True)
+class DriftThresholds:
+    time_s: float = 5.0       # replan when the train is this far ahead or behind the plan
+    speed_mps: float = 3.0    # or this far off the planned speed
+
+
+def drifted(plan: Plan, position_m: float, speed_mps: float, time_s: float,
+            thresholds: DriftThresholds = DriftThresholds()) -> bool:
+    a = advice(plan, position_m, speed_mps, time_s)
+    return abs(a.time_ahead_s) > thresholds.time_s or abs(speed_mps - a.target_speed_mps) > thresholds.speed_mps
+
+
+def never_over_limit(plan: Plan, tolerance_mps: float) -> bool:
+    """The last check before a plan leaves the replanner."""
+    return bool(np.isfinite(plan.energy_j)) and plan.residuals.max_overspeed_mps <= tolerance_mps

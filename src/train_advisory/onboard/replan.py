@@ -1,0 +1,111 @@
+"""Replanning from the current state: what the onboard replanner calls about once a second.
+
+Given the train's (position, speed, time) and the scheduled arrival, the rest of the journey is
+optimised again, warm-started from the previous plan (its commands for the segments still ahead;
+the segment grid is the journey's, so boundaries do not move), within a wall-clock budget. The
+result is always checked by simulation before it is returned: a plan over the speed limit is
+never returned. When the train can no longer arrive on time, the fastest plan is returned with
+status ``infeasible`` and the reason.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from train_advisory.errors import InputError
+from train_advisory.planning.feasible_start import feasible_start
+from train_advisory.planning.minimum_time import minimum_time_run
+from train_advisory.planning.optimizer import OptimizerSettings, Phase, optimize
+from train_advisory.planning.plan import Plan
+from train_advisory.planning.problem import JourneyProblem
+
+# a short search around the warm start: the previous plan is already near the optimum
+REPLAN_SETTINGS = OptimizerSettings(phases=(Phase(10, 0.03, False, 60), Phase(2, 0.015, True, 60)),
+                                    tol_sigma=1e-3)
+
+STATUS_OK = "ok"
+STATUS_DEGRADED = "degraded"      # returned, but over budget or not re-optimised
+STATUS_INFEASIBLE = "infeasible"  # cannot meet the schedule; the returned plan is the fastest one
+
+
+@dataclass(frozen=True)
+class ReplanResult:
+    status: str
+    plan: Plan | None
+    reason: str
+    wall_s: float
+    evaluations: int
+    warm_start_used: bool
+
+
+def _warm_start(problem: JourneyProblem, previous: Plan) -> np.ndarray:
+    """The previous plan's command on the new problem's segments (same grid, fewer segments)."""
+    mids = 0.5 * (problem.segment_bounds_m()[:-1] + problem.segment_bounds_m()[1:])
+    return np.array([previous.u_at(m) for m in mids])
+
+
+def replan(problem: JourneyProblem, previous: Plan | None = None, *, budget_s: float = 1.0,
+           settings: OptimizerSettings = REPLAN_SETTINGS, executor=None) -> ReplanResult:
+    """Optimise ``problem`` (built from the current state) within ``budget_s`` seconds."""
+    t0 = time.perf_counter()
+    tol = problem.tolerances
+    evaluations = 0
+    u_best, warm = None, False
+
+    def budgeted(seconds):
+        return OptimizerSettings(phases=settings.phases, popsize=settings.popsize, tol_sigma=settings.tol_sigma,
+                                 time_budget_s=max(seconds, 0.0), seed=settings.seed)
+
+    if previous is not None:
+        # the previous plan from here; if the train drifted, the augmented Lagrangian pulls it back
+        result = optimize(problem, budgeted(0.7 * budget_s), executor=executor,
+                          start_u=_warm_start(problem, previous))
+        evaluations += result.evaluations
+        if result.residuals.feasible:
+            u_best, warm = result.u, True
+    if u_best is None:
+        try:
+            start = feasible_start(problem)
+        except InputError as exc:
+            fastest = minimum_time_run(problem.sim, problem.start_m, problem.destination_m)
+            traj = problem.sim.run(_as_target(fastest), problem.start_m, start_speed_mps=problem.start_speed_mps,
+                                   start_time_s=problem.start_time_s)
+            plan = _plan_from_trajectory(problem, traj)
+            return ReplanResult(STATUS_INFEASIBLE, plan if plan.residuals.max_overspeed_mps <= tol.overspeed_mps
+                                else None, f"cannot arrive on time: {exc.problem}", time.perf_counter() - t0,
+                                evaluations, False)
+        u_best = start.u
+        remaining = budget_s - (time.perf_counter() - t0)
+        if remaining > 0.05:
+            result = optimize(problem, budgeted(remaining), executor=executor, start_u=start.u)
+            evaluations += result.evaluations
+            if result.residuals.feasible:
+                u_best = result.u
+    plan = Plan.from_command(problem, u_best)
+    wall = time.perf_counter() - t0
+    if plan.residuals.max_overspeed_mps > tol.overspeed_mps:
+        return ReplanResult(STATUS_DEGRADED, None, "the replanned command exceeds the speed limit; not returned",
+                            wall, evaluations, warm)
+    if not plan.residuals.feasible:
+        return ReplanResult(STATUS_DEGRADED, plan, "the plan misses a punctuality tolerance", wall, evaluations, warm)
+    if wall > budget_s * 1.1:
+        return ReplanResult(STATUS_DEGRADED, plan, f"replan took {wall:.2f} s, over its {budget_s:.2f} s budget", wall,
+                            evaluations, warm)
+    return ReplanResult(STATUS_OK, plan, "", wall, evaluations, warm)
+
+
+def _as_target(fastest):
+    from train_advisory.sim.simulator import SpeedTargetPolicy
+    return SpeedTargetPolicy(fastest.ceiling_position_m, fastest.ceiling_speed_mps)
+
+
+def _plan_from_trajectory(problem: JourneyProblem, traj) -> Plan:
+    """A plan whose per-segment command is the mean command the trajectory used on each segment."""
+    bounds = problem.segment_bounds_m()
+    idx = np.clip(np.searchsorted(bounds, traj.position_m, side="right") - 1, 0, len(bounds) - 2)
+    sums = np.bincount(idx, weights=traj.u, minlength=len(bounds) - 1)
+    counts = np.maximum(np.bincount(idx, minlength=len(bounds) - 1), 1)
+    return Plan.from_command(problem, sums / counts, traj)

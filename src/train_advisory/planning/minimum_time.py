@@ -1,0 +1,96 @@
+"""The minimum-time run: full traction, hold at the limit, brake at the latest point.
+
+The speed ceiling is the line's limit for the whole train (see :mod:`track_profile`) lowered by
+the braking curve in front of every limit drop and in front of the stop. Braking curves are
+integrated backwards in position from each target, ``d(v^2)/ds = -2 d(s, v)``, with a deceleration
+``d`` made of ``brake_fraction`` of the braking capacity plus resistance and weight. Keeping
+``brake_fraction`` a little under 1 (0.95) leaves the tracking controller headroom, so it can stay
+on the curve without crossing the limit. The train then follows the ceiling with the compiled
+speed-target tracker (:class:`~train_advisory.sim.simulator.SpeedTargetPolicy`): it has full traction
+whenever it is below the ceiling.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from train_advisory._jit import jit
+from train_advisory.errors import InputError
+from train_advisory.model.forces import capacity_force_n
+from train_advisory.model.track_profile import COL_SPEED_LIMIT
+from train_advisory.sim.kernel import resistance_n
+from train_advisory.sim.simulator import Simulator, SpeedTargetPolicy, Trajectory
+
+DEFAULT_BRAKE_FRACTION = 0.95
+DEFAULT_HOLD_MARGIN_MPS = 0.1 / 3.6  # aim 0.1 km/h under the ceiling: discrete tracking never crosses it
+
+
+@jit
+def _ceiling(p, table, step_m, i_start, i_dest, brake_fraction):
+    n = table.shape[0]
+    v = np.zeros(n)
+    for i in range(n):
+        v[i] = table[i, COL_SPEED_LIMIT]
+    for i in range(i_dest, n):
+        v[i] = 0.0
+    inertia = p.mass_kg * p.rotating_mass_factor
+    for i in range(i_dest - 1, i_start - 1, -1):
+        v_next = v[i + 1]
+        s_next = (i + 1) * step_m
+        e_cap = capacity_force_n(p.ebrake_max_force_n, p.ebrake_max_power_w, v_next)
+        resist, weight = resistance_n(p, table, step_m, s_next, v_next)
+        decel = (brake_fraction * (e_cap + p.pneumatic_max_force_n) + resist - weight) / inertia
+        if decel < 0.05:
+            decel = 0.05  # a train that cannot brake here: still give a finite curve
+        v_back = np.sqrt(v_next * v_next + 2.0 * decel * step_m)
+        if v_back < v[i]:
+            v[i] = v_back
+    return v
+
+
+@dataclass(frozen=True)
+class MinimumTimeRun:
+    """The fastest run from ``origin_m`` to a stop at ``destination_m``."""
+
+    trajectory: Trajectory
+    ceiling_position_m: np.ndarray
+    ceiling_speed_mps: np.ndarray
+    origin_m: float
+    destination_m: float
+
+    @property
+    def running_time_s(self) -> float:
+        return self.trajectory.running_time_s
+
+
+def speed_ceiling(sim: Simulator, origin_m: float, destination_m: float,
+                  brake_fraction: float = DEFAULT_BRAKE_FRACTION,
+                  hold_margin_mps: float = DEFAULT_HOLD_MARGIN_MPS) -> SpeedTargetPolicy:
+    """The min-time speed ceiling as a target profile (limit and braking curves, 0 from the stop)."""
+    prof = sim.profile
+    i_dest = int(np.floor(destination_m / prof.step_m))
+    i_start = max(int(np.floor(origin_m / prof.step_m)), 0)
+    v = _ceiling(sim.params, prof.table, prof.step_m, i_start, i_dest, brake_fraction)
+    v = np.maximum(v - hold_margin_mps, np.minimum(v, 0.0))
+    # end exactly at the destination (the grid cell may start before it)
+    pos = prof.position_m.copy()
+    pos[i_dest] = destination_m
+    return SpeedTargetPolicy(pos[: i_dest + 2], v[: i_dest + 2])
+
+
+def minimum_time_run(sim: Simulator, origin_m: float, destination_m: float, *,
+                     brake_fraction: float = DEFAULT_BRAKE_FRACTION,
+                     hold_margin_mps: float = DEFAULT_HOLD_MARGIN_MPS) -> MinimumTimeRun:
+    line = sim.line
+    if not (0.0 <= origin_m < destination_m <= line.length_m):
+        raise InputError(line.source or line.line_id, "journey",
+                         f"need 0 <= origin < destination <= {line.length_m:g} m, "
+                         f"got {origin_m:g} -> {destination_m:g}")
+    ceiling = speed_ceiling(sim, origin_m, destination_m, brake_fraction, hold_margin_mps)
+    traj = sim.run(ceiling, origin_m)
+    if traj.status != "stopped":
+        raise InputError(line.source or line.line_id, "journey",
+                         f"the minimum-time run did not stop at {destination_m:g} m ({traj.status})")
+    return MinimumTimeRun(traj, ceiling.position_m, ceiling.speed_mps, origin_m, destination_m)

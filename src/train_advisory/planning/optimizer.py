@@ -1,0 +1,207 @@
+"""CMA-ES with an augmented Lagrangian on the segment command (paper §3.2).
+
+The decision variable is a deviation ``Δu`` around a command that already meets punctuality (the
+paper's perturbation method; the start comes from :mod:`feasible_start` or a previous plan):
+``u = clip(u0 + E Δu, -1, 1)``, where ``E`` repeats each entry of ``Δu`` over a block of
+segments. The search runs in phases from coarse blocks to single segments (each phase starts from
+the previous one's best command); high-dimensional phases use the diagonal (separable) CMA-ES.
+Constraints go through pycma's own :class:`cma.ConstrainedFitnessAL`, whose ``update`` is called
+every iteration; a whole population is simulated in one batch call of the executor.
+
+The returned command is the best *feasible* one evaluated (every constraint value <= 0, i.e.
+within half the problem's tolerances); the start is feasible, so there always is one.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from train_advisory.errors import InputError
+from train_advisory.planning.executors import KernelThreads
+from train_advisory.planning.feasible_start import FeasibleStart, feasible_start
+from train_advisory.planning.problem import JourneyProblem, Residuals
+from train_advisory.sim.simulator import Trajectory
+
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")  # cma warns that matplotlib is missing; plots are ours
+    import cma
+
+
+class _QuietAugmentedLagrangian(cma.constraints_handler.AugmentedLagrangian):
+    """pycma's augmented Lagrangian without its file loggers (they write ``outcmaes/`` into the
+    working directory of whoever runs the optimiser)."""
+
+    def _init_(self):
+        self.logging = 0
+        super()._init_()
+
+
+class _ConstrainedFitnessAL(cma.ConstrainedFitnessAL):
+    """``cma.ConstrainedFitnessAL`` with the quiet augmented Lagrangian above."""
+
+    @property
+    def al(self):
+        if not self._al and self.dimension:
+            self._al = _QuietAugmentedLagrangian(self.dimension)
+        return self._al
+
+
+@dataclass(frozen=True)
+class Phase:
+    block_segments: int     # segments sharing one decision variable
+    sigma0: float           # initial step size of Δu
+    diagonal: bool          # separable CMA-ES (diagonal covariance)
+    max_iterations: int
+
+
+@dataclass(frozen=True)
+class OptimizerSettings:
+    phases: tuple[Phase, ...]
+    popsize: int | None = None          # None: CMA-ES default 4 + 3 ln(n)
+    tol_sigma: float = 1e-3             # stop a phase when sigma falls under this
+    time_budget_s: float | None = None  # wall-clock budget over all phases
+    seed: int = 1
+
+    @staticmethod
+    def load(path: str | Path) -> OptimizerSettings:
+        src = str(path)
+        try:
+            data = yaml.safe_load(Path(path).read_text())
+        except (OSError, yaml.YAMLError) as exc:
+            raise InputError(src, None, f"cannot read optimiser settings: {exc}") from exc
+        try:
+            phases = tuple(Phase(int(p["block_segments"]), float(p["sigma0"]), bool(p["diagonal"]),
+                                 int(p["max_iterations"])) for p in data["phases"])
+            return OptimizerSettings(phases=phases, popsize=data.get("popsize"),
+                                     tol_sigma=float(data.get("tol_sigma", 1e-3)),
+                                     time_budget_s=data.get("time_budget_s"), seed=int(data.get("seed", 1)))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(src, "phases", f"each phase needs block_segments, sigma0, diagonal, "
+                                            f"max_iterations ({exc})") from exc
+
+
+@dataclass
+class IterationRecord:
+    """One CMA-ES iteration: the population's energies and constraint values (Fig. 6)."""
+
+    phase: int
+    iteration: int
+    evaluations: int
+    sigma: float
+    energy_kwh: np.ndarray
+    constraints: np.ndarray         # (n_pop, 5), see JourneyProblem.constraint_values
+    best_feasible_kwh: float
+
+
+@dataclass
+class OptimizationResult:
+    u: np.ndarray
+    trajectory: Trajectory
+    residuals: Residuals
+    energy_kwh: float
+    start: FeasibleStart | None
+    start_energy_kwh: float
+    evaluations: int
+    wall_s: float
+    history: list[IterationRecord] = field(default_factory=list)
+    stop_reason: str = ""
+
+
+def _expand(x: np.ndarray, block: int, n: int) -> np.ndarray:
+    return np.repeat(x, block, axis=-1)[..., :n]
+
+
+def optimize(problem: JourneyProblem, settings: OptimizerSettings, *, executor=None,
+             start_u: np.ndarray | None = None,
+             progress: Callable[[IterationRecord], None] | None = None) -> OptimizationResult:
+    t_start = time.perf_counter()
+    executor = executor or KernelThreads()
+    start = None
+    if start_u is None:
+        start = feasible_start(problem)
+        u_best = start.u.copy()
+    else:
+        u_best = np.clip(np.asarray(start_u, dtype=float), -1, 1)
+    n = problem.n_segments
+    if len(u_best) != n:
+        raise ValueError(f"start command has {len(u_best)} segments, the problem {n}")
+
+    first = executor.evaluate(problem, u_best[None, :])
+    u_best = first.commands[0].copy()
+    g0 = problem.constraint_values(first)[0]
+    f_best = float(problem.energy_kwh(first)[0]) if np.all(g0 <= 0) else np.inf
+    start_energy = float(problem.energy_kwh(first)[0])
+    history: list[IterationRecord] = []
+    evaluations = 1
+    stop_reason = "phases done"
+    rng_seed = settings.seed
+    # One augmented Lagrangian for all phases, so the multipliers learnt in a phase carry over: a
+    # fresh one starts at lambda = 0 and lets the next phase wander into cheaper, infeasible
+    # commands first. Values come from the batch evaluation through this cache.
+    cache: dict[bytes, tuple[float, np.ndarray]] = {}
+    cfun = _ConstrainedFitnessAL(lambda x: cache[x.tobytes()][0], lambda x: list(cache[x.tobytes()][1]),
+                                 archives=False)
+
+    def out_of_time() -> bool:
+        return settings.time_budget_s is not None and time.perf_counter() - t_start > settings.time_budget_s
+
+    for phase_index, phase in enumerate(settings.phases):
+        if out_of_time():
+            stop_reason = "time budget"
+            break
+        u0 = u_best.copy()
+        dim = int(np.ceil(n / phase.block_segments))
+        if dim < 2:
+            continue
+        # stopping is ours (sigma threshold, iterations, time): pycma's own criteria are switched off
+        opts = {"seed": rng_seed + phase_index, "verbose": -9, "verb_log": 0, "CMA_diagonal": phase.diagonal,
+                "tolx": 0, "tolfun": 0, "tolflatfitness": 10**9, "tolstagnation": 10**9,
+                "maxiter": phase.max_iterations}
+        if settings.popsize:
+            opts["popsize"] = int(settings.popsize)
+        es = cma.CMAEvolutionStrategy(np.zeros(dim), phase.sigma0, opts)
+        cache.clear()
+        scale = 100.0 / max(start_energy, 1e-9)  # energies in % of the start's
+        for iteration in range(phase.max_iterations):
+            X = np.array(es.ask())
+            U = np.clip(u0 + _expand(X, phase.block_segments, n), -1.0, 1.0)
+            res = executor.evaluate(problem, U)
+            U = res.commands  # with the stop-adapted final segments
+            evaluations += len(X)
+            energy = problem.energy_kwh(res)
+            G = problem.constraint_values(res)
+            for x, e, g in zip(X, energy, G):
+                cache[x.tobytes()] = (float(e) * scale, g)
+            feasible = np.all(G <= 0.0, axis=1)
+            if np.any(feasible):
+                i = int(np.argmin(np.where(feasible, energy, np.inf)))
+                if energy[i] < f_best:
+                    f_best, u_best = float(energy[i]), U[i].copy()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # pycma's AL reports its coefficient updates as warnings
+                es.tell(list(X), [cfun(x) for x in X])
+                cfun.update(es)
+            rec = IterationRecord(phase_index, iteration, evaluations, float(es.sigma), energy, G, f_best)
+            history.append(rec)
+            if progress:
+                progress(rec)
+            if es.sigma < settings.tol_sigma:
+                break
+            if out_of_time():
+                stop_reason = "time budget"
+                break
+        if stop_reason == "time budget":
+            break
+
+    traj = problem.simulate(u_best)
+    residuals = problem.trajectory_residuals(traj)
+    return OptimizationResult(u=u_best, trajectory=traj, residuals=residuals, energy_kwh=traj.net_energy_j / 3.6e6,
+                              start=start, start_energy_kwh=start_energy, evaluations=evaluations,
+                              wall_s=time.perf_counter() - t_start, history=history, stop_reason=stop_reason)

@@ -1,0 +1,97 @@
+"""A plan: the optimised command with its predicted speed and passing times, as data and JSON."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from train_advisory.planning.problem import JourneyProblem, Residuals
+from train_advisory.sim.simulator import Trajectory
+from train_advisory.units import J_PER_KWH
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Per segment: bounds, command, and the planned speed and time at the segment's start and
+    end (interpolated on the simulated trajectory); totals and constraint residuals."""
+
+    line_id: str
+    train_id: str
+    origin_m: float
+    destination_m: float
+    start_time_s: float
+    scheduled_arrival_s: float
+    segment_length_m: float
+    start_m: np.ndarray
+    end_m: np.ndarray
+    u: np.ndarray
+    speed_mps: np.ndarray         # at each segment's start
+    passing_time_s: np.ndarray    # at each segment's start
+    exit_speed_mps: np.ndarray
+    exit_time_s: np.ndarray
+    energy_j: float
+    running_time_s: float
+    residuals: Residuals
+    trajectory: Trajectory = field(repr=False, compare=False)
+
+    @staticmethod
+    def from_command(problem: JourneyProblem, u: np.ndarray, trajectory: Trajectory | None = None) -> Plan:
+        traj = trajectory if trajectory is not None else problem.simulate(u)
+        bounds = problem.segment_bounds_m()
+        pos, order = np.unique(traj.position_m, return_index=True)
+        t_at = np.interp(bounds, pos, traj.t_s[order])
+        v_at = np.interp(bounds, pos, traj.speed_mps[order])
+        return Plan(
+            line_id=problem.sim.line.line_id, train_id=problem.sim.train.train_id, origin_m=problem.start_m,
+            destination_m=problem.destination_m, start_time_s=problem.start_time_s,
+            scheduled_arrival_s=problem.arrival_time_s, segment_length_m=problem.segment_length_m,
+            start_m=bounds[:-1], end_m=bounds[1:], u=np.asarray(u, dtype=float).copy(), speed_mps=v_at[:-1],
+            passing_time_s=t_at[:-1], exit_speed_mps=v_at[1:], exit_time_s=t_at[1:], energy_j=traj.net_energy_j,
+            running_time_s=traj.running_time_s, residuals=problem.trajectory_residuals(traj), trajectory=traj)
+
+    @property
+    def energy_kwh(self) -> float:
+        return self.energy_j / J_PER_KWH
+
+    def u_at(self, position_m: float) -> float:
+        k = int(np.clip(np.searchsorted(self.end_m, position_m, side="right"), 0, len(self.u) - 1))
+        return float(self.u[k])
+
+    def speed_at(self, position_m: float) -> float:
+        pos, order = np.unique(self.trajectory.position_m, return_index=True)
+        return float(np.interp(position_m, pos, self.trajectory.speed_mps[order]))
+
+    def time_at(self, position_m: float) -> float:
+        pos, order = np.unique(self.trajectory.position_m, return_index=True)
+        return float(np.interp(position_m, pos, self.trajectory.t_s[order]))
+
+    def to_dict(self, **extra) -> dict:
+        r = self.residuals
+        return {
+            "line_id": self.line_id, "train_id": self.train_id, "origin_m": self.origin_m,
+            "destination_m": self.destination_m, "start_time_s": self.start_time_s,
+            "scheduled_arrival_s": self.scheduled_arrival_s, "segment_length_m": self.segment_length_m,
+            "totals": {
+                "energy_kwh": round(self.energy_kwh, 3),
+                "running_time_s": round(self.running_time_s, 3),
+                "arrival_time_error_s": round(r.arrival_time_error_s, 3),
+                "final_position_error_m": round(r.final_position_error_m, 3),
+                "final_speed_mps": round(r.final_speed_mps, 4),
+                "max_overspeed_mps": round(r.max_overspeed_mps, 4),
+                "feasible": r.feasible,
+                **extra,
+            },
+            "segments": [
+                {"start_m": round(float(a), 3), "end_m": round(float(b), 3), "u": round(float(u), 5),
+                 "speed_mps": round(float(v), 4), "passing_time_s": round(float(t), 3),
+                 "exit_speed_mps": round(float(v2), 4), "exit_time_s": round(float(t2), 3)}
+                for a, b, u, v, t, v2, t2 in zip(self.start_m, self.end_m, self.u, self.speed_mps,
+                                                 self.passing_time_s, self.exit_speed_mps, self.exit_time_s)
+            ],
+        }
+
+    def write_json(self, path: str | Path, **extra) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(**extra), indent=1))

@@ -1,0 +1,60 @@
+"""Timetable driving: the minimum-time driving style, slowed to run in a given time.
+
+The train follows the minimum-time speed ceiling capped at a cruise speed (full traction up to
+it, hold, brake at the latest point); the cruise speed is found by bisection so the run takes the
+scheduled running time. This is the baseline the optimiser is compared with ("minimum-time-based
+driving on the same running time") and a feasible starting point for it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from train_advisory.errors import InputError
+from train_advisory.planning.minimum_time import MinimumTimeRun, minimum_time_run, speed_ceiling
+from train_advisory.sim.simulator import Simulator, SpeedTargetPolicy, Trajectory
+
+
+@dataclass(frozen=True)
+class TimetableRun:
+    trajectory: Trajectory
+    cruise_speed_mps: float
+    target: SpeedTargetPolicy
+    minimum_time: MinimumTimeRun
+
+    @property
+    def running_time_s(self) -> float:
+        return self.trajectory.running_time_s
+
+
+def timetable_run(sim: Simulator, origin_m: float, destination_m: float, running_time_s: float, *,
+                  tolerance_s: float = 0.25, max_iterations: int = 60) -> TimetableRun:
+    fastest = minimum_time_run(sim, origin_m, destination_m)
+    where = sim.line.source or sim.line.line_id
+    if not running_time_s > 0:
+        raise InputError(where, "running_time_s", f"must be > 0, got {running_time_s:g}")
+    if running_time_s < fastest.running_time_s - tolerance_s:
+        raise InputError(where, "running_time_s",
+                         f"{running_time_s:.1f} s is below the minimum running time {fastest.running_time_s:.1f} s "
+                         f"from {origin_m:g} m to {destination_m:g} m")
+    ceiling = speed_ceiling(sim, origin_m, destination_m)
+    lo, hi = 1.0, float(np.max(ceiling.speed_mps))
+    best = None
+    for _ in range(max_iterations):
+        v_cruise = 0.5 * (lo + hi)
+        target = SpeedTargetPolicy(ceiling.position_m, np.minimum(ceiling.speed_mps, v_cruise))
+        traj = sim.run(target, origin_m, time_limit_s=4 * running_time_s + 600)
+        if traj.status == "stopped" and (best is None or abs(traj.running_time_s - running_time_s)
+                                         < abs(best[0].running_time_s - running_time_s)):
+            best = (traj, v_cruise, target)
+        if traj.status != "stopped" or traj.running_time_s > running_time_s:
+            lo = v_cruise
+        else:
+            hi = v_cruise
+        if best is not None and abs(best[0].running_time_s - running_time_s) <= tolerance_s:
+            break
+    if best is None:
+        raise InputError(where, "running_time_s", f"no cruise speed runs the journey in {running_time_s:.1f} s")
+    return TimetableRun(best[0], best[1], best[2], fastest)

@@ -1,0 +1,1 @@
+"""The simulation engine: the numba RK4 kernel and the Simulator around it."""

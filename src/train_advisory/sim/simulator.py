@@ -1,0 +1,329 @@
+"""Simulate a train on a line: one trajectory with everything recorded, or a batch of commands.
+
+    sim = Simulator(line, train)                       # wind=None: calm
+    traj = sim.run(SegmentCommand.constant(s0, s1, 0.5), start_m=s0)
+    batch = sim.run_batch(u, segment_start_m=s0, segment_length_m=200.0, start_m=s0, time_limit_s=tf)
+
+Driver inputs: a :class:`SegmentCommand` (u piecewise constant over position segments, the
+optimiser's decision variable), a :class:`SpeedTargetPolicy` (a compiled speed-target tracker used
+for the minimum-time run and for human-like drivers), or any Python callable ``u = f(s, v, t)``
+(slow path, u held over each time step).
+
+The simulation stops when the train comes to a stand, at ``time_limit_s`` (the paper's double
+adaptation: a train still running at t_f is stopped there) or when the head passes the end of the
+line.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from train_advisory.model.line import Line
+from train_advisory.model.track_profile import TrackProfile, build_track_profile
+from train_advisory.model.train import Train
+from train_advisory.model.wind import WindProfile
+from train_advisory.sim import kernel
+from train_advisory.sim.kernel import ModelParams
+
+DEFAULT_DT_S = 0.5              # paper §3.2: RK4 with dt = 0.5 s after a convergence analysis
+DEFAULT_TIME_LIMIT_S = 4 * 3600.0
+_NO_CHECKPOINTS = np.zeros(0)
+
+
+@dataclass(frozen=True)
+class SegmentCommand:
+    """``u[k]`` holds for head positions in ``[start_m + k L, start_m + (k+1) L)``; the last value
+    holds beyond the last segment."""
+
+    start_m: float
+    segment_length_m: float
+    u: np.ndarray
+
+    def __post_init__(self):
+        u = np.asarray(self.u, dtype=float)
+        if u.ndim != 1 or len(u) == 0:
+            raise ValueError("SegmentCommand.u must be a non-empty 1-D array")
+        if not np.all(np.isfinite(u)) or np.any(np.abs(u) > 1.0):
+            raise ValueError("SegmentCommand.u must be finite and within [-1, 1]")
+        if not self.segment_length_m > 0:
+            raise ValueError("SegmentCommand.segment_length_m must be > 0")
+        object.__setattr__(self, "u", u)
+
+    @staticmethod
+    def n_segments(start_m: float, end_m: float, segment_length_m: float) -> int:
+        return max(1, int(np.ceil((end_m - start_m) / segment_length_m - 1e-9)))
+
+    @classmethod
+    def constant(cls, start_m: float, end_m: float, value: float, segment_length_m: float = 200.0):
+        return cls(start_m, segment_length_m, np.full(cls.n_segments(start_m, end_m, segment_length_m), value))
+
+    @property
+    def bounds_m(self) -> np.ndarray:
+        return self.start_m + np.arange(len(self.u) + 1) * self.segment_length_m
+
+
+@dataclass(frozen=True)
+class SpeedTargetPolicy:
+    """Track a target speed profile (position_m, speed_mps, linear between points) with
+    ``u`` in ``[u_min, u_max]``, chosen each step to reach the target one step ahead."""
+
+    position_m: np.ndarray
+    speed_mps: np.ndarray
+    u_min: float = -1.0
+    u_max: float = 1.0
+
+
+Policy = Callable[[float, float, float], float]
+DriverInput = SegmentCommand | SpeedTargetPolicy | Policy
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """One simulated run. Arrays are per time step; ``power_w`` is the electric power at the
+    pantograph (+ drawn); energies are cumulative. Work terms are totals over the run."""
+
+    t_s: np.ndarray
+    position_m: np.ndarray
+    speed_mps: np.ndarray
+    accel_mps2: np.ndarray
+    u: np.ndarray
+    power_w: np.ndarray
+    consumed_j: np.ndarray
+    regenerated_j: np.ndarray
+    status: str
+    max_overspeed_mps: float
+    overspeed_integral_m: float
+    traction_work_j: float
+    electric_brake_work_j: float
+    pneumatic_brake_work_j: float
+    resistance_work_j: float
+    weight_work_j: float
+
+    @property
+    def arrival_time_s(self) -> float:
+        return float(self.t_s[-1])
+
+    @property
+    def running_time_s(self) -> float:
+        return float(self.t_s[-1] - self.t_s[0])
+
+    @property
+    def final_position_m(self) -> float:
+        return float(self.position_m[-1])
+
+    @property
+    def final_speed_mps(self) -> float:
+        return float(self.speed_mps[-1])
+
+    @property
+    def consumed_total_j(self) -> float:
+        return float(self.consumed_j[-1])
+
+    @property
+    def regenerated_total_j(self) -> float:
+        return float(self.regenerated_j[-1])
+
+    @property
+    def net_energy_j(self) -> float:
+        return self.consumed_total_j - self.regenerated_total_j
+
+    @property
+    def net_energy_j_series(self) -> np.ndarray:
+        return self.consumed_j - self.regenerated_j
+
+
+def concatenate(trajectories: list[Trajectory]) -> Trajectory:
+    """Runs one after the other (legs of a journey) as one trajectory: energies accumulate, work
+    terms add up; the time gap between runs (a dwell) is kept in ``t_s``."""
+    cons, regen, parts = 0.0, 0.0, []
+    for traj in trajectories:
+        parts.append((traj, cons, regen))
+        cons += traj.consumed_total_j
+        regen += traj.regenerated_total_j
+    first = trajectories[0]
+    return Trajectory(
+        t_s=np.concatenate([p.t_s for p, _, _ in parts]),
+        position_m=np.concatenate([p.position_m for p, _, _ in parts]),
+        speed_mps=np.concatenate([p.speed_mps for p, _, _ in parts]),
+        accel_mps2=np.concatenate([p.accel_mps2 for p, _, _ in parts]),
+        u=np.concatenate([p.u for p, _, _ in parts]),
+        power_w=np.concatenate([p.power_w for p, _, _ in parts]),
+        consumed_j=np.concatenate([p.consumed_j + c for p, c, _ in parts]),
+        regenerated_j=np.concatenate([p.regenerated_j + r for p, _, r in parts]),
+        status=trajectories[-1].status,
+        max_overspeed_mps=max(tr.max_overspeed_mps for tr in trajectories),
+        overspeed_integral_m=sum(tr.overspeed_integral_m for tr in trajectories),
+        traction_work_j=sum(tr.traction_work_j for tr in trajectories),
+        electric_brake_work_j=sum(tr.electric_brake_work_j for tr in trajectories),
+        pneumatic_brake_work_j=sum(tr.pneumatic_brake_work_j for tr in trajectories),
+        resistance_work_j=sum(tr.resistance_work_j for tr in trajectories),
+        weight_work_j=sum(tr.weight_work_j for tr in trajectories) if first else 0.0,
+    )
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """Final values of each run of a batch (arrays of length n_pop)."""
+
+    status: np.ndarray
+    arrival_time_s: np.ndarray
+    final_position_m: np.ndarray
+    final_speed_mps: np.ndarray
+    max_overspeed_mps: np.ndarray
+    overspeed_integral_m: np.ndarray
+    consumed_j: np.ndarray
+    regenerated_j: np.ndarray
+    commands: np.ndarray  # (n_pop, n_segments) the commands as run (adapted when stop_at_m was given)
+    checkpoint_time_s: np.ndarray     # (n_pop, n_checkpoints) passing times, NaN where not reached
+    checkpoint_speed_mps: np.ndarray  # (n_pop, n_checkpoints) passing speeds
+
+    @property
+    def net_energy_j(self) -> np.ndarray:
+        return self.consumed_j - self.regenerated_j
+
+
+def model_params(train: Train) -> ModelParams:
+    fx = train.effects
+    return ModelParams(
+        mass_kg=train.actual_mass_kg, rotating_mass_factor=train.rotating_mass_factor,
+        davis_a_n=train.davis.a_n, davis_b_n_per_mps=train.davis.b_n_per_mps,
+        davis_c_n_per_mps2=train.davis.c_n_per_mps2,
+        traction_max_force_n=train.traction.max_force_n, traction_max_power_w=train.traction.max_power_w,
+        ebrake_max_force_n=train.electric_brake.max_force_n, ebrake_max_power_w=train.electric_brake.max_power_w,
+        pneumatic_max_force_n=train.pneumatic_brake_force_n,
+        eta_t_a_per_w=train.traction_efficiency.slope_per_w, eta_t_b=train.traction_efficiency.intercept,
+        eta_t_factor=train.traction_efficiency_factor,
+        eta_r_c_per_w=train.recovery_efficiency.slope_per_w, eta_r_d=train.recovery_efficiency.intercept,
+        eta_r_factor=train.recovery_efficiency_factor,
+        aux_power_w=train.aux_power_w, curve_k_m=train.curve_resistance_k_m,
+        tunnel_extra_c_n_per_mps2=fx.tunnel_extra_c_n_per_mps2, wind_offset_mps=fx.wind_offset_mps,
+        aux_per_traction_power=fx.aux_per_traction_power, regen_max_power_w=fx.regen_max_power_w,
+        adhesion_max_force_n=fx.adhesion_max_force_n, eta_t_per_mps=fx.traction_efficiency_per_mps,
+    )
+
+
+class Simulator:
+    """The longitudinal model of one train on one line (and wind), ready to integrate."""
+
+    def __init__(self, line: Line, train: Train, wind: WindProfile | None = None, *,
+                 dt_s: float = DEFAULT_DT_S, grid_step_m: float = 1.0, profile: TrackProfile | None = None):
+        if not dt_s > 0:
+            raise ValueError("dt_s must be > 0")
+        self.line = line
+        self.train = train
+        self.wind = wind
+        self.dt_s = float(dt_s)
+        if profile is None or profile.train_length_m != train.length_m or profile.cars != train.cars:
+            profile = build_track_profile(line, train, wind, grid_step_m)
+        self.profile = profile
+        self.params = model_params(train)
+
+    def with_train(self, train: Train) -> Simulator:
+        """Same line, wind and grid, another train (e.g. another mass); reuses the profile when the
+        train's geometry is unchanged."""
+        return Simulator(self.line, train, self.wind, dt_s=self.dt_s, grid_step_m=self.profile.step_m,
+                         profile=self.profile)
+
+    # -- one trajectory -------------------------------------------------------------------------
+    def run(self, driver: DriverInput, start_m: float, *, start_speed_mps: float = 0.0,
+            start_time_s: float = 0.0, time_limit_s: float | None = None) -> Trajectory:
+        t_limit = start_time_s + DEFAULT_TIME_LIMIT_S if time_limit_s is None else float(time_limit_s)
+        if callable(driver) and not isinstance(driver, (SegmentCommand, SpeedTargetPolicy)):
+            return self._run_python_policy(driver, start_m, start_speed_mps, start_time_s, t_limit)
+        n_max = int(np.ceil((t_limit - start_time_s) / self.dt_s)) + 3
+        rec = np.zeros((n_max, kernel.REC_COLS))
+        if isinstance(driver, SegmentCommand):
+            mode, u_seg, seg0, seglen = kernel.MODE_SEGMENTS, driver.u, driver.start_m, driver.segment_length_m
+            target, u_min, u_max = np.zeros(1), -1.0, 1.0
+        elif isinstance(driver, SpeedTargetPolicy):
+            mode, u_seg, seg0, seglen = kernel.MODE_TARGET, np.zeros(1), 0.0, 1.0
+            target = np.interp(self.profile.position_m, driver.position_m, driver.speed_mps)
+            u_min, u_max = float(driver.u_min), float(driver.u_max)
+        else:
+            raise TypeError(f"unsupported driver input {type(driver).__name__}")
+        x0 = np.zeros(kernel.N_STATE)
+        x0[kernel.I_S], x0[kernel.I_V] = start_m, start_speed_mps
+        status, n, _, max_over, over_int, x = kernel.run(
+            self.params, self.profile.table, self.profile.step_m, mode, u_seg, float(seg0), float(seglen),
+            target, u_min, u_max, x0, float(start_time_s), self.dt_s, t_limit, self.line.length_m, True, rec,
+            _NO_CHECKPOINTS, np.zeros((0, 2)))
+        return self._trajectory(rec[:n], status, max_over, over_int, x)
+
+    def _trajectory(self, rec, status, max_over, over_int, x) -> Trajectory:
+        t = rec[:, 0]
+        power = rec[:, 5]
+        return Trajectory(
+            t_s=t.copy(), position_m=rec[:, 1].copy(), speed_mps=rec[:, 2].copy(), accel_mps2=rec[:, 3].copy(),
+            u=rec[:, 4].copy(), power_w=power.copy(), consumed_j=rec[:, 6].copy(), regenerated_j=rec[:, 7].copy(),
+            status=kernel.STATUS_NAMES[status], max_overspeed_mps=float(max_over),
+            overspeed_integral_m=float(over_int), traction_work_j=float(x[kernel.I_W_TRACTION]),
+            electric_brake_work_j=float(x[kernel.I_W_EBRAKE]), pneumatic_brake_work_j=float(x[kernel.I_W_PBRAKE]),
+            resistance_work_j=float(x[kernel.I_W_RESIST]), weight_work_j=float(x[kernel.I_W_WEIGHT]),
+        )
+
+    def _run_python_policy(self, policy: Policy, s0, v0, t0, t_limit) -> Trajectory:
+        p, table, step = self.params, self.profile.table, self.profile.step_m
+        x = np.zeros(kernel.N_STATE)
+        y = np.zeros(kernel.N_STATE)
+        scratch = [np.zeros(kernel.N_STATE) for _ in range(5)]
+        x[kernel.I_S], x[kernel.I_V] = s0, v0
+        t = t0
+        rows = []
+        max_over = v0 - kernel.speed_limit_at(table, step, s0)
+        over_int = 0.0
+        status = kernel.STATUS_TIME_LIMIT
+        dummy = np.zeros(1)
+        while t < t_limit - 1e-9:
+            h = min(self.dt_s, t_limit - t)
+            u = float(np.clip(policy(float(x[kernel.I_S]), float(x[kernel.I_V]), t), -1.0, 1.0))
+            a0 = kernel.rk4_step(p, table, step, kernel.MODE_TARGET, dummy, 0.0, 1.0, u, x, h, *scratch, y)
+            k1 = scratch[0]
+            rows.append((t, x[kernel.I_S], x[kernel.I_V], a0, u, k1[kernel.I_E_CONS] - k1[kernel.I_E_REGEN],
+                         x[kernel.I_E_CONS], x[kernel.I_E_REGEN]))
+            stopped = y[kernel.I_V] <= 0.0
+            h = kernel.settle_stop(x, y, h)
+            over = y[kernel.I_V] - kernel.speed_limit_at(table, step, y[kernel.I_S])
+            max_over = max(max_over, over)
+            over_int += max(over, 0.0) * h
+            t += h
+            x[:] = y
+            if stopped:
+                status = kernel.STATUS_STOPPED
+                break
+            if x[kernel.I_S] >= self.line.length_m:
+                status = kernel.STATUS_END_OF_LINE
+                break
+        last_u = rows[-1][4] if rows else 0.0
+        rows.append((t, x[kernel.I_S], x[kernel.I_V], 0.0, last_u, p.aux_power_w, x[kernel.I_E_CONS],
+                     x[kernel.I_E_REGEN]))
+        return self._trajectory(np.array(rows), status, max_over, over_int, x)
+
+    # -- a population of segment commands ----------------------------------------------------------
+    def run_batch(self, u_batch: np.ndarray, *, segment_start_m: float, segment_length_m: float, start_m: float,
+                  start_speed_mps: float = 0.0, start_time_s: float = 0.0,
+                  time_limit_s: float | None = None, stop_at_m: float | None = None,
+                  adapt_segments: int = 1, checkpoints_m=()) -> BatchResult:
+        """Evaluate every row of ``u_batch`` (n_pop × n_segments) in one call, in parallel over
+        numba's threads (``numba.set_num_threads`` sets how many).
+
+        With ``stop_at_m``, the command of each run's last ``adapt_segments`` segments is offset
+        (bisection) so the train stops there; ``BatchResult.commands`` holds the commands as run.
+        ``checkpoints_m`` (sorted positions) get their passing times and speeds recorded."""
+        u_batch = np.array(np.clip(np.asarray(u_batch, dtype=float), -1.0, 1.0), order="C")
+        if u_batch.ndim != 2:
+            raise ValueError("u_batch must be a 2-D array (n_pop, n_segments)")
+        t_limit = start_time_s + DEFAULT_TIME_LIMIT_S if time_limit_s is None else float(time_limit_s)
+        out = np.zeros((u_batch.shape[0], kernel.BATCH_COLS))
+        cp_pos = np.asarray(checkpoints_m, dtype=float).reshape(-1)
+        cp_out = np.full((u_batch.shape[0], len(cp_pos), 2), np.nan)
+        kernel.run_batch(self.params, self.profile.table, self.profile.step_m, u_batch, float(segment_start_m),
+                         float(segment_length_m), float(start_m), float(start_speed_mps), float(start_time_s),
+                         self.dt_s, t_limit, self.line.length_m, np.inf if stop_at_m is None else float(stop_at_m),
+                         int(adapt_segments), cp_pos, out, cp_out)
+        return BatchResult(status=out[:, 0].astype(int), arrival_time_s=out[:, 1], final_position_m=out[:, 2],
+                           final_speed_mps=out[:, 3], max_overspeed_mps=out[:, 4], overspeed_integral_m=out[:, 5],
+                           consumed_j=out[:, 6], regenerated_j=out[:, 7], commands=u_batch,
+                           checkpoint_time_s=cp_out[:, :, 0], checkpoint_speed_mps=cp_out[:, :, 1])
