@@ -234,3 +234,20 @@ def load_settings(path: str | Path) -> tuple[CalibrationSettings, SearchSettings
         explained_error_pct=check.number(fx.get("explained_error_pct", sd.explained_error_pct),
                                          "effects.explained_error_pct", minimum=0.0, exclusive=True))
     return cal, search_settings
+
+
+@dataclass(frozen=True)
+class RunSelection:
+    """The runs of one train, out of those read; the others are named in ``skipped``."""
+
+    identification: list[MeasuredRun]
+    validation: list[MeasuredRun]
+    skipped: list[str]
+
+
+def select_runs(identification: list[MeasuredRun], validation: list[MeasuredRun], train_id: str) -> RunSelection:
+    """Keep the runs of train ``train_id``: one calibration calibrates one train."""
+    skipped = [f"run {r.run_id}: train {r.train.train_id}, not {train_id}"
+               for r in identification + validation if r.train.train_id != train_id]
+    return RunSelection([r for r in identification if r.train.train_id == train_id],
+                        [r for r in validation if r.train.train_id == train_id], skipped)

@@ -17,8 +17,10 @@ from train_advisory.errors import InputError
 from train_advisory.model.journey import Leg, MultiStopJourney
 from train_advisory.planning.feasible_start import feasible_start
 from train_advisory.planning.optimizer import OptimizationResult, OptimizerSettings, optimize
+from train_advisory.planning.plan import Plan
 from train_advisory.planning.problem import JourneyProblem
-from train_advisory.sim.simulator import Simulator
+from train_advisory.planning.timetable import timetable_run
+from train_advisory.sim.simulator import Simulator, Trajectory
 
 ARRIVAL_MARGIN_S = 1.0  # aim this far inside the latest arrival
 
@@ -110,3 +112,60 @@ def plan_legs(sim: Simulator, journey: MultiStopJourney, settings: OptimizerSett
         out.append(LegResult(leg, problem, result, departure))
         arrival = result.trajectory.arrival_time_s
     return out
+
+
+@dataclass(frozen=True)
+class LegPlan:
+    """One planned leg with the baseline it is judged against."""
+
+    leg_result: LegResult
+    plan: Plan
+    baseline: Trajectory
+
+
+@dataclass(frozen=True)
+class JourneyTotals:
+    energy_j: float
+    baseline_energy_j: float
+    running_time_s: float
+    arrival_time_error_s: float    # the worst leg's (largest magnitude)
+    final_position_error_m: float
+    final_speed_mps: float
+    max_overspeed_mps: float
+    feasible: bool
+
+    @property
+    def saving_pct(self) -> float:
+        return 100.0 * (1.0 - self.energy_j / self.baseline_energy_j)
+
+
+@dataclass(frozen=True)
+class MultiStopPlan:
+    legs: tuple[LegPlan, ...]
+    totals: JourneyTotals
+
+
+def fair_baseline(sim: Simulator, lr: LegResult) -> Trajectory:
+    """The driving a leg's plan is compared with: timetable driving on the same running time, or,
+    when the leg has timing points, the start profile (timetable driving ignores timing points;
+    the start profile is that driving made to meet them)."""
+    if lr.problem.timing_points and lr.result.start is not None:
+        return lr.result.start.trajectory
+    return timetable_run(sim, lr.leg.origin_m, lr.leg.destination_m, lr.problem.running_time_s).trajectory
+
+
+def assemble(sim: Simulator, legs: list[LegResult]) -> MultiStopPlan:
+    """The plans of the legs, their baselines and the journey's totals."""
+    planned = tuple(LegPlan(lr, Plan.from_command(lr.problem, lr.result.u, lr.result.trajectory),
+                            fair_baseline(sim, lr)) for lr in legs)
+    plans = [lp.plan for lp in planned]
+    totals = JourneyTotals(
+        energy_j=sum(p.energy_j for p in plans),
+        baseline_energy_j=sum(lp.baseline.net_energy_j for lp in planned),
+        running_time_s=plans[-1].trajectory.arrival_time_s - plans[0].start_time_s,
+        arrival_time_error_s=max((p.residuals.arrival_time_error_s for p in plans), key=abs),
+        final_position_error_m=max((p.residuals.final_position_error_m for p in plans), key=abs),
+        final_speed_mps=max(p.residuals.final_speed_mps for p in plans),
+        max_overspeed_mps=max(p.residuals.max_overspeed_mps for p in plans),
+        feasible=all(p.residuals.feasible for p in plans))
+    return MultiStopPlan(planned, totals)

@@ -58,3 +58,31 @@ def timetable_run(sim: Simulator, origin_m: float, destination_m: float, running
     if best is None:
         raise InputError(where, "running_time_s", f"no cruise speed runs the journey in {running_time_s:.1f} s")
     return TimetableRun(best[0], best[1], best[2], fastest)
+
+
+@dataclass(frozen=True)
+class RunningTime:
+    """The running time a plan is asked for, with the minimum-time run it was checked against."""
+
+    running_time_s: float
+    minimum_time: MinimumTimeRun
+
+
+def resolve_running_time(sim: Simulator, origin_m: float, destination_m: float, *,
+                         running_time_s: float | None = None, margin_pct: float | None = None,
+                         source: str = "running time") -> RunningTime:
+    """``running_time_s``, or the minimum running time plus ``margin_pct`` %; never below the
+    minimum running time."""
+    fastest = minimum_time_run(sim, origin_m, destination_m)
+    if margin_pct is not None:
+        if running_time_s is not None:
+            raise InputError(source, None, "give either a running time or a margin, not both")
+        if not margin_pct >= 0:
+            raise InputError(source, "margin", f"must be >= 0 %, got {margin_pct:g}")
+        running_time_s = fastest.running_time_s * (1 + margin_pct / 100)
+    if running_time_s is None:
+        raise InputError(source, None, "no running time: give one, a margin, or a journey with a scheduled time")
+    if running_time_s < fastest.running_time_s:
+        raise InputError(source, None, f"{running_time_s:.1f} s is below the minimum running time "
+                                       f"{fastest.running_time_s:.1f} s of this journey")
+    return RunningTime(float(running_time_s), fastest)

@@ -158,7 +158,7 @@ def test_the_same_run_twice_is_reported(tmp_path, good):
 def _msgdef(name: str) -> str:
     """ros2msg schema text with its dependencies, as MCAP writers store it."""
     share = Path(sys.prefix) / "share"
-    root = Path(__file__).resolve().parents[1] / "msg" / "msg"
+    root = Path(__file__).resolve().parents[2] / "msg" / "msg"
     sep = "=" * 80
     text = (root / f"{name}.msg").read_text()
     if "Header" in text:

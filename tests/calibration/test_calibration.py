@@ -20,7 +20,7 @@ from train_advisory.io.config_files import load_train
 from train_advisory.io.measured_run import read_runs
 from train_advisory.io.resources import bundled_runs
 
-PROJECT_ROOT = Path(__file__).resolve().parents[1]
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(PROJECT_ROOT / "bags"))
 import run_generator as gen  # noqa: E402
 

@@ -1,0 +1,35 @@
+"""Command line: ``train-advisory <command>``, one module per command; each only translates
+arguments and files to core calls and results to files and text.
+
+Bad input (an :class:`~train_advisory.errors.InputError`) is one line on stderr and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from train_advisory.app.cli import calibrate, demo, optimize, simulate, stack
+from train_advisory.errors import InputError
+
+COMMANDS = (simulate, optimize, stack, calibrate, demo)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="train-advisory", description="Energy-optimal driver advisory system")
+    sub = parser.add_subparsers(dest="cmd", required=True)
+    for command in COMMANDS:
+        command.add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except InputError as exc:
+        print(f"train-advisory: error: {exc}", file=sys.stderr)
+        return 2
+
+
+__all__ = ["build_parser", "main"]

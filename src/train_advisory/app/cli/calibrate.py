@@ -1,0 +1,96 @@
+"""``train-advisory calibrate``: calibrate the train on measured runs, find the effect the model lacks."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from train_advisory.app.cli.common import ProgressBar
+from train_advisory.calibration.report import calibrate_runs, load_settings, select_runs, write_outputs
+from train_advisory.errors import InputError
+from train_advisory.io import resources
+from train_advisory.io.config_files import load_train
+from train_advisory.io.formats import load_line_file, load_train_file
+from train_advisory.io.measured_run import read_runs
+
+
+def add_parser(sub) -> None:
+    p: argparse.ArgumentParser = sub.add_parser("calibrate", help="calibrate the train on measured runs (bags), "
+                                                                  "find the missing effect")
+    p.add_argument("--runs", nargs="+", metavar="BAG", help="identification bags (rosbag2 folders); default: the "
+                   "bundled runs of bags/split.yaml")
+    p.add_argument("--validate", nargs="+", metavar="BAG", default=[], help="validation bags, never used to fit")
+    p.add_argument("--line", help="line file; default: config/lines/<RunInfo.line_id>.yaml")
+    p.add_argument("--train", help="train file; default: config/trains/<RunInfo.train_id>.yaml")
+    p.add_argument("--settings", help="calibration settings YAML (default config/calibration.yaml)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG figures and report.md")
+    p.add_argument("--progress", action="store_true", help="show the progress bar even when not on a terminal")
+    p.add_argument("--out", required=True, help="output folder")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    if not args.runs and not args.validate:
+        ident_paths, valid_paths = resources.bundled_runs()
+        print(f"calibrate: the bundled runs ({len(ident_paths)} identification, {len(valid_paths)} validation; "
+              f"bags/split.yaml)", flush=True)
+    elif not args.runs:
+        raise InputError("--runs", None, "give the identification bags with --runs BAG [BAG ...]")
+    else:
+        ident_paths, valid_paths = args.runs, args.validate or []
+    settings_path = args.settings or str(resources.config_dir() / "calibration.yaml")
+    cal_settings, search_settings = load_settings(settings_path)
+    line = load_line_file(args.line) if args.line else None
+    train = load_train_file(args.train) if args.train else None
+    bar = ProgressBar(len(ident_paths) + len(valid_paths) + 24, "calibrate",
+                      enabled=True if args.progress else None)
+    done = [0]
+
+    def step(note: str):
+        done[0] += 1
+        bar.update(done[0], note)
+
+    ident = read_runs(ident_paths, line, train)
+    step("identification bags read")
+    valid = read_runs(valid_paths, line, train)
+    step("validation bags read")
+    rejected = ident.errors + valid.errors
+    for err in rejected:
+        print(f"calibrate: skipped bag: {err}", file=sys.stderr)
+    if not ident.runs:
+        bar.close()
+        raise InputError("--runs", None, "no usable identification run (every bag was rejected)")
+    nominal = train or load_train(resources.train_path(ident.runs[0].train.train_id))
+    chosen = select_runs(ident.runs, valid.runs, nominal.train_id)
+    for why in chosen.skipped:
+        print(f"calibrate: skipped {why}", file=sys.stderr)
+    runs_i, runs_v = chosen.identification, chosen.validation
+    report = calibrate_runs(runs_i, runs_v, nominal, cal_settings, search_settings, rejected, progress=step)
+    step("figures")
+    files = write_outputs(report, args.out, plots=not args.no_plots)
+    bar.update(bar.total, "done")
+    bar.close()
+    d = report.to_dict()
+    err = d["error_pct"]
+
+    def f(x):
+        return "   -  " if x is None else f"{x:6.2f}"
+
+    print(f"calibrate: {len(runs_i)} identification, {len(runs_v)} validation runs, {len(rejected)} bags rejected; "
+          f"{report.wall_s:.1f} s")
+    print("  energy error (%)   identification  validation")
+    for name in ("nominal", "calibrated", "with_effects"):
+        print(f"  {name:<18} {f(err[name]['identification'])}          {f(err[name]['validation'])}")
+    sel = d["effects"]["selected"]
+    if sel:
+        for e in sel:
+            params = ", ".join(f"{k}={v:.4g}" for k, v in e["parameters"].items())
+            print(f"  effect found: {e['id']} ({params}), held-out error "
+                  f"-{e['evidence']['error_reduction_pct']:.0f} %")
+    else:
+        print("  effect found: none")
+    if d["effects"]["unexplained"]:
+        print(f"  residual unexplained: {' '.join(d['effects']['notes'])}")
+    print(f"  wrote {', '.join(str(files[k]) for k in ('report', 'train'))}"
+          + (f", {files['markdown']}" if "markdown" in files else ""))
+    return 0

@@ -1,0 +1,103 @@
+"""What the commands share: the journey arguments, the journey they name, summaries, a progress bar."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass
+
+from train_advisory.errors import InputError
+from train_advisory.io import resources
+from train_advisory.io.config_files import load_line, load_train
+from train_advisory.io.formats import load_line_file, load_train_file
+from train_advisory.io.journey_file import load_journey
+from train_advisory.io.wind_file import load_wind
+from train_advisory.model.line import Line
+from train_advisory.model.train import Train
+from train_advisory.model.wind import WindProfile
+from train_advisory.units import j_to_kwh, mps_to_kmh
+
+
+def add_journey_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--line", help="line file (YAML, or TTOBench track JSON); default: the journey's line")
+    p.add_argument("--train", help="train file (YAML, or TTOBench train JSON); default: the journey's train")
+    p.add_argument("--journey", help=f"journey file; default: config/journeys/{resources.DEFAULT_JOURNEY}.yaml")
+    p.add_argument("--from", dest="origin", help="origin: station name or position in m")
+    p.add_argument("--to", dest="destination", help="destination: station name or position in m")
+    p.add_argument("--wind", help="wind file (YAML/JSON: position_m, along_track_mps)")
+    p.add_argument("--running-time", type=float, help="scheduled running time, s (default: the journey's)")
+
+
+@dataclass(frozen=True)
+class JourneyRequest:
+    """The journey the arguments name, resolved against the default journey."""
+
+    line: Line
+    train: Train
+    wind: WindProfile | None
+    origin_m: float
+    destination_m: float
+    running_time_s: float | None   # None: the arguments name no running time
+
+
+def journey_request(args) -> JourneyRequest:
+    """Line, train, wind, origin, destination and running time from the arguments and the
+    default journey."""
+    journey = load_journey(args.journey or resources.journey_path())
+    line = load_line_file(args.line) if args.line else load_line(resources.line_path(journey.line_id))
+    train = load_train_file(args.train) if args.train else load_train(resources.train_path(journey.train_id))
+    wind = load_wind(args.wind) if args.wind else None
+    same_line = line.line_id == journey.line_id
+    if args.origin is None and not same_line:
+        origin = 0.0
+    else:
+        origin = line.resolve_position(args.origin if args.origin is not None else journey.origin)
+    if args.destination is None and not same_line:
+        destination = line.length_m
+    else:
+        destination = line.resolve_position(args.destination if args.destination is not None else journey.destination)
+    if destination <= origin:
+        raise InputError("--to", None, f"destination {destination:g} m is not ahead of the origin {origin:g} m")
+    running_time = args.running_time
+    if running_time is None and same_line and args.origin is None and args.destination is None:
+        running_time = journey.scheduled_running_time_s
+    return JourneyRequest(line, train, wind, origin, destination, running_time)
+
+
+def trajectory_summary(traj, destination_m: float) -> dict:
+    return {
+        "status": traj.status,
+        "running_time_s": round(traj.running_time_s, 3),
+        "net_energy_kwh": round(j_to_kwh(traj.net_energy_j), 3),
+        "consumed_kwh": round(j_to_kwh(traj.consumed_total_j), 3),
+        "regenerated_kwh": round(j_to_kwh(traj.regenerated_total_j), 3),
+        "max_overspeed_kmh": round(mps_to_kmh(max(traj.max_overspeed_mps, 0.0)), 4),
+        "final_position_error_m": round(traj.final_position_m - destination_m, 3),
+        "final_speed_mps": round(traj.final_speed_mps, 4),
+    }
+
+
+class ProgressBar:
+    """A one-line progress bar on stderr (only when stderr is a terminal, or forced)."""
+
+    def __init__(self, total: int, label: str, enabled: bool | None = None, width: int = 30):
+        self.total = max(total, 1)
+        self.label = label
+        self.width = width
+        self.enabled = sys.stderr.isatty() if enabled is None else enabled
+        self.done = 0
+
+    def update(self, done: int, note: str = ""):
+        previous = int(100 * self.done / self.total)
+        self.done = min(done, self.total)
+        if not self.enabled or (int(100 * self.done / self.total) == previous and self.done < self.total):
+            return
+        filled = int(self.width * self.done / self.total)
+        sys.stderr.write(f"\r{self.label} [{'#' * filled}{'.' * (self.width - filled)}] "
+                         f"{100 * self.done / self.total:5.1f}% {note}   ")
+        sys.stderr.flush()
+
+    def close(self):
+        if self.enabled:
+            sys.stderr.write("\n")
+            sys.stderr.flush()

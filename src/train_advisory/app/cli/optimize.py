@@ -1,0 +1,194 @@
+"""``train-advisory optimize``: the energy-optimal plan (plan.json and the paper's figures)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+
+from train_advisory.app.cli.common import ProgressBar, add_journey_args, journey_request
+from train_advisory.errors import InputError
+from train_advisory.io import resources
+from train_advisory.io.formats import load_line_file, load_train_file
+from train_advisory.io.ttobench import load_ttobench_journey, load_ttobench_track
+from train_advisory.io.wind_file import load_wind
+from train_advisory.planning import figures
+from train_advisory.planning.executors import make_executor
+from train_advisory.planning.multi_stop import assemble, plan_legs
+from train_advisory.planning.optimizer import OptimizerSettings, optimize
+from train_advisory.planning.plan import Plan
+from train_advisory.planning.problem import JourneyProblem
+from train_advisory.planning.timetable import resolve_running_time, timetable_run
+from train_advisory.sim.simulator import Simulator, concatenate
+from train_advisory.units import j_to_kwh, mps_to_kmh
+
+REFERENCE_GRIDS = {"coarse": (0.5, 21, 4), "fine": (0.25, 41, 8)}
+
+
+def add_parser(sub) -> None:
+    p: argparse.ArgumentParser = sub.add_parser("optimize", help="energy-optimal plan with CMA-ES: plan.json and "
+                                                                 "figures")
+    add_journey_args(p)
+    p.add_argument("--margin", type=float, help="running time = minimum running time + PCT %%")
+    p.add_argument("--segment-length", type=float, default=200.0, help="segment length, m (default 200)")
+    p.add_argument("--executor", help="threads (default), processes[:N] or dask://HOST:PORT")
+    p.add_argument("--reference", choices=sorted(REFERENCE_GRIDS), help="also solve the DP reference and report "
+                                                                        "the gap")
+    p.add_argument("--settings", help="optimiser settings YAML (default config/optimizer.yaml)")
+    p.add_argument("--seed", type=int, help="random seed (overrides the settings)")
+    p.add_argument("--progress", action="store_true", help="show the progress bar even when not on a terminal")
+    p.add_argument("--out", required=True, help="output folder")
+    p.set_defaults(func=run)
+
+
+def _settings(args) -> OptimizerSettings:
+    return OptimizerSettings.load(args.settings or resources.config_dir() / "optimizer.yaml")
+
+
+def run_legs(args) -> int:
+    """A TTOBench journey (stops with windows, timing points): planned leg by leg."""
+    journey = load_ttobench_journey(args.journey)
+    if args.line:
+        line = load_line_file(args.line)
+    else:
+        track = resources.config_dir() / "ttobench" / "tracks" / f"{journey.track_id}.json"
+        if not track.is_file():
+            raise InputError(args.journey, "metadata.associated track",
+                             f"no bundled track {journey.track_id!r}: give --line")
+        line = load_ttobench_track(track)
+    if not args.train:
+        raise InputError(args.journey, None, "a TTOBench journey names no train: give --train")
+    for flag in ("origin", "destination", "running_time", "margin"):
+        if getattr(args, flag) is not None:
+            raise InputError(f"--{flag.replace('_', '-')}", None, "the journey file sets the stops and times")
+    train = load_train_file(args.train)
+    sim = Simulator(line, train, load_wind(args.wind) if args.wind else None)
+    settings = _settings(args)
+    executor = make_executor(args.executor)
+    bar = ProgressBar(len(journey.legs) * sum(p.max_iterations for p in settings.phases), "optimize",
+                      enabled=True if args.progress else None)
+    count = {"n": 0}
+
+    def progress(leg_index, rec):
+        count["n"] += 1
+        bar.update(count["n"], f"leg {leg_index + 1}/{len(journey.legs)}")
+
+    try:
+        legs = plan_legs(sim, journey, settings, executor=executor, segment_length_m=args.segment_length,
+                         progress=progress)
+    finally:
+        bar.close()
+        executor.close()
+    planned = assemble(sim, legs)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    leg_dicts, segments = [], []
+    for i, lp in enumerate(planned.legs):
+        lr = lp.leg_result
+        d = lp.plan.to_dict(baseline_energy_kwh=round(j_to_kwh(lp.baseline.net_energy_j), 3),
+                            arrival_window_s=[lr.leg.arrival_earliest_s, lr.leg.arrival_latest_s],
+                            departure_s=lr.departure_s,
+                            timing_points=[dataclasses.asdict(w) for w in lr.problem.timing_points],
+                            passing_time_s=[float(x) for x in lr.problem.passing(lp.plan.trajectory)[0]])
+        segments += [{**s, "leg": i} for s in d.pop("segments")]
+        leg_dicts.append(d)
+    t = planned.totals
+    doc = {
+        "journey_id": journey.journey_id, "line_id": line.line_id, "train_id": train.train_id,
+        "totals": {"energy_kwh": round(j_to_kwh(t.energy_j), 3),
+                   "baseline_energy_kwh": round(j_to_kwh(t.baseline_energy_j), 3),
+                   "saving_pct": round(t.saving_pct, 3), "running_time_s": round(t.running_time_s, 3),
+                   "arrival_time_error_s": t.arrival_time_error_s, "final_position_error_m": t.final_position_error_m,
+                   "final_speed_mps": t.final_speed_mps, "max_overspeed_mps": t.max_overspeed_mps,
+                   "feasible": t.feasible},
+        "legs": leg_dicts, "segments": segments,
+    }
+    (out / "plan.json").write_text(json.dumps(doc, indent=1))
+    optimised = concatenate([lp.plan.trajectory for lp in planned.legs])
+    figures.fig6_population([rec for lr in legs for rec in lr.result.history], out / "fig6_population.png")
+    figures.fig7_compare({"optimised": optimised,
+                          "baseline (timetable driving)": concatenate([lp.baseline for lp in planned.legs])},
+                         sim.profile, out / "fig7_speed_energy.png")
+    figures.fig8_altitude(optimised, line, sim.profile, out / "fig8_speed_altitude.png")
+    for i, lp in enumerate(planned.legs):
+        lr, plan, r = lp.leg_result, lp.plan, lp.plan.residuals
+        print(f"leg {i + 1}: {lr.leg.origin_m:g} -> {lr.leg.destination_m:g} m, depart {lr.departure_s:g} s, "
+              f"arrive {plan.trajectory.arrival_time_s:.1f} s (window {lr.leg.arrival_earliest_s}-"
+              f"{lr.leg.arrival_latest_s} s), {plan.energy_kwh:.2f} kWh, "
+              f"{'feasible' if r.feasible else 'NOT feasible'}")
+    print(f"journey: {j_to_kwh(t.energy_j):.2f} kWh (baseline {j_to_kwh(t.baseline_energy_j):.2f} kWh, saving "
+          f"{doc['totals']['saving_pct']:.1f} %); wrote {out / 'plan.json'} and 3 figures")
+    return 0 if t.feasible else 1
+
+
+def run(args) -> int:
+    if args.journey and args.journey.endswith(".json"):
+        return run_legs(args)
+    req = journey_request(args)
+    if args.margin is not None and args.running_time is not None:
+        raise InputError("--margin", None, "give either --running-time or --margin, not both")
+    if args.margin is not None and not args.margin >= 0:
+        raise InputError("--margin", None, f"must be >= 0 %, got {args.margin:g}")
+    if args.margin is None and req.running_time_s is None:
+        raise InputError("--running-time", None, "give --running-time, --margin or a journey with a scheduled time")
+    sim = Simulator(req.line, req.train, req.wind)
+    origin, destination = req.origin_m, req.destination_m
+    scheduled = resolve_running_time(sim, origin, destination, margin_pct=args.margin, source="--running-time",
+                                     running_time_s=None if args.margin is not None else req.running_time_s)
+    running_time, fastest = scheduled.running_time_s, scheduled.minimum_time
+    settings = _settings(args)
+    if args.seed is not None:
+        settings = dataclasses.replace(settings, seed=args.seed)
+    problem = JourneyProblem(sim, origin, destination, running_time, segment_length_m=args.segment_length)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    executor = make_executor(args.executor)
+    total_iterations = sum(p.max_iterations for p in settings.phases)
+    bar = ProgressBar(total_iterations, "optimize", enabled=True if args.progress else None)
+    count = {"n": 0}
+
+    def progress(rec):
+        count["n"] += 1
+        best = f"{rec.best_feasible_kwh:.1f} kWh" if np.isfinite(rec.best_feasible_kwh) else "no feasible yet"
+        bar.update(count["n"], f"phase {rec.phase + 1}/{len(settings.phases)} best {best}")
+
+    try:
+        result = optimize(problem, settings, executor=executor, progress=progress)
+    finally:
+        bar.close()
+        executor.close()
+    plan = Plan.from_command(problem, result.u, result.trajectory)
+    baseline = timetable_run(sim, origin, destination, running_time)
+    extra = {
+        "baseline_energy_kwh": round(j_to_kwh(baseline.trajectory.net_energy_j), 3),
+        "saving_pct": round(100 * (1 - plan.energy_j / baseline.trajectory.net_energy_j), 3),
+        "minimum_running_time_s": round(fastest.running_time_s, 3),
+        "start_energy_kwh": round(result.start_energy_kwh, 3),
+        "evaluations": result.evaluations,
+        "optimize_wall_s": round(result.wall_s, 3),
+        "executor": executor.name,
+    }
+    runs = {"optimised": plan.trajectory, "baseline (timetable driving)": baseline.trajectory}
+    if args.reference:
+        from train_advisory.planning.reference import GridSettings, solve_reference
+        ref = solve_reference(problem, GridSettings(*REFERENCE_GRIDS[args.reference]))
+        extra["reference_energy_kwh"] = round(ref.energy_kwh, 3)
+        extra["gap_pct"] = round(100 * (plan.energy_j / ref.energy_j - 1), 3)
+        extra["reference_grid"] = dataclasses.asdict(ref.grid)
+    plan.write_json(out / "plan.json", **extra)
+    figures.fig6_population(result.history, out / "fig6_population.png")
+    figures.fig7_compare(runs, sim.profile, out / "fig7_speed_energy.png")
+    figures.fig8_altitude(plan.trajectory, req.line, sim.profile, out / "fig8_speed_altitude.png")
+    r = plan.residuals
+    print(f"plan: {plan.energy_kwh:.1f} kWh in {plan.running_time_s:.1f} s "
+          f"(baseline {extra['baseline_energy_kwh']:.1f} kWh, saving {extra['saving_pct']:.1f} %"
+          + (f", reference {extra['reference_energy_kwh']:.1f} kWh, gap {extra['gap_pct']:.2f} %" if args.reference
+             else "") + ")")
+    print(f"residuals: arrival {r.arrival_time_error_s:+.2f} s, position {r.final_position_error_m:+.2f} m, "
+          f"final speed {r.final_speed_mps:.2f} m/s, overspeed {mps_to_kmh(r.max_overspeed_mps):.2f} km/h"
+          f" -> {'feasible' if r.feasible else 'NOT feasible'}")
+    print(f"wrote {out / 'plan.json'} and 3 figures ({result.evaluations} evaluations, {result.wall_s:.1f} s)")
+    return 0 if r.feasible else 1

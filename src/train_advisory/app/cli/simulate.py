@@ -1,0 +1,59 @@
+"""``train-advisory simulate``: one run, its running time, net energy and maximum overspeed."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from train_advisory.app.cli.common import add_journey_args, journey_request, trajectory_summary
+from train_advisory.io.command_file import load_command_file
+from train_advisory.planning.minimum_time import minimum_time_run
+from train_advisory.planning.timetable import timetable_run
+from train_advisory.sim.simulator import Simulator
+from train_advisory.units import mps_to_kmh
+
+
+def add_parser(sub) -> None:
+    p: argparse.ArgumentParser = sub.add_parser("simulate", help="simulate one run: running time, net energy, "
+                                                                 "max overspeed")
+    add_journey_args(p)
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--command", help="segment command file (YAML/JSON, or a plan.json)")
+    g.add_argument("--minimum-time", action="store_true", help="the minimum-time run")
+    p.add_argument("--dt", type=float, default=0.5, help="RK4 time step, s (default 0.5)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    req = journey_request(args)
+    line, train, origin, destination = req.line, req.train, req.origin_m, req.destination_m
+    sim = Simulator(line, train, req.wind, dt_s=args.dt)
+    if args.command:
+        command = load_command_file(args.command)
+        traj = sim.run(command, origin)
+        driving = f"segment command from {args.command} ({len(command.u)} segments of {command.segment_length_m:g} m)"
+    elif args.minimum_time or req.running_time_s is None:
+        traj = minimum_time_run(sim, origin, destination).trajectory
+        driving = "minimum-time run (full traction, hold at the limit, brake at the latest point)"
+    else:
+        timetable = timetable_run(sim, origin, destination, req.running_time_s)
+        traj = timetable.trajectory
+        driving = (f"timetable driving: the minimum-time profile capped at "
+                   f"{mps_to_kmh(timetable.cruise_speed_mps):.1f} km/h to run in the scheduled "
+                   f"{req.running_time_s:g} s (minimum {timetable.minimum_time.running_time_s:.1f} s)")
+    summary = {"line_id": line.line_id, "train_id": train.train_id, "origin_m": origin,
+               "destination_m": destination, "driving": driving, **trajectory_summary(traj, destination)}
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(f"{line.name}: {origin / 1e3:.1f} km -> {destination / 1e3:.1f} km with {train.name}")
+        print(f"  driving        {driving}")
+        print(f"  ended          {traj.status} at {traj.final_position_m / 1e3:.3f} km "
+              f"(error {summary['final_position_error_m']:+.2f} m, speed {traj.final_speed_mps:.2f} m/s)")
+        m, s = divmod(traj.running_time_s, 60)
+        print(f"  running time   {traj.running_time_s:.1f} s ({int(m)} min {s:04.1f} s)")
+        print(f"  net energy     {summary['net_energy_kwh']:.1f} kWh (consumed {summary['consumed_kwh']:.1f}, "
+              f"regenerated {summary['regenerated_kwh']:.1f})")
+        print(f"  max overspeed  {summary['max_overspeed_kmh']:.2f} km/h")
+    return 0
