@@ -15,7 +15,8 @@ import tempfile
 import time
 
 from train_advisory.calibration import identification as cal
-from train_advisory.calibration.report import calibrate_runs, write_outputs
+from train_advisory.calibration.outputs import write_outputs
+from train_advisory.calibration.report import calibrate_runs
 from train_advisory.io.config_files import load_train
 from train_advisory.io.measured_run import read_runs
 from train_advisory.io.resources import bundled_runs, train_path

@@ -10,6 +10,7 @@ default journey, and the executors compared on one population. Prints one JSON o
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import statistics
 import time
@@ -28,6 +29,7 @@ from train_advisory.planning.problem import JourneyProblem
 from train_advisory.planning.reference import GridSettings, solve_reference
 from train_advisory.planning.timetable import timetable_run
 from train_advisory.sim.simulator import Simulator
+from train_advisory.units import J_PER_KWH
 
 REFERENCE_GRID = GridSettings(0.25, 41, 8)
 
@@ -35,7 +37,7 @@ REFERENCE_GRID = GridSettings(0.25, 41, 8)
 def plan_case(sim, origin, destination, running_time, settings, reference: bool) -> dict:
     problem = JourneyProblem(sim, origin, destination, running_time)
     result = optimize(problem, settings)
-    base = timetable_run(sim, origin, destination, running_time).trajectory.net_energy_j / 3.6e6
+    base = timetable_run(sim, origin, destination, running_time).trajectory.net_energy_j / J_PER_KWH
     out = {
         "optimize_wall_s": round(result.wall_s, 3), "evaluations": result.evaluations,
         "segments": problem.n_segments, "running_time_s": round(running_time, 1),
@@ -47,7 +49,7 @@ def plan_case(sim, origin, destination, running_time, settings, reference: bool)
         t0 = time.perf_counter()
         ref = solve_reference(problem, REFERENCE_GRID)
         out.update(reference_energy_kwh=round(ref.energy_kwh, 2), reference_wall_s=round(time.perf_counter() - t0, 1),
-                   reference_grid=REFERENCE_GRID.__dict__,
+                   reference_grid=dataclasses.asdict(REFERENCE_GRID),
                    gap_pct=round(100 * (result.energy_kwh / ref.energy_kwh - 1), 2))
     return out, problem, result
 
@@ -106,7 +108,7 @@ def main() -> None:
                                "replans": len(walls), "ok": statuses.count("ok"), "budget_s": 1.0},
         "population_24_ms_median": timings,
         "targets": {"whole_line_optimize_wall_s": 10.0, "replan_wall_s_p95": 1.0, "gap_pct": 1.0},
-        "settings": {"phases": [p.__dict__ for p in settings.phases], "popsize": settings.popsize},
+        "settings": {"phases": [dataclasses.asdict(p) for p in settings.phases], "popsize": settings.popsize},
     }, indent=2))
 
 

@@ -23,8 +23,9 @@ from train_advisory.planning.minimum_time import speed_ceiling
 from train_advisory.planning.problem import JourneyProblem, Residuals
 from train_advisory.sim.kernel import I_S, I_V, MODE_SEGMENTS, N_STATE, resistance_n, rk4_step
 from train_advisory.sim.simulator import Trajectory
+from train_advisory.units import KMH_PER_MPS
 
-START_MARGIN_MPS = 0.5 / 3.6  # the start command keeps this far under the ceiling
+START_MARGIN_MPS = 0.5 / KMH_PER_MPS  # the start command keeps this far under the ceiling
 
 
 @jit

@@ -22,9 +22,10 @@ from train_advisory.model.forces import capacity_force_n
 from train_advisory.model.track_profile import COL_SPEED_LIMIT
 from train_advisory.sim.kernel import resistance_n
 from train_advisory.sim.simulator import Simulator, SpeedTargetPolicy, Trajectory
+from train_advisory.units import KMH_PER_MPS
 
 DEFAULT_BRAKE_FRACTION = 0.95
-DEFAULT_HOLD_MARGIN_MPS = 0.1 / 3.6  # aim 0.1 km/h under the ceiling: discrete tracking never crosses it
+DEFAULT_HOLD_MARGIN_MPS = 0.1 / KMH_PER_MPS  # aim 0.1 km/h under the ceiling: discrete tracking never crosses it
 
 
 @jit

@@ -12,6 +12,7 @@ Every candidate gets its constraint residuals in a :class:`Residuals`, and the c
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,7 +20,7 @@ import numpy as np
 from train_advisory.errors import InputError
 from train_advisory.model.journey import TimingWindow
 from train_advisory.sim.simulator import BatchResult, SegmentCommand, Simulator, Trajectory
-from train_advisory.units import J_PER_KWH
+from train_advisory.units import J_PER_KWH, KMH_PER_MPS
 
 
 @dataclass(frozen=True)
@@ -29,7 +30,7 @@ class Tolerances:
     arrival_time_s: float = 5.0
     final_position_m: float = 10.0
     final_speed_mps: float = 0.5
-    overspeed_mps: float = 0.5 / 3.6
+    overspeed_mps: float = 0.5 / KMH_PER_MPS
 
 
 
@@ -155,7 +156,7 @@ class JourneyProblem:
                     and abs(r.final_position_error_m) <= tol.final_position_m
                     and r.final_speed_mps <= tol.final_speed_mps and r.max_overspeed_mps <= tol.overspeed_mps
                     and window_dt <= 0.0 and window_dv <= 0.0)
-        return Residuals(**{**r.__dict__, "feasible": bool(feasible)})
+        return dataclasses.replace(r, feasible=bool(feasible))
 
     def passing(self, traj: Trajectory) -> tuple[np.ndarray, np.ndarray]:
         """Passing time and speed of a trajectory at each timing point (NaN if not reached)."""

@@ -31,6 +31,7 @@ from numba import prange
 from train_advisory._jit import jit
 from train_advisory.planning.problem import JourneyProblem
 from train_advisory.sim.kernel import I_E_CONS, I_E_REGEN, N_STATE, derivatives, speed_limit_at
+from train_advisory.units import J_PER_KWH
 
 INF = 1e300
 
@@ -212,7 +213,7 @@ class ReferenceSolution:
 
     @property
     def energy_kwh(self) -> float:
-        return self.energy_at_schedule_j / 3.6e6
+        return self.energy_at_schedule_j / J_PER_KWH
 
 
 def solve_reference(problem: JourneyProblem, grid: GridSettings = GridSettings(), *, time_tolerance_s: float = 0.2,

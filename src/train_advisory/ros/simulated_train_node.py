@@ -34,6 +34,7 @@ from train_advisory.ros.common import (
 )
 from train_advisory.sim import kernel
 from train_advisory.sim.simulator import Simulator
+from train_advisory.units import j_to_kwh
 
 PARAMS = {
     "journey_file": ParameterSpec("", "journey YAML (default: the bundled default journey)"),
@@ -185,7 +186,7 @@ class SimulatedTrainNode(Node):
         wall = time.monotonic() - self.start_wall
         summary["wall_s"] = wall
         self.get_logger().info(f"arrived at {self.t:.1f} s, {summary['final_position_m']:.1f} m, "
-                               f"{summary['net_energy_j'] / 3.6e6:.1f} kWh, {wall:.1f} s wall "
+                               f"{j_to_kwh(summary['net_energy_j']):.1f} kWh, {wall:.1f} s wall "
                                f"(x{self.t / max(wall, 1e-9):.1f})")
         if self.p["summary_file"]:
             with open(self.p["summary_file"], "w") as fh:

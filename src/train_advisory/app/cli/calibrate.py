@@ -6,7 +6,8 @@ import argparse
 import sys
 
 from train_advisory.app.cli.common import ProgressBar
-from train_advisory.calibration.report import calibrate_runs, load_settings, select_runs, write_outputs
+from train_advisory.calibration.outputs import write_outputs
+from train_advisory.calibration.report import calibrate_runs, load_settings, select_runs
 from train_advisory.errors import InputError
 from train_advisory.io import resources
 from train_advisory.io.config_files import load_train

@@ -1,0 +1,147 @@
+"""The package's layers, read from the source with ``ast`` (so they stay true as the code grows).
+
+    base (errors, units, _jit) <- model <- sim <- io <- planning <- onboard
+                                                  io <- calibration
+    app: everything but ros/;  ros: everything but app/;  rclpy and ROS messages only in ros/
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PKG = Path(__file__).resolve().parents[1] / "src" / "train_advisory"
+BASE = {"model", "sim", "io", "planning", "calibration", "onboard", "app", "ros"}
+ALLOWED = {
+    "base": {"base"},
+    "model": {"base", "model"},
+    "sim": {"base", "model", "sim"},
+    "io": {"base", "model", "sim", "io"},
+    "planning": {"base", "model", "sim", "io", "planning"},
+    "calibration": {"base", "model", "sim", "io", "calibration"},
+    "onboard": {"base", "model", "sim", "io", "planning", "onboard"},
+    "app": {"base", "model", "sim", "io", "planning", "calibration", "onboard", "app"},
+    "ros": {"base", "model", "sim", "io", "planning", "calibration", "onboard", "ros"},
+}
+ROS_PACKAGES = {"rclpy", "rcl_interfaces", "builtin_interfaces", "std_msgs", "diagnostic_msgs", "rosgraph_msgs",
+                "geometry_msgs", "sensor_msgs", "train_advisory_msgs", "rosidl_runtime_py", "rpyutils"}
+
+
+def modules() -> dict[str, Path]:
+    """Dotted module name (without ``train_advisory.``) -> file."""
+    out = {}
+    for path in sorted(PKG.rglob("*.py")):
+        rel = path.relative_to(PKG).with_suffix("")
+        if "data" in rel.parts:   # the bundled data (config/launch holds a launch file)
+            continue
+        parts = list(rel.parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        out[".".join(parts)] = path
+    return out
+
+
+def layer(module: str) -> str:
+    head = module.split(".")[0]
+    if head == "__main__":
+        return "app"
+    return head if head in BASE else "base"
+
+
+def imports(module: str, path: Path) -> list[tuple[str, int]]:
+    """Every import of the file, function-local ones too: (absolute dotted name, line)."""
+    tree = ast.parse(path.read_text(), str(path))
+    package = module.split(".") if path.name == "__init__.py" else module.split(".")[:-1]
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found += [(a.name, node.lineno) for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package[: len(package) - node.level + 1]
+                name = ".".join(["train_advisory", *base] + ([node.module] if node.module else []))
+            else:
+                name = node.module or ""
+            found.append((name, node.lineno))
+            # `from train_advisory.io import resources` imports the module train_advisory.io.resources
+            found += [(f"{name}.{a.name}", node.lineno) for a in node.names]
+    return found
+
+
+def internal_edges() -> dict[str, set[str]]:
+    mods = modules()
+    edges: dict[str, set[str]] = {m: set() for m in mods}
+    for mod, path in mods.items():
+        for name, _ in imports(mod, path):
+            if name.startswith("train_advisory."):
+                target = name[len("train_advisory."):]
+                while target and target not in mods:
+                    target = target.rpartition(".")[0]
+                if target and target != mod and not mod.startswith(target + ".") and target != "":
+                    edges[mod].add(target)
+    return edges
+
+
+def test_the_package_top_is_small_and_split_into_subpackages():
+    top = [p for p in PKG.glob("*.py")]
+    subpackages = [p for p in PKG.iterdir() if (p / "__init__.py").is_file()]
+    assert len(top) <= 8, sorted(p.name for p in top)
+    assert len(subpackages) >= 4
+    assert {p.name for p in subpackages} >= {"model", "sim", "planning", "onboard", "calibration", "io", "app", "ros"}
+
+
+@pytest.mark.parametrize("module", sorted(modules()))
+def test_imports_follow_the_layers(module):
+    path = modules()[module]
+    own = layer(module)
+    for name, line in imports(module, path):
+        root = name.split(".")[0]
+        if root in ROS_PACKAGES:
+            assert own == "ros", f"{path.name}:{line} imports {name}: ROS is imported only under ros/"
+        if name.startswith("train_advisory."):
+            target = name[len("train_advisory."):]
+            other = layer(target)
+            assert other in ALLOWED[own], f"{module} ({own}) imports {name} ({other}) at line {line}"
+
+
+def test_no_import_cycles():
+    edges = internal_edges()
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(m):
+        state[m] = 1
+        stack.append(m)
+        for n in sorted(edges[m]):
+            if state.get(n) == 1:
+                cycle = stack[stack.index(n):] + [n]
+                pytest.fail("import cycle: " + " -> ".join(cycle))
+            if n not in state:
+                visit(n)
+        stack.pop()
+        state[m] = 2
+
+    for m in sorted(edges):
+        if m not in state:
+            visit(m)
+
+
+def test_no_private_names_imported_across_modules():
+    for mod, path in modules().items():
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("train_advisory"):
+                private = [a.name for a in node.names if a.name.startswith("_") and a.name != "__version__"]
+                assert not private, f"{mod} imports private {private} from {node.module} (line {node.lineno})"
+
+
+def test_the_layer_check_sees_a_forbidden_import(tmp_path):
+    """The checks above would catch a model module importing the simulator, and a cycle."""
+    assert "sim" not in ALLOWED["model"] and "planning" not in ALLOWED["calibration"]
+    fake = tmp_path / "x.py"
+    fake.write_text("from train_advisory.sim.simulator import Simulator\nimport rclpy\n")
+    names = [n for n, _ in imports("model.x", fake)]
+    assert "train_advisory.sim.simulator" in names and "rclpy" in names
+    assert layer("sim.simulator") not in ALLOWED[layer("model.x")]
