@@ -25,9 +25,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
-
-from train_advisory.errors import InputError
+from train_advisory.io.checker import read_input
 
 BACKOFF_START_S = 0.5
 BACKOFF_MAX_S = 8.0
@@ -60,36 +58,25 @@ class StackConfig:
     source: str = ""
 
 
+STACK_KEYS = {"nodes", "env", "grace_s"}
+NODE_KEYS = {"name", "command", "restart", "exit_stack"}
+
+
 def load_stack(path: str | Path) -> StackConfig:
-    src = str(path)
-    try:
-        data = yaml.safe_load(Path(path).read_text())
-    except OSError as exc:
-        raise InputError(src, None, f"cannot read file: {exc.strerror or exc}") from exc
-    except yaml.YAMLError as exc:
-        raise InputError(src, None, f"not valid YAML: {exc}") from exc
-    if not isinstance(data, dict) or not isinstance(data.get("nodes"), list) or not data["nodes"]:
-        raise InputError(src, "nodes", "must be a non-empty list of nodes")
+    """Read a stack file (``config/stack/*.yaml``, ``docker/stack.yaml``; format: this module's
+    docstring and ``config/README.md``); unknown keys are errors."""
+    data, check = read_input(Path(path), "yaml")
+    top = check.section(data, "", STACK_KEYS)
     nodes, names = [], set()
-    for i, n in enumerate(data["nodes"]):
-        if not isinstance(n, dict):
-            raise InputError(src, f"nodes[{i}]", "must be a mapping")
-        name, command = n.get("name"), n.get("command")
-        if not isinstance(name, str) or not name:
-            raise InputError(src, f"nodes[{i}].name", "missing or not a string")
+    for n in top.sections("nodes", NODE_KEYS, nonempty=True, what="nodes"):
+        name = n.string("name")
         if name in names:
-            raise InputError(src, f"nodes[{i}].name", f"duplicate node name {name!r}")
+            check.fail(n.key("name"), f"duplicate node name {name!r}")
         names.add(name)
-        if not isinstance(command, list) or not command or not all(isinstance(c, str) for c in command):
-            raise InputError(src, f"nodes[{i}].command", "must be a non-empty list of strings")
-        unknown = set(n) - {"name", "command", "restart", "exit_stack"}
-        if unknown:
-            raise InputError(src, f"nodes[{i}].{sorted(unknown)[0]}", "unknown key")
-        nodes.append(NodeSpec(name, command, bool(n.get("restart", True)), bool(n.get("exit_stack", False))))
-    env = data.get("env") or {}
-    if not isinstance(env, dict):
-        raise InputError(src, "env", "must be a mapping of variable names to values")
-    return StackConfig(nodes, {str(k): str(v) for k, v in env.items()}, float(data.get("grace_s", 5.0)), src)
+        nodes.append(NodeSpec(name, n.strings("command", nonempty=True), n.boolean("restart", True),
+                              n.boolean("exit_stack", False)))
+    env = top.string_map("env", {})
+    return StackConfig(nodes, dict(env), top.number("grace_s", 5.0, minimum=0.0), str(path))
 
 
 def _resolve(command: list[str]) -> list[str]:

@@ -1,7 +1,7 @@
 """The whole calibration of measured runs, as one named result, and its files.
 
     report = calibrate_runs(ident_runs, valid_runs, nominal)     # MeasuredRun lists
-    write_outputs(report, out_dir)   # report.json, calibrated_train.yaml, PNG figures, report.md
+    write_outputs(report, out_dir)   # calibration.outputs: report.json, calibrated_train.yaml, PNG figures, report.md
 
 Steps: the nominal model's error; sensitivity of the energy to the 11 parameters (±10 %); the 8
 parameters identified on the identification runs (regularised toward the nominal); the effect
@@ -12,7 +12,6 @@ validation runs. Validation runs are never used to fit.
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,7 +34,6 @@ from train_advisory.calibration.identification import (
     prepare,
     sensitivity,
 )
-from train_advisory.io.config_files import save_train
 from train_advisory.io.measured_run import BagError, MeasuredRun
 from train_advisory.model.train import Train
 
@@ -161,78 +159,29 @@ def calibrated_train(report: CalibrationReport) -> Train:
     return report.with_effects.with_mass(report.nominal.mass_kg).replace(source="")
 
 
-def write_outputs(report: CalibrationReport, out_dir: str | Path, plots: bool = True) -> dict[str, Path]:
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    files = {"report": out / "report.json", "train": out / "calibrated_train.yaml"}
-    files["report"].write_text(json.dumps(_finite(report.to_dict()), indent=2, default=_json_default,
-                                          allow_nan=False) + "\n")
-    sel = ", ".join(e.id for e in report.search.selected) or "none"
-    save_train(calibrated_train(report), files["train"],
-               header=f"Calibrated by train-advisory calibrate on runs: "
-                      f"{', '.join(m.run_id for m in report.identification)}\n"
-                      f"Effects added: {sel}. Nominal file: {report.nominal.source}")
-    if plots:
-        from train_advisory.calibration.figures import write_figures, write_markdown
-        files.update(write_figures(report, out))
-        files["markdown"] = write_markdown(report, out, files)
-    return files
-
-
-def _finite(x):
-    """NaN and infinities as null: JSON has neither."""
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_finite(v) for v in x]
-    if isinstance(x, (float, np.floating)) and not np.isfinite(x):
-        return None
-    return x
-
-
-def _json_default(x):
-    if isinstance(x, (np.floating, np.integer)):
-        return x.item()
-    if isinstance(x, float) and not np.isfinite(x):
-        return None
-    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
-
-
 def load_settings(path: str | Path) -> tuple[CalibrationSettings, SearchSettings]:
-    """Read ``config/calibration.yaml`` (format: ``config/README.md``)."""
-    from train_advisory.io.checker import read_yaml
+    """Read ``config/calibration.yaml`` (format: ``config/README.md``); every key is optional (its
+    default: ``CalibrationSettings`` / ``SearchSettings``), unknown keys are errors."""
+    from train_advisory.io.checker import read_input
 
-    data, check = read_yaml(Path(path))
-    check.no_unknown_keys(data, {"identification", "effects"}, "")
-    ident = data.get("identification") or {}
-    check.mapping(ident, "identification")
-    check.no_unknown_keys(ident, {"prior", "regularisation", "bound_sd"}, "identification")
+    data, check = read_input(Path(path), "yaml")
+    top = check.section(data, "", {"identification", "effects"})
+    ident = top.section("identification", {"prior", "regularisation", "bound_sd"}, required=False)
     default = CalibrationSettings()
-    prior = dict(default.prior)
-    given = ident.get("prior") or {}
-    check.mapping(given, "identification.prior")
-    check.no_unknown_keys(given, set(CALIBRATED), "identification.prior")
-    for k, v in given.items():
-        prior[k] = check.number(v, f"identification.prior.{k}", minimum=0.0, exclusive=True, maximum=10.0)
+    given = ident.section("prior", set(CALIBRATED), required=False)
+    prior = {k: given.number(k, v, minimum=0.0, exclusive=True, maximum=10.0) for k, v in default.prior.items()}
     cal = CalibrationSettings(
         prior=prior,
-        regularisation=check.number(ident.get("regularisation", default.regularisation),
-                                    "identification.regularisation", minimum=0.0),
-        bound_sd=check.number(ident.get("bound_sd", default.bound_sd), "identification.bound_sd",
-                              minimum=0.0, exclusive=True))
-    fx = data.get("effects") or {}
-    check.mapping(fx, "effects")
+        regularisation=ident.number("regularisation", default.regularisation, minimum=0.0),
+        bound_sd=ident.number("bound_sd", default.bound_sd, minimum=0.0, exclusive=True))
+    fx = top.section("effects", {"min_reduction_pct", "min_consistency", "max_effects", "explained_error_pct"},
+                     required=False)
     sd = SearchSettings()
-    check.no_unknown_keys(fx, {"min_reduction_pct", "min_consistency", "max_effects", "explained_error_pct"},
-                          "effects")
     search_settings = SearchSettings(
-        min_reduction_pct=check.number(fx.get("min_reduction_pct", sd.min_reduction_pct), "effects.min_reduction_pct",
-                                       minimum=0.0, maximum=100.0),
-        min_consistency=check.number(fx.get("min_consistency", sd.min_consistency), "effects.min_consistency",
-                                     minimum=0.0, maximum=1.0),
-        max_effects=check.integer(fx.get("max_effects", sd.max_effects), "effects.max_effects", 0),
-        explained_error_pct=check.number(fx.get("explained_error_pct", sd.explained_error_pct),
-                                         "effects.explained_error_pct", minimum=0.0, exclusive=True))
+        min_reduction_pct=fx.number("min_reduction_pct", sd.min_reduction_pct, minimum=0.0, maximum=100.0),
+        min_consistency=fx.number("min_consistency", sd.min_consistency, minimum=0.0, maximum=1.0),
+        max_effects=fx.integer("max_effects", sd.max_effects, minimum=0),
+        explained_error_pct=fx.number("explained_error_pct", sd.explained_error_pct, minimum=0.0, exclusive=True))
     return cal, search_settings
 
 

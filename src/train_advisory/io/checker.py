@@ -1,10 +1,25 @@
-"""The one input checker: typed access to parsed files, raising InputError with the file and key path."""
+"""The one input checker: every file the program reads goes through :func:`read_input`, and every
+value through a :class:`Checker` (or a :class:`Section` of one), which raise
+:class:`~train_advisory.errors.InputError` naming the file, the key path and the problem.
+
+    data, check = read_input(path)                       # YAML, or JSON for *.json
+    top = check.section(data, "", {"nodes", "grace_s"})  # unknown keys are errors
+    grace = top.number("grace_s", 5.0, minimum=0.0)      # optional, with a default
+    for node in top.sections("nodes", {"name", "command"}, nonempty=True):
+        name = node.string("name")                       # required: "nodes[0].name: missing key"
+
+Key paths are dotted, with list indices in brackets (``nodes[2].command``). A key given as
+``null`` counts as absent. ``notes``, ``sources`` and ``description`` are accepted in every
+mapping for documentation.
+"""
 
 from __future__ import annotations
 
+import json
 import math
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import yaml
 
@@ -13,32 +28,90 @@ from train_advisory.errors import InputError
 DOC_KEYS = {"notes", "sources", "description"}
 
 
+class _Required:
+    def __repr__(self):
+        return "REQUIRED"
+
+
+REQUIRED: Any = _Required()   # the default of an accessor whose key must be given
+
+
+def _join(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+def _kind(value: Any) -> str:
+    return "null" if value is None else type(value).__name__
+
+
+def read_input(path: str | Path, fmt: str | None = None) -> tuple[dict, Checker]:
+    """Read an input file: JSON if ``fmt == "json"`` or (``fmt`` None) the name ends in ``.json``,
+    YAML otherwise. Returns the top-level mapping and a :class:`Checker` for the file.
+
+    Errors (``InputError``, source = the path): ``cannot read file: ...``, ``not valid YAML: ...``
+    or ``not valid JSON: ...``, ``top level: file is empty``, ``top level: must be a mapping``."""
+    source = str(path)
+    fmt = fmt or ("json" if source.lower().endswith(".json") else "yaml")
+    try:
+        text = Path(path).read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        why = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
+        raise InputError(source, None, f"cannot read file: {why}") from exc
+    check = Checker(source)
+    if not text.strip():
+        check.fail("top level", "file is empty")
+    try:
+        data = json.loads(text) if fmt == "json" else yaml.safe_load(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(source, None, f"not valid JSON: {exc}") from exc
+    except yaml.YAMLError as exc:
+        raise InputError(source, None, f"not valid YAML: {_yaml_problem(exc)}") from exc
+    if data is None:
+        check.fail("top level", "file is empty")
+    check.mapping(data, "top level")
+    return data, check
+
+
+def _yaml_problem(exc: yaml.YAMLError) -> str:
+    """PyYAML's multi-line message as one line: the problem and where (messages stay one line)."""
+    mark = getattr(exc, "problem_mark", None)
+    problem = getattr(exc, "problem", None)
+    if problem and mark is not None:
+        context = getattr(exc, "context", None)
+        text = f"{context}: {problem}" if context else problem
+        return f"{text} (line {mark.line + 1}, column {mark.column + 1})"
+    return " ".join(str(exc).split())
+
+
 class Checker:
-    """Typed access to a parsed YAML mapping that raises InputError with the full key path."""
+    """Typed checks of values read from one file (``source``); each raises InputError with the
+    full key path. The ``key`` argument is that path (``"davis.a_n"``, ``"gradients[3][1]"``)."""
 
     def __init__(self, source: str):
-        self.source = source
+        self.source = str(source)
 
-    def fail(self, key: str, problem: str):
+    def fail(self, key: str | None, problem: str) -> NoReturn:
         raise InputError(self.source, key, problem)
 
+    # --- single values -------------------------------------------------------------------------
     def mapping(self, value: Any, key: str) -> dict:
         if not isinstance(value, dict):
-            self.fail(key, f"must be a mapping, got {type(value).__name__}")
+            self.fail(key, f"must be a mapping, got {_kind(value)}")
         return value
 
     def get(self, mapping: dict, key: str, path: str, required: bool = True):
-        full = f"{path}.{key}" if path else key
+        """``mapping[key]``, or None when absent or null (``missing key`` if ``required``)."""
         if key not in mapping or mapping[key] is None:
             if required:
-                self.fail(full, "missing key")
+                self.fail(_join(path, key), "missing key")
             return None
         return mapping[key]
 
     def number(self, value: Any, key: str, *, minimum: float | None = None, exclusive: bool = False,
                maximum: float | None = None) -> float:
+        """A finite int or float (not a bool) within ``[minimum, maximum]`` (``exclusive``: ``> minimum``)."""
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            self.fail(key, f"must be a number, got {type(value).__name__} {value!r}")
+            self.fail(key, f"must be a number, got {_kind(value)} {value!r}")
         x = float(value)
         if not math.isfinite(x):
             self.fail(key, f"must be finite, got {value!r}")
@@ -48,21 +121,76 @@ class Checker:
             self.fail(key, f"must be <= {maximum:g}, got {x:g}")
         return x
 
+    def integer(self, value: Any, key: str, minimum: int | None = None, maximum: int | None = None) -> int:
+        """An int (not a bool, not 2.0) within ``[minimum, maximum]``."""
+        if isinstance(value, bool) or not isinstance(value, int):
+            self.fail(key, f"must be an integer, got {_kind(value)} {value!r}")
+        if minimum is not None and value < minimum:
+            self.fail(key, f"must be >= {minimum}, got {value}")
+        if maximum is not None and value > maximum:
+            self.fail(key, f"must be <= {maximum}, got {value}")
+        return value
+
+    def boolean(self, value: Any, key: str) -> bool:
+        """``true`` or ``false`` (not 0/1, not ``"yes"``)."""
+        if not isinstance(value, bool):
+            self.fail(key, f"must be true or false, got {_kind(value)} {value!r}")
+        return value
+
     def string(self, value: Any, key: str) -> str:
+        """A non-empty string."""
         if not isinstance(value, str) or not value.strip():
             self.fail(key, f"must be a non-empty string, got {value!r}")
         return value
 
-    def integer(self, value: Any, key: str, minimum: int) -> int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            self.fail(key, f"must be an integer, got {type(value).__name__} {value!r}")
-        if value < minimum:
-            self.fail(key, f"must be >= {minimum}, got {value}")
+    def choice(self, value: Any, key: str, choices: Iterable[str]) -> str:
+        """One of ``choices`` (exact spelling)."""
+        choices = tuple(choices)
+        if not isinstance(value, str) or value not in choices:
+            self.fail(key, f"must be one of {', '.join(choices)}, got {value!r}")
         return value
 
+    # --- lists and mappings --------------------------------------------------------------------
+    def list(self, value: Any, key: str, *, nonempty: bool = False, what: str = "values") -> list:
+        """A list (``nonempty``: with at least one item); ``what`` names the items in the message."""
+        if not isinstance(value, list) or (nonempty and not value):
+            self.fail(key, f"must be a {'non-empty ' if nonempty else ''}list of {what}, got {value!r}")
+        return value
+
+    def numbers(self, value: Any, key: str, *, nonempty: bool = False, minimum: float | None = None,
+                exclusive: bool = False, maximum: float | None = None) -> list[float]:
+        """A list of finite numbers, each within the bounds."""
+        items = self.list(value, key, nonempty=nonempty, what="numbers")
+        out = []
+        for i, x in enumerate(items):
+            if isinstance(x, bool) or not isinstance(x, (int, float)):
+                self.fail(f"{key}[{i}]", f"must be a list of numbers: item {i} is {_kind(x)} {x!r}")
+            out.append(self.number(x, f"{key}[{i}]", minimum=minimum, exclusive=exclusive, maximum=maximum))
+        return out
+
+    def strings(self, value: Any, key: str, *, nonempty: bool = False) -> list[str]:
+        """A list of strings (each may be empty: command-line arguments can be)."""
+        items = self.list(value, key, nonempty=nonempty, what="strings")
+        for i, x in enumerate(items):
+            if not isinstance(x, str):
+                self.fail(f"{key}[{i}]", f"must be a {'non-empty ' if nonempty else ''}list of strings: "
+                                         f"item {i} is {_kind(x)} {x!r} (quote it)")
+        return items
+
+    def string_map(self, value: Any, key: str) -> dict[str, str]:
+        """A mapping of strings to strings (``{ROS_DOMAIN_ID: "42"}``)."""
+        m = self.mapping(value, key)
+        for k, v in m.items():
+            if not isinstance(k, str) or not k:
+                self.fail(key, f"keys must be non-empty strings, got {k!r}")
+            if not isinstance(v, str):
+                self.fail(_join(key, k), f"must be a string, got {_kind(v)} {v!r} (quote it: \"{v}\")")
+        return m
+
     def rows(self, value: Any, key: str, widths: tuple[int, ...], required_nonempty: bool) -> list[list]:
+        """A list of rows (lists) of one of the ``widths``."""
         if not isinstance(value, list):
-            self.fail(key, f"must be a list of rows, got {type(value).__name__}")
+            self.fail(key, f"must be a list of rows, got {_kind(value)}")
         if required_nonempty and not value:
             self.fail(key, "must have at least one row")
         for i, row in enumerate(value):
@@ -71,26 +199,93 @@ class Checker:
                 self.fail(f"{key}[{i}]", f"must be a list of {want} values, got {row!r}")
         return value
 
-    def no_unknown_keys(self, mapping: dict, allowed: set[str], path: str):
-        unknown = sorted(set(mapping) - allowed - DOC_KEYS)
+    def no_unknown_keys(self, mapping: dict, allowed: Iterable[str], path: str):
+        """Fail on the first key (sorted) that is neither in ``allowed`` nor a documentation key."""
+        allowed = set(allowed)
+        unknown = sorted((k for k in mapping if k not in allowed and k not in DOC_KEYS), key=str)
         if unknown:
             where = path or "top level"
-            self.fail(f"{path + '.' if path else ''}{unknown[0]}",
+            self.fail(_join(path, str(unknown[0])),
                       f"unknown key at {where} (allowed: {', '.join(sorted(allowed))})")
 
+    def section(self, value: Any, path: str, allowed: Iterable[str] | None) -> Section:
+        """``value`` as a mapping whose keys are all in ``allowed`` (None: any key), for keyed access."""
+        where = path or "top level"
+        m = self.mapping(value, where)
+        if allowed is not None:
+            self.no_unknown_keys(m, allowed, path)
+        return Section(self, m, path)
 
-def read_yaml(path: Path) -> tuple[dict, Checker]:
-    source = str(path)
-    try:
-        text = Path(path).read_text()
-    except OSError as exc:
-        raise InputError(source, None, f"cannot read file: {exc.strerror or exc}") from exc
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise InputError(source, None, f"not valid YAML: {exc}") from exc
-    check = Checker(source)
-    if data is None:
-        check.fail("top level", "file is empty")
-    check.mapping(data, "top level")
-    return data, check
+
+class Section:
+    """One mapping of a file, at key path ``path``; its accessors take the key and a default.
+
+    Without a default (``REQUIRED``) an absent or null key is ``<path>.<key>: missing key``; with
+    one, an absent or null key gives the default as it is (``None`` included), unchecked."""
+
+    def __init__(self, check: Checker, data: dict, path: str = ""):
+        self.check, self.data, self.path = check, data, path
+
+    def key(self, name: str) -> str:
+        return _join(self.path, name)
+
+    def has(self, name: str) -> bool:
+        return self.data.get(name) is not None
+
+    def raw(self, name: str, default: Any = REQUIRED) -> Any:
+        if self.has(name):
+            return self.data[name]
+        if default is REQUIRED:
+            self.check.fail(self.key(name), "missing key")
+        return default
+
+    def _get(self, name, default, convert):
+        if not self.has(name):
+            return self.raw(name, default)
+        return convert(self.data[name], self.key(name))
+
+    def number(self, name: str, default: Any = REQUIRED, **bounds) -> float:
+        return self._get(name, default, lambda v, k: self.check.number(v, k, **bounds))
+
+    def integer(self, name: str, default: Any = REQUIRED, minimum: int | None = None,
+                maximum: int | None = None) -> int:
+        return self._get(name, default, lambda v, k: self.check.integer(v, k, minimum, maximum))
+
+    def boolean(self, name: str, default: Any = REQUIRED) -> bool:
+        return self._get(name, default, self.check.boolean)
+
+    def string(self, name: str, default: Any = REQUIRED) -> str:
+        return self._get(name, default, self.check.string)
+
+    def choice(self, name: str, choices: Iterable[str], default: Any = REQUIRED) -> str:
+        return self._get(name, default, lambda v, k: self.check.choice(v, k, choices))
+
+    def list(self, name: str, default: Any = REQUIRED, *, nonempty: bool = False, what: str = "values") -> list:
+        return self._get(name, default, lambda v, k: self.check.list(v, k, nonempty=nonempty, what=what))
+
+    def numbers(self, name: str, default: Any = REQUIRED, *, nonempty: bool = False, **bounds) -> list[float]:
+        return self._get(name, default, lambda v, k: self.check.numbers(v, k, nonempty=nonempty, **bounds))
+
+    def strings(self, name: str, default: Any = REQUIRED, *, nonempty: bool = False) -> list[str]:
+        return self._get(name, default, lambda v, k: self.check.strings(v, k, nonempty=nonempty))
+
+    def string_map(self, name: str, default: Any = REQUIRED) -> dict[str, str]:
+        return self._get(name, default, self.check.string_map)
+
+    def section(self, name: str, allowed: Iterable[str] | None, required: bool = True) -> Section:
+        """The mapping under ``name`` (optional: an absent key gives an empty section)."""
+        if not self.has(name):
+            self.raw(name, REQUIRED if required else None)
+            return Section(self.check, {}, self.key(name))
+        return self.check.section(self.data[name], self.key(name), allowed)
+
+    def sections(self, name: str, allowed: Iterable[str] | None, default: Any = REQUIRED, *,
+                 nonempty: bool = False, what: str = "mappings") -> list[Section]:
+        """The list of mappings under ``name``, as sections ``name[i]``."""
+        items = self.list(name, default, nonempty=nonempty, what=what)
+        if items is None:
+            return []
+        return [self.check.section(item, f"{self.key(name)}[{i}]", allowed) for i, item in enumerate(items)]
+
+    def no_unknown_keys(self, allowed: Iterable[str]):
+        self.check.no_unknown_keys(self.data, allowed, self.path)

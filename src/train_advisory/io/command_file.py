@@ -2,50 +2,62 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from train_advisory.errors import InputError
+from train_advisory.io.checker import Checker, Section, read_input
+
+COMMAND_KEYS = {"start_m", "segment_length_m", "u"}
+# what `train-advisory optimize` writes to plan.json (one journey or its legs); only the segments are read
+PLAN_KEYS = {"journey_id", "line_id", "train_id", "origin_m", "destination_m", "start_time_s",
+             "scheduled_arrival_s", "segment_length_m", "totals", "legs", "segments"}
+PLAN_SEGMENT_KEYS = {"start_m", "end_m", "u", "speed_mps", "passing_time_s", "exit_speed_mps", "exit_time_s", "leg"}
+SEGMENT_HINT = "each segment needs numeric start_m, end_m and u"
+LENGTH_TOLERANCE_M = 2e-3   # plan.json rounds positions to the millimetre
 
 
-def load_command_file(path: str):
+def load_command_file(path: str | Path):
     """A segment command: YAML/JSON ``{start_m, segment_length_m, u: [...]}``, or a ``plan.json``
-    with ``segments: [{start_m, end_m, u}, ...]`` of equal lengths (the last may be shorter)."""
+    with ``segments: [{start_m, end_m, u}, ...]``: contiguous, of equal lengths (the last may be
+    shorter)."""
     from train_advisory.sim.simulator import SegmentCommand
-    src = str(path)
-    try:
-        text = Path(path).read_text()
-        data = json.loads(text) if src.endswith(".json") else yaml.safe_load(text)
-    except OSError as exc:
-        raise InputError(src, None, f"cannot read file: {exc.strerror or exc}") from exc
-    except (json.JSONDecodeError, yaml.YAMLError) as exc:
-        raise InputError(src, None, f"cannot parse: {exc}") from exc
-    if not isinstance(data, dict):
-        raise InputError(src, "top level", "must be a mapping")
+    data, check = read_input(Path(path))
     if "segments" in data:
-        segs = data["segments"]
-        if not isinstance(segs, list) or not segs:
-            raise InputError(src, "segments", "must be a non-empty list")
-        try:
-            start = float(segs[0]["start_m"])
-            length = float(segs[0]["end_m"]) - start
-            u = [float(s["u"]) for s in segs]
-        except (KeyError, TypeError, ValueError) as exc:
-            raise InputError(src, "segments", f"each segment needs numeric start_m, end_m and u ({exc})") from exc
+        start, length, u = _plan_segments(check, check.section(data, "", PLAN_KEYS))
     else:
-        for key in ("start_m", "segment_length_m", "u"):
-            if key not in data:
-                raise InputError(src, key, "missing key")
-        start, length = data["start_m"], data["segment_length_m"]
-        u = data["u"]
-        if not isinstance(u, list) or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in u):
-            raise InputError(src, "u", "must be a list of numbers")
-    u = np.asarray(u, dtype=float)
-    if len(u) == 0 or not np.all(np.isfinite(u)) or np.any(np.abs(u) > 1):
-        raise InputError(src, "u", "must be a non-empty list of finite values within [-1, 1]")
-    if not (isinstance(length, (int, float)) and length > 0):
-        raise InputError(src, "segment_length_m", f"must be > 0, got {length!r}")
-    return SegmentCommand(float(start), float(length), u)
+        top = check.section(data, "", COMMAND_KEYS)
+        start = top.number("start_m", minimum=0.0)
+        length = top.number("segment_length_m", minimum=0.0, exclusive=True)
+        u = top.numbers("u", nonempty=True)
+    for i, x in enumerate(u):
+        if abs(x) > 1.0:
+            check.fail(f"u[{i}]" if "segments" not in data else f"segments[{i}].u",
+                       f"must be a non-empty list of finite values within [-1, 1], got {x:g}")
+    return SegmentCommand(start, length, np.asarray(u, dtype=float))
+
+
+def _plan_segments(check: Checker, top: Section) -> tuple[float, float, list[float]]:
+    top.section("totals", None, required=False)
+    top.list("legs", None)
+    try:
+        segs = top.sections("segments", PLAN_SEGMENT_KEYS, nonempty=True, what="segments")
+        rows = [(s.number("start_m", minimum=0.0), s.number("end_m", minimum=0.0), s.number("u")) for s in segs]
+    except InputError as exc:
+        if exc.field == "segments":
+            raise
+        raise InputError(exc.source, exc.field, f"{exc.problem} ({SEGMENT_HINT})") from exc
+    start = rows[0][0]
+    length = rows[0][1] - start
+    for i, (a, b, _) in enumerate(rows):
+        if b <= a:
+            check.fail(f"segments[{i}]", f"end_m {b:g} must be greater than start_m {a:g}")
+        if i and abs(a - rows[i - 1][1]) > LENGTH_TOLERANCE_M:
+            check.fail(f"segments[{i}].start_m",
+                       f"segments must be contiguous: starts at {a:g} m, the previous one ends at {rows[i - 1][1]:g} m")
+        last = i == len(rows) - 1
+        if (b - a > length + LENGTH_TOLERANCE_M) or (not last and b - a < length - LENGTH_TOLERANCE_M):
+            check.fail(f"segments[{i}]", f"is {b - a:g} m long, the first {length:g} m: a segment command has "
+                                         "equal segments (only the last may be shorter)")
+    return start, length, [r[2] for r in rows]

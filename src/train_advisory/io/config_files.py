@@ -13,17 +13,13 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from train_advisory.io.checker import Checker, read_yaml
+from train_advisory.io.checker import Checker, read_input
 from train_advisory.model.line import CurveSection, Line, Station, StepProfile, Tunnel
 from train_advisory.model.train import Capacity, Davis, LinearEfficiency, ModelEffects, Train, TunnelResistance
 from train_advisory.units import kmh_to_mps, mps_to_kmh, permil_to_ratio
 
 MIN_CURVE_RADIUS_M = 100.0
 MAX_GRADIENT_PERMIL = 100.0
-
-
-
-
 
 
 def _step_rows(check: Checker, rows: list, key: str, length_m: float, value_key: str, *,
@@ -71,15 +67,15 @@ LINE_KEYS = {"line_id", "name", "length_m", "gradients", "curves", "speed_limits
 def load_line(path: str | Path) -> Line:
     """Load ``config/lines/<line_id>.yaml`` (format: ``config/README.md``)."""
     path = Path(path)
-    data, check = read_yaml(path)
+    data, check = read_input(path, "yaml")
     check.no_unknown_keys(data, LINE_KEYS, "")
     line_id = check.string(check.get(data, "line_id", ""), "line_id")
     name = data.get("name") or line_id
     if not isinstance(name, str):
         check.fail("name", f"must be a string, got {name!r}")
     length_m = check.number(check.get(data, "length_m", ""), "length_m", minimum=0.0, exclusive=True)
-    altitude = data.get("start_altitude_m", 0.0)
-    altitude = check.number(altitude, "start_altitude_m")
+    altitude = data.get("start_altitude_m")
+    altitude = 0.0 if altitude is None else check.number(altitude, "start_altitude_m")
 
     grad_rows = check.rows(check.get(data, "gradients", ""), "gradients", (2,), True)
     g_starts, g_permil = _step_rows(check, grad_rows, "gradients", length_m, "permil",
@@ -149,7 +145,7 @@ EFFECT_KEYS = {
 def load_train(path: str | Path) -> Train:
     """Load ``config/trains/<train_id>.yaml`` (format: ``config/README.md``)."""
     path = Path(path)
-    data, check = read_yaml(path)
+    data, check = read_input(path, "yaml")
     check.no_unknown_keys(data, TRAIN_KEYS, "")
 
     def sub(key: str, allowed: set[str], parent: dict = data, path_: str = "") -> dict:
@@ -164,6 +160,8 @@ def load_train(path: str | Path) -> Train:
 
     train_id = check.string(check.get(data, "train_id", ""), "train_id")
     name = data.get("name") or train_id
+    if not isinstance(name, str):
+        check.fail("name", f"must be a string, got {name!r}")
     mass = num(data, "mass_kg", "", minimum=0.0, exclusive=True)
     k_corr = num(data, "rotating_mass_factor", "", minimum=1.0, maximum=1.5)
     length = num(data, "length_m", "", minimum=0.0, exclusive=True)
@@ -208,8 +206,9 @@ def load_train(path: str | Path) -> Train:
     corr = data.get("efficiency_corrections") or {}
     check.mapping(corr, "efficiency_corrections")
     check.no_unknown_keys(corr, {"traction", "recovery"}, "efficiency_corrections")
-    f_t = check.number(corr.get("traction", 1.0), "efficiency_corrections.traction", minimum=0.0, exclusive=True)
-    f_r = check.number(corr.get("recovery", 1.0), "efficiency_corrections.recovery", minimum=0.0, exclusive=True)
+    f_t, f_r = (1.0 if corr.get(k) is None else
+                check.number(corr[k], f"efficiency_corrections.{k}", minimum=0.0, exclusive=True)
+                for k in ("traction", "recovery"))
     effects = _load_effects(data.get("effects") or {}, check, mass)
     return Train(
         train_id=train_id, name=str(name), mass_kg=mass, rotating_mass_factor=k_corr, length_m=length, cars=cars,

@@ -21,13 +21,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
 
-from train_advisory.errors import InputError
+from train_advisory.io.checker import read_input
 from train_advisory.planning.executors import KernelThreads
 from train_advisory.planning.feasible_start import FeasibleStart, feasible_start
 from train_advisory.planning.problem import JourneyProblem, Residuals
 from train_advisory.sim.simulator import Trajectory
+from train_advisory.units import j_to_kwh
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")  # cma warns that matplotlib is missing; plots are ours
@@ -71,20 +71,31 @@ class OptimizerSettings:
 
     @staticmethod
     def load(path: str | Path) -> OptimizerSettings:
-        src = str(path)
-        try:
-            data = yaml.safe_load(Path(path).read_text())
-        except (OSError, yaml.YAMLError) as exc:
-            raise InputError(src, None, f"cannot read optimiser settings: {exc}") from exc
-        try:
-            phases = tuple(Phase(int(p["block_segments"]), float(p["sigma0"]), bool(p["diagonal"]),
-                                 int(p["max_iterations"])) for p in data["phases"])
-            return OptimizerSettings(phases=phases, popsize=data.get("popsize"),
-                                     tol_sigma=float(data.get("tol_sigma", 1e-3)),
-                                     time_budget_s=data.get("time_budget_s"), seed=int(data.get("seed", 1)))
-        except (KeyError, TypeError, ValueError) as exc:
-            raise InputError(src, "phases", f"each phase needs block_segments, sigma0, diagonal, "
-                                            f"max_iterations ({exc})") from exc
+        """Read ``config/optimizer.yaml`` (format: ``config/README.md``); unknown keys are errors."""
+        data, check = read_input(Path(path), "yaml")
+        top = check.section(data, "", SETTINGS_KEYS)
+        default = OptimizerSettings(phases=())
+        popsize = top.raw("popsize", None)
+        if popsize == "auto":
+            popsize = None
+        elif popsize is not None:
+            if isinstance(popsize, str):
+                check.fail("popsize", f"must be an integer >= 2, null or auto, got {popsize!r}")
+            popsize = check.integer(popsize, "popsize", minimum=2)
+        phases = tuple(Phase(block_segments=p.integer("block_segments", minimum=1),
+                             sigma0=p.number("sigma0", minimum=0.0, exclusive=True),
+                             diagonal=p.boolean("diagonal"),
+                             max_iterations=p.integer("max_iterations", minimum=1))
+                       for p in top.sections("phases", PHASE_KEYS, nonempty=True, what="phases"))
+        return OptimizerSettings(
+            phases=phases, popsize=popsize,
+            tol_sigma=top.number("tol_sigma", default.tol_sigma, minimum=0.0, exclusive=True),
+            time_budget_s=top.number("time_budget_s", None, minimum=0.0, exclusive=True),
+            seed=top.integer("seed", default.seed, minimum=0))
+
+
+SETTINGS_KEYS = {"popsize", "tol_sigma", "time_budget_s", "seed", "phases"}
+PHASE_KEYS = {"block_segments", "sigma0", "diagonal", "max_iterations"}
 
 
 @dataclass
@@ -202,6 +213,6 @@ def optimize(problem: JourneyProblem, settings: OptimizerSettings, *, executor=N
 
     traj = problem.simulate(u_best)
     residuals = problem.trajectory_residuals(traj)
-    return OptimizationResult(u=u_best, trajectory=traj, residuals=residuals, energy_kwh=traj.net_energy_j / 3.6e6,
+    return OptimizationResult(u=u_best, trajectory=traj, residuals=residuals, energy_kwh=j_to_kwh(traj.net_energy_j),
                               start=start, start_energy_kwh=start_energy, evaluations=evaluations,
                               wall_s=time.perf_counter() - t_start, history=history, stop_reason=stop_reason)
