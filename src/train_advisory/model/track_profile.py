@@ -50,6 +50,17 @@ class TrackProfile:
         idx = np.clip((np.asarray(position_m) / self.step_m).astype(int), 0, self.table.shape[0] - 1)
         return self.table[idx, COL_SPEED_LIMIT]
 
+    def lowest_limit_mps(self, start_m, end_m) -> np.ndarray:
+        """The lowest whole-train speed limit over the head positions ``[start_m, end_m)`` (every
+        grid cell touched counts; an empty or reversed span gives the limit of the cell holding
+        ``start_m``). Element-wise for arrays of spans, e.g. the segments of a plan."""
+        limit = self.table[:, COL_SPEED_LIMIT]
+        start, end = np.broadcast_arrays(np.asarray(start_m, dtype=float), np.asarray(end_m, dtype=float))
+        lo = np.clip((start / self.step_m).astype(int), 0, len(limit) - 1)
+        hi = np.clip(np.ceil(end / self.step_m).astype(int), 1, len(limit))
+        out = np.array([limit[a:max(b, a + 1)].min() for a, b in zip(lo.ravel(), hi.ravel())], dtype=float)
+        return out.reshape(start.shape)
+
     def column(self, col: int, position_m) -> np.ndarray:
         return np.interp(position_m, self.position_m, self.table[:, col])
 

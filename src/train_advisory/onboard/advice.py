@@ -58,3 +58,9 @@ def drifted(plan: Plan, position_m: float, speed_mps: float, time_s: float,
 def never_over_limit(plan: Plan, tolerance_mps: float) -> bool:
     """The last check before a plan leaves the replanner."""
     return bool(np.isfinite(plan.energy_j)) and plan.residuals.max_overspeed_mps <= tolerance_mps
+
+
+def remaining_energy_j(plan: Plan, position_m: float) -> float:
+    """The net energy the plan still predicts from ``position_m`` to its destination."""
+    rest = plan.trajectory
+    return float(rest.net_energy_j - np.interp(position_m, rest.position_m, rest.net_energy_j_series))

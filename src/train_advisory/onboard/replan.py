@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from enum import StrEnum
 
 import numpy as np
 
@@ -26,14 +27,27 @@ from train_advisory.planning.problem import JourneyProblem
 REPLAN_SETTINGS = OptimizerSettings(phases=(Phase(10, 0.03, False, 60), Phase(2, 0.015, True, 60)),
                                     tol_sigma=1e-3)
 
-STATUS_OK = "ok"
-STATUS_DEGRADED = "degraded"      # returned, but over budget or not re-optimised
-STATUS_INFEASIBLE = "infeasible"  # cannot meet the schedule; the returned plan is the fastest one
+
+
+class PlanStatus(StrEnum):
+    """The status of a plan, of a replan's result and of the advice (values as on the wire)."""
+
+    OK = "ok"
+    DEGRADED = "degraded"      # returned, but over budget or not re-optimised; or the last valid plan kept
+    STALE = "stale"            # advice only: the train state is too old to advise on
+    INFEASIBLE = "infeasible"  # cannot meet the schedule; the returned plan is the fastest one
+    NONE = "none"              # no plan yet
+
+
+# the names this module had before PlanStatus
+STATUS_OK = PlanStatus.OK
+STATUS_DEGRADED = PlanStatus.DEGRADED
+STATUS_INFEASIBLE = PlanStatus.INFEASIBLE
 
 
 @dataclass(frozen=True)
 class ReplanResult:
-    status: str
+    status: PlanStatus
     plan: Plan | None
     reason: str
     wall_s: float
@@ -74,7 +88,7 @@ def replan(problem: JourneyProblem, previous: Plan | None = None, *, budget_s: f
             traj = problem.sim.run(_as_target(fastest), problem.start_m, start_speed_mps=problem.start_speed_mps,
                                    start_time_s=problem.start_time_s)
             plan = _plan_from_trajectory(problem, traj)
-            return ReplanResult(STATUS_INFEASIBLE, plan if plan.residuals.max_overspeed_mps <= tol.overspeed_mps
+            return ReplanResult(PlanStatus.INFEASIBLE, plan if plan.residuals.max_overspeed_mps <= tol.overspeed_mps
                                 else None, f"cannot arrive on time: {exc.problem}", time.perf_counter() - t0,
                                 evaluations, False)
         u_best = start.u
@@ -87,14 +101,15 @@ def replan(problem: JourneyProblem, previous: Plan | None = None, *, budget_s: f
     plan = Plan.from_command(problem, u_best)
     wall = time.perf_counter() - t0
     if plan.residuals.max_overspeed_mps > tol.overspeed_mps:
-        return ReplanResult(STATUS_DEGRADED, None, "the replanned command exceeds the speed limit; not returned",
+        return ReplanResult(PlanStatus.DEGRADED, None, "the replanned command exceeds the speed limit; not returned",
                             wall, evaluations, warm)
     if not plan.residuals.feasible:
-        return ReplanResult(STATUS_DEGRADED, plan, "the plan misses a punctuality tolerance", wall, evaluations, warm)
+        return ReplanResult(PlanStatus.DEGRADED, plan, "the plan misses a punctuality tolerance", wall, evaluations,
+                            warm)
     if wall > budget_s * 1.1:
-        return ReplanResult(STATUS_DEGRADED, plan, f"replan took {wall:.2f} s, over its {budget_s:.2f} s budget", wall,
-                            evaluations, warm)
-    return ReplanResult(STATUS_OK, plan, "", wall, evaluations, warm)
+        return ReplanResult(PlanStatus.DEGRADED, plan, f"replan took {wall:.2f} s, over its {budget_s:.2f} s budget",
+                            wall, evaluations, warm)
+    return ReplanResult(PlanStatus.OK, plan, "", wall, evaluations, warm)
 
 
 def _as_target(fastest):

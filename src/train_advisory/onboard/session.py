@@ -1,0 +1,492 @@
+"""The replanner's session: what the onboard replanner knows and decides, without ROS.
+
+A :class:`ReplanSession` holds the latest train sample, the journey target, the simulator (line,
+train, wind forecast), the installed plan and its status. It validates every input (and counts
+what it rejects, with the reason), decides when a replan is due, builds the problem of a replan,
+installs a replan's result or keeps the last valid plan marked degraded, and gives the advice,
+the plan and the diagnostics as named results. The replanner node only moves messages in and
+out; it calls the session from several threads (input callbacks, timers, the replan worker), so
+every method takes the session's lock, except the optimisation itself, which runs unlocked.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+import uuid
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+
+from train_advisory.errors import InputError
+from train_advisory.model.wind import WindProfile
+from train_advisory.onboard import advice as advisor
+from train_advisory.onboard.replan import PlanStatus, ReplanResult, replan
+from train_advisory.planning.optimizer import OptimizerSettings
+from train_advisory.planning.plan import Plan
+from train_advisory.planning.problem import JourneyProblem, Tolerances
+from train_advisory.sim.simulator import Simulator
+
+__all__ = [
+    "AdviceOutput", "DiagnosticLevel", "DiagnosticsSnapshot", "InputKind", "InputVerdict", "JourneyTarget",
+    "PlanOutput", "PlanStatus", "RejectionTally", "ReplanDecision", "ReplanOutcome", "ReplanOutcomeKind",
+    "ReplanReason", "ReplanRequest", "ReplanSession", "SessionSettings", "TrainSample", "plan_acceptable",
+    "replan_start_time_s",
+]
+
+
+# -- inputs ---------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TrainSample:
+    """One accepted train state: position along the line, speed, its time stamp (the clock the
+    journey's times are on) and when it was received (``time.monotonic``)."""
+
+    position_m: float
+    speed_mps: float
+    time_s: float
+    received_monotonic_s: float
+
+
+@dataclass(frozen=True)
+class JourneyTarget:
+    """Where and when the train is to go: from ``origin_m`` (the platform it departs from, not
+    before ``departure_s``) to a stop at ``destination_m`` at ``arrival_s``."""
+
+    journey_id: str
+    origin_m: float
+    destination_m: float
+    departure_s: float
+    arrival_s: float
+
+    def invalid_reason(self, line_length_m: float) -> str | None:
+        """Why this target cannot be planned on a line of ``line_length_m``; None when it can."""
+        for name in ("origin_m", "destination_m", "departure_s", "arrival_s"):
+            if not math.isfinite(getattr(self, name)):
+                return f"{name} is not finite"
+        if not 0.0 <= self.origin_m <= line_length_m:
+            return f"origin_m {self.origin_m:g} is outside the line (0 to {line_length_m:g})"
+        if not 0.0 < self.destination_m <= line_length_m:
+            return f"destination_m {self.destination_m:g} is outside the line (0 to {line_length_m:g})"
+        if not self.destination_m > self.origin_m:
+            return f"destination_m {self.destination_m:g} is not ahead of origin_m {self.origin_m:g}"
+        if not self.arrival_s > self.departure_s:
+            return f"arrival_s {self.arrival_s:g} is not after departure_s {self.departure_s:g}"
+        return None
+
+
+class InputKind(StrEnum):
+    STATE = "state"
+    ENERGY = "energy"
+    WIND = "wind"
+    JOURNEY = "journey"
+
+
+@dataclass(frozen=True)
+class InputVerdict:
+    """Whether an input was taken; if not, why."""
+
+    accepted: bool
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class RejectionTally:
+    count: int = 0
+    last_reason: str = ""
+
+
+@dataclass(frozen=True)
+class SessionSettings:
+    segment_length_m: float = 200.0
+    initial_budget_s: float = 20.0           # wall-clock budget of the first plan (no previous plan)
+    replan_budget_s: float = 1.0
+    replan_period_s: float = 30.0            # replan at least this often (clock s)
+    drift: advisor.DriftThresholds = advisor.DriftThresholds()
+    stale_after_s: float = 3.0               # a train sample older than this (clock s) is stale
+    first_plan_settings: OptimizerSettings | None = None  # None: the replan's own (short) settings
+    tolerances: Tolerances = Tolerances()    # of the problems, and of the acceptance of their plans
+    arriving_within_m: float = 50.0          # this close to the destination, nothing is left to replan
+    max_position_jump_back_m: float = 5.0    # odometry may step back this much, not more
+    at_origin_within_m: float = 1.0          # standing this close to the origin = waiting to depart
+
+
+# -- replanning -----------------------------------------------------------------------------------
+class ReplanReason(StrEnum):
+    NO_PLAN = "no plan"        # due: there is no plan (first plan, or a new journey)
+    PERIOD = "period"          # due: the replan period has passed (or the wind forecast changed)
+    DRIFT = "drift"            # due: the train is off the plan's time or speed
+    NO_STATE = "no state"      # not due: no train sample yet
+    ARRIVING = "arriving"      # not due: the plan's last segment brings the train to the stop
+    BUSY = "busy"              # due, but a replan is still running
+    NOT_DUE = "not due"
+
+
+@dataclass(frozen=True)
+class ReplanRequest:
+    """What a replan works from, captured when it was decided."""
+
+    reason: ReplanReason
+    sample: TrainSample
+    previous: Plan | None
+    journey: JourneyTarget
+    sim: Simulator = field(repr=False)
+    journey_generation: int = 0
+
+
+@dataclass(frozen=True)
+class ReplanDecision:
+    reason: ReplanReason
+    request: ReplanRequest | None = None   # set when a replan is to start now
+
+    @property
+    def due(self) -> bool:
+        return self.request is not None
+
+
+class ReplanOutcomeKind(StrEnum):
+    INSTALLED = "installed"    # the result's plan is the session's plan now
+    DEGRADED = "degraded"      # no plan installed; the last valid plan (if any) is kept, marked degraded
+    DROPPED = "dropped"        # the journey changed while the replan ran; its result was discarded
+
+
+@dataclass(frozen=True)
+class ReplanOutcome:
+    kind: ReplanOutcomeKind
+    status: PlanStatus         # the session's plan status afterwards
+    reason: str                # why it was not installed (or the installed result's reason)
+    plan_id: str
+
+    @property
+    def installed(self) -> bool:
+        return self.kind is ReplanOutcomeKind.INSTALLED
+
+
+def replan_start_time_s(sample: TrainSample, journey: JourneyTarget, at_origin_within_m: float = 1.0) -> float:
+    """The departure rule: a train standing at the origin is planned from the scheduled departure
+    (or from now, once that has passed); otherwise from the sample's time."""
+    standing_at_origin = sample.speed_mps == 0.0 and abs(sample.position_m - journey.origin_m) < at_origin_within_m
+    return max(sample.time_s, journey.departure_s) if standing_at_origin else sample.time_s
+
+
+def plan_acceptable(result: ReplanResult, have_plan: bool, tolerances: Tolerances = Tolerances()) -> bool:
+    """The acceptance rule: a replan's plan is installed only when it has a finite energy and never
+    exceeds the speed limit by more than the overspeed tolerance, and it is either OK, or the
+    fastest plan of an infeasible schedule, or there is no plan yet (a degraded plan beats none;
+    otherwise a degraded result keeps the last valid plan)."""
+    if result.plan is None or not advisor.never_over_limit(result.plan, tolerances.overspeed_mps):
+        return False
+    return result.status in (PlanStatus.OK, PlanStatus.INFEASIBLE) or not have_plan
+
+
+# -- outputs --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class AdviceOutput:
+    """The advice to the driver now. Without a train sample, position, speed and the command are 0
+    and the action ``none``; ``status`` is STALE when the sample is too old (or missing while there
+    is a plan)."""
+
+    plan_id: str
+    status: PlanStatus
+    action: str
+    u: float
+    position_m: float
+    speed_mps: float
+    target_speed_mps: float
+    time_ahead_s: float        # + ahead of the plan's schedule, - behind
+    consumed_energy_j: float   # the meter's net energy so far (consumed - regenerated)
+    predicted_energy_j: float | None   # the plan's net energy from here to the destination; None without a plan
+
+
+@dataclass(frozen=True)
+class PlanOutput:
+    """The installed plan (or None) with its status, for publication."""
+
+    plan: Plan | None
+    plan_id: str
+    journey: JourneyTarget
+    status: PlanStatus
+    reason: str
+    replan_wall_s: float
+    segment_limit_mps: np.ndarray | None = field(default=None, repr=False)  # lowest limit on each segment
+
+
+class DiagnosticLevel(StrEnum):
+    OK = "ok"
+    WARN = "warn"
+
+
+@dataclass(frozen=True)
+class DiagnosticsSnapshot:
+    level: DiagnosticLevel
+    message: str
+    values: Mapping[str, str]
+
+
+# -- the session ----------------------------------------------------------------------------------
+class ReplanSession:
+    """The replanner's state and rules (see the module docstring). Thread-safe."""
+
+    def __init__(self, sim: Simulator, journey: JourneyTarget, settings: SessionSettings = SessionSettings(), *,
+                 source: str = "journey", monotonic: Callable[[], float] = time.monotonic):
+        why = journey.invalid_reason(sim.line.length_m)
+        if why:
+            raise InputError(source, "journey", why)
+        self.settings = settings
+        self._monotonic = monotonic
+        self._lock = threading.Lock()
+        self._sim = sim
+        self._journey = journey
+        self._journey_generation = 0
+        self._sample: TrainSample | None = None
+        self._energy_j = 0.0
+        self._plan: Plan | None = None
+        self._plan_id = ""
+        self._status, self._reason = PlanStatus.NONE, "no plan yet"
+        self._last_replan_clock_s = -math.inf
+        self._last_replan_wall_s = 0.0
+        self._replans = {PlanStatus.OK: 0, PlanStatus.DEGRADED: 0, PlanStatus.INFEASIBLE: 0}
+        self._rejections = {kind: RejectionTally() for kind in InputKind}
+
+    # -- read-only views ------------------------------------------------------------------------
+    @property
+    def sim(self) -> Simulator:
+        with self._lock:
+            return self._sim
+
+    @property
+    def journey(self) -> JourneyTarget:
+        with self._lock:
+            return self._journey
+
+    @property
+    def sample(self) -> TrainSample | None:
+        with self._lock:
+            return self._sample
+
+    @property
+    def plan(self) -> Plan | None:
+        with self._lock:
+            return self._plan
+
+    @property
+    def has_plan(self) -> bool:
+        return self.plan is not None
+
+    @property
+    def plan_id(self) -> str:
+        with self._lock:
+            return self._plan_id
+
+    @property
+    def status(self) -> PlanStatus:
+        with self._lock:
+            return self._status
+
+    @property
+    def reason(self) -> str:
+        with self._lock:
+            return self._reason
+
+    @property
+    def consumed_energy_j(self) -> float:
+        with self._lock:
+            return self._energy_j
+
+    def replan_count(self, status: PlanStatus) -> int:
+        """Replans that returned ``status`` (whether their plan was installed or not)."""
+        with self._lock:
+            return self._replans.get(status, 0)
+
+    def rejections(self, kind: InputKind) -> RejectionTally:
+        with self._lock:
+            return self._rejections[kind]
+
+    # -- inputs ---------------------------------------------------------------------------------
+    def _reject(self, kind: InputKind, why: str) -> InputVerdict:
+        """Count a rejection; the caller holds the lock."""
+        self._rejections[kind] = RejectionTally(self._rejections[kind].count + 1, why)
+        return InputVerdict(False, why)
+
+    def receive_state(self, position_m: float, speed_mps: float, time_s: float,
+                      received_monotonic_s: float | None = None) -> InputVerdict:
+        """A train state: finite, not moving backwards, on the line, not back in time, not jumping
+        back by more than ``max_position_jump_back_m``."""
+        s, v, t = float(position_m), float(speed_mps), float(time_s)
+        with self._lock:
+            length = self._sim.line.length_m
+            if not (math.isfinite(s) and math.isfinite(v)):
+                return self._reject(InputKind.STATE, "position_m or speed_mps is not finite")
+            if not math.isfinite(t):
+                return self._reject(InputKind.STATE, "the time stamp is not finite")
+            if v < 0.0:
+                return self._reject(InputKind.STATE, f"speed_mps {v:g} is negative")
+            if not 0.0 <= s <= length:
+                return self._reject(InputKind.STATE, f"position_m {s:g} is outside the line (0 to {length:g})")
+            last = self._sample
+            if last is not None:
+                if t < last.time_s:
+                    return self._reject(InputKind.STATE,
+                                        f"header.stamp {t:.3f} s goes back from {last.time_s:.3f} s")
+                if s < last.position_m - self.settings.max_position_jump_back_m:
+                    return self._reject(InputKind.STATE,
+                                        f"position_m jumped back from {last.position_m:.1f} to {s:.1f} m")
+            received = self._monotonic() if received_monotonic_s is None else float(received_monotonic_s)
+            self._sample = TrainSample(s, v, t, received)
+        return InputVerdict(True)
+
+    def receive_energy(self, consumed_j: float, regenerated_j: float) -> InputVerdict:
+        with self._lock:
+            if not (math.isfinite(consumed_j) and math.isfinite(regenerated_j)):
+                return self._reject(InputKind.ENERGY, "consumed_j or regenerated_j is not finite")
+            self._energy_j = float(consumed_j) - float(regenerated_j)
+        return InputVerdict(True)
+
+    def receive_wind(self, position_m, along_track_mps, source: str = "wind forecast") -> InputVerdict:
+        """A new wind forecast: the simulator is rebuilt with it and a replan is due at once."""
+        try:
+            wind = WindProfile.from_arrays(position_m, along_track_mps, source)
+        except InputError as exc:
+            with self._lock:
+                return self._reject(InputKind.WIND, str(exc))
+        current = self.sim
+        sim = Simulator(current.line, current.train, wind, dt_s=current.dt_s, grid_step_m=current.profile.step_m)
+        with self._lock:   # built outside the lock: tabulating the profile takes a while
+            self._sim = sim
+            self._last_replan_clock_s = -math.inf
+        return InputVerdict(True)
+
+    def receive_journey(self, journey: JourneyTarget) -> InputVerdict:
+        """A new journey target: the plan is dropped (status NONE) and a first plan is due."""
+        with self._lock:
+            why = journey.invalid_reason(self._sim.line.length_m)
+            if why:
+                return self._reject(InputKind.JOURNEY, why)
+            self._journey = journey
+            self._journey_generation += 1
+            self._plan, self._status, self._reason = None, PlanStatus.NONE, "new journey"
+            self._last_replan_clock_s = -math.inf
+        return InputVerdict(True)
+
+    # -- replanning -----------------------------------------------------------------------------
+    def next_replan(self, now_s: float, *, busy: bool = False) -> ReplanDecision:
+        """Whether to start a replan at clock time ``now_s``; ``busy``: a replan is still running.
+        A decision to replan is taken as started: the period counts from ``now_s``."""
+        with self._lock:
+            sample, plan = self._sample, self._plan
+            if sample is None:
+                return ReplanDecision(ReplanReason.NO_STATE)
+            if sample.position_m >= self._journey.destination_m - self.settings.arriving_within_m:
+                return ReplanDecision(ReplanReason.ARRIVING)
+            if plan is None:
+                reason = ReplanReason.NO_PLAN
+            elif now_s - self._last_replan_clock_s >= self.settings.replan_period_s:
+                reason = ReplanReason.PERIOD
+            elif advisor.drifted(plan, sample.position_m, sample.speed_mps, sample.time_s, self.settings.drift):
+                reason = ReplanReason.DRIFT
+            else:
+                return ReplanDecision(ReplanReason.NOT_DUE)
+            if busy:
+                return ReplanDecision(ReplanReason.BUSY)
+            self._last_replan_clock_s = now_s
+            return ReplanDecision(reason, ReplanRequest(reason, sample, plan, self._journey, self._sim,
+                                                        self._journey_generation))
+
+    def problem_for(self, request: ReplanRequest) -> JourneyProblem:
+        """The rest of the journey from the request's sample, on the journey's segment grid."""
+        j, sample = request.journey, request.sample
+        return JourneyProblem(request.sim, sample.position_m, j.destination_m, j.arrival_s,
+                              start_speed_mps=sample.speed_mps,
+                              start_time_s=replan_start_time_s(sample, j, self.settings.at_origin_within_m),
+                              segment_length_m=self.settings.segment_length_m, segment_origin_m=j.origin_m,
+                              tolerances=self.settings.tolerances)
+
+    def run_replan(self, request: ReplanRequest, *, executor=None) -> ReplanOutcome:
+        """Replan (blocking, without the lock held) and install the result. Never raises: a failed
+        replan degrades the session instead."""
+        try:
+            problem = self.problem_for(request)
+            first = request.previous is None
+            budget = self.settings.initial_budget_s if first else self.settings.replan_budget_s
+            settings = self.settings.first_plan_settings if first else None
+            result = replan(problem, request.previous, budget_s=budget, executor=executor,
+                            **({"settings": settings} if settings is not None else {}))
+        except Exception as exc:  # noqa: BLE001 - a replan must never take the replanner down
+            return self.degrade(f"replan failed: {exc}")
+        return self.install(request, result)
+
+    def install(self, request: ReplanRequest, result: ReplanResult) -> ReplanOutcome:
+        """Install a replan's result if :func:`plan_acceptable`, else keep the last plan, degraded."""
+        with self._lock:
+            self._last_replan_wall_s = result.wall_s
+            self._replans[result.status] = self._replans.get(result.status, 0) + 1
+            if request.journey_generation != self._journey_generation:
+                return ReplanOutcome(ReplanOutcomeKind.DROPPED, self._status,
+                                     f"the journey changed during the replan for {request.journey.journey_id}",
+                                     self._plan_id)
+            if plan_acceptable(result, self._plan is not None, self.settings.tolerances):
+                self._plan, self._plan_id = result.plan, uuid.uuid4().hex[:12]
+                self._status = result.status if result.status in (PlanStatus.OK, PlanStatus.INFEASIBLE) \
+                    else PlanStatus.DEGRADED
+                self._reason = result.reason
+                return ReplanOutcome(ReplanOutcomeKind.INSTALLED, self._status, self._reason, self._plan_id)
+        return self.degrade(result.reason or "replan gave no valid plan")
+
+    def degrade(self, why: str) -> ReplanOutcome:
+        """Keep the last valid plan, marked degraded for ``why`` (no change without a plan)."""
+        with self._lock:
+            if self._plan is not None:
+                self._status, self._reason = PlanStatus.DEGRADED, why
+            return ReplanOutcome(ReplanOutcomeKind.DEGRADED, self._status, why, self._plan_id)
+
+    # -- outputs --------------------------------------------------------------------------------
+    def advice(self, now_s: float) -> AdviceOutput:
+        """The advice for the latest sample at clock time ``now_s``."""
+        with self._lock:
+            sample, plan, status, plan_id = self._sample, self._plan, self._status, self._plan_id
+            energy_j = self._energy_j
+        if sample is None:
+            return AdviceOutput(plan_id, PlanStatus.STALE if plan is not None else PlanStatus.NONE, "none", 0.0,
+                                0.0, 0.0, 0.0, 0.0, energy_j, None)
+        s, v = sample.position_m, sample.speed_mps
+        a = advisor.advice(plan, s, v, sample.time_s)
+        stale = now_s - sample.time_s > self.settings.stale_after_s
+        return AdviceOutput(plan_id, PlanStatus.STALE if stale else status, a.action, a.u, s, v,
+                            a.target_speed_mps, a.time_ahead_s, energy_j,
+                            advisor.remaining_energy_j(plan, s) if plan is not None else None)
+
+    def plan_output(self) -> PlanOutput:
+        with self._lock:
+            plan, sim = self._plan, self._sim
+            out = PlanOutput(plan, self._plan_id, self._journey, self._status, self._reason,
+                             self._last_replan_wall_s)
+        if plan is None:
+            return out
+        limits = sim.profile.lowest_limit_mps(plan.start_m, plan.end_m)
+        return PlanOutput(out.plan, out.plan_id, out.journey, out.status, out.reason, out.replan_wall_s, limits)
+
+    def diagnostics(self, now_s: float) -> DiagnosticsSnapshot:
+        """WARN while there is no OK plan or the train sample is stale (or missing); else OK."""
+        with self._lock:
+            sample, status, reason = self._sample, self._status, self._reason
+            wall_s, replans, rejections = self._last_replan_wall_s, dict(self._replans), dict(self._rejections)
+        age = (now_s - sample.time_s) if sample is not None else math.inf
+        level, message = DiagnosticLevel.OK, f"plan {status}"
+        if status in (PlanStatus.DEGRADED, PlanStatus.INFEASIBLE, PlanStatus.NONE):
+            level = DiagnosticLevel.WARN
+        if age > self.settings.stale_after_s:
+            level, message = DiagnosticLevel.WARN, f"train state stale ({age:.1f} s old); plan {status}"
+        values = {
+            "plan_status": str(status), "plan_reason": reason, "replan_wall_s": f"{wall_s:.3f}",
+            "state_age_s": f"{age:.2f}", "replans_ok": str(replans.get(PlanStatus.OK, 0)),
+            "replans_degraded": str(replans.get(PlanStatus.DEGRADED, 0)),
+            "replans_infeasible": str(replans.get(PlanStatus.INFEASIBLE, 0)),
+            "rejected_inputs": str(rejections[InputKind.STATE].count),
+            "last_rejection": rejections[InputKind.STATE].last_reason,
+            "rejected_journeys": str(rejections[InputKind.JOURNEY].count),
+            "rejected_wind_forecasts": str(rejections[InputKind.WIND].count),
+            "rejected_energy": str(rejections[InputKind.ENERGY].count),
+        }
+        return DiagnosticsSnapshot(level, message, values)

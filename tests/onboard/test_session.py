@@ -1,0 +1,431 @@
+"""The replanner's session without ROS: input rules, when to replan, which plan to keep, outputs."""
+
+import dataclasses
+import math
+import re
+
+import numpy as np
+import pytest
+from factories import flat_line, simple_train
+
+from train_advisory.errors import InputError
+from train_advisory.onboard import replan as replan_module
+from train_advisory.onboard.advice import DriftThresholds
+from train_advisory.onboard.replan import ReplanResult
+from train_advisory.onboard.session import (
+    DiagnosticLevel,
+    InputKind,
+    JourneyTarget,
+    PlanStatus,
+    ReplanOutcomeKind,
+    ReplanReason,
+    ReplanRequest,
+    ReplanSession,
+    SessionSettings,
+    TrainSample,
+    plan_acceptable,
+    replan_start_time_s,
+)
+from train_advisory.planning.feasible_start import feasible_start
+from train_advisory.planning.plan import Plan
+from train_advisory.planning.problem import JourneyProblem, Tolerances
+from train_advisory.sim.simulator import Simulator
+from train_advisory.units import kmh_to_mps
+
+# a short journey on the bundled line: Besancon platform (51.9 km) to 60 km, 300 s scheduled
+JOURNEY = JourneyTarget("short", origin_m=51_900.0, destination_m=60_000.0, departure_s=100.0, arrival_s=400.0)
+SETTINGS = SessionSettings(initial_budget_s=1.0, replan_budget_s=0.5, replan_period_s=30.0,
+                           drift=DriftThresholds(5.0, 3.0), stale_after_s=3.0)
+
+
+def session_on(sim, journey=JOURNEY, settings=SETTINGS) -> ReplanSession:
+    return ReplanSession(sim, journey, settings)
+
+
+def problem_from(sim, start_m=JOURNEY.origin_m, speed_mps=0.0, time_s=JOURNEY.departure_s) -> JourneyProblem:
+    return JourneyProblem(sim, start_m, JOURNEY.destination_m, JOURNEY.arrival_s, start_speed_mps=speed_mps,
+                          start_time_s=time_s, segment_origin_m=JOURNEY.origin_m)
+
+
+@pytest.fixture(scope="module")
+def plans(bundled):
+    """A feasible plan of JOURNEY (the optimiser's deterministic start), and a command that
+    overspeeds (288 km/h into the 230 km/h section around Besancon, full power)."""
+    sim = bundled["sim"]
+    problem = problem_from(sim)
+    good = Plan.from_command(problem, feasible_start(problem).u)
+    assert good.residuals.feasible and good.residuals.max_overspeed_mps == 0.0
+    fast = problem_from(sim, start_m=52_000.0, speed_mps=80.0)
+    over = Plan.from_command(fast, np.ones(fast.n_segments))
+    assert over.residuals.max_overspeed_mps > 10.0
+    return {"good": good, "over": over}
+
+
+def result(status, plan, reason="") -> ReplanResult:
+    return ReplanResult(status, plan, reason, wall_s=0.25, evaluations=1, warm_start_used=False)
+
+
+def first_request(session, now_s=100.0) -> ReplanRequest:
+    decision = session.next_replan(now_s)
+    assert decision.request is not None, decision
+    return decision.request
+
+
+def on_plan(session, plan, position_m, *, late_s=0.0, slow_mps=0.0):
+    """A sample at ``position_m`` where the plan has the train, ``late_s`` later, ``slow_mps`` slower."""
+    verdict = session.receive_state(position_m, plan.speed_at(position_m) - slow_mps,
+                                    plan.time_at(position_m) + late_s)
+    assert verdict.accepted, verdict
+
+
+def with_plan(bundled, plans, status=PlanStatus.OK) -> ReplanSession:
+    session = session_on(bundled["sim"])
+    session.receive_state(JOURNEY.origin_m, 0.0, 90.0)
+    assert session.install(first_request(session, 90.0), result(status, plans["good"])).installed
+    return session
+
+
+# -- statuses -------------------------------------------------------------------------------------
+def test_plan_status_is_the_wire_string_and_the_old_names_still_import():
+    assert replan_module.STATUS_OK is PlanStatus.OK and replan_module.STATUS_INFEASIBLE is PlanStatus.INFEASIBLE
+    assert PlanStatus.DEGRADED == "degraded" and f"plan {PlanStatus.NONE}" == "plan none"
+    assert {s.value for s in PlanStatus} == {"ok", "degraded", "stale", "infeasible", "none"}
+
+
+# -- inputs ---------------------------------------------------------------------------------------
+@pytest.mark.parametrize("position_m, speed_mps, time_s, fragment", [
+    (math.nan, 10.0, 11.0, "not finite"),
+    (55_000.0, math.inf, 11.0, "not finite"),
+    (55_000.0, 10.0, math.nan, "time stamp is not finite"),
+    (55_000.0, -3.0, 11.0, "speed_mps -3 is negative"),
+    (-1.0, 10.0, 11.0, "outside the line"),
+    (137_501.0, 10.0, 11.0, "outside the line"),
+    (55_100.0, 10.0, 9.0, "goes back from 10.000 s"),
+    (54_994.0, 10.0, 11.0, "jumped back from 55000.0 to 54994.0 m"),
+])
+def test_a_bad_train_state_is_rejected_counted_and_leaves_the_last_sample(bundled, position_m, speed_mps, time_s,
+                                                                          fragment):
+    session = session_on(bundled["sim"])
+    assert session.receive_state(55_000.0, 10.0, 10.0, received_monotonic_s=7.0).accepted
+    verdict = session.receive_state(position_m, speed_mps, time_s)
+    assert not verdict.accepted and fragment in verdict.reason
+    assert session.sample == TrainSample(55_000.0, 10.0, 10.0, 7.0)
+    tally = session.rejections(InputKind.STATE)
+    assert tally.count == 1 and tally.last_reason == verdict.reason
+    diag = session.diagnostics(10.5).values
+    assert diag["rejected_inputs"] == "1" and diag["last_rejection"] == verdict.reason
+
+
+def test_odometry_may_step_back_a_little_and_time_may_stand_still(bundled):
+    session = session_on(bundled["sim"])
+    assert session.receive_state(55_000.0, 10.0, 10.0).accepted
+    assert session.receive_state(54_996.0, 0.0, 10.0).accepted       # 4 m back, same stamp
+    assert session.sample.position_m == 54_996.0 and session.rejections(InputKind.STATE).count == 0
+
+
+def test_non_finite_energy_is_rejected_and_the_meter_kept(bundled):
+    session = session_on(bundled["sim"])
+    assert session.receive_energy(5e6, 1e6).accepted
+    assert not session.receive_energy(math.nan, 0.0).accepted
+    assert session.consumed_energy_j == 4e6 and session.rejections(InputKind.ENERGY).count == 1
+    session.receive_state(55_000.0, 10.0, 10.0)
+    assert session.advice(10.0).consumed_energy_j == 4e6
+
+
+@pytest.mark.parametrize("changes, fragment", [
+    ({"destination_m": math.nan}, "destination_m is not finite"),
+    ({"arrival_s": math.inf}, "arrival_s is not finite"),
+    ({"destination_m": 140_000.0}, "destination_m 140000 is outside the line"),
+    ({"destination_m": 0.0, "origin_m": 0.0}, "destination_m 0 is outside the line"),
+    ({"origin_m": -5.0}, "origin_m -5 is outside the line"),
+    ({"destination_m": 50_000.0}, "not ahead of origin_m 51900"),
+    ({"arrival_s": 100.0}, "arrival_s 100 is not after departure_s 100"),
+])
+def test_a_bad_journey_is_rejected_and_the_current_one_kept(bundled, plans, changes, fragment):
+    session = with_plan(bundled, plans)
+    verdict = session.receive_journey(dataclasses.replace(JOURNEY, journey_id="bad", **changes))
+    assert not verdict.accepted and fragment in verdict.reason
+    assert session.journey == JOURNEY and session.plan is plans["good"] and session.status is PlanStatus.OK
+    assert session.rejections(InputKind.JOURNEY).count == 1
+    assert session.diagnostics(100.0).values["rejected_journeys"] == "1"
+    with pytest.raises(InputError, match=re.escape(fragment)):
+        ReplanSession(bundled["sim"], dataclasses.replace(JOURNEY, **changes), source="j.yaml")
+
+
+def test_a_new_journey_drops_the_plan_and_asks_for_a_first_plan(bundled, plans):
+    session = with_plan(bundled, plans)
+    on_plan(session, plans["good"], 53_000.0)
+    assert session.next_replan(110.0).reason is ReplanReason.NOT_DUE
+    new = dataclasses.replace(JOURNEY, journey_id="longer", destination_m=70_000.0, arrival_s=500.0)
+    assert session.receive_journey(new).accepted
+    assert session.journey == new and session.plan is None
+    assert session.status is PlanStatus.NONE and session.reason == "new journey"
+    decision = session.next_replan(110.0)
+    assert decision.reason is ReplanReason.NO_PLAN and decision.request.journey == new
+
+
+def test_a_wind_forecast_rebuilds_the_simulator_and_makes_a_replan_due():
+    sim = Simulator(flat_line(10_000.0), simple_train())
+    journey = JourneyTarget("flat", 0.0, 8_000.0, 0.0, 400.0)
+    session = ReplanSession(sim, journey, SETTINGS)
+    bad = session.receive_wind([0.0, 0.0], [1.0, 2.0], "/wind/forecast")
+    assert not bad.accepted and "strictly increasing" in bad.reason and "/wind/forecast" in bad.reason
+    assert session.sim is sim and session.rejections(InputKind.WIND).count == 1
+    assert session.receive_wind([0.0, 10_000.0], [-5.0, -5.0]).accepted
+    assert session.sim is not sim and session.sim.wind(5_000.0) == -5.0
+    assert session.sim.line is sim.line and session.sim.dt_s == sim.dt_s
+
+
+# -- when to replan -------------------------------------------------------------------------------
+def test_no_sample_no_replan_and_a_first_plan_is_due_at_once(bundled):
+    session = session_on(bundled["sim"])
+    assert session.next_replan(0.0).reason is ReplanReason.NO_STATE and not session.next_replan(0.0).due
+    session.receive_state(JOURNEY.origin_m, 0.0, 50.0)
+    assert session.next_replan(50.0, busy=True).reason is ReplanReason.BUSY
+    decision = session.next_replan(50.0)
+    assert decision.reason is ReplanReason.NO_PLAN and decision.due
+    assert decision.request.sample.time_s == 50.0 and decision.request.previous is None
+    assert decision.request.sim is bundled["sim"] and decision.request.journey == JOURNEY
+
+
+def test_a_replan_is_due_each_period_and_when_drifting_not_while_busy(bundled, plans):
+    plan = plans["good"]
+    session = with_plan(bundled, plans)
+    on_plan(session, plan, 53_000.0)
+    assert session.next_replan(100.0).reason is ReplanReason.NOT_DUE          # replanned at 90 s
+    assert session.next_replan(119.9).reason is ReplanReason.NOT_DUE
+    assert session.next_replan(120.0, busy=True).reason is ReplanReason.BUSY
+    decision = session.next_replan(120.0)
+    assert decision.reason is ReplanReason.PERIOD and decision.request.previous is plan
+    assert session.next_replan(121.0).reason is ReplanReason.NOT_DUE           # the period restarts at 120 s
+    on_plan(session, plan, 54_000.0, late_s=4.9)
+    assert session.next_replan(121.0).reason is ReplanReason.NOT_DUE
+    on_plan(session, plan, 54_100.0, late_s=5.5)
+    assert session.next_replan(121.0).reason is ReplanReason.DRIFT
+    on_plan(session, plan, 56_000.0)                                           # back on the plan
+    assert session.next_replan(122.0).reason is ReplanReason.NOT_DUE
+    on_plan(session, plan, 56_100.0, slow_mps=2.9)
+    assert session.next_replan(122.0).reason is ReplanReason.NOT_DUE
+    on_plan(session, plan, 56_200.0, slow_mps=3.5)
+    assert session.next_replan(123.0, busy=True).reason is ReplanReason.BUSY
+    assert session.next_replan(123.0).reason is ReplanReason.DRIFT
+
+
+def test_nothing_is_replanned_within_50_m_of_the_destination(bundled, plans):
+    session = session_on(bundled["sim"])               # not even a first plan
+    session.receive_state(JOURNEY.destination_m - 49.0, 5.0, 380.0)
+    assert session.next_replan(380.0).reason is ReplanReason.ARRIVING
+    session = with_plan(bundled, plans)
+    session.receive_state(JOURNEY.destination_m - 51.0, 30.0, 1_000.0)     # far off the plan and late
+    assert session.next_replan(1_000.0).reason is ReplanReason.PERIOD
+    session.receive_state(JOURNEY.destination_m - 50.0, 30.0, 1_001.0)
+    assert session.next_replan(2_000.0).reason is ReplanReason.ARRIVING
+
+
+# -- the departure rule and the problem -----------------------------------------------------------
+@pytest.mark.parametrize("position_m, speed_mps, time_s, start_s", [
+    (51_900.0, 0.0, 40.0, 100.0),     # standing at the platform before the departure: from the departure
+    (51_900.5, 0.0, 40.0, 100.0),     # odometry noise at the platform
+    (51_900.0, 0.0, 130.0, 130.0),    # departure passed: from now
+    (51_900.0, 0.1, 40.0, 40.0),      # already moving
+    (51_902.0, 0.0, 40.0, 40.0),      # standing, but not at the origin
+])
+def test_the_departure_rule(bundled, position_m, speed_mps, time_s, start_s):
+    sample = TrainSample(position_m, speed_mps, time_s, 0.0)
+    assert replan_start_time_s(sample, JOURNEY) == start_s
+    session = session_on(bundled["sim"])
+    session.receive_state(position_m, speed_mps, time_s)
+    problem = session.problem_for(first_request(session, time_s))
+    assert problem.start_time_s == start_s and problem.start_m == position_m
+    assert problem.destination_m == JOURNEY.destination_m and problem.arrival_time_s == JOURNEY.arrival_s
+    assert problem.segment_origin_m == JOURNEY.origin_m and problem.segment_length_m == SETTINGS.segment_length_m
+
+
+# -- installing a replan's result -----------------------------------------------------------------
+def test_a_real_first_replan_is_installed_from_the_departure(bundled):
+    session = session_on(bundled["sim"])
+    session.receive_state(JOURNEY.origin_m, 0.0, 60.0)
+    outcome = session.run_replan(first_request(session, 60.0))
+    assert outcome.kind is ReplanOutcomeKind.INSTALLED and outcome.status in (PlanStatus.OK, PlanStatus.DEGRADED)
+    plan = session.plan
+    assert plan.start_time_s == JOURNEY.departure_s and plan.origin_m == JOURNEY.origin_m
+    assert plan.residuals.max_overspeed_mps <= Tolerances().overspeed_mps
+    assert re.fullmatch(r"[0-9a-f]{12}", outcome.plan_id) and session.plan_id == outcome.plan_id
+    assert session.replan_count(outcome.status) == 1
+    assert float(session.plan_output().replan_wall_s) > 0.0
+
+
+def test_a_replan_that_raises_degrades_and_never_propagates(bundled, plans):
+    session = with_plan(bundled, plans)
+    kept_id = session.plan_id
+    beyond = TrainSample(JOURNEY.destination_m + 100.0, 10.0, 200.0, 0.0)   # no problem from past the stop
+    request = ReplanRequest(ReplanReason.PERIOD, beyond, plans["good"], JOURNEY, bundled["sim"])
+    outcome = session.run_replan(request)
+    assert outcome.kind is ReplanOutcomeKind.DEGRADED and outcome.reason.startswith("replan failed: ")
+    assert "not ahead of" in outcome.reason
+    assert session.plan is plans["good"] and session.plan_id == kept_id
+    assert session.status is PlanStatus.DEGRADED and session.reason == outcome.reason
+
+
+@pytest.mark.parametrize("status", [PlanStatus.OK, PlanStatus.DEGRADED, PlanStatus.INFEASIBLE])
+def test_a_plan_over_the_overspeed_tolerance_is_never_installed(bundled, plans, status):
+    session = session_on(bundled["sim"])
+    session.receive_state(JOURNEY.origin_m, 0.0, 60.0)
+    outcome = session.install(first_request(session, 60.0), result(status, plans["over"]))
+    assert outcome.kind is ReplanOutcomeKind.DEGRADED and outcome.reason == "replan gave no valid plan"
+    assert session.plan is None and session.status is PlanStatus.NONE and session.plan_id == ""
+    assert session.replan_count(status) == 1                   # counted, not installed
+    kept = with_plan(bundled, plans)
+    kept_id = kept.plan_id
+    on_plan(kept, plans["good"], 53_000.0)
+    out = kept.install(kept.next_replan(1_000.0).request, result(status, plans["over"], "too fast"))
+    assert not out.installed and kept.plan is plans["good"] and kept.plan_id == kept_id
+    assert kept.status is PlanStatus.DEGRADED and kept.reason == "too fast"
+
+
+def test_the_acceptance_rule_uses_the_problem_tolerance(bundled, plans):
+    over = result(PlanStatus.OK, plans["over"])
+    assert not plan_acceptable(over, have_plan=False)
+    lax = Tolerances(overspeed_mps=plans["over"].residuals.max_overspeed_mps + 0.01)
+    assert plan_acceptable(over, have_plan=False, tolerances=lax)
+    assert not plan_acceptable(result(PlanStatus.OK, dataclasses.replace(plans["good"], energy_j=math.nan)), False)
+    assert not plan_acceptable(result(PlanStatus.OK, None), False)
+    # the session takes its tolerance from its settings (those of the problems it builds)
+    session = session_on(bundled["sim"], settings=dataclasses.replace(SETTINGS, tolerances=lax))
+    session.receive_state(JOURNEY.origin_m, 0.0, 60.0)
+    request = first_request(session, 60.0)
+    assert session.problem_for(request).tolerances == lax
+    assert session.install(request, over).installed
+
+
+def test_infeasible_and_degraded_results_without_a_plan_are_installed(bundled, plans):
+    for status in (PlanStatus.INFEASIBLE, PlanStatus.DEGRADED):
+        session = session_on(bundled["sim"])
+        session.receive_state(JOURNEY.origin_m, 0.0, 60.0)
+        outcome = session.install(first_request(session, 60.0), result(status, plans["good"], "why"))
+        assert outcome.installed and session.plan is plans["good"]
+        assert session.status is status and session.reason == "why"
+
+
+def test_a_degraded_result_keeps_the_old_plan_an_infeasible_one_replaces_it(bundled, plans):
+    session = with_plan(bundled, plans)
+    first_id = session.plan_id
+    other = dataclasses.replace(plans["good"], energy_j=plans["good"].energy_j + 1.0)
+    on_plan(session, plans["good"], 53_000.0)
+    degraded = session.install(session.next_replan(1_000.0).request,
+                               result(PlanStatus.DEGRADED, other, "replan took 2.00 s, over its 1.00 s budget"))
+    assert degraded.kind is ReplanOutcomeKind.DEGRADED and session.plan is plans["good"]
+    assert session.plan_id == first_id and session.status is PlanStatus.DEGRADED and "budget" in session.reason
+    infeasible = session.install(session.next_replan(2_000.0).request,
+                                 result(PlanStatus.INFEASIBLE, other, "cannot arrive on time"))
+    assert infeasible.installed and session.plan is other and session.plan_id != first_id
+    assert session.status is PlanStatus.INFEASIBLE
+    ok = session.install(session.next_replan(3_000.0).request, result(PlanStatus.OK, plans["good"]))
+    assert ok.installed and session.status is PlanStatus.OK and session.reason == ""
+
+
+def test_degrading_without_a_plan_changes_nothing(bundled):
+    session = session_on(bundled["sim"])
+    outcome = session.degrade("replan failed: boom")
+    assert outcome.kind is ReplanOutcomeKind.DEGRADED and outcome.reason == "replan failed: boom"
+    assert session.status is PlanStatus.NONE and session.reason == "no plan yet"
+
+
+def test_a_result_for_a_replaced_journey_is_dropped(bundled, plans):
+    session = session_on(bundled["sim"])
+    session.receive_state(JOURNEY.origin_m, 0.0, 60.0)
+    request = first_request(session, 60.0)
+    session.receive_journey(dataclasses.replace(JOURNEY, journey_id="next"))
+    outcome = session.install(request, result(PlanStatus.OK, plans["good"]))
+    assert outcome.kind is ReplanOutcomeKind.DROPPED and session.plan is None and session.status is PlanStatus.NONE
+
+
+# -- outputs --------------------------------------------------------------------------------------
+def test_advice_without_a_sample_is_none_or_stale_with_a_plan(bundled, plans):
+    session = session_on(bundled["sim"])
+    session.receive_energy(2e6, 0.0)
+    a = session.advice(0.0)
+    assert a.status is PlanStatus.NONE and a.action == "none" and a.u == 0.0 and a.predicted_energy_j is None
+    assert a.consumed_energy_j == 2e6 and a.plan_id == ""
+    # a plan, but no train sample (yet)
+    request = ReplanRequest(ReplanReason.NO_PLAN, TrainSample(JOURNEY.origin_m, 0.0, 0.0, 0.0), None, JOURNEY,
+                            bundled["sim"])
+    assert session.install(request, result(PlanStatus.OK, plans["good"])).installed and session.sample is None
+    a = session.advice(0.0)
+    assert a.status is PlanStatus.STALE and a.action == "none" and a.plan_id == session.plan_id
+    assert a.predicted_energy_j is None
+
+
+def test_advice_follows_the_plan_and_turns_stale(bundled, plans):
+    plan = plans["good"]
+    session = with_plan(bundled, plans, PlanStatus.INFEASIBLE)
+    on_plan(session, plan, 55_000.0, late_s=2.0)
+    t = plan.time_at(55_000.0) + 2.0
+    a = session.advice(t + 3.0)
+    assert a.status is PlanStatus.INFEASIBLE and a.plan_id == session.plan_id
+    assert a.position_m == 55_000.0 and a.u == plan.u_at(55_000.0)
+    assert a.target_speed_mps == pytest.approx(plan.speed_at(55_000.0)) and a.time_ahead_s == pytest.approx(-2.0)
+    assert a.action in ("accelerate", "hold", "coast", "brake")
+    assert session.advice(t + 3.01).status is PlanStatus.STALE
+
+
+def test_the_predicted_energy_is_what_the_plan_has_left(bundled, plans):
+    plan = plans["good"]
+    session = with_plan(bundled, plans)
+    session.receive_state(plan.origin_m, 0.0, 100.0)
+    assert session.advice(100.0).predicted_energy_j == pytest.approx(plan.energy_j)
+    rest = []
+    for s in (54_000.0, 57_000.0, JOURNEY.destination_m):
+        session.receive_state(s, 10.0, 300.0)
+        rest.append(session.advice(300.0).predicted_energy_j)
+    traj = plan.trajectory
+    used = np.interp(54_000.0, traj.position_m, traj.consumed_j - traj.regenerated_j)
+    assert rest[0] == pytest.approx(plan.energy_j - used) and 0.0 < rest[0] < plan.energy_j
+    assert abs(rest[2]) < 1e-3 * plan.energy_j      # a feasible plan stops within 10 m of the destination
+
+
+def test_lowest_limit_over_spans_counts_the_train_length():
+    line = flat_line(5_000.0, limits=[(0.0, 100.0), (1_000.0, 60.0), (2_000.0, 100.0)])
+    profile = Simulator(line, simple_train(length_m=200.0)).profile
+    slow, fast = kmh_to_mps(60.0), kmh_to_mps(100.0)
+    starts = np.array([0.0, 800.0, 999.0, 1_500.0, 2_150.0, 2_199.0, 2_200.0, 3_000.0])
+    ends = np.array([800.0, 1_000.0, 1_001.0, 1_700.0, 2_300.0, 2_400.0, 2_400.0, 3_000.0])
+    expected = [fast, fast, slow, slow, slow, slow, fast, fast]
+    assert profile.lowest_limit_mps(starts, ends) == pytest.approx(expected)
+    assert float(profile.lowest_limit_mps(1_100.0, 1_200.0)) == pytest.approx(slow)      # scalar span
+
+
+def test_the_plan_carries_the_lowest_line_limit_of_each_segment(bundled, plans):
+    session = with_plan(bundled, plans)
+    out = session.plan_output()
+    plan, line, train = out.plan, bundled["line"], bundled["train"]
+    assert out.status is PlanStatus.OK and out.journey == JOURNEY and len(out.segment_limit_mps) == len(plan.u)
+    for a, b, limit in zip(plan.start_m, plan.end_m, out.segment_limit_mps):
+        probe = np.arange(a - train.length_m, b, 0.5)    # the track under the train, head on the segment
+        expected = min(float(np.min(line.speed_limits.values[np.searchsorted(line.speed_limits.starts_m, probe,
+                                                                             side="right") - 1])),
+                       train.max_speed_mps)
+        assert limit == pytest.approx(expected)
+    # the 230 km/h section ends at 54 km: segments reaching it are held to 230, the others to the train's 320
+    assert set(np.round(out.segment_limit_mps * 3.6)) == {230.0, 320.0}
+    assert session_on(bundled["sim"]).plan_output().segment_limit_mps is None
+
+
+def test_diagnostics_levels(bundled, plans):
+    session = session_on(bundled["sim"])
+    d = session.diagnostics(0.0)
+    assert d.level is DiagnosticLevel.WARN and d.message == "train state stale (inf s old); plan none"
+    assert d.values["state_age_s"] == "inf" and d.values["plan_status"] == "none"
+    session = with_plan(bundled, plans)
+    session.receive_state(53_000.0, 40.0, 200.0)
+    d = session.diagnostics(201.0)
+    assert d.level is DiagnosticLevel.OK and d.message == "plan ok"
+    assert d.values["replans_ok"] == "1" and d.values["replan_wall_s"] == "0.250" and d.values["state_age_s"] == "1.00"
+    d = session.diagnostics(203.5)
+    assert d.level is DiagnosticLevel.WARN and d.message == "train state stale (3.5 s old); plan ok"
+    session.degrade("replan failed: boom")
+    d = session.diagnostics(201.0)
+    assert d.level is DiagnosticLevel.WARN and d.message == "plan degraded"
+    assert d.values["plan_reason"] == "replan failed: boom"
+    assert list(d.values)[:9] == ["plan_status", "plan_reason", "replan_wall_s", "state_age_s", "replans_ok",
+                                  "replans_degraded", "replans_infeasible", "rejected_inputs", "last_rejection"]
