@@ -38,6 +38,7 @@ import yaml
 from train_advisory.io.config_files import load_line, load_train
 from train_advisory.io.resources import line_path, train_path
 from train_advisory.io.rosbag import BagWriter, typestore
+from train_advisory.io.topics import ENERGY, RUN_INFO, STATE, WIND, Topic
 from train_advisory.model.track_profile import COL_SPEED_LIMIT
 from train_advisory.model.train import Davis, LinearEfficiency, Train
 from train_advisory.model.wind import WindProfile
@@ -202,28 +203,27 @@ def write_bag(path: Path, spec: RunSpec, line, train_id: str, scheduled_s: float
     if path.exists():
         shutil.rmtree(path)
     w = BagWriter(path)
-    pfx = "train_advisory_msgs/msg/"
 
-    def put(topic, typ, t_ns, msg):
-        w.write(topic, pfx + typ, t_ns, store.serialize_cdr(msg, pfx + typ))
+    def put(topic: Topic, t_ns, msg):
+        w.write(topic.name, topic.type, t_ns, store.serialize_cdr(msg, topic.type))
 
-    info = T[pfx + "RunInfo"](header=_stamp(store, start_ns), run_id=spec.run_id, line_id=line.line_id,
-                              train_id=train_id, mass_kg=float(spec.mass_kg),
-                              departure_position_m=float(spec.departure_m),
-                              arrival_position_m=float(spec.arrival_m), scheduled_running_time_s=float(scheduled_s))
-    put("/run/info", "RunInfo", start_ns, info)
-    put("/wind/forecast", "WindProfile", start_ns + 1,
-        T[pfx + "WindProfile"](header=_stamp(store, start_ns + 1), position_m=np.asarray(wind.position_m, float),
-                               along_track_mps=np.asarray(wind.along_track_mps, float)))
+    info = T[RUN_INFO.type](header=_stamp(store, start_ns), run_id=spec.run_id, line_id=line.line_id,
+                            train_id=train_id, mass_kg=float(spec.mass_kg),
+                            departure_position_m=float(spec.departure_m),
+                            arrival_position_m=float(spec.arrival_m), scheduled_running_time_s=float(scheduled_s))
+    put(RUN_INFO, start_ns, info)
+    put(WIND, start_ns + 1,
+        T[WIND.type](header=_stamp(store, start_ns + 1), position_m=np.asarray(wind.position_m, float),
+                     along_track_mps=np.asarray(wind.along_track_mps, float)))
     events = [(int(start_ns + round(t * 1e9)), 0, i) for i, t in enumerate(t_state)]
     events += [(int(start_ns + round(t * 1e9)), 1, i) for i, t in enumerate(t_meter)]
     for t_ns, kind, i in sorted(events):
         t_ns = max(t_ns, start_ns + 2)
         if kind == 0:
-            put("/train/state", "TrainState", t_ns, T[pfx + "TrainState"](
+            put(STATE, t_ns, T[STATE.type](
                 header=_stamp(store, t_ns), position_m=float(pos[i]), speed_mps=float(speed[i])))
         else:
-            put("/train/energy", "EnergyMeter", t_ns, T[pfx + "EnergyMeter"](
+            put(ENERGY, t_ns, T[ENERGY.type](
                 header=_stamp(store, t_ns), consumed_j=float(cons[i]), regenerated_j=float(regen[i])))
     w.close()
 

@@ -5,13 +5,15 @@ install this project is developed on has no `launch`/`launch_ros`; `train-adviso
     ros2 launch config/launch/advisory.launch.py rate:=10.0
 
 The executables are the console scripts of this package (installed into the environment that
-runs `ros2 launch`); parameters come from config/nodes.yaml.
+runs `ros2 launch`); parameters come from config/nodes.yaml. The node set is config/stack/demo.yaml's
+(names, executables, parameter files, which nodes respawn, the simulated train ending the stack):
+tests/app/test_deploy_files.py parses this file and checks it against that one.
 """
 
 from pathlib import Path
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
+from launch.actions import DeclareLaunchArgument, Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
@@ -27,5 +29,5 @@ def generate_launch_description():
              respawn_delay=0.5),
         Node(executable="train-advisory-bridge", name="rosbridge", parameters=[PARAMS], respawn=True),
         Node(executable="train-advisory-simulated-train", name="simulated_train",
-             parameters=[PARAMS, {"rate": rate}]),
+             parameters=[PARAMS, {"rate": rate}], on_exit=Shutdown()),
     ])

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from train_advisory.errors import InputError
+from train_advisory.io import topics
 from train_advisory.io.config_files import load_line, load_train
 from train_advisory.io.resources import config_dir
 from train_advisory.io.rosbag import typestore
@@ -28,16 +29,11 @@ from train_advisory.model.line import Line
 from train_advisory.model.train import Train
 from train_advisory.model.wind import WindProfile
 
-TOPIC_INFO = "/run/info"
-TOPIC_WIND = "/wind/forecast"
-TOPIC_STATE = "/train/state"
-TOPIC_ENERGY = "/train/energy"
-TYPES = {
-    TOPIC_INFO: "train_advisory_msgs/msg/RunInfo",
-    TOPIC_WIND: "train_advisory_msgs/msg/WindProfile",
-    TOPIC_STATE: "train_advisory_msgs/msg/TrainState",
-    TOPIC_ENERGY: "train_advisory_msgs/msg/EnergyMeter",
-}
+TOPIC_INFO = topics.RUN_INFO.name
+TOPIC_WIND = topics.WIND.name
+TOPIC_STATE = topics.STATE.name
+TOPIC_ENERGY = topics.ENERGY.name
+TYPES = {t.name: t.type for t in topics.MEASURED_RUN_TOPICS}   # in bag order: the run info first
 MAX_SPEED_MPS = 150.0       # no train measured here goes faster; above: a sensor fault
 POSITION_SLACK_M = 20.0     # a position may differ this much from what the speeds allow
 MAX_BACKWARD_M = 20.0       # odometry noise; a train does not reverse during a run

@@ -2,8 +2,9 @@
 
 Messages are published as raw CDR in bag-time order, paced at ``rate`` times real time, from
 ``start_offset_s`` into the bag; ``/clock`` follows the bag time so nodes with ``use_sim_time``
-see the recorded time. Latched topics (run info, wind forecast, plans) are published with the
-latched QoS, so subscribers that join late still get them.
+see the recorded time. Every topic is published with the QoS of the stack's topic contract
+(:mod:`train_advisory.io.topics`): the latched ones (run info, wind forecast, journey, plans) so
+that subscribers that join late still get them; a topic outside the contract as a stream.
 """
 
 from __future__ import annotations
@@ -16,8 +17,9 @@ from rosbags.rosbag2 import Reader
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from train_advisory.errors import InputError
-from train_advisory.ros.common import LATCHED, STREAM, ParameterSpec, declare, spin_node, to_stamp
-from train_advisory.ros.recorder_node import message_class
+from train_advisory.io import topics
+from train_advisory.ros.common import ParameterSpec, declare, qos_for, spin_node, to_stamp
+from train_advisory.ros.msg_json import message_class
 
 PARAMS = {
     "bag": ParameterSpec("", "rosbag2 folder to play", check=lambda v: None if v else "required"),
@@ -26,8 +28,6 @@ PARAMS = {
     "publish_clock": ParameterSpec(True, "publish /clock from the bag time"),
     "clock_hz": ParameterSpec(40.0, "how often /clock is published, wall Hz (ros2 bag play's default: 40)",
                               low=1.0, high=1000.0),
-    "latched_topics": ParameterSpec(["/run/info", "/wind/forecast", "/journey", "/advisory/plan"],
-                                    "topics published with the latched QoS"),
     "exit_at_end": ParameterSpec(True, "exit when the bag has been played"),
 }
 
@@ -44,9 +44,9 @@ class BagPlayerNode(Node):
         self.pubs = {}
         for conn in self.reader.connections:
             if conn.topic not in self.pubs:
-                qos = LATCHED if conn.topic in self.p["latched_topics"] else STREAM
-                self.pubs[conn.topic] = self.create_publisher(message_class(conn.msgtype), conn.topic, qos)
-        self.clock_pub = self.create_publisher(ClockMsg, "/clock", 10)
+                self.pubs[conn.topic] = self.create_publisher(message_class(conn.msgtype), conn.topic,
+                                                              qos_for(conn.topic))
+        self.clock_pub = self.create_publisher(ClockMsg, topics.CLOCK.name, qos_for(topics.CLOCK))
         self.messages = self.reader.messages()
         self.t0_bag = self.reader.start_time + int(self.p["start_offset_s"] * 1e9)
         self.t0_wall = time.monotonic() + 0.5  # let subscribers discover us first
@@ -77,7 +77,7 @@ class BagPlayerNode(Node):
                     return
             conn, stamp_ns, raw = self.pending
             if stamp_ns < self.t0_bag:
-                if conn.topic not in self.p["latched_topics"]:
+                if not topics.is_latched(conn.topic):
                     self.pending = None
                     continue  # before the start offset; latched topics are still delivered
             elif stamp_ns > bag_now:

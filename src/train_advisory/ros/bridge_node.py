@@ -33,34 +33,12 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
+from train_advisory.io import topics
 from train_advisory.io.resources import dmi_dir
-from train_advisory.ros.common import (
-    LATCHED,
-    STREAM,
-    TOPIC_ADVICE,
-    TOPIC_DIAGNOSTICS,
-    TOPIC_ENERGY,
-    TOPIC_JOURNEY,
-    TOPIC_PLAN,
-    TOPIC_STATE,
-    TOPIC_WIND,
-    ParameterSpec,
-    declare,
-)
+from train_advisory.ros.common import ParameterSpec, declare, qos_for
 from train_advisory.ros.msg_json import MessageFieldError, from_json, message_class, normalise_type, to_json
 
-TOPIC_TYPES = {
-    TOPIC_STATE: "train_advisory_msgs/msg/TrainState",
-    TOPIC_ENERGY: "train_advisory_msgs/msg/EnergyMeter",
-    TOPIC_WIND: "train_advisory_msgs/msg/WindProfile",
-    TOPIC_JOURNEY: "train_advisory_msgs/msg/Journey",
-    TOPIC_PLAN: "train_advisory_msgs/msg/AdvisoryPlan",
-    TOPIC_ADVICE: "train_advisory_msgs/msg/Advice",
-    TOPIC_DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
-    "/run/info": "train_advisory_msgs/msg/RunInfo",
-    "/clock": "rosgraph_msgs/msg/Clock",
-}
-LATCHED_TOPICS = {TOPIC_WIND, TOPIC_JOURNEY, TOPIC_PLAN, "/run/info"}
+TOPIC_TYPES = {t.name: t.type for t in topics.TOPICS}   # the topics the bridge knows: the contract's
 DMI_DIR = dmi_dir()
 
 
@@ -74,9 +52,10 @@ def _topic_list(value):
 PARAMS = {
     "host": ParameterSpec("127.0.0.1", "address to bind (127.0.0.1: this machine only)"),
     "port": ParameterSpec(9090, "websocket and display port (rosbridge's default 9090)"),
-    "readable_topics": ParameterSpec([TOPIC_STATE, TOPIC_ENERGY, TOPIC_WIND, TOPIC_JOURNEY, TOPIC_PLAN, TOPIC_ADVICE,
-                                      TOPIC_DIAGNOSTICS], "topics clients may subscribe to", check=_topic_list),
-    "writable_topics": ParameterSpec([TOPIC_JOURNEY], "topics clients may publish to (inputs)", check=_topic_list),
+    "readable_topics": ParameterSpec(list(topics.BRIDGE_READABLE), "topics clients may subscribe to",
+                                     check=_topic_list),
+    "writable_topics": ParameterSpec(list(topics.BRIDGE_WRITABLE), "topics clients may publish to (inputs)",
+                                     check=_topic_list),
     "max_frame_bytes": ParameterSpec(65536, "largest request accepted; larger ones get an error reply"),
     "max_messages_per_s": ParameterSpec(50.0, "requests per second per client (burst of as many)", low=0.1),
     "max_clients": ParameterSpec(200, "connections at once; more are refused with HTTP 503"),
@@ -103,15 +82,13 @@ class BridgeNode(Node):
     def ensure_subscription(self, topic: str, callback) -> None:
         with self.lock:
             if topic not in self.subs:
-                qos = LATCHED if topic in LATCHED_TOPICS else STREAM
                 self.subs[topic] = self.create_subscription(message_class(TOPIC_TYPES[topic]), topic,
-                                                            lambda m, t=topic: callback(t, m), qos)
+                                                            lambda m, t=topic: callback(t, m), qos_for(topic))
 
     def publisher(self, topic: str):
         with self.lock:
             if topic not in self.pubs:
-                qos = LATCHED if topic in LATCHED_TOPICS else STREAM
-                self.pubs[topic] = self.create_publisher(message_class(TOPIC_TYPES[topic]), topic, qos)
+                self.pubs[topic] = self.create_publisher(message_class(TOPIC_TYPES[topic]), topic, qos_for(topic))
             return self.pubs[topic]
 
 
@@ -152,7 +129,7 @@ class Bridge:
         self.loop.call_soon_threadsafe(self.fan_out, topic, text)
 
     def fan_out(self, topic: str, text: str) -> None:
-        if topic in LATCHED_TOPICS:
+        if topics.is_latched(topic):
             self.latest[topic] = text
         now = time.monotonic()
         for client in self.clients:
@@ -314,8 +291,8 @@ class Bridge:
         service = req.get("service")
         values, ok = None, True
         if service == "/rosapi/topics":
-            topics = sorted(self.node.readable | self.node.writable)
-            values = {"topics": topics, "types": [TOPIC_TYPES[t] for t in topics]}
+            names = sorted(self.node.readable | self.node.writable)
+            values = {"topics": names, "types": [TOPIC_TYPES[t] for t in names]}
         elif service == "/rosapi/get_time":
             ns = self.node.get_clock().now().nanoseconds
             values = {"time": {"sec": ns // 10**9, "nanosec": ns % 10**9}}

@@ -1,5 +1,6 @@
-"""Shared pieces of the nodes: QoS profiles, parameter declaration with descriptors, time, the
-Jazzy entry-point pattern."""
+"""Shared pieces of the nodes: QoS profiles (built from the topic contract,
+:mod:`train_advisory.io.topics`), parameter declaration with descriptors, time, the Jazzy
+entry-point pattern."""
 
 from __future__ import annotations
 
@@ -13,19 +14,41 @@ from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, Si
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-# latched topics (a plan, a forecast, a journey): late subscribers get the last message
-LATCHED = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
-STREAM = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
-                    durability=DurabilityPolicy.VOLATILE)
+from train_advisory.io import topics
+from train_advisory.io.topics import QosSpec, Topic
 
-TOPIC_STATE = "/train/state"
-TOPIC_ENERGY = "/train/energy"
-TOPIC_WIND = "/wind/forecast"
-TOPIC_JOURNEY = "/journey"
-TOPIC_PLAN = "/advisory/plan"
-TOPIC_ADVICE = "/advisory/advice"
-TOPIC_DIAGNOSTICS = "/diagnostics"
+_DURABILITY = {"transient_local": DurabilityPolicy.TRANSIENT_LOCAL, "volatile": DurabilityPolicy.VOLATILE}
+_RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
+_HISTORY = {"keep_last": HistoryPolicy.KEEP_LAST, "keep_all": HistoryPolicy.KEEP_ALL}
+
+
+def qos_profile(spec: QosSpec) -> QoSProfile:
+    """The rclpy profile of a contract :class:`~train_advisory.io.topics.QosSpec`."""
+    return QoSProfile(depth=spec.depth, history=_HISTORY[spec.history], reliability=_RELIABILITY[spec.reliability],
+                      durability=_DURABILITY[spec.durability])
+
+
+# latched topics (a plan, a forecast, a journey): late subscribers get the last message
+LATCHED = qos_profile(topics.LATCHED_QOS)
+STREAM = qos_profile(topics.STREAM_QOS)
+
+
+def qos_for(topic: Topic | str) -> QoSProfile:
+    """The contract's QoS of a topic (a :class:`~train_advisory.io.topics.Topic` or its name):
+    :data:`LATCHED` or :data:`STREAM`; a name outside the contract gets :data:`STREAM`."""
+    latched = topic.latched if isinstance(topic, Topic) else topics.is_latched(topic)
+    return LATCHED if latched else STREAM
+
+
+TOPIC_STATE = topics.STATE.name
+TOPIC_ENERGY = topics.ENERGY.name
+TOPIC_WIND = topics.WIND.name
+TOPIC_JOURNEY = topics.JOURNEY.name
+TOPIC_PLAN = topics.PLAN.name
+TOPIC_ADVICE = topics.ADVICE.name
+TOPIC_DIAGNOSTICS = topics.DIAGNOSTICS.name
+TOPIC_RUN_INFO = topics.RUN_INFO.name
+TOPIC_CLOCK = topics.CLOCK.name
 
 
 def stamp_s(stamp) -> float:

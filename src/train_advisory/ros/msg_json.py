@@ -36,6 +36,8 @@ def normalise_type(type_name: str) -> str:
 
 
 def message_class(type_name: str):
+    """``pkg/msg/Name`` (or ``pkg/Name``) -> the generated Python message class; the one lookup
+    the bridge, the recorder and the bag player use."""
     pkg, _, name = normalise_type(type_name).split("/")
     return getattr(importlib.import_module(f"{pkg}.msg"), name)
 

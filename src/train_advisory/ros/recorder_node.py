@@ -1,30 +1,25 @@
 """The recorder node: chosen topics into a rosbag2 MCAP folder (raw CDR, header-less topics
-stamped with the receive time)."""
+stamped with the receive time). Each topic is subscribed with the QoS of the stack's topic
+contract (:mod:`train_advisory.io.topics`): latched or stream; a topic outside the contract as a
+stream."""
 
 from __future__ import annotations
 
-import importlib
 import threading
 
 from rclpy.node import Node
 
+from train_advisory.io import topics
 from train_advisory.io.rosbag import BagWriter
-from train_advisory.ros.common import LATCHED, STREAM, ParameterSpec, declare, spin_node
+from train_advisory.ros.common import ParameterSpec, declare, qos_for, spin_node
+from train_advisory.ros.msg_json import message_class
 
 PARAMS = {
     "output_dir": ParameterSpec("", "new rosbag2 folder to write (must not exist)",
                                 check=lambda v: None if v else "required"),
-    "topics": ParameterSpec(["/train/state", "/train/energy", "/wind/forecast", "/advisory/advice"],
+    "topics": ParameterSpec([topics.STATE.name, topics.ENERGY.name, topics.WIND.name, topics.ADVICE.name],
                             "topics to record"),
-    "latched_topics": ParameterSpec(["/wind/forecast", "/advisory/plan", "/journey", "/run/info"],
-                                    "topics subscribed with the latched QoS"),
 }
-
-
-def message_class(type_name: str):
-    """'pkg/msg/Name' -> the Python message class."""
-    pkg, _, name = type_name.split("/")
-    return getattr(importlib.import_module(f"{pkg}.msg"), name)
 
 
 class RecorderNode(Node):
@@ -40,11 +35,10 @@ class RecorderNode(Node):
     def discover(self):
         for topic, types in self.get_topic_names_and_types():
             if topic in self.p["topics"] and topic not in self.subscribed and types:
-                qos = LATCHED if topic in self.p["latched_topics"] else STREAM
                 type_name = types[0]
                 self.create_subscription(message_class(type_name), topic,
-                                         lambda data, t=topic, m=type_name: self.on_message(t, m, data), qos,
-                                         raw=True)
+                                         lambda data, t=topic, m=type_name: self.on_message(t, m, data),
+                                         qos_for(topic), raw=True)
                 self.subscribed.add(topic)
 
     def on_message(self, topic, type_name, data: bytes):

@@ -1,6 +1,12 @@
 """``train-advisory demo``: the main job. The stack on the bundled line and default journey, the
 simulated train following the advice in accelerated time; ends when the train has stopped, with a
-summary against timetable driving on the same running time."""
+summary against timetable driving on the same running time.
+
+The demo's node set is ``config/stack/demo.yaml`` (the bundled copy), the one definition that
+``train-advisory stack --config config/stack/demo.yaml`` runs too and that ``docker/stack.yaml``
+and ``config/launch/advisory.launch.py`` are checked against (``tests/app/test_deploy_files.py``).
+The command line only adds parameters to it (:func:`demo_stack`).
+"""
 
 from __future__ import annotations
 
@@ -10,9 +16,11 @@ import os
 import random
 import sys
 import tempfile
-from pathlib import Path
+from dataclasses import replace
+from pathlib import Path, PurePosixPath
 
-from train_advisory.app.supervisor import NodeSpec, Stack, StackConfig
+from train_advisory.app.supervisor import Stack, StackConfig, load_stack
+from train_advisory.errors import InputError
 from train_advisory.io import resources
 from train_advisory.planning.timetable import timetable_run
 from train_advisory.sim.simulator import Simulator
@@ -29,27 +37,62 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
+DEMO_STACK = PurePosixPath("config/stack/demo.yaml")   # under the bundled data
+
+
+def demo_stack_file() -> Path:
+    path = resources.bundled_path(DEMO_STACK)
+    if path is None:
+        raise InputError(str(resources.data_dir() / DEMO_STACK), None, "the demo's stack file is not installed")
+    return path
+
+
+def _config_file(path: str) -> str:
+    """``config/X`` as the demo has always read it: from :func:`resources.config_dir` (which
+    ``$TRAIN_ADVISORY_CONFIG`` replaces)."""
+    parts = PurePosixPath(path).parts
+    return str(resources.config_dir().joinpath(*parts[1:])) if parts[:1] == ("config",) else path
+
+
+def demo_stack(*, port: int, rate: float, summary_file: str, exit_on_arrival: bool, domain: str) -> StackConfig:
+    """The stack of ``config/stack/demo.yaml`` with what the command line sets: the bridge's
+    port; the simulated train's rate, summary file and exit_on_arrival; ``ROS_DOMAIN_ID``."""
+    path = demo_stack_file()
+    base = load_stack(path)
+    overrides = {
+        "rosbridge": [f"port:={port}"],
+        "simulated_train": [f"rate:={rate}", f"summary_file:={summary_file}",
+                            f"exit_on_arrival:={'true' if exit_on_arrival else 'false'}"],
+    }
+    missing = sorted(set(overrides) - {n.name for n in base.nodes})
+    if missing:
+        raise InputError(str(path), "nodes", f"the demo needs the nodes {', '.join(missing)}")
+    nodes = []
+    for node in base.nodes:
+        command = [_config_file(arg) if i and node.command[i - 1] == "--params-file" else arg
+                   for i, arg in enumerate(node.command)]
+        extra = overrides.get(node.name, [])
+        if extra and "--ros-args" not in command:
+            command.append("--ros-args")
+        for value in extra:
+            command += ["-p", value]
+        nodes.append(replace(node, command=command))
+    return StackConfig(nodes=nodes, env={**base.env, "ROS_DOMAIN_ID": domain}, grace_s=base.grace_s,
+                       source=base.source)
+
+
 def run(args) -> int:
     journey, line, train = resources.journey_setup()
-    params = str(resources.config_dir() / "nodes.yaml")
     with tempfile.TemporaryDirectory(prefix="train-advisory-demo-") as tmp:
         summary_file = os.path.join(tmp, "summary.json")
-        ros = ["--ros-args", "--params-file", params]
-        nodes = [
-            NodeSpec("wind", ["train-advisory-wind", *ros]),
-            NodeSpec("replanner", ["train-advisory-replanner", *ros]),
-            NodeSpec("rosbridge", ["train-advisory-bridge", *ros, "-p", f"port:={args.port}"]),
-            NodeSpec("simulated_train", ["train-advisory-simulated-train", *ros, "-p", f"rate:={args.rate}",
-                                         "-p", f"summary_file:={summary_file}",
-                                         "-p", f"exit_on_arrival:={'false' if args.keep_serving else 'true'}"],
-                     restart=False, exit_stack=True),
-        ]
         domain = os.environ.get("ROS_DOMAIN_ID") or str(random.randint(30, 99))
+        config = demo_stack(port=args.port, rate=args.rate, summary_file=summary_file,
+                            exit_on_arrival=not args.keep_serving, domain=domain)
         print(f"demo: {journey.journey_id} on {line.name}, x{args.rate:g} simulated time, ROS_DOMAIN_ID={domain}",
               flush=True)
         print(f"demo: driver display at http://127.0.0.1:{args.port}/ (rosbridge ws://127.0.0.1:{args.port})",
               flush=True)
-        code = Stack(StackConfig(nodes, {"ROS_DOMAIN_ID": domain})).run()
+        code = Stack(config).run()
         if not os.path.exists(summary_file):
             print("demo: the simulated train did not arrive", file=sys.stderr)
             return code or 1
