@@ -39,7 +39,6 @@ from train_advisory.io.config_files import load_line, load_train
 from train_advisory.io.resources import line_path, train_path
 from train_advisory.io.rosbag import BagWriter, typestore
 from train_advisory.io.topics import ENERGY, RUN_INFO, STATE, WIND, Topic
-from train_advisory.model.track_profile import COL_SPEED_LIMIT
 from train_advisory.model.train import Davis, LinearEfficiency, Train
 from train_advisory.model.wind import WindProfile
 from train_advisory.sim.simulator import Simulator
@@ -128,7 +127,8 @@ class Driver:
         self.style = spec.driver
         prof = sim.profile
         self.step = prof.step_m
-        target = prof.table[:, COL_SPEED_LIMIT] * self.style.cruise_fraction
+        grid = prof.position_m
+        target = prof.lowest_limit_mps(grid, grid + self.step) * self.style.cruise_fraction
         n = len(target)
         i_stop = min(int(spec.arrival_m / self.step), n - 1)
         target[i_stop:] = 0.0

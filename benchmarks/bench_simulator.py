@@ -1,9 +1,15 @@
 """Simulator benchmark: the whole bundled line, stop to stop (137.5 km), one trajectory and a
-batch of 64 commands. Prints one JSON object.
+batch of 64 commands, against the hardware floor measured beside it. Prints one JSON object.
 
 The commands are perturbations (sigma 0.1) of the timetable driving's per-segment command, so every
 run covers the whole line, as the optimiser's draws do. ``trajectory_ms_median`` is the batch time
 divided by 64, on one core (numba threads = 1); ``trajectory_ms_median_all_cores`` uses every core.
+
+The floor (``floor_ms_median``) is a bare numba RK4 of the same number of steps as the engine took
+per trajectory (events included): Davis resistance, a gradient lookup on a 1 m grid, capped
+traction and the electric energy, nothing else. ``floor_ratio`` = trajectory / floor, measured in
+the same run, for the nominal train and for the same train with every effect beyond the paper
+active (``*_all_effects``).
 
     .venv/bin/python benchmarks/bench_simulator.py [--repeats 15]
 """
@@ -19,6 +25,7 @@ import time
 
 import numba
 import numpy as np
+from numba import njit
 
 from train_advisory.io import resources as bundled
 from train_advisory.io.config_files import load_line, load_train
@@ -27,6 +34,60 @@ from train_advisory.planning.timetable import timetable_run
 from train_advisory.sim.simulator import SegmentCommand, Simulator
 
 SEGMENT_M = 200.0
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _floor_rhs(s, v, u, grid_sin, m_eff, mass, a, b, c, f_max, p_max, aux, out):
+    x = s
+    i = int(x)
+    n = grid_sin.shape[0]
+    if i < 0:
+        i = 0
+    if i >= n - 1:
+        i = n - 2
+    f = x - i
+    sin_slope = (1.0 - f) * grid_sin[i] + f * grid_sin[i + 1]
+    speed = v if v > 0.0 else 0.0
+    cap = f_max if speed * f_max <= p_max else p_max / speed
+    traction = u * cap if u > 0.0 else 0.0
+    resist = a + b * speed + c * speed * speed
+    out[0] = speed
+    out[1] = (traction - resist - mass * 9.80665 * sin_slope) / m_eff
+    p_mech = traction * speed
+    eta = 8.6e-9 * p_mech + 0.8
+    out[2] = p_mech / eta + aux
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def floor_run(n_steps, dt, s0, u, grid_sin, m_eff, mass, a, b, c, f_max, p_max, aux):
+    """The bare RK4: state (s, v, E), ``n_steps`` steps of ``dt`` with a constant command."""
+    x = np.array([s0, 0.0, 0.0])
+    k1 = np.zeros(3)
+    k2 = np.zeros(3)
+    k3 = np.zeros(3)
+    k4 = np.zeros(3)
+    tmp = np.zeros(3)
+    for _ in range(n_steps):
+        _floor_rhs(x[0], x[1], u, grid_sin, m_eff, mass, a, b, c, f_max, p_max, aux, k1)
+        for j in range(3):
+            tmp[j] = x[j] + 0.5 * dt * k1[j]
+        _floor_rhs(tmp[0], tmp[1], u, grid_sin, m_eff, mass, a, b, c, f_max, p_max, aux, k2)
+        for j in range(3):
+            tmp[j] = x[j] + 0.5 * dt * k2[j]
+        _floor_rhs(tmp[0], tmp[1], u, grid_sin, m_eff, mass, a, b, c, f_max, p_max, aux, k3)
+        for j in range(3):
+            tmp[j] = x[j] + dt * k3[j]
+        _floor_rhs(tmp[0], tmp[1], u, grid_sin, m_eff, mass, a, b, c, f_max, p_max, aux, k4)
+        for j in range(3):
+            x[j] += dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+    return x
+
+
+def all_effects(train):
+    """The train with every effect beyond the paper active (small, non-neutral values)."""
+    return train.with_effects(tunnel_extra_c_n_per_mps2=2.0, wind_offset_mps=1.0, aux_per_traction_power=0.01,
+                              regen_max_power_w=6e6, adhesion_max_force_n=0.98 * train.traction.max_force_n,
+                              traction_efficiency_per_mps=1e-4)
 
 
 def per_segment_command(traj, start_m, end_m) -> np.ndarray:
@@ -75,24 +136,62 @@ def main() -> None:
     numba.set_num_threads(1)
     batch()
     one_core_ms = median_ms(batch, args.repeats)
+    res = batch()
+    steps = int(np.median(res.steps))
+
+    # the floor, same step count, same core
+    grid = np.arange(0.0, line.length_m + 2.0)
+    grid_sin = sim.profile.terms(grid).sin_slope
+    p = sim.params
+    floor_args = (steps, sim.dt_s, s0, 0.6, grid_sin, p.mass_kg * p.rotating_mass_factor, p.mass_kg, p.davis_a_n,
+                  p.davis_b_n_per_mps, p.davis_c_n_per_mps2, p.traction_max_force_n, p.traction_max_power_w,
+                  p.aux_power_w)
+    floor_run(*floor_args)
+    floor_ms = median_ms(lambda: [floor_run(*floor_args) for _ in range(args.batch)], args.repeats) / args.batch
+
+    fx_sim = sim.with_train(all_effects(train))
+    assert fx_sim.effects is not None
+
+    def batch_fx():
+        return fx_sim.run_batch(u, segment_start_m=s0, segment_length_m=SEGMENT_M, start_m=s0, time_limit_s=t_limit)
+
+    batch_fx()
+    fx_ms = median_ms(batch_fx, args.repeats)
+    res_fx = batch_fx()
+    steps_fx = int(np.median(res_fx.steps))
+    floor_args_fx = (steps_fx, *floor_args[1:])
+    floor_fx_ms = median_ms(lambda: [floor_run(*floor_args_fx) for _ in range(args.batch)], args.repeats) / args.batch
+
     numba.set_num_threads(all_threads)
     batch()
     all_cores_ms = median_ms(batch, args.repeats)
-    res = batch()
+    traj_ms = one_core_ms / args.batch
+    fx_traj_ms = fx_ms / args.batch
 
     print(json.dumps({
         "benchmark": "simulator_whole_line",
         "line_length_m": line.length_m,
         "segments": len(u0),
+        "track_cells": sim.profile.n_cells,
         "batch_size": args.batch,
         "dt_s": sim.dt_s,
-        "steps_per_trajectory": int(round(float(np.median(res.arrival_time_s)) / sim.dt_s)),
+        "fixed_steps_per_trajectory": int(round(float(np.median(res.arrival_time_s)) / sim.dt_s)),
+        "steps_per_trajectory": steps,
         "single_ms_median": round(single_ms, 4),
-        "trajectory_ms_median": round(one_core_ms / args.batch, 4),
+        "trajectory_ms_median": round(traj_ms, 4),
         "trajectory_ms_median_all_cores": round(all_cores_ms / args.batch, 4),
+        "floor_ms_median": round(floor_ms, 4),
+        "floor_ratio": round(traj_ms / floor_ms, 3),
+        "ns_per_step": round(1e6 * traj_ms / steps, 1),
+        "floor_ns_per_step": round(1e6 * floor_ms / steps, 1),
+        "trajectory_ms_median_all_effects": round(fx_traj_ms, 4),
+        "floor_ms_median_all_effects": round(floor_fx_ms, 4),
+        "floor_ratio_all_effects": round(fx_traj_ms / floor_fx_ms, 3),
+        "ns_per_step_all_effects": round(1e6 * fx_traj_ms / steps_fx, 1),
+        "target_floor_ratio": 1.5,
+        "target_floor_ratio_all_effects": 2.0,
+        "meets_targets": traj_ms / floor_ms <= 1.5 and fx_traj_ms / floor_fx_ms <= 2.0,
         "cores": all_threads,
-        "target_trajectory_ms": 0.5,
-        "meets_target": one_core_ms / args.batch <= 0.5,
         "stopped_runs": int(np.sum(res.status == 0)),
         "single_run_status": traj.status,
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),

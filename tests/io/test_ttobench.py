@@ -68,8 +68,7 @@ def test_tunnel_resistance_applies_inside_tunnels_only():
     line = load_ttobench_track(TTOBENCH / "tracks" / "00_reference_with_tunnels.json")
     train = load_ttobench_train(TTOBENCH / "trains" / "CH_Stadler_FLIRT_TPF.json")
     sim = Simulator(line, train)
-    from train_advisory.model.track_profile import COL_TUNNEL_C
-    c = sim.profile.column(COL_TUNNEL_C, np.array([6000.0, 7600.0, 22000.0]))
+    c = sim.profile.terms(np.array([6000.0, 7600.0, 22000.0])).tunnel_c_n_per_mps2
     assert c[0] == 0.0
     assert c[1] == pytest.approx(0.0005579 * 1e3 * 3.6**2)       # 40 m^2 tunnel
     assert c[2] == pytest.approx(0.0011698 * 1e3 * 3.6**2)       # 24 m^2 tunnel

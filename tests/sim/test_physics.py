@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from factories import flat_line, simple_train
 
-from train_advisory.model.track_profile import COL_SIN_SLOPE, car_offsets_m
+from train_advisory.model.track_profile import car_offsets_m, cell_at
 from train_advisory.model.train import Davis
 from train_advisory.planning.minimum_time import minimum_time_run
 from train_advisory.sim import kernel
@@ -101,13 +101,13 @@ def test_gradient_force_ramps_over_the_train_length():
     sim = Simulator(line, train)
     sin_t = 0.02 / np.sqrt(1 + 0.02**2)
     head = np.arange(900.0, 1300.0, 1.0)
-    mean_sin = sim.profile.column(COL_SIN_SLOPE, head)
+    mean_sin = sim.profile.terms(head).sin_slope
     assert np.all(mean_sin[head <= 1000.0 + 10.0 - 1] == 0.0)   # first car centre still before it
     assert np.all(mean_sin[head >= 1000.0 + 190.0 + 1] == pytest.approx(sin_t))
     assert np.all(np.diff(mean_sin) >= 0)
     assert mean_sin[head == 1100.0 + 0.5 - 0.5][0] == pytest.approx(0.5 * sin_t, abs=0.1 * sin_t)
     # and through the kernel: the force on the whole train at those positions
-    weights = np.array([kernel.resistance_n(sim.params, sim.profile.table, 1.0, s, 0.0)[1] for s in head])
+    weights = np.array([kernel.resistance_at(sim.params, sim.effects, sim.cells, s, 0.0)[1] for s in head])
     np.testing.assert_allclose(weights, -train.mass_kg * G * mean_sin, rtol=1e-12)
 
 
@@ -115,10 +115,9 @@ def test_curve_resistance_is_summed_per_car():
     line = flat_line(5000.0, curves=[(1000.0, 3000.0, 5000.0)])
     train = simple_train()
     sim = Simulator(line, train)
-    p, table = sim.params, sim.profile.table
 
     def curve_force(s):
-        return kernel.resistance_n(p, table, 1.0, s, 0.0)[0] - train.davis.a_n
+        return kernel.resistance_at(sim.params, sim.effects, sim.cells, s, 0.0)[0] - train.davis.a_n
 
     assert curve_force(900.0) == pytest.approx(0.0, abs=1e-9)
     assert curve_force(2000.0) == pytest.approx(train.mass_kg * G * 0.65 / 5000.0, rel=1e-9)
@@ -127,7 +126,7 @@ def test_curve_resistance_is_summed_per_car():
 
 def _derivative(sim, s, v, u):
     out = np.zeros(kernel.N_STATE)
-    accel = kernel.derivatives(sim.params, sim.profile.table, sim.profile.step_m, s, v, u, out)
+    accel = kernel.derivatives(sim.params, sim.effects, sim.cells, cell_at(sim.cells, s), s, v, u, out)
     return accel, out
 
 

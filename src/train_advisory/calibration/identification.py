@@ -22,7 +22,7 @@ from train_advisory.calibration.fitting import FitResult, least_squares
 from train_advisory.calibration.inverse import Kinematics, net_energy_at, smooth_kinematics
 from train_advisory.io.measured_run import MeasuredRun
 from train_advisory.model.train import Davis, LinearEfficiency, Train
-from train_advisory.sim.simulator import Simulator, model_params
+from train_advisory.sim.simulator import Simulator, effect_params, model_params
 
 SAMPLE_SPACING_M = 100.0
 
@@ -101,10 +101,10 @@ class RunModel:
         return train.with_mass(self.run.train.mass_kg)
 
     def simulated_at(self, train: Train) -> np.ndarray:
-        p = model_params(self.train_for(train))
+        run_train = self.train_for(train)
         k = self.kin
-        net_energy_at(p, self.sim.profile.table, self.sim.profile.step_m, k.position_m, k.speed_mps, k.accel_mps2,
-                      k.dt_s, self._idx, self._frac, self._out)
+        net_energy_at(model_params(run_train), effect_params(run_train), self.sim.profile.cells, k.position_m,
+                      k.speed_mps, k.accel_mps2, k.dt_s, self._idx, self._frac, self._out)
         return self._out.copy()
 
     def residual(self, train: Train) -> np.ndarray:

@@ -28,8 +28,8 @@ import numpy as np
 
 from train_advisory._jit import jit, jit_inline
 from train_advisory.io.measured_run import MeasuredRun
-from train_advisory.model.forces import brake_split_n, capacity_force_n
-from train_advisory.sim.kernel import ModelParams, pantograph_power_w, resistance_n, traction_capacity_n
+from train_advisory.model.forces import brake_split_n
+from train_advisory.sim.kernel import ebrake_capacity_n, pantograph_power_w, resistance_at, traction_capacity_n
 from train_advisory.sim.simulator import Simulator, Trajectory
 
 DT_S = 0.5                 # the paper's integration step, also the reconstruction grid
@@ -106,21 +106,21 @@ def smooth_kinematics(run: MeasuredRun, dt_s: float = DT_S, smoothing_s: float =
 
 
 @jit_inline
-def _needed_forces(p, table, step_m, s, v, a):
+def _needed_forces(p, fx, cells, s, v, a):
     """The forces that make the model follow (s, v, a): (u, traction, electric brake, pneumatic
     brake, traction shortfall), all >= 0 but u."""
     speed = v if v > 0.0 else 0.0
     if speed <= STANDING_MPS and a <= 0.0:
         return 0.0, 0.0, 0.0, 0.0, 0.0
-    resist, weight = resistance_n(p, table, step_m, s, speed)
+    resist, weight = resistance_at(p, fx, cells, s, speed)
     need = p.mass_kg * p.rotating_mass_factor * a + resist - weight
     if need > 0.0:
         # not capped: noise on a train at full traction would bias the energy low
-        cap = traction_capacity_n(p, speed)
+        cap = traction_capacity_n(p, fx, speed)
         if need > cap:
             return 1.0, need, 0.0, 0.0, need - cap
         return need / cap, need, 0.0, 0.0, 0.0
-    e_cap = capacity_force_n(p.ebrake_max_force_n, p.ebrake_max_power_w, speed)
+    e_cap = ebrake_capacity_n(p, speed)
     total = e_cap + p.pneumatic_max_force_n
     demand = -need if -need < total else total
     ebrake, pbrake = brake_split_n(demand, e_cap)
@@ -128,20 +128,20 @@ def _needed_forces(p, table, step_m, s, v, a):
 
 
 @jit
-def reconstruct(p: ModelParams, table, step_m, s, v, a, out):
+def reconstruct(p, fx, cells, s, v, a, out):
     """Fill ``out`` (n, N_OUT) with [u, traction, electric brake, pneumatic brake, power, shortfall]."""
     for i in range(s.shape[0]):
-        u, traction, ebrake, pbrake, short = _needed_forces(p, table, step_m, s[i], v[i], a[i])
+        u, traction, ebrake, pbrake, short = _needed_forces(p, fx, cells, s[i], v[i], a[i])
         out[i, I_U] = u
         out[i, I_TRACTION] = traction
         out[i, I_EBRAKE] = ebrake
         out[i, I_PBRAKE] = pbrake
-        out[i, I_POWER] = pantograph_power_w(p, traction, ebrake, v[i] if v[i] > 0.0 else 0.0)
+        out[i, I_POWER] = pantograph_power_w(p, fx, traction, ebrake, v[i] if v[i] > 0.0 else 0.0)
         out[i, I_SHORTFALL] = short
 
 
 @jit
-def net_energy_at(p: ModelParams, table, step_m, s, v, a, dt, idx, frac, out):
+def net_energy_at(p, fx, cells, s, v, a, dt, idx, frac, out):
     """Cumulative net electric energy of the reconstructed run at the sample instants
     ``t_k = (idx[k] + frac[k]) dt`` into ``out`` (power linear over each step): the fast path of
     calibration, no arrays kept."""
@@ -150,8 +150,8 @@ def net_energy_at(p: ModelParams, table, step_m, s, v, a, dt, idx, frac, out):
     k = 0
     m = idx.shape[0]
     for i in range(s.shape[0]):
-        _, traction, ebrake, _, _ = _needed_forces(p, table, step_m, s[i], v[i], a[i])
-        power = pantograph_power_w(p, traction, ebrake, v[i] if v[i] > 0.0 else 0.0)
+        _, traction, ebrake, _, _ = _needed_forces(p, fx, cells, s[i], v[i], a[i])
+        power = pantograph_power_w(p, fx, traction, ebrake, v[i] if v[i] > 0.0 else 0.0)
         if i > 0:
             step = 0.5 * (power + prev) * dt
             while k < m and idx[k] == i - 1:
@@ -168,7 +168,7 @@ def invert(run: MeasuredRun, sim: Simulator, kinematics: Kinematics | None = Non
     """Reconstruct the command of ``run`` for the model in ``sim`` (its train, line and wind)."""
     kin = kinematics or smooth_kinematics(run)
     out = np.zeros((len(kin.t_s), N_OUT))
-    reconstruct(sim.params, sim.profile.table, sim.profile.step_m, kin.position_m, kin.speed_mps, kin.accel_mps2, out)
+    reconstruct(sim.params, sim.effects, sim.profile.cells, kin.position_m, kin.speed_mps, kin.accel_mps2, out)
     power = out[:, I_POWER].copy()
     return InverseResult(kin, out[:, I_U].copy(), out[:, I_TRACTION].copy(), out[:, I_EBRAKE].copy(),
                          out[:, I_PBRAKE].copy(), power, out[:, I_SHORTFALL].copy(), _cumulative(power, kin.dt_s))

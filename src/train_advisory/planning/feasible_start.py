@@ -18,10 +18,20 @@ import numpy as np
 
 from train_advisory._jit import jit
 from train_advisory.errors import InputError
-from train_advisory.model.forces import capacity_force_n
+from train_advisory.model.track_profile import cell_at
 from train_advisory.planning.minimum_time import speed_ceiling
 from train_advisory.planning.problem import JourneyProblem, Residuals
-from train_advisory.sim.kernel import I_S, I_V, MODE_SEGMENTS, N_STATE, resistance_n, rk4_step
+from train_advisory.sim.kernel import (
+    I_S,
+    I_T,
+    I_V,
+    N_STATE,
+    STEP_EVENT,
+    STEP_STOPPED,
+    ebrake_capacity_n,
+    resistance_at,
+    step,
+)
 from train_advisory.sim.simulator import Trajectory
 from train_advisory.units import KMH_PER_MPS
 
@@ -41,57 +51,50 @@ def _target_at(target, step_m, s):
 
 
 @jit
-def _run_segment(p, table, step_m, target, u, seg0, seglen, seg_end, is_last, x0, t0, dt, t_max, anchor):
-    """Simulate from state x0 at t0 with the command u (u[k:] already set to the trial value).
+def _run_segment(p, fx, cells, target, step_m, u_k, seg_end, is_last, x0, dt, t_max, anchor):
+    """Simulate from state ``x0`` with the command ``u_k`` held (the trial value of this segment,
+    and of every later one) through the engine's event-aware steps.
 
     Non-last segment: returns the largest excess of the speed over the target at the step ends
     inside the segment and at its end (negative when under it everywhere), and writes the state
-    at the start of the step that crosses ``seg_end`` into ``anchor`` (``anchor[N_STATE]`` = its
-    time). Last segment: returns the stop position minus ``seg_end``.
+    at ``seg_end`` into ``anchor``. Last segment: returns the stop position minus ``seg_end``.
     """
     x = x0.copy()
     y = np.zeros(N_STATE)
-    k1 = np.zeros(N_STATE)
-    k2 = np.zeros(N_STATE)
-    k3 = np.zeros(N_STATE)
-    k4 = np.zeros(N_STATE)
-    tmp = np.zeros(N_STATE)
-    t = t0
+    d0 = np.zeros(N_STATE)
+    work = np.zeros((5, N_STATE))
+    i = cell_at(cells, x[I_S])
     excess = -1e9
+    s_event = np.inf if is_last else seg_end
     while True:
-        if t >= t_max:
+        if x[I_T] >= t_max:
             if is_last:
                 return 1e6
             for j in range(N_STATE):
                 anchor[j] = x[j]
-            anchor[N_STATE] = t
             return excess
-        rk4_step(p, table, step_m, MODE_SEGMENTS, u, seg0, seglen, 0.0, x, dt, k1, k2, k3, k4, tmp, y)
-        if y[I_V] <= 0.0:
-            theta = x[I_V] / (x[I_V] - y[I_V]) if x[I_V] > 0.0 else 0.0
-            s_stop = x[I_S] + theta * (y[I_S] - x[I_S])
-            if is_last:
-                return s_stop - seg_end
-            # stalled before the end of the segment: far under the target, never chosen
-            return -1.0 - (seg_end - s_stop) / seglen if s_stop < seg_end else excess
-        if not is_last and y[I_S] >= seg_end:
-            for j in range(N_STATE):
-                anchor[j] = x[j]
-            anchor[N_STATE] = t
-            f = (seg_end - x[I_S]) / (y[I_S] - x[I_S])
-            e = x[I_V] + f * (y[I_V] - x[I_V]) - _target_at(target, step_m, seg_end - 1e-6)
-            return e if e > excess else excess
-        if not is_last:
-            e = y[I_V] - _target_at(target, step_m, y[I_S])
-            if e > excess:
-                excess = e
+        h = dt if x[I_T] + dt <= t_max else t_max - x[I_T]
+        kind, i, _, _ = step(p, fx, cells, i, u_k, x, h, s_event, d0, work, y)
         for j in range(N_STATE):
             x[j] = y[j]
-        t += dt
+        if kind == STEP_STOPPED:
+            if is_last:
+                return x[I_S] - seg_end
+            # stalled before the end of the segment: far under the target, never chosen
+            return -1.0 - (seg_end - x[I_S]) / (seg_end - x0[I_S] + 1.0) if x[I_S] < seg_end else excess
+        if not is_last and kind == STEP_EVENT:
+            for j in range(N_STATE):
+                anchor[j] = x[j]
+            e = x[I_V] - _target_at(target, step_m, seg_end - 1e-6)
+            return e if e > excess else excess
+        if not is_last:
+            e = x[I_V] - _target_at(target, step_m, x[I_S])
+            if e > excess:
+                excess = e
 
 
 @jit
-def follow_profile(p, table, step_m, target, seg0, seglen, k_first, n_seg, s0, v0, t0, dt, dest, t_max,
+def follow_profile(p, fx, cells, target, step_m, seg0, seglen, k_first, n_seg, s0, v0, t0, dt, dest, t_max,
                    pulse_glide, v_pulse):
     """Segment commands u[k_first : k_first + n_seg]: on each segment the largest u that keeps the
     train under ``target``; on the last one the u that stops it at ``dest``.
@@ -106,8 +109,8 @@ def follow_profile(p, table, step_m, target, seg0, seglen, k_first, n_seg, s0, v
     x = np.zeros(N_STATE)
     x[I_S] = s0
     x[I_V] = v0
-    t = t0
-    anchor = np.zeros(N_STATE + 1)
+    x[I_T] = t0
+    anchor = np.zeros(N_STATE)
     for kk in range(n_seg):
         k = k_first + kk
         is_last = kk == n_seg - 1
@@ -116,50 +119,42 @@ def follow_profile(p, table, step_m, target, seg0, seglen, k_first, n_seg, s0, v
             seg_end = dest
         lo = -1.0
         hi = 1.0
-        for j in range(k, u.shape[0]):
-            u[j] = 1.0
         need_search = is_last or (pulse_glide and x[I_V] >= _target_at(v_pulse, step_m, x[I_S])) or _run_segment(
-            p, table, step_m, target, u, seg0, seglen, seg_end, is_last, x, t, dt, t_max, anchor) > 0.0
+            p, fx, cells, target, step_m, 1.0, seg_end, is_last, x, dt, t_max, anchor) > 0.0
         if need_search and pulse_glide and not is_last:
-            for j in range(k, u.shape[0]):
-                u[j] = 0.0
-            if _run_segment(p, table, step_m, target, u, seg0, seglen, seg_end, is_last, x, t, dt, t_max,
-                            anchor) <= 0.0:
+            if _run_segment(p, fx, cells, target, step_m, 0.0, seg_end, is_last, x, dt, t_max, anchor) <= 0.0:
                 need_search = False
+                lo = 0.0
             else:
                 hi = 0.0
+        elif not need_search:
+            lo = 1.0
         if need_search:
             for _ in range(40):
                 mid = 0.5 * (lo + hi)
-                for j in range(k, u.shape[0]):
-                    u[j] = mid
-                got = _run_segment(p, table, step_m, target, u, seg0, seglen, seg_end, is_last, x, t, dt, t_max,
-                                   anchor)
+                got = _run_segment(p, fx, cells, target, step_m, mid, seg_end, is_last, x, dt, t_max, anchor)
                 if got > 0.0:
                     hi = mid
                 else:
                     lo = mid
                 if hi - lo < 1e-7:
                     break
-            for j in range(k, u.shape[0]):
-                u[j] = lo
+        u[k] = lo
         if not is_last:
-            _run_segment(p, table, step_m, target, u, seg0, seglen, seg_end, is_last, x, t, dt, t_max, anchor)
+            _run_segment(p, fx, cells, target, step_m, lo, seg_end, is_last, x, dt, t_max, anchor)
             for j in range(N_STATE):
                 x[j] = anchor[j]
-            t = anchor[N_STATE]
     return u[k_first:]
 
 
 @jit
-def coast_brake_curve(p, table, step_m, i_start, i_dest, v_brake_mps):
+def coast_brake_curve(p, fx, cells, step_m, n, i_start, i_dest, v_brake_mps):
     """Speed profile ending a journey by coasting, then braking on the electric brake alone.
 
     Integrated backwards from the stop at ``i_dest``: the regenerative braking curve up to
     ``v_brake_mps``, then the coasting curve (resistance and weight only). Where coasting would
     speed the train up backwards (a steep downhill) the curve is held, not lowered.
     """
-    n = table.shape[0]
     v = np.full(n, 1e9)
     for i in range(i_dest, n):
         v[i] = 0.0
@@ -168,10 +163,10 @@ def coast_brake_curve(p, table, step_m, i_start, i_dest, v_brake_mps):
     for i in range(i_dest - 1, i_start - 1, -1):
         v_next = v[i + 1]
         s_next = (i + 1) * step_m
-        resist, weight = resistance_n(p, table, step_m, s_next, v_next)
+        resist, weight = resistance_at(p, fx, cells, s_next, v_next)
         force = resist - weight
         if braking:
-            e_cap = capacity_force_n(p.ebrake_max_force_n, p.ebrake_max_power_w, v_next)
+            e_cap = ebrake_capacity_n(p, v_next)
             if e_cap <= 0.0:
                 e_cap = 0.5 * p.pneumatic_max_force_n
             force += e_cap
@@ -259,7 +254,8 @@ def feasible_start(problem: JourneyProblem, *, max_iterations: int = 12,
         target = np.minimum(grid, prefix) if pulse_glide else np.minimum(grid, cap)
         if ending is not None:
             target = np.minimum(target, ending)
-        u = follow_profile(sim.params, sim.profile.table, sim.profile.step_m, target, problem.segment_origin_m,
+        u = follow_profile(sim.params, sim.effects, sim.profile.cells, target, sim.profile.step_m,
+                           problem.segment_origin_m,
                            problem.segment_length_m, problem.first_segment, problem.n_segments, problem.start_m,
                            problem.start_speed_mps, problem.start_time_s, sim.dt_s, problem.destination_m, t_max,
                            pulse_glide, cap)
@@ -329,7 +325,8 @@ def feasible_start(problem: JourneyProblem, *, max_iterations: int = 12,
         if frac >= 1.0:
             continue
         v_brake = frac * v_cruise
-        ending = coast_brake_curve(sim.params, sim.profile.table, sim.profile.step_m, i_start, i_dest, v_brake)
+        ending = coast_brake_curve(sim.params, sim.effects, sim.profile.cells, sim.profile.step_m, len(positions),
+                                   i_start, i_dest, v_brake)
         for pulse_glide in (False, True):
             cand, _ = solve_cruise(ending, pulse_glide)
             if cand is not None:

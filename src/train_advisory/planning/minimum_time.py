@@ -18,9 +18,7 @@ import numpy as np
 
 from train_advisory._jit import jit
 from train_advisory.errors import InputError
-from train_advisory.model.forces import capacity_force_n
-from train_advisory.model.track_profile import COL_SPEED_LIMIT
-from train_advisory.sim.kernel import resistance_n
+from train_advisory.sim.kernel import ebrake_capacity_n, resistance_at
 from train_advisory.sim.simulator import Simulator, SpeedTargetPolicy, Trajectory
 from train_advisory.units import KMH_PER_MPS
 
@@ -29,19 +27,20 @@ DEFAULT_HOLD_MARGIN_MPS = 0.1 / KMH_PER_MPS  # aim 0.1 km/h under the ceiling: d
 
 
 @jit
-def _ceiling(p, table, step_m, i_start, i_dest, brake_fraction):
-    n = table.shape[0]
-    v = np.zeros(n)
-    for i in range(n):
-        v[i] = table[i, COL_SPEED_LIMIT]
+def _ceiling(p, fx, cells, step_m, limit, i_start, i_dest, brake_fraction):
+    """The speed ceiling on the grid ``i * step_m``: ``limit`` (the lowest limit over each grid
+    cell) lowered by the braking curves integrated backwards from every limit drop and from the
+    stop at grid point ``i_dest``."""
+    n = limit.shape[0]
+    v = limit.copy()
     for i in range(i_dest, n):
         v[i] = 0.0
     inertia = p.mass_kg * p.rotating_mass_factor
     for i in range(i_dest - 1, i_start - 1, -1):
         v_next = v[i + 1]
         s_next = (i + 1) * step_m
-        e_cap = capacity_force_n(p.ebrake_max_force_n, p.ebrake_max_power_w, v_next)
-        resist, weight = resistance_n(p, table, step_m, s_next, v_next)
+        e_cap = ebrake_capacity_n(p, v_next)
+        resist, weight = resistance_at(p, fx, cells, s_next, v_next)
         decel = (brake_fraction * (e_cap + p.pneumatic_max_force_n) + resist - weight) / inertia
         if decel < 0.05:
             decel = 0.05  # a train that cannot brake here: still give a finite curve
@@ -73,7 +72,9 @@ def speed_ceiling(sim: Simulator, origin_m: float, destination_m: float,
     prof = sim.profile
     i_dest = int(np.floor(destination_m / prof.step_m))
     i_start = max(int(np.floor(origin_m / prof.step_m)), 0)
-    v = _ceiling(sim.params, prof.table, prof.step_m, i_start, i_dest, brake_fraction)
+    grid = prof.position_m
+    limit = prof.lowest_limit_mps(grid, grid + prof.step_m)
+    v = _ceiling(sim.params, sim.effects, prof.cells, prof.step_m, limit, i_start, i_dest, brake_fraction)
     v = np.maximum(v - hold_margin_mps, np.minimum(v, 0.0))
     # end exactly at the destination (the grid cell may start before it)
     pos = prof.position_m.copy()

@@ -29,6 +29,7 @@ import numpy as np
 from numba import prange
 
 from train_advisory._jit import jit
+from train_advisory.model.track_profile import cell_at
 from train_advisory.planning.problem import JourneyProblem
 from train_advisory.sim.kernel import I_E_CONS, I_E_REGEN, N_STATE, derivatives, speed_limit_at
 from train_advisory.units import J_PER_KWH
@@ -44,7 +45,12 @@ class GridSettings:
 
 
 @jit
-def _segment(p, table, step_m, s_a, s_b, v0, u, substeps, allow_stop):
+def _derivatives(p, fx, cells, s, v, u, out):
+    return derivatives(p, fx, cells, cell_at(cells, s), s, v, u, out)
+
+
+@jit
+def _segment(p, fx, cells, s_a, s_b, v0, u, substeps, allow_stop):
     """Integrate one segment in position from speed v0 with command u.
     Returns (feasible, v_end, dt, dE, s_stop) — s_stop < s_b only when the train stopped."""
     out = np.zeros(N_STATE)
@@ -54,13 +60,13 @@ def _segment(p, table, step_m, s_a, s_b, v0, u, substeps, allow_stop):
     t = 0.0
     e = 0.0
     v = v0
-    a0 = derivatives(p, table, step_m, s, v, u, out)
+    a0 = _derivatives(p, fx, cells, s, v, u, out)
     pw0 = out[I_E_CONS] - out[I_E_REGEN]
     for _ in range(substeps):
         # Heun on w = v^2 / 2 in position
         w1 = w + h * a0
         v1 = np.sqrt(2.0 * w1) if w1 > 0.0 else 0.0
-        a1 = derivatives(p, table, step_m, s + h, v1, u, out)
+        a1 = _derivatives(p, fx, cells, s + h, v1, u, out)
         w_new = w + 0.5 * h * (a0 + a1)
         if w_new <= 0.0:
             if not allow_stop:
@@ -72,9 +78,9 @@ def _segment(p, table, step_m, s_a, s_b, v0, u, substeps, allow_stop):
             e += pw0 * dt  # aux-dominated tail
             return True, 0.0, t + dt, e, s + ds
         v_new = np.sqrt(2.0 * w_new)
-        if v_new > speed_limit_at(table, step_m, s + h) + 1e-9:
+        if v_new > speed_limit_at(cells, s + h) + 1e-9:
             return False, v_new, 0.0, 0.0, s
-        a_new = derivatives(p, table, step_m, s + h, v_new, u, out)
+        a_new = _derivatives(p, fx, cells, s + h, v_new, u, out)
         pw_new = out[I_E_CONS] - out[I_E_REGEN]
         dt = h / (0.5 * (v + v_new))
         t += dt
@@ -88,11 +94,11 @@ def _segment(p, table, step_m, s_a, s_b, v0, u, substeps, allow_stop):
 
 
 @jit
-def _final_segment(p, table, step_m, s_a, s_b, v0, substeps):
+def _final_segment(p, fx, cells, s_a, s_b, v0, substeps):
     """The u in [-1, 1] that stops the train at s_b, by bisection; returns (ok, u, dt, dE)."""
     lo = -1.0
     hi = 1.0
-    ok_lo, _, _, _, stop_lo = _segment(p, table, step_m, s_a, s_b, v0, lo, substeps * 4, True)
+    ok_lo, _, _, _, stop_lo = _segment(p, fx, cells, s_a, s_b, v0, lo, substeps * 4, True)
     if not ok_lo or stop_lo > s_b:
         return False, 0.0, 0.0, 0.0
     best_t = 0.0
@@ -101,7 +107,7 @@ def _final_segment(p, table, step_m, s_a, s_b, v0, substeps):
     found = False
     for _ in range(40):
         mid = 0.5 * (lo + hi)
-        ok, v_end, dt, de, s_stop = _segment(p, table, step_m, s_a, s_b, v0, mid, substeps * 4, True)
+        ok, v_end, dt, de, s_stop = _segment(p, fx, cells, s_a, s_b, v0, mid, substeps * 4, True)
         if ok and s_stop < s_b - 1e-3:
             lo = mid
             best_u, best_t, best_e, found = mid, dt, de, True
@@ -128,12 +134,12 @@ def _interp(values, v, dv):
 
 
 @jit
-def _best_control(p, table, step_m, bounds, k, v, controls, substeps, lam, next_value, dv):
+def _best_control(p, fx, cells, bounds, k, v, controls, substeps, lam, next_value, dv):
     """The control level minimising E + lambda T + V_{k+1} on segment k from speed v.
     Returns (cost, index or -1, v_end, dt, dE)."""
     best, best_c, best_v, best_dt, best_de = INF, -1, 0.0, 0.0, 0.0
     for c in range(controls.shape[0]):
-        ok, v_end, dt, de, _ = _segment(p, table, step_m, bounds[k], bounds[k + 1], v, controls[c], substeps, False)
+        ok, v_end, dt, de, _ = _segment(p, fx, cells, bounds[k], bounds[k + 1], v, controls[c], substeps, False)
         if not ok:
             continue
         nxt = _interp(next_value, v_end, dv)
@@ -146,22 +152,22 @@ def _best_control(p, table, step_m, bounds, k, v, controls, substeps, lam, next_
 
 
 @jit(parallel=True)
-def _backward(p, table, step_m, bounds, speeds, controls, substeps, lam, value_out):
+def _backward(p, fx, cells, bounds, speeds, controls, substeps, lam, value_out):
     n_seg = bounds.shape[0] - 1
     m = speeds.shape[0]
     dv = speeds[1] - speeds[0]
     # last segment
     for j in prange(m):
-        ok, _, dt, de = _final_segment(p, table, step_m, bounds[n_seg - 1], bounds[n_seg], speeds[j], substeps)
+        ok, _, dt, de = _final_segment(p, fx, cells, bounds[n_seg - 1], bounds[n_seg], speeds[j], substeps)
         value_out[n_seg - 1, j] = de + lam * dt if ok else INF
     for k in range(n_seg - 2, -1, -1):
         for j in prange(m):
-            value_out[k, j] = _best_control(p, table, step_m, bounds, k, speeds[j], controls, substeps, lam,
+            value_out[k, j] = _best_control(p, fx, cells, bounds, k, speeds[j], controls, substeps, lam,
                                             value_out[k + 1], dv)[0]
 
 
 @jit
-def _forward(p, table, step_m, bounds, speeds, controls, substeps, lam, value, v0):
+def _forward(p, fx, cells, bounds, speeds, controls, substeps, lam, value, v0):
     n_seg = bounds.shape[0] - 1
     dv = speeds[1] - speeds[0]
     u = np.zeros(n_seg)
@@ -171,7 +177,7 @@ def _forward(p, table, step_m, bounds, speeds, controls, substeps, lam, value, v
     v = v0
     v_at[0] = v0
     for k in range(n_seg - 1):
-        _, best_c, best_v, best_dt, best_de = _best_control(p, table, step_m, bounds, k, v, controls, substeps, lam,
+        _, best_c, best_v, best_dt, best_de = _best_control(p, fx, cells, bounds, k, v, controls, substeps, lam,
                                                             value[k + 1], dv)
         if best_c < 0:
             return False, u, v_at, t_at, e_total
@@ -180,7 +186,7 @@ def _forward(p, table, step_m, bounds, speeds, controls, substeps, lam, value, v
         v_at[k + 1] = v
         t_at[k + 1] = t_at[k] + best_dt
         e_total += best_de
-    ok, uf, dt, de = _final_segment(p, table, step_m, bounds[n_seg - 1], bounds[n_seg], v, substeps)
+    ok, uf, dt, de = _final_segment(p, fx, cells, bounds[n_seg - 1], bounds[n_seg], v, substeps)
     if not ok:
         return False, u, v_at, t_at, e_total
     u[n_seg - 1] = uf
@@ -220,7 +226,7 @@ def solve_reference(problem: JourneyProblem, grid: GridSettings = GridSettings()
                     max_iterations: int = 40) -> ReferenceSolution:
     """DP optimum meeting the problem's running time (from a standing or moving start)."""
     sim = problem.sim
-    p, table, step = sim.params, sim.profile.table, sim.profile.step_m
+    p, fx, cells = sim.params, sim.effects, sim.profile.cells
     bounds = problem.segment_bounds_m()
     v_top = float(np.max(sim.profile.speed_limit_mps(np.linspace(bounds[0], bounds[-1], 2000))))
     speeds = np.arange(0.0, v_top + grid.speed_step_mps, grid.speed_step_mps)
@@ -229,8 +235,8 @@ def solve_reference(problem: JourneyProblem, grid: GridSettings = GridSettings()
     target = problem.running_time_s
 
     def solve(lam):
-        _backward(p, table, step, bounds, speeds, controls, grid.substeps, lam, value)
-        return _forward(p, table, step, bounds, speeds, controls, grid.substeps, lam, value, problem.start_speed_mps)
+        _backward(p, fx, cells, bounds, speeds, controls, grid.substeps, lam, value)
+        return _forward(p, fx, cells, bounds, speeds, controls, grid.substeps, lam, value, problem.start_speed_mps)
 
     # bracket lambda (J per s of running time): raise it until the run is fast enough
     lo, hi = 0.0, 1e6

@@ -21,7 +21,6 @@ from train_advisory_msgs.msg import Advice, EnergyMeter, TrainState
 
 from train_advisory.io import resources as bundled
 from train_advisory.io.wind_file import load_wind
-from train_advisory.model.forces import capacity_force_n
 from train_advisory.ros.common import (
     STREAM,
     TOPIC_ADVICE,
@@ -69,9 +68,8 @@ class SimulatedTrainNode(Node):
         self.sim = Simulator(line, train, wind, dt_s=self.p["dt_s"])
         self.origin_m, self.destination_m = journey.positions_m(line)
         self.scheduled_s = journey.scheduled_running_time_s
-        self.x = np.zeros(kernel.N_STATE)
-        self.x[kernel.I_S] = self.origin_m
-        self.scratch = [np.zeros(kernel.N_STATE) for _ in range(6)]
+        self.x = self.sim.new_state(self.origin_m)
+        self.work = np.zeros((6, kernel.N_STATE))
         self.t = 0.0
         self.u = 0.0
         self.target_mps = 0.0
@@ -128,20 +126,12 @@ class SimulatedTrainNode(Node):
         stopping = self.stopping_command()
         if stopping is not None:
             u = stopping
-        y = np.zeros(kernel.N_STATE)
-        sim = self.sim
-        kernel.rk4_step(sim.params, sim.profile.table, sim.profile.step_m, kernel.MODE_TARGET, np.zeros(1), 0.0, 1.0,
-                        u, self.x, sim.dt_s, *self.scratch[:5], y)
-        h = sim.dt_s
-        if self.x[kernel.I_V] > 0.0:  # a standing train's clock still runs: no stop to settle then
-            h = kernel.settle_stop(self.x, y, h)
-        y[kernel.I_V] = max(y[kernel.I_V], 0.0)
-        self.x = y
-        self.t += h
+        # the engine's one stepper, u held for the control period (event-aware inside it)
+        sample = self.sim.advance(self.x, u, self.sim.dt_s, work=self.work)
+        self.t = float(self.x[kernel.I_T])
         self.steps += 1
         self.moved = self.moved or self.x[kernel.I_V] > 0.5
-        over = self.x[kernel.I_V] - kernel.speed_limit_at(sim.profile.table, sim.profile.step_m, self.x[kernel.I_S])
-        self.max_over = max(self.max_over, over)
+        self.max_over = max(self.max_over, sample.max_speed_mps - sample.lowest_limit_mps)
         self.publish()
         if self.moved and self.x[kernel.I_V] == 0.0:
             self.arrive()
@@ -164,9 +154,9 @@ class SimulatedTrainNode(Node):
         inertia = p.mass_kg * p.rotating_mass_factor
         force = (allowed - v) / dt * inertia + p.davis_a_n  # resistance at creeping speed: A
         if force >= 0.0:
-            capacity = kernel.traction_capacity_n(p, max(v, 0.1))
+            capacity = kernel.traction_capacity_n(p, self.sim.effects, max(v, 0.1))
         else:
-            e_cap = capacity_force_n(p.ebrake_max_force_n, p.ebrake_max_power_w, max(v, 0.1))
+            e_cap = kernel.ebrake_capacity_n(p, max(v, 0.1))
             capacity = e_cap + p.pneumatic_max_force_n
         return float(np.clip(force / capacity, -1.0, 1.0))
 

@@ -1,18 +1,44 @@
-"""The compiled simulator kernel: RK4 in time over the longitudinal model (paper eq. 6).
+"""The compiled simulation engine: RK4 over the longitudinal model (paper eq. 6), event-aware.
 
-State: ``s`` (m), ``v`` (m/s) and seven running integrals (J): energy drawn from and fed back to
-the catenary, traction work, electric and pneumatic braking work, resistance work (Davis, tunnel,
-curves) and work of the weight. Integrating the work terms with the same RK4 steps gives an
-energy balance that closes to the integration error.
+State (``N_STATE`` values, indices ``I_*``): position ``s`` (m), speed ``v`` (m/s), time ``t``
+(s) and seven running integrals (J): energy drawn from and fed back to the catenary, traction
+work, electric and pneumatic braking work, resistance work (Davis, tunnel, curves) and work of the
+weight. Integrating the work terms with the same RK4 steps gives an energy balance that closes to
+the integration error.
 
-Driver input modes:
+**Event rules.** RK4 is fourth order only where the right-hand side is smooth. It is not at: a
+change of the driver command (segment boundaries where ``u`` changes), a breakpoint of the track
+terms (:class:`~train_advisory.model.track_profile.TrackCells`: a car centre crossing a gradient
+change, a curve end, a tunnel portal, a wind point; a change of the whole-train speed limit), a
+checkpoint whose passing time is wanted, the end of the line, and the stop (``v = 0``, where the
+brakes and resistances stop acting). So one step of :func:`step` never crosses one: every step
+integrates one cell's smooth formula with one ``u``, and a step that would cross an event ends on
+it exactly. Three kinds of RK4 step share one implementation (:func:`rk4`), along whichever state
+component is the independent variable:
 
-- ``MODE_SEGMENTS``: ``u`` piecewise constant over position segments ``seg_origin_m + k
-  seg_length_m``; ``u`` is a function of position, evaluated at each RK4 stage.
-- ``MODE_TARGET``: a speed-target tracker; at the start of each step ``u`` is chosen (and held for
-  the step) to reach the target speed, tabulated on the track-profile grid, one step ahead.
+- a **time step** of ``h <= dt``, when nothing happens within it;
+- a **position step** from ``s`` to the event position ``K`` (``ds/ds = 1``, ``dt/ds = 1/v``),
+  when the step would reach ``K`` (predicted from the acceleration at the step's start, checked
+  after the step); the state lands on ``K`` exactly;
+- a **speed step** from ``v`` to 0 (``dt/dv = 1/a``), when the train comes to a stand within the
+  step; the stop position and time are those of the integrated trajectory, not an interpolation.
 
-This module is the hot path: plain-Python wrappers live in :mod:`train_advisory.sim.simulator`.
+Below ``V_POSITION_MIN_MPS`` a position step is ill-conditioned (``1/v``); there a time step is
+cut to the predicted crossing time instead, and the few millimetres it may miss at walking pace
+are accepted. The maximum overspeed of a step is the maximum of the step's cubic Hermite
+interpolant of ``v(t)`` (from the speeds and accelerations at its ends) above the cell's limit, so
+a peak inside a step is seen.
+
+Driver inputs: ``DRIVE_SEGMENTS`` (``u`` piecewise constant over position segments), or
+``DRIVE_TARGET`` (a speed-target tracker that chooses ``u`` at the start of each step, held for
+the step). Python-side drivers (a policy, the simulated train node) call :func:`advance`, the same
+stepper held for one control period.
+
+Effects beyond the paper (``EffectParams``) are an argument that is ``None`` for a train without
+them; numba compiles a separate variant for ``None`` with the effect terms removed, so a nominal
+train runs at the bare cost.
+
+This module is the hot path; plain-Python wrappers live in :mod:`train_advisory.sim.simulator`.
 """
 
 from __future__ import annotations
@@ -32,26 +58,35 @@ from train_advisory.model.forces import (
     gradient_force_n,
     tunnel_drag_n,
 )
+from train_advisory.model.track_profile import cell_at, cell_end_m, terms_in_cell
 
-MODE_SEGMENTS = 0
-MODE_TARGET = 1
+DRIVE_SEGMENTS = 0
+DRIVE_TARGET = 1
 
 STATUS_STOPPED = 0      # the train came to a stand (v = 0)
 STATUS_TIME_LIMIT = 1   # still running at the time limit (the paper's "stopped at t_f")
-STATUS_END_OF_LINE = 2  # the head passed the end of the line
+STATUS_END_OF_LINE = 2  # the head passed the end of the line (plus END_OF_LINE_OVERRUN_M)
 STATUS_PAUSED = 3       # internal: reached s_pause (see run)
 STATUS_NAMES = ("stopped", "time_limit", "end_of_line", "paused")
 
-N_STATE = 9
-BATCH_COLS = 13
+# what one step did (step / advance)
+STEP_TIME = 0        # a full time step; no event reached
+STEP_EVENT = 1       # the step ended on the event position it was given
+STEP_KNOT = 2        # the step ended on a track breakpoint (the cell changed)
+STEP_STOPPED = 3     # the train came to a stand
+
+N_STATE = 10
+I_S, I_V, I_T, I_E_CONS, I_E_REGEN, I_W_TRACTION, I_W_EBRAKE, I_W_PBRAKE, I_W_RESIST, I_W_WEIGHT = range(N_STATE)
+N_STATE_ENERGY = 5   # the state without the work integrals: what a batch of the optimiser needs
 STOP_OVERSHOOT_MPS = 0.5
-STOP_TOLERANCE_M = 0.1  # stop adaptation: accept a stop this close to the destination
-REC_COLS = 8
-I_S, I_V, I_E_CONS, I_E_REGEN, I_W_TRACTION, I_W_EBRAKE, I_W_PBRAKE, I_W_RESIST, I_W_WEIGHT = range(N_STATE)
+STOP_TOLERANCE_M = 0.1         # stop adaptation: accept a stop this close to the destination
+V_POSITION_MIN_MPS = 1.0       # below this, position steps give way to cut time steps
+EVENT_SNAP_M = 1e-3            # a cut time step this close to an event counts as on it
+END_OF_LINE_OVERRUN_M = 5.0    # a stop this far past the last metre is still a stop on the line
 
 
-class ModelParams(NamedTuple):
-    """Train parameters in the flat form the kernel takes (all SI)."""
+class TrainParams(NamedTuple):
+    """The paper's train parameters in the flat form the kernel takes (all SI)."""
 
     mass_kg: float
     rotating_mass_factor: float
@@ -71,7 +106,11 @@ class ModelParams(NamedTuple):
     eta_r_factor: float
     aux_power_w: float
     curve_k_m: float
-    # ModelEffects (train.py); neutral values leave the paper's model unchanged
+
+
+class EffectParams(NamedTuple):
+    """``ModelEffects`` (model/train.py) in kernel form; ``None`` instead when all are neutral."""
+
     tunnel_extra_c_n_per_mps2: float
     wind_offset_mps: float
     aux_per_traction_power: float
@@ -80,75 +119,132 @@ class ModelParams(NamedTuple):
     eta_t_per_mps: float
 
 
+class Drive(NamedTuple):
+    """The driver input of a run."""
+
+    mode: int                    # DRIVE_SEGMENTS or DRIVE_TARGET
+    u_seg: np.ndarray            # segment commands (DRIVE_SEGMENTS)
+    seg_origin_m: float
+    seg_length_m: float
+    target_mps: np.ndarray       # target speeds on a grid of target_step_m (DRIVE_TARGET)
+    target_step_m: float
+    u_min: float
+    u_max: float
+
+
+class Record(NamedTuple):
+    """Per-step rows of a recorded run (state at each step start, and the final state)."""
+
+    t_s: np.ndarray
+    position_m: np.ndarray
+    speed_mps: np.ndarray
+    accel_mps2: np.ndarray
+    u: np.ndarray
+    power_w: np.ndarray
+    consumed_j: np.ndarray
+    regenerated_j: np.ndarray
+
+
+class BatchOut(NamedTuple):
+    """Final values of each run of a batch."""
+
+    status: np.ndarray
+    t_s: np.ndarray
+    position_m: np.ndarray
+    speed_mps: np.ndarray
+    max_overspeed_mps: np.ndarray
+    overspeed_integral_m: np.ndarray
+    consumed_j: np.ndarray
+    regenerated_j: np.ndarray
+    steps: np.ndarray
+
+
+def new_record(n: int) -> Record:
+    return Record(*(np.zeros(n) for _ in Record._fields))
+
+
+def new_batch_out(n: int) -> BatchOut:
+    return BatchOut(np.zeros(n, dtype=np.int64), *(np.zeros(n) for _ in BatchOut._fields[1:-1]),
+                    np.zeros(n, dtype=np.int64))
+
+
+# -- the model at one point ---------------------------------------------------------------------
 @jit_inline
-def _lookup(table, step_m, s):
-    """Linear interpolation of the profile columns at head position s; limit from the cell."""
-    x = s / step_m
-    n = table.shape[0]
-    if x <= 0.0:
-        return table[0, 0], table[0, 1], table[0, 2], table[0, 3], table[0, 4], table[0, 5]
-    i = int(x)
-    if i >= n - 1:
-        return (table[n - 1, 0], table[n - 1, 1], table[n - 1, 2], table[n - 1, 3], table[n - 1, 4],
-                table[n - 1, 5])
-    f = x - i
-    g = 1.0 - f
-    return (g * table[i, 0] + f * table[i + 1, 0], g * table[i, 1] + f * table[i + 1, 1],
-            g * table[i, 2] + f * table[i + 1, 2], g * table[i, 3] + f * table[i + 1, 3], table[i, 4],
-            g * table[i, 5] + f * table[i + 1, 5])
-
-
-@jit
-def speed_limit_at(table, step_m, s):
-    return _lookup(table, step_m, s)[4]
-
-
-@jit_inline
-def resistance_n(p, table, step_m, s, v):
-    """Davis + tunnel + curve resistance, and the weight force, at (s, v)."""
-    sin_slope, curvature, wind, tunnel_c, _, tunnel_fraction = _lookup(table, step_m, s)
-    resist = (davis_force_n(p.davis_a_n, p.davis_b_n_per_mps, p.davis_c_n_per_mps2, v, wind + p.wind_offset_mps)
-              + tunnel_drag_n(tunnel_c + p.tunnel_extra_c_n_per_mps2 * tunnel_fraction, v)
-              + curve_force_n(p.mass_kg, p.curve_k_m, curvature))
+def resistance_n(p, fx, cells, i, s, v):
+    """Davis + tunnel + curve resistance, and the weight force, at (s, v) in cell ``i``."""
+    sin_slope, curvature, wind, tunnel_c, tunnel_fraction = terms_in_cell(cells, i, s)
+    if fx is not None:
+        wind += fx.wind_offset_mps
+        tunnel_c += fx.tunnel_extra_c_n_per_mps2 * tunnel_fraction
+    resist = (davis_force_n(p.davis_a_n, p.davis_b_n_per_mps, p.davis_c_n_per_mps2, v, wind)
+              + tunnel_drag_n(tunnel_c, v) + curve_force_n(p.mass_kg, p.curve_k_m, curvature))
     return resist, gradient_force_n(p.mass_kg, sin_slope)
 
 
 @jit_inline
-def traction_capacity_n(p, v):
+def resistance_at(p, fx, cells, s, v):
+    """:func:`resistance_n` at any position (finds the cell)."""
+    return resistance_n(p, fx, cells, cell_at(cells, s), s, v)
+
+
+@jit_inline
+def speed_limit_at(cells, s):
+    return cells.speed_limit_mps[cell_at(cells, s)]
+
+
+@jit_inline
+def traction_capacity_n(p, fx, v):
     """The most traction force at speed v: motors (force, power) and adhesion."""
     cap = capacity_force_n(p.traction_max_force_n, p.traction_max_power_w, v)
-    return cap if cap < p.adhesion_max_force_n else p.adhesion_max_force_n
+    if fx is not None:
+        if cap > fx.adhesion_max_force_n:
+            cap = fx.adhesion_max_force_n
+    return cap
 
 
 @jit_inline
-def pantograph_power_w(p, traction_n, ebrake_n, speed):
+def ebrake_capacity_n(p, v):
+    return capacity_force_n(p.ebrake_max_force_n, p.ebrake_max_power_w, v)
+
+
+@jit_inline
+def pantograph_power_w(p, fx, traction_n, ebrake_n, speed):
     """Electric power at the pantograph for these forces at this speed (+ drawn)."""
+    if fx is None:
+        return electric_power_w(traction_n * speed, ebrake_n * speed, p.aux_power_w, p.eta_t_a_per_w, p.eta_t_b,
+                                p.eta_t_factor, p.eta_r_c_per_w, p.eta_r_d, p.eta_r_factor)
     return electric_power_w(traction_n * speed, ebrake_n * speed, p.aux_power_w, p.eta_t_a_per_w,
-                            p.eta_t_b + p.eta_t_per_mps * speed, p.eta_t_factor, p.eta_r_c_per_w, p.eta_r_d,
-                            p.eta_r_factor, p.aux_per_traction_power, p.regen_max_power_w)
+                            p.eta_t_b + fx.eta_t_per_mps * speed, p.eta_t_factor, p.eta_r_c_per_w, p.eta_r_d,
+                            p.eta_r_factor, fx.aux_per_traction_power, fx.regen_max_power_w)
 
 
 @jit_inline
-def derivatives(p, table, step_m, s, v, u, out):
-    """Fill ``out`` with the state derivative at (s, v) under command u; returns the acceleration."""
+def _rhs(p, fx, cells, i, s, v, u, out, clamp):
+    """Fill ``out`` with the time derivative of the state at (s, v) under command u, with cell
+    ``i``'s track terms; returns the acceleration. With ``clamp``, a standing train does not roll
+    back (at v <= 0 a negative acceleration is 0); a speed step to the stand needs the
+    acceleration just before it, unclamped."""
     speed = v if v > 0.0 else 0.0
-    resist, weight = resistance_n(p, table, step_m, s, speed)
+    resist, weight = resistance_n(p, fx, cells, i, s, speed)
     traction = 0.0
     ebrake = 0.0
     pbrake = 0.0
     if u > 0.0:
-        traction = u * traction_capacity_n(p, speed)
+        traction = u * traction_capacity_n(p, fx, speed)
     elif u < 0.0:
-        e_cap = capacity_force_n(p.ebrake_max_force_n, p.ebrake_max_power_w, speed)
+        e_cap = ebrake_capacity_n(p, speed)
         ebrake, pbrake = brake_split_n(-u * (e_cap + p.pneumatic_max_force_n), e_cap)
     accel = (traction - ebrake - pbrake - resist + weight) / (p.mass_kg * p.rotating_mass_factor)
-    if speed <= 0.0 and accel < 0.0:
-        accel = 0.0  # a standing train does not roll backwards under resistance or brakes
-    power = pantograph_power_w(p, traction, ebrake, speed)
+    if clamp and v <= 0.0 and accel < 0.0:
+        accel = 0.0
+    power = pantograph_power_w(p, fx, traction, ebrake, speed)
     out[I_S] = speed
     out[I_V] = accel
+    out[I_T] = 1.0
     out[I_E_CONS] = power if power > 0.0 else 0.0
     out[I_E_REGEN] = -power if power < 0.0 else 0.0
+    if out.shape[0] <= I_W_TRACTION:
+        return accel
     out[I_W_TRACTION] = traction * speed
     out[I_W_EBRAKE] = ebrake * speed
     out[I_W_PBRAKE] = pbrake * speed
@@ -158,21 +254,254 @@ def derivatives(p, table, step_m, s, v, u, out):
 
 
 @jit_inline
-def _segment_u(u_seg, seg_origin_m, seg_length_m, s):
-    k = int((s - seg_origin_m) / seg_length_m)
-    if k < 0:
-        k = 0
-    n = u_seg.shape[0]
-    if k >= n:
-        k = n - 1
-    return u_seg[k]
+def derivatives(p, fx, cells, i, s, v, u, out):
+    """The time derivative of the state (into ``out``) at (s, v) under command u with cell ``i``'s
+    track terms; returns the acceleration (a standing train does not roll back)."""
+    return _rhs(p, fx, cells, i, s, v, u, out, True)
 
 
 @jit_inline
-def _target_u(p, table, step_m, target, s, v, dt, u_min, u_max):
+def _stage(p, fx, cells, i, u, y, c, out):
+    """The derivative along independent component ``c`` (time, position or speed)."""
+    a = _rhs(p, fx, cells, i, y[I_S], y[I_V], u, out, c != I_V)
+    if c != I_T:
+        inv = 1.0 / out[c]
+        for j in range(out.shape[0]):
+            out[j] *= inv
+    return a
+
+
+@jit_inline
+def rk4(p, fx, cells, i, u, x, c, delta, d0, work, y):
+    """One RK4 step of ``delta`` along state component ``c`` from ``x`` into ``y``; ``d0`` is the
+    time derivative at ``x`` (already computed). Returns the acceleration at the last stage, an
+    estimate of the acceleration at the step's end."""
+    k1 = work[0]
+    k2 = work[1]
+    k3 = work[2]
+    k4 = work[3]
+    tmp = work[4]   # rows as long as the state
+    n = x.shape[0]
+    inv = 1.0 if c == I_T else 1.0 / d0[c]
+    for j in range(n):
+        k1[j] = d0[j] * inv
+        tmp[j] = x[j] + 0.5 * delta * k1[j]
+    _stage(p, fx, cells, i, u, tmp, c, k2)
+    for j in range(n):
+        tmp[j] = x[j] + 0.5 * delta * k2[j]
+    _stage(p, fx, cells, i, u, tmp, c, k3)
+    for j in range(n):
+        tmp[j] = x[j] + delta * k3[j]
+    a_end = _stage(p, fx, cells, i, u, tmp, c, k4)
+    for j in range(n):
+        y[j] = x[j] + delta / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+    y[c] = x[c] + delta
+    return a_end
+
+
+@jit_inline
+def rk4_time(p, fx, cells, i, u, x, h, d0, work, y):
+    """:func:`rk4` along time (the common step), with plain stages: the generic one's branches on
+    the independent component cost about twice the step in the hot loop."""
+    k2 = work[1]
+    k3 = work[2]
+    k4 = work[3]
+    tmp = work[4]
+    n = x.shape[0]
+    for j in range(n):
+        tmp[j] = x[j] + 0.5 * h * d0[j]
+    _rhs(p, fx, cells, i, tmp[I_S], tmp[I_V], u, k2, True)
+    for j in range(n):
+        tmp[j] = x[j] + 0.5 * h * k2[j]
+    _rhs(p, fx, cells, i, tmp[I_S], tmp[I_V], u, k3, True)
+    for j in range(n):
+        tmp[j] = x[j] + h * k3[j]
+    a_end = _rhs(p, fx, cells, i, tmp[I_S], tmp[I_V], u, k4, True)
+    for j in range(n):
+        y[j] = x[j] + h / 6.0 * (d0[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+    y[I_T] = x[I_T] + h
+    return a_end
+
+
+@jit_inline
+def peak_speed(v0, a0, v1, a1, h):
+    """The maximum over the step of the cubic Hermite interpolant of v(t) through (v0, a0) at 0
+    and (v1, a1) at h."""
+    top = v0 if v0 > v1 else v1
+    if not (a0 > 0.0 and a1 < 0.0) or h <= 0.0:
+        return top
+    # v(tau) = v0 + a0 tau + c2 tau^2 + c3 tau^3
+    c2 = (3.0 * (v1 - v0) / h - 2.0 * a0 - a1) / h
+    c3 = (a0 + a1 - 2.0 * (v1 - v0) / h) / (h * h)
+    # v'(tau) = a0 + 2 c2 tau + 3 c3 tau^2 = 0
+    qa = 3.0 * c3
+    qb = 2.0 * c2
+    for r in range(2):
+        tau = -1.0
+        if abs(qa) < 1e-300:
+            if qb != 0.0:
+                tau = -a0 / qb
+        else:
+            disc = qb * qb - 4.0 * qa * a0
+            if disc >= 0.0:
+                sq = np.sqrt(disc)
+                tau = (-qb + sq) / (2.0 * qa) if r == 0 else (-qb - sq) / (2.0 * qa)
+        if 0.0 < tau < h:
+            v = v0 + tau * (a0 + tau * (c2 + tau * c3))
+            if v > top:
+                top = v
+    return top
+
+
+@jit_inline
+def _speed_breakpoint(p, fx, u, v0, v_pred):
+    """The nearest speed between ``v0`` and ``v_pred`` (exclusive of v0) where the forces under
+    command ``u`` have a kink: ``min(F, P/v)`` of traction or electric brake turning from force to
+    power limit, or the brake demand starting to need the pneumatic brake. -1 if none."""
+    best = -1.0
+    lo = v0 if v0 < v_pred else v_pred
+    hi = v0 if v0 > v_pred else v_pred
+    for r in range(2):
+        vk = -1.0
+        if u > 0.0 and r == 0:
+            f = p.traction_max_force_n
+            if fx is not None:
+                if fx.adhesion_max_force_n < f:
+                    f = fx.adhesion_max_force_n
+            vk = p.traction_max_power_w / f if f > 0.0 else -1.0
+        elif u < 0.0 and r == 0:
+            vk = p.ebrake_max_power_w / p.ebrake_max_force_n if p.ebrake_max_force_n > 0.0 else -1.0
+        elif u < 0.0 and r == 1 and u > -1.0 and p.pneumatic_max_force_n > 0.0:
+            e_split = -u * p.pneumatic_max_force_n / (1.0 + u)   # e_cap at which the split changes
+            if e_split < p.ebrake_max_force_n and e_split > 0.0:
+                vk = p.ebrake_max_power_w / e_split
+        if vk > 0.0 and lo < vk < hi and abs(vk - v0) > 1e-9:
+            if best < 0.0 or abs(vk - v0) < abs(best - v0):
+                best = vk
+    return best
+
+
+@jit_inline
+def _next_cell(cells, i, s):
+    """The cell after crossing to ``s`` from cell ``i`` (forward only)."""
+    n = cells.speed_limit_mps.shape[0]
+    while i + 1 < n and cells.knot_m[i + 1] <= s + 1e-9:
+        i += 1
+    return i
+
+
+@jit_inline
+def step(p, fx, cells, i, u, x, h, s_event, d0, work, y):
+    """One event-aware step from ``x`` (in cell ``i``) with command ``u`` held: a time step of
+    ``h``, or shorter when the train reaches ``s_event``, the end of cell ``i`` or a stand first.
+
+    Returns (kind, cell after the step, acceleration at the start, acceleration at the end);
+    ``d0`` holds the time derivative at ``x`` afterwards (the start's power, for records)."""
+    s0 = x[I_S]
+    v0 = x[I_V]
+    a0 = derivatives(p, fx, cells, i, s0, v0, u, d0)
+    knot = cell_end_m(cells, i)
+    target = s_event if s_event < knot else knot
+    kind_at_target = STEP_EVENT if s_event <= knot else STEP_KNOT
+    if v0 <= 0.0 and a0 <= 0.0:          # standing, and nothing pulls it away: time passes
+        for j in range(x.shape[0]):
+            y[j] = x[j] + h * d0[j]
+        y[I_S] = s0
+        y[I_V] = 0.0
+        return STEP_STOPPED, i, 0.0, 0.0
+    gap = target - s0
+    # where the step would end, from the acceleration at its start
+    if a0 < 0.0 and v0 + a0 * h <= 0.0:
+        reach = s0 + v0 * v0 / (-2.0 * a0)
+        stops = True
+    else:
+        reach = s0 + v0 * h + 0.5 * a0 * h * h
+        stops = False
+    margin = 0.02 * (reach - s0) + 1e-9
+    # the first try: a speed step to a stand before the event, a position step onto the event, or
+    # a time step (cut at the predicted crossing at walking pace)
+    c = I_T
+    delta = h
+    v_pred = v0 + a0 * h
+    v_kink = _speed_breakpoint(p, fx, u, v0, v_pred + 0.02 * (v_pred - v0)) if v0 > 0.0 else -1.0
+    t_kink = (v_kink - v0) / a0 if v_kink > 0.0 else np.inf
+    t_target = gap / v0 if v0 > 0.0 else np.inf
+    if v_kink > 0.0 and t_kink < 1.2 * t_target and v_kink > 0.05:
+        # a kink of the forces in speed comes first: a speed step onto it
+        c = I_V
+        delta = v_kink - v0
+    elif stops and reach < target - margin and v0 > 0.0:
+        c = I_V
+        delta = -v0
+    elif reach >= target - margin and v0 >= V_POSITION_MIN_MPS and v0 * v0 + 2.0 * a0 * gap > 0.25 * v0 * v0:
+        c = I_S
+        delta = gap
+    elif reach >= target and v0 < V_POSITION_MIN_MPS:
+        if abs(a0) > 1e-12:
+            disc = v0 * v0 + 2.0 * a0 * gap
+            if disc > 0.0:
+                hc = (-v0 + np.sqrt(disc)) / a0
+                if 0.0 < hc < delta:
+                    delta = hc
+        elif v0 > 0.0 and gap / v0 < delta:
+            delta = gap / v0
+    tried_speed = c == I_V
+    tried_position = c == I_S
+    snap = EVENT_SNAP_M if (c == I_T and delta < h) else 0.0   # only a cut step may land a hair short
+    a_end = 0.0
+    for _ in range(4):
+        if c == I_T:
+            a_end = rk4_time(p, fx, cells, i, u, x, delta, d0, work, y)
+        else:
+            a_end = rk4(p, fx, cells, i, u, x, c, delta, d0, work, y)
+        if c == I_V:
+            to_stand = x[I_V] + delta <= 0.0
+            if (x[I_T] < y[I_T] <= x[I_T] + 1.5 * h and s0 <= y[I_S] < target
+                    and a_end * delta > 0.0 and a0 * delta > 0.0):
+                if to_stand:
+                    y[I_V] = 0.0
+                    return STEP_STOPPED, _next_cell(cells, i, y[I_S]), a0, a_end
+                return STEP_TIME, i, a0, a_end          # on a speed breakpoint of the forces
+            c = I_T          # not where predicted: a time step decides
+            delta = h
+            tried_speed = True
+            continue
+        if c == I_S:
+            if y[I_V] > 0.0 and x[I_T] < y[I_T] <= x[I_T] + 2.0 * h:
+                y[I_S] = target
+                return kind_at_target, _next_cell(cells, i, target), a0, a_end
+            c = I_T
+            delta = h
+            continue
+        # a time step
+        if y[I_V] <= 0.0 and v0 > 0.0:
+            if not tried_speed:
+                tried_speed = True
+                c = I_V
+                delta = -v0
+                continue
+            theta = v0 / (v0 - y[I_V]) if v0 - y[I_V] > 0.0 else 0.0   # last resort: interpolate
+            for j in range(x.shape[0]):
+                y[j] = x[j] + theta * (y[j] - x[j])
+            y[I_V] = 0.0
+            return STEP_STOPPED, _next_cell(cells, i, y[I_S]), a0, a_end
+        if y[I_S] > target + EVENT_SNAP_M and v0 >= V_POSITION_MIN_MPS and not tried_position:
+            tried_position = True       # crossed it after all (the prediction was short)
+            c = I_S
+            delta = gap
+            continue
+        if y[I_S] >= target - snap:
+            return kind_at_target, _next_cell(cells, i, y[I_S] if y[I_S] > target else target), a0, a_end
+        return STEP_TIME, i, a0, a_end
+    return STEP_TIME, _next_cell(cells, i, y[I_S]), a0, a_end
+
+
+@jit_inline
+def _target_u(p, fx, cells, i, drive, s, v, dt):
     """Command that reaches the tabulated target speed at the position one step ahead."""
+    target = drive.target_mps
     s_ahead = s + v * dt
-    x = s_ahead / step_m
+    x = s_ahead / drive.target_step_m
     n = target.shape[0]
     if x <= 0.0:
         v_target = target[0]
@@ -181,200 +510,256 @@ def _target_u(p, table, step_m, target, s, v, dt, u_min, u_max):
     else:
         # the lower of the two neighbours, not an interpolation: a limit step must not be smeared
         # over the cell in front of it
-        i = int(x)
-        v_target = target[i] if target[i] < target[i + 1] else target[i + 1]
+        k = int(x)
+        v_target = target[k] if target[k] < target[k + 1] else target[k + 1]
     if v_target < STOP_OVERSHOOT_MPS:
         # aim below zero near a stop, else the approach to v = 0 is only asymptotic
         v_target -= STOP_OVERSHOOT_MPS
     # forces at the middle of the step predict the step better on a changing gradient
-    resist, weight = resistance_n(p, table, step_m, s + 0.5 * v * dt, v)
+    resist, weight = resistance_n(p, fx, cells, i, s + 0.5 * v * dt, v)
     need = p.mass_kg * p.rotating_mass_factor * (v_target - v) / dt + resist - weight
     if need >= 0.0:
-        u = need / traction_capacity_n(p, v)
+        u = need / traction_capacity_n(p, fx, v)
     else:
-        e_cap = capacity_force_n(p.ebrake_max_force_n, p.ebrake_max_power_w, v)
-        u = need / (e_cap + p.pneumatic_max_force_n)
-    if u > u_max:
-        u = u_max
-    if u < u_min:
-        u = u_min
+        u = need / (ebrake_capacity_n(p, v) + p.pneumatic_max_force_n)
+    if u > drive.u_max:
+        u = drive.u_max
+    if u < drive.u_min:
+        u = drive.u_min
     return u
 
 
-@jit
-def rk4_step(p, table, step_m, mode, u_seg, seg_origin_m, seg_length_m, u_hold, x, dt, k1, k2, k3, k4, tmp, out):
-    """One RK4 step of length dt from state x into out. In MODE_TARGET u_hold is used at every
-    stage; in MODE_SEGMENTS u follows the stage position. Returns the acceleration at the start."""
-    u = u_hold if mode == MODE_TARGET else _segment_u(u_seg, seg_origin_m, seg_length_m, x[I_S])
-    a0 = derivatives(p, table, step_m, x[I_S], x[I_V], u, k1)
-    for j in range(N_STATE):
-        tmp[j] = x[j] + 0.5 * dt * k1[j]
-    if mode != MODE_TARGET:
-        u = _segment_u(u_seg, seg_origin_m, seg_length_m, tmp[I_S])
-    derivatives(p, table, step_m, tmp[I_S], tmp[I_V], u, k2)
-    for j in range(N_STATE):
-        tmp[j] = x[j] + 0.5 * dt * k2[j]
-    if mode != MODE_TARGET:
-        u = _segment_u(u_seg, seg_origin_m, seg_length_m, tmp[I_S])
-    derivatives(p, table, step_m, tmp[I_S], tmp[I_V], u, k3)
-    for j in range(N_STATE):
-        tmp[j] = x[j] + dt * k3[j]
-    if mode != MODE_TARGET:
-        u = _segment_u(u_seg, seg_origin_m, seg_length_m, tmp[I_S])
-    derivatives(p, table, step_m, tmp[I_S], tmp[I_V], u, k4)
-    for j in range(N_STATE):
-        out[j] = x[j] + dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-    return a0
+@jit_inline
+def _segment_index(drive, s):
+    k = int(np.floor((s - drive.seg_origin_m) / drive.seg_length_m))
+    n = drive.u_seg.shape[0]
+    if k < 0:
+        k = 0
+    if k >= n:
+        k = n - 1
+    return k
+
+
+@jit_inline
+def _next_change(drive, k):
+    """(index, position) of the next segment after ``k`` whose command differs (n, inf: none)."""
+    n = drive.u_seg.shape[0]
+    j = k + 1
+    while j < n and drive.u_seg[j] == drive.u_seg[k]:
+        j += 1
+    if j >= n:
+        return n, np.inf
+    return j, drive.seg_origin_m + j * drive.seg_length_m
 
 
 @jit
-def settle_stop(x, y, h):
-    """If the step x -> y (length h) ends at or below zero speed, move y back to the instant the
-    train came to a stand (linear in v) and return that shorter step length; else return h."""
-    if y[I_V] > 0.0:
-        return h
-    theta = x[I_V] / (x[I_V] - y[I_V]) if x[I_V] > 0.0 else 0.0
-    for j in range(N_STATE):
-        y[j] = x[j] + theta * (y[j] - x[j])
-    y[I_V] = 0.0
-    return theta * h
+def run(p, fx, cells, drive, x_init, dt, t_limit, s_end, s_pause, rec, record, cp_pos, cp_out):
+    """Integrate from state ``x_init`` until the train stops, passes ``s_end`` (plus
+    ``END_OF_LINE_OVERRUN_M``) or reaches ``t_limit`` — or reaches ``s_pause``: then the state
+    there is returned with STATUS_PAUSED.
 
-
-@jit
-def run(p, table, step_m, mode, u_seg, seg_origin_m, seg_length_m, target, u_min, u_max,
-        x_init, t0, dt, t_limit, s_end, record, rec, cp_pos, cp_out, s_pause=np.inf):
-    """Integrate from state ``x_init`` at ``t0`` until the train stops, passes ``s_end`` or
-    reaches ``t_limit`` — or, with ``s_pause``, until a step would end at or past ``s_pause``:
-    then the state at that step's start is returned with STATUS_PAUSED.
-
-    ``rec`` is a (n_max, REC_COLS) array [t, s, v, a, u, power, E_cons, E_regen] filled when
-    ``record``. ``cp_out[j]`` receives [time, speed] when the head passes checkpoint
-    ``cp_pos[j]`` (sorted; rows already filled, i.e. not NaN, are kept at the start). Returns
-    (status, n_records, t_final, max_overspeed_mps, overspeed_integral_m, final state).
-    """
+    ``rec`` (a :class:`Record`) is filled when ``record``. ``cp_out[j]`` receives [time, speed]
+    when the head passes checkpoint ``cp_pos[j]`` (sorted; rows already filled, i.e. not NaN, are
+    kept). Returns (status, n_records, max_overspeed_mps, overspeed_integral_m, steps, final
+    state)."""
     x = x_init.copy()
-    y = np.zeros(N_STATE)
-    k1 = np.zeros(N_STATE)
-    k2 = np.zeros(N_STATE)
-    k3 = np.zeros(N_STATE)
-    k4 = np.zeros(N_STATE)
-    tmp = np.zeros(N_STATE)
-    t = t0
-    max_over = x[I_V] - speed_limit_at(table, step_m, x[I_S])
+    n = x.shape[0]
+    y = np.zeros(n)
+    d0 = np.zeros(n)
+    work = np.zeros((5, n))
+    i = cell_at(cells, x[I_S])
+    max_over = x[I_V] - cells.speed_limit_mps[i]
     over_int = 0.0
-    for j in range(cp_pos.shape[0]):
-        if cp_pos[j] <= x[I_S] and np.isnan(cp_out[j, 0]):
-            cp_out[j, 0] = t0
-            cp_out[j, 1] = x[I_V]
+    n_cp = cp_pos.shape[0]
+    jcp = 0
+    while jcp < n_cp and cp_pos[jcp] <= x[I_S]:
+        if np.isnan(cp_out[jcp, 0]):
+            cp_out[jcp, 0] = x[I_T]
+            cp_out[jcp, 1] = x[I_V]
+        jcp += 1
+    segments = drive.mode == DRIVE_SEGMENTS
+    k = _segment_index(drive, x[I_S]) if segments else 0
+    k_change, s_change = _next_change(drive, k) if segments else (0, np.inf)
+    s_stop_line = s_end + END_OF_LINE_OVERRUN_M
     n_rec = 0
-    n_max = rec.shape[0]
+    n_max = rec.t_s.shape[0]
+    steps = 0
     status = STATUS_TIME_LIMIT
     while True:
+        t = x[I_T]
         if t >= t_limit - 1e-9:
             status = STATUS_TIME_LIMIT
             break
         h = dt if t + dt <= t_limit else t_limit - t
-        u = 0.0
-        if mode == MODE_TARGET:
-            u = _target_u(p, table, step_m, target, x[I_S], x[I_V], h, u_min, u_max)
+        if segments:
+            u = drive.u_seg[k]
         else:
-            u = _segment_u(u_seg, seg_origin_m, seg_length_m, x[I_S])
-        a0 = rk4_step(p, table, step_m, mode, u_seg, seg_origin_m, seg_length_m, u, x, h, k1, k2, k3, k4, tmp, y)
-        if y[I_S] >= s_pause:
-            status = STATUS_PAUSED
-            break
+            u = _target_u(p, fx, cells, i, drive, x[I_S], x[I_V], h)
+        ev = s_pause if s_pause < s_stop_line else s_stop_line
+        if s_change < ev:
+            ev = s_change
+        if jcp < n_cp and cp_pos[jcp] < ev:
+            ev = cp_pos[jcp]
+        i_old = i
+        kind, i, a0, a1 = step(p, fx, cells, i, u, x, h, ev, d0, work, y)
+        steps += 1
         if record and n_rec < n_max:
-            rec[n_rec, 0] = t
-            rec[n_rec, 1] = x[I_S]
-            rec[n_rec, 2] = x[I_V]
-            rec[n_rec, 3] = a0
-            rec[n_rec, 4] = u
-            rec[n_rec, 5] = k1[I_E_CONS] - k1[I_E_REGEN]
-            rec[n_rec, 6] = x[I_E_CONS]
-            rec[n_rec, 7] = x[I_E_REGEN]
+            rec.t_s[n_rec] = t
+            rec.position_m[n_rec] = x[I_S]
+            rec.speed_mps[n_rec] = x[I_V]
+            rec.accel_mps2[n_rec] = a0
+            rec.u[n_rec] = u
+            rec.power_w[n_rec] = d0[I_E_CONS] - d0[I_E_REGEN]
+            rec.consumed_j[n_rec] = x[I_E_CONS]
+            rec.regenerated_j[n_rec] = x[I_E_REGEN]
             n_rec += 1
-        stopped = y[I_V] <= 0.0
-        h = settle_stop(x, y, h)
-        over = y[I_V] - speed_limit_at(table, step_m, y[I_S])
+        h_done = y[I_T] - t
+        top = peak_speed(x[I_V], a0, y[I_V], a1, h_done)
+        over = top - cells.speed_limit_mps[i_old]
         if over > max_over:
             max_over = over
-        if over > 0.0:
-            over_int += over * h
-        for j in range(cp_pos.shape[0]):
-            if x[I_S] < cp_pos[j] <= y[I_S]:
-                f = (cp_pos[j] - x[I_S]) / (y[I_S] - x[I_S])
-                cp_out[j, 0] = t + f * h
-                cp_out[j, 1] = x[I_V] + f * (y[I_V] - x[I_V])
-        t += h
-        for j in range(N_STATE):
+        over_end = y[I_V] - cells.speed_limit_mps[i_old]
+        if over_end > 0.0:
+            over_int += over_end * h_done
+        for j in range(n):
             x[j] = y[j]
-        if stopped:
+        if kind == STEP_STOPPED:
             status = STATUS_STOPPED
             break
-        if x[I_S] >= s_end:
-            status = STATUS_END_OF_LINE
-            break
+        if kind == STEP_EVENT:
+            s = x[I_S]
+            while jcp < n_cp and cp_pos[jcp] <= s + EVENT_SNAP_M:
+                cp_out[jcp, 0] = x[I_T]
+                cp_out[jcp, 1] = x[I_V]
+                jcp += 1
+            if s >= s_pause - EVENT_SNAP_M:
+                status = STATUS_PAUSED
+                break
+            if s >= s_stop_line - EVENT_SNAP_M:
+                status = STATUS_END_OF_LINE
+                break
+            if segments and s >= s_change - EVENT_SNAP_M:
+                k = k_change
+                k_change, s_change = _next_change(drive, k)
     if record and n_rec < n_max:
-        rec[n_rec, 0] = t
-        rec[n_rec, 1] = x[I_S]
-        rec[n_rec, 2] = x[I_V]
-        rec[n_rec, 3] = 0.0
-        rec[n_rec, 4] = rec[n_rec - 1, 4] if n_rec > 0 else 0.0
-        rec[n_rec, 5] = p.aux_power_w if x[I_V] <= 0.0 else rec[n_rec - 1, 5]
-        rec[n_rec, 6] = x[I_E_CONS]
-        rec[n_rec, 7] = x[I_E_REGEN]
+        rec.t_s[n_rec] = x[I_T]
+        rec.position_m[n_rec] = x[I_S]
+        rec.speed_mps[n_rec] = x[I_V]
+        rec.accel_mps2[n_rec] = 0.0
+        rec.u[n_rec] = rec.u[n_rec - 1] if n_rec > 0 else 0.0
+        rec.power_w[n_rec] = p.aux_power_w if x[I_V] <= 0.0 else rec.power_w[n_rec - 1]
+        rec.consumed_j[n_rec] = x[I_E_CONS]
+        rec.regenerated_j[n_rec] = x[I_E_REGEN]
         n_rec += 1
-    return status, n_rec, t, max_over, over_int, x
+    return status, n_rec, max_over, over_int, steps, x
 
 
 @jit
-def _stop_error(p, table, step_m, u, base, k0, delta, seg_origin_m, seg_length_m, x, t, dt, t_limit, s_end, dest,
-                rec, cp_pos, cp_out):
+def advance(p, fx, cells, u, x, period, s_end, work, out):
+    """Hold ``u`` for ``period`` seconds from state ``x`` (updated in place), through as many
+    event-aware steps as the track needs, or until the train stands or passes ``s_end``.
+
+    ``out`` receives [acceleration at the start, power at the start, max speed over the period,
+    lowest speed limit met, steps]. Returns the status: STATUS_TIME_LIMIT when the period is
+    over, STATUS_STOPPED, or STATUS_END_OF_LINE."""
+    n = x.shape[0]
+    y = np.zeros(n)
+    d0 = work[5]
+    i = cell_at(cells, x[I_S])
+    t_end = x[I_T] + period
+    top = x[I_V]
+    low_limit = cells.speed_limit_mps[i]
+    first = True
+    steps = 0
+    status = STATUS_TIME_LIMIT
+    while x[I_T] < t_end - 1e-9:
+        h = t_end - x[I_T]
+        i_old = i
+        kind, i, a0, a1 = step(p, fx, cells, i, u, x, h, s_end, d0, work, y)
+        steps += 1
+        if first:
+            out[0] = a0
+            out[1] = d0[I_E_CONS] - d0[I_E_REGEN]
+            first = False
+        peak = peak_speed(x[I_V], a0, y[I_V], a1, y[I_T] - x[I_T])
+        if peak > top:
+            top = peak
+        if cells.speed_limit_mps[i_old] < low_limit:
+            low_limit = cells.speed_limit_mps[i_old]
+        for j in range(n):
+            x[j] = y[j]
+        if kind == STEP_STOPPED:
+            if x[I_T] < t_end - 1e-9:
+                # standing for the rest of the period (auxiliaries only; no roll-back)
+                a_rest = derivatives(p, fx, cells, i, x[I_S], 0.0, u, d0)
+                if a_rest <= 0.0:
+                    for j in range(n):
+                        x[j] += (t_end - x[I_T]) * d0[j] if j != I_T else 0.0
+                    x[I_T] = t_end
+                    x[I_S] = y[I_S]
+                    x[I_V] = 0.0
+                    status = STATUS_STOPPED
+                    break
+            else:
+                status = STATUS_STOPPED
+                break
+        if kind == STEP_EVENT:
+            status = STATUS_END_OF_LINE
+            break
+    out[2] = top
+    out[3] = low_limit
+    out[4] = steps
+    return status
+
+
+# -- runs with a stop at a destination and batches ------------------------------------------------
+@jit
+def _stop_error(p, fx, cells, drive, base, k0, delta, x, dt, t_limit, s_end, dest, rec, cp_pos, cp_out):
+    u = drive.u_seg
     for k in range(k0, u.shape[0]):
         v = base[k - k0] + delta
         u[k] = 1.0 if v > 1.0 else (-1.0 if v < -1.0 else v)
-    status, _, t_end, max_over, over_int, y = run(p, table, step_m, MODE_SEGMENTS, u, seg_origin_m, seg_length_m,
-                                                  np.zeros(1), -1.0, 1.0, x, t, dt, t_limit, s_end, False, rec,
+    status, _, max_over, over_int, steps, y = run(p, fx, cells, drive, x, dt, t_limit, s_end, np.inf, rec, False,
                                                   cp_pos, cp_out)
     if status == STATUS_STOPPED:
         err = y[I_S] - dest
     else:
         err = 1e6  # still running at the time limit or past the end: too far
-    return err, status, t_end, max_over, over_int, y
+    return err, status, max_over, over_int, steps, y
 
 
 @jit
-def run_stop_at(p, table, step_m, u, seg_origin_m, seg_length_m, x0, t0, dt, t_limit, s_end, dest, n_adapt,
-                cp_pos, cp_out):
+def run_stop_at(p, fx, cells, drive, x0, dt, t_limit, s_end, dest, n_adapt, cp_pos, cp_out):
     """Run a segment command whose last ``n_adapt`` segments are adapted to stop at ``dest``.
 
-    The run pauses at the start of the step that enters the first adapted segment; from there an
-    offset ``delta`` added to those segments' ``u`` (clipped to [-1, 1]) is found by bisection so
-    the train stops at ``dest`` — the paper's adaptation of trajectories, extended to the stop
-    position. ``u`` is overwritten with the adapted command. A run that stops or times out before
-    the adapted segments is returned as it is."""
-    rec = np.zeros((1, REC_COLS))
+    The run pauses where the first adapted segment starts; from there an offset ``delta`` added to
+    those segments' ``u`` (clipped to [-1, 1]) is found so the train stops at ``dest`` — the
+    paper's adaptation of trajectories, extended to the stop position. ``drive.u_seg`` is
+    overwritten with the adapted command. A run that stops or times out before the adapted
+    segments is returned as it is."""
+    rec = new_record_jit(1)
+    u = drive.u_seg
     n = u.shape[0]
     k0 = n - n_adapt if n_adapt < n else 1
-    pause_at = seg_origin_m + k0 * seg_length_m
-    status, _, t, max_over, over_int, x = run(p, table, step_m, MODE_SEGMENTS, u, seg_origin_m, seg_length_m,
-                                              np.zeros(1), -1.0, 1.0, x0, t0, dt, t_limit, s_end, False, rec,
-                                              cp_pos, cp_out, pause_at)
+    pause_at = drive.seg_origin_m + k0 * drive.seg_length_m
+    status, _, max_over, over_int, steps, x = run(p, fx, cells, drive, x0, dt, t_limit, s_end, pause_at, rec, False,
+                                                  cp_pos, cp_out)
     if status != STATUS_PAUSED:
-        return status, t, max_over, over_int, x
+        return status, max_over, over_int, steps, x
     # checkpoints past the pause are filled by each try; keep only those reached before it
     cp_before = cp_out.copy()
     scratch = cp_out.copy()
     base = u[k0:].copy()
     # a try that runs 50 m past the destination has overshot: cut it there, it only needs a sign
-    s_end = min(s_end, dest + 50.0)
+    s_cut = min(s_end, dest + 50.0)
     # root of err(delta) (stop position minus dest, increasing in delta): bisection while a
     # bracket end has not stopped (err = 1e6), then the Illinois variant of regula falsi
     lo = -2.0
     hi = 2.0
     scratch[:] = cp_before
-    err_lo, st, t1, mo1, oi1, y1 = _stop_error(p, table, step_m, u, base, k0, lo, seg_origin_m, seg_length_m, x, t,
-                                               dt, t_limit, s_end, dest, rec, cp_pos, scratch)
+    err_lo, st, mo1, oi1, n1, y1 = _stop_error(p, fx, cells, drive, base, k0, lo, x, dt, t_limit, s_cut, dest, rec,
+                                               cp_pos, scratch)
+    steps += n1
     best_err = err_lo
     best_delta = lo
     if err_lo < 0.0:
@@ -386,11 +771,11 @@ def run_stop_at(p, table, step_m, u, seg_origin_m, seg_length_m, x0, t0, dt, t_l
             else:
                 mid = hi - err_hi * (hi - lo) / (err_hi - err_lo)
             scratch[:] = cp_before
-            err, st_m, t_m, mo_m, oi_m, y_m = _stop_error(p, table, step_m, u, base, k0, mid, seg_origin_m,
-                                                          seg_length_m, x, t, dt, t_limit, s_end, dest, rec,
-                                                          cp_pos, scratch)
+            err, st_m, mo_m, oi_m, n_m, y_m = _stop_error(p, fx, cells, drive, base, k0, mid, x, dt, t_limit, s_cut,
+                                                          dest, rec, cp_pos, scratch)
+            steps += n_m
             if abs(err) < abs(best_err):
-                best_err, best_delta, st, t1, mo1, oi1, y1 = err, mid, st_m, t_m, mo_m, oi_m, y_m
+                best_err, best_delta, st, mo1, oi1, y1 = err, mid, st_m, mo_m, oi_m, y_m
             if abs(err) < STOP_TOLERANCE_M or hi - lo < 1e-9:
                 break
             if err < 0.0:
@@ -404,40 +789,67 @@ def run_stop_at(p, table, step_m, u, seg_origin_m, seg_length_m, x0, t0, dt, t_l
                     err_lo *= 0.5
                 side = 1
     cp_out[:] = cp_before
-    _stop_error(p, table, step_m, u, base, k0, best_delta, seg_origin_m, seg_length_m, x, t, dt, t_limit, s_end,
-                dest, rec, cp_pos, cp_out)  # sets u to the chosen command and fills the checkpoints
-    return st, t1, max(max_over, mo1), over_int + oi1, y1
+    # sets u to the chosen command and fills the checkpoints
+    _, _, _, _, n_f, _ = _stop_error(p, fx, cells, drive, base, k0, best_delta, x, dt, t_limit, s_cut, dest, rec,
+                                     cp_pos, cp_out)
+    steps += n_f
+    return st, max(max_over, mo1), over_int + oi1, steps, y1
+
+
+@jit_inline
+def new_record_jit(n):
+    return Record(np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n),
+                  np.zeros(n))
+
+
+@jit
+def _run_one(p, fx, cells, u, seg_origin_m, seg_length_m, s0, v0, t0, dt, t_limit, s_end, dest, n_adapt, cp_pos,
+             cp_i, final):
+    """One run of a batch; ``final`` receives the final state. Returns (status, max_over,
+    over_int, steps)."""
+    x0 = np.zeros(N_STATE_ENERGY)
+    x0[I_S] = s0
+    x0[I_V] = v0
+    x0[I_T] = t0
+    cp_i[:] = np.nan
+    drive = Drive(DRIVE_SEGMENTS, u, seg_origin_m, seg_length_m, np.zeros(1), 1.0, -1.0, 1.0)
+    if np.isfinite(dest):
+        status, max_over, over_int, steps, x = run_stop_at(p, fx, cells, drive, x0, dt, t_limit, s_end, dest, n_adapt,
+                                                           cp_pos, cp_i)
+    else:
+        rec = new_record_jit(1)
+        status, _, max_over, over_int, steps, x = run(p, fx, cells, drive, x0, dt, t_limit, s_end, np.inf, rec, False,
+                                                      cp_pos, cp_i)
+    for j in range(N_STATE_ENERGY):
+        final[j] = x[j]
+    return status, max_over, over_int, steps
 
 
 @jit(parallel=True)
-def run_batch(p, table, step_m, u_batch, seg_origin_m, seg_length_m, s0, v0, t0, dt, t_limit, s_end, dest,
-              n_adapt, cp_pos, out, cp_out):
-    """Run every row of ``u_batch`` (n_pop, n_segments); ``out`` (n_pop, BATCH_COLS) receives
-    [status, t, s, v, max_overspeed, overspeed_integral, E_cons, E_regen, W_T, W_Be, W_Bp, W_res,
-    W_weight]. With ``dest`` finite, each run's last ``n_adapt`` segments are adapted to stop
-    there (:func:`run_stop_at`) and ``u_batch`` is overwritten with the commands as run.
-    ``cp_out`` (n_pop, n_checkpoints, 2) receives the passing [time, speed] at ``cp_pos`` (NaN:
-    not reached)."""
+def run_batch(p, fx, cells, u_batch, seg_origin_m, seg_length_m, s0, v0, t0, dt, t_limit, s_end, dest, n_adapt,
+              cp_pos, out, cp_out):
+    """Run every row of ``u_batch`` (n_pop, n_segments); ``out`` (a :class:`BatchOut`) receives
+    each run's final values. With ``dest`` finite, each run's last ``n_adapt`` segments are
+    adapted to stop there (:func:`run_stop_at`) and ``u_batch`` is overwritten with the commands
+    as run. ``cp_out`` (n_pop, n_checkpoints, 2) receives the passing [time, speed] at ``cp_pos``
+    (NaN: not reached)."""
     n_pop = u_batch.shape[0]
-    for i in prange(n_pop):
-        x0 = np.zeros(N_STATE)
-        x0[I_S] = s0
-        x0[I_V] = v0
-        cp_i = cp_out[i]
-        cp_i[:] = np.nan
-        if np.isfinite(dest):
-            status, t, max_over, over_int, x = run_stop_at(p, table, step_m, u_batch[i], seg_origin_m, seg_length_m,
-                                                           x0, t0, dt, t_limit, s_end, dest, n_adapt, cp_pos, cp_i)
-        else:
-            rec = np.zeros((1, REC_COLS))
-            status, _, t, max_over, over_int, x = run(p, table, step_m, MODE_SEGMENTS, u_batch[i], seg_origin_m,
-                                                      seg_length_m, np.zeros(1), -1.0, 1.0, x0, t0, dt, t_limit,
-                                                      s_end, False, rec, cp_pos, cp_i)
-        out[i, 0] = status
-        out[i, 1] = t
-        out[i, 2] = x[I_S]
-        out[i, 3] = x[I_V]
-        out[i, 4] = max_over
-        out[i, 5] = over_int
-        for j in range(2, N_STATE):
-            out[i, 4 + j] = x[j]
+    finals = np.zeros((n_pop, N_STATE_ENERGY))
+    o_status = out.status
+    o_over = out.max_overspeed_mps
+    o_over_int = out.overspeed_integral_m
+    o_steps = out.steps
+    for r in prange(n_pop):
+        st, mo, oi, ns = _run_one(p, fx, cells, u_batch[r], seg_origin_m, seg_length_m, s0, v0, t0, dt, t_limit,
+                                  s_end, dest, n_adapt, cp_pos, cp_out[r], finals[r])
+        o_status[r] = st
+        o_over[r] = mo
+        o_over_int[r] = oi
+        o_steps[r] = ns
+    # the output arrays filled outside the parallel loop: numba's parfors lose writes made
+    # through a tuple's fields
+    out.t_s[:] = finals[:, I_T]
+    out.position_m[:] = finals[:, I_S]
+    out.speed_mps[:] = finals[:, I_V]
+    out.consumed_j[:] = finals[:, I_E_CONS]
+    out.regenerated_j[:] = finals[:, I_E_REGEN]

@@ -26,7 +26,7 @@ from train_advisory.model.track_profile import TrackProfile, build_track_profile
 from train_advisory.model.train import Train
 from train_advisory.model.wind import WindProfile
 from train_advisory.sim import kernel
-from train_advisory.sim.kernel import ModelParams
+from train_advisory.sim.kernel import EffectParams, TrainParams
 
 DEFAULT_DT_S = 0.5              # paper §3.2: RK4 with dt = 0.5 s after a convergence analysis
 DEFAULT_TIME_LIMIT_S = 4 * 3600.0
@@ -179,15 +179,16 @@ class BatchResult:
     commands: np.ndarray  # (n_pop, n_segments) the commands as run (adapted when stop_at_m was given)
     checkpoint_time_s: np.ndarray     # (n_pop, n_checkpoints) passing times, NaN where not reached
     checkpoint_speed_mps: np.ndarray  # (n_pop, n_checkpoints) passing speeds
+    steps: np.ndarray | None = None   # RK4 steps each run took (all tries of the stop adaptation)
 
     @property
     def net_energy_j(self) -> np.ndarray:
         return self.consumed_j - self.regenerated_j
 
 
-def model_params(train: Train) -> ModelParams:
-    fx = train.effects
-    return ModelParams(
+def model_params(train: Train) -> TrainParams:
+    """The paper's parameters of ``train`` in kernel form."""
+    return TrainParams(
         mass_kg=train.actual_mass_kg, rotating_mass_factor=train.rotating_mass_factor,
         davis_a_n=train.davis.a_n, davis_b_n_per_mps=train.davis.b_n_per_mps,
         davis_c_n_per_mps2=train.davis.c_n_per_mps2,
@@ -199,10 +200,31 @@ def model_params(train: Train) -> ModelParams:
         eta_r_c_per_w=train.recovery_efficiency.slope_per_w, eta_r_d=train.recovery_efficiency.intercept,
         eta_r_factor=train.recovery_efficiency_factor,
         aux_power_w=train.aux_power_w, curve_k_m=train.curve_resistance_k_m,
+    )
+
+
+def effect_params(train: Train) -> EffectParams | None:
+    """The effects beyond the paper in kernel form, or ``None`` when every one is neutral (the
+    kernel then runs its variant without effect terms)."""
+    fx = train.effects
+    params = EffectParams(
         tunnel_extra_c_n_per_mps2=fx.tunnel_extra_c_n_per_mps2, wind_offset_mps=fx.wind_offset_mps,
         aux_per_traction_power=fx.aux_per_traction_power, regen_max_power_w=fx.regen_max_power_w,
-        adhesion_max_force_n=fx.adhesion_max_force_n, eta_t_per_mps=fx.traction_efficiency_per_mps,
-    )
+        adhesion_max_force_n=fx.adhesion_max_force_n, eta_t_per_mps=fx.traction_efficiency_per_mps)
+    neutral = EffectParams(0.0, 0.0, 0.0, np.inf, np.inf, 0.0)
+    return None if params == neutral else params
+
+
+@dataclass(frozen=True)
+class StepSample:
+    """One control period of :meth:`Simulator.advance`."""
+
+    status: str                 # "running", "stopped" or "end_of_line"
+    accel_mps2: float           # at the period's start
+    power_w: float              # at the pantograph at the period's start (+ drawn)
+    max_speed_mps: float        # the highest speed within the period (interpolated)
+    lowest_limit_mps: float     # the lowest limit the head met within the period
+    steps: int
 
 
 class Simulator:
@@ -220,6 +242,11 @@ class Simulator:
             profile = build_track_profile(line, train, wind, grid_step_m)
         self.profile = profile
         self.params = model_params(train)
+        self.effects = effect_params(train)
+
+    @property
+    def cells(self):
+        return self.profile.cells
 
     def with_train(self, train: Train) -> Simulator:
         """Same line, wind and grid, another train (e.g. another mass); reuses the profile when the
@@ -227,79 +254,95 @@ class Simulator:
         return Simulator(self.line, train, self.wind, dt_s=self.dt_s, grid_step_m=self.profile.step_m,
                          profile=self.profile)
 
+    def _max_records(self, t_span_s: float, extra: int = 0) -> int:
+        return int(np.ceil(t_span_s / self.dt_s)) + self.profile.n_cells + extra + 8
+
     # -- one trajectory -------------------------------------------------------------------------
     def run(self, driver: DriverInput, start_m: float, *, start_speed_mps: float = 0.0,
             start_time_s: float = 0.0, time_limit_s: float | None = None) -> Trajectory:
         t_limit = start_time_s + DEFAULT_TIME_LIMIT_S if time_limit_s is None else float(time_limit_s)
         if callable(driver) and not isinstance(driver, (SegmentCommand, SpeedTargetPolicy)):
             return self._run_python_policy(driver, start_m, start_speed_mps, start_time_s, t_limit)
-        n_max = int(np.ceil((t_limit - start_time_s) / self.dt_s)) + 3
-        rec = np.zeros((n_max, kernel.REC_COLS))
         if isinstance(driver, SegmentCommand):
-            mode, u_seg, seg0, seglen = kernel.MODE_SEGMENTS, driver.u, driver.start_m, driver.segment_length_m
-            target, u_min, u_max = np.zeros(1), -1.0, 1.0
+            drive = kernel.Drive(kernel.DRIVE_SEGMENTS, driver.u, float(driver.start_m), float(driver.segment_length_m),
+                                 np.zeros(1), 1.0, -1.0, 1.0)
+            extra = len(driver.u)
         elif isinstance(driver, SpeedTargetPolicy):
-            mode, u_seg, seg0, seglen = kernel.MODE_TARGET, np.zeros(1), 0.0, 1.0
             target = np.interp(self.profile.position_m, driver.position_m, driver.speed_mps)
-            u_min, u_max = float(driver.u_min), float(driver.u_max)
+            drive = kernel.Drive(kernel.DRIVE_TARGET, np.zeros(1), 0.0, 1.0, target, float(self.profile.step_m),
+                                 float(driver.u_min), float(driver.u_max))
+            extra = 0
         else:
             raise TypeError(f"unsupported driver input {type(driver).__name__}")
+        rec = kernel.new_record(self._max_records(t_limit - start_time_s, extra))
         x0 = np.zeros(kernel.N_STATE)
-        x0[kernel.I_S], x0[kernel.I_V] = start_m, start_speed_mps
-        status, n, _, max_over, over_int, x = kernel.run(
-            self.params, self.profile.table, self.profile.step_m, mode, u_seg, float(seg0), float(seglen),
-            target, u_min, u_max, x0, float(start_time_s), self.dt_s, t_limit, self.line.length_m, True, rec,
-            _NO_CHECKPOINTS, np.zeros((0, 2)))
-        return self._trajectory(rec[:n], status, max_over, over_int, x)
+        x0[kernel.I_S], x0[kernel.I_V], x0[kernel.I_T] = start_m, start_speed_mps, start_time_s
+        status, n, max_over, over_int, _, x = kernel.run(
+            self.params, self.effects, self.profile.cells, drive, x0, self.dt_s, t_limit, self.line.length_m,
+            np.inf, rec, True, _NO_CHECKPOINTS, np.zeros((0, 2)))
+        return self._trajectory(rec, n, status, max_over, over_int, x)
 
-    def _trajectory(self, rec, status, max_over, over_int, x) -> Trajectory:
-        t = rec[:, 0]
-        power = rec[:, 5]
+    def _trajectory(self, rec: kernel.Record, n: int, status, max_over, over_int, x) -> Trajectory:
         return Trajectory(
-            t_s=t.copy(), position_m=rec[:, 1].copy(), speed_mps=rec[:, 2].copy(), accel_mps2=rec[:, 3].copy(),
-            u=rec[:, 4].copy(), power_w=power.copy(), consumed_j=rec[:, 6].copy(), regenerated_j=rec[:, 7].copy(),
+            t_s=rec.t_s[:n].copy(), position_m=rec.position_m[:n].copy(), speed_mps=rec.speed_mps[:n].copy(),
+            accel_mps2=rec.accel_mps2[:n].copy(), u=rec.u[:n].copy(), power_w=rec.power_w[:n].copy(),
+            consumed_j=rec.consumed_j[:n].copy(), regenerated_j=rec.regenerated_j[:n].copy(),
             status=kernel.STATUS_NAMES[status], max_overspeed_mps=float(max_over),
             overspeed_integral_m=float(over_int), traction_work_j=float(x[kernel.I_W_TRACTION]),
             electric_brake_work_j=float(x[kernel.I_W_EBRAKE]), pneumatic_brake_work_j=float(x[kernel.I_W_PBRAKE]),
             resistance_work_j=float(x[kernel.I_W_RESIST]), weight_work_j=float(x[kernel.I_W_WEIGHT]),
         )
 
-    def _run_python_policy(self, policy: Policy, s0, v0, t0, t_limit) -> Trajectory:
-        p, table, step = self.params, self.profile.table, self.profile.step_m
+    # -- a driver outside the kernel: one control period at a time -------------------------------
+    def new_state(self, position_m: float, speed_mps: float = 0.0, time_s: float = 0.0) -> np.ndarray:
+        """A kernel state vector at (position, speed, time) with zero integrals, for :meth:`advance`."""
         x = np.zeros(kernel.N_STATE)
-        y = np.zeros(kernel.N_STATE)
-        scratch = [np.zeros(kernel.N_STATE) for _ in range(5)]
-        x[kernel.I_S], x[kernel.I_V] = s0, v0
-        t = t0
+        x[kernel.I_S], x[kernel.I_V], x[kernel.I_T] = position_m, speed_mps, time_s
+        return x
+
+    def advance(self, state: np.ndarray, u: float, period_s: float, *, work: np.ndarray | None = None) -> StepSample:
+        """Hold ``u`` for ``period_s`` from ``state`` (updated in place) with the engine's
+        event-aware steps: the path of drivers that decide outside the kernel (a Python policy, the
+        simulated train node)."""
+        work = np.zeros((6, kernel.N_STATE)) if work is None else work
+        out = np.zeros(5)
+        status = kernel.advance(self.params, self.effects, self.profile.cells, float(np.clip(u, -1.0, 1.0)), state,
+                                float(period_s), self.line.length_m + kernel.END_OF_LINE_OVERRUN_M, work, out)
+        name = {kernel.STATUS_TIME_LIMIT: "running", kernel.STATUS_STOPPED: "stopped",
+                kernel.STATUS_END_OF_LINE: "end_of_line"}[status]
+        return StepSample(name, float(out[0]), float(out[1]), float(out[2]), float(out[3]), int(out[4]))
+
+    def _run_python_policy(self, policy: Policy, s0, v0, t0, t_limit) -> Trajectory:
+        x = self.new_state(s0, v0, t0)
+        work = np.zeros((6, kernel.N_STATE))
         rows = []
-        max_over = v0 - kernel.speed_limit_at(table, step, s0)
+        limit0 = float(self.profile.speed_limit_mps(s0))
+        max_over = v0 - limit0
         over_int = 0.0
         status = kernel.STATUS_TIME_LIMIT
-        dummy = np.zeros(1)
-        while t < t_limit - 1e-9:
+        while x[kernel.I_T] < t_limit - 1e-9:
+            t = float(x[kernel.I_T])
             h = min(self.dt_s, t_limit - t)
             u = float(np.clip(policy(float(x[kernel.I_S]), float(x[kernel.I_V]), t), -1.0, 1.0))
-            a0 = kernel.rk4_step(p, table, step, kernel.MODE_TARGET, dummy, 0.0, 1.0, u, x, h, *scratch, y)
-            k1 = scratch[0]
-            rows.append((t, x[kernel.I_S], x[kernel.I_V], a0, u, k1[kernel.I_E_CONS] - k1[kernel.I_E_REGEN],
-                         x[kernel.I_E_CONS], x[kernel.I_E_REGEN]))
-            stopped = y[kernel.I_V] <= 0.0
-            h = kernel.settle_stop(x, y, h)
-            over = y[kernel.I_V] - kernel.speed_limit_at(table, step, y[kernel.I_S])
+            row = [t, x[kernel.I_S], x[kernel.I_V], 0.0, u, 0.0, x[kernel.I_E_CONS], x[kernel.I_E_REGEN]]
+            sample = self.advance(x, u, h, work=work)
+            row[3], row[5] = sample.accel_mps2, sample.power_w
+            rows.append(row)
+            over = sample.max_speed_mps - sample.lowest_limit_mps
             max_over = max(max_over, over)
-            over_int += max(over, 0.0) * h
-            t += h
-            x[:] = y
-            if stopped:
+            over_int += max(x[kernel.I_V] - sample.lowest_limit_mps, 0.0) * (x[kernel.I_T] - t)
+            if sample.status == "stopped":
                 status = kernel.STATUS_STOPPED
                 break
-            if x[kernel.I_S] >= self.line.length_m:
+            if sample.status == "end_of_line":
                 status = kernel.STATUS_END_OF_LINE
                 break
         last_u = rows[-1][4] if rows else 0.0
-        rows.append((t, x[kernel.I_S], x[kernel.I_V], 0.0, last_u, p.aux_power_w, x[kernel.I_E_CONS],
-                     x[kernel.I_E_REGEN]))
-        return self._trajectory(np.array(rows), status, max_over, over_int, x)
+        rows.append([x[kernel.I_T], x[kernel.I_S], x[kernel.I_V], 0.0, last_u, self.params.aux_power_w,
+                     x[kernel.I_E_CONS], x[kernel.I_E_REGEN]])
+        arr = np.array(rows, dtype=float)
+        rec = kernel.Record(*(np.ascontiguousarray(arr[:, j]) for j in range(arr.shape[1])))
+        return self._trajectory(rec, len(rows), status, max_over, over_int, x)
 
     # -- a population of segment commands ----------------------------------------------------------
     def run_batch(self, u_batch: np.ndarray, *, segment_start_m: float, segment_length_m: float, start_m: float,
@@ -316,14 +359,15 @@ class Simulator:
         if u_batch.ndim != 2:
             raise ValueError("u_batch must be a 2-D array (n_pop, n_segments)")
         t_limit = start_time_s + DEFAULT_TIME_LIMIT_S if time_limit_s is None else float(time_limit_s)
-        out = np.zeros((u_batch.shape[0], kernel.BATCH_COLS))
+        out = kernel.new_batch_out(u_batch.shape[0])
         cp_pos = np.asarray(checkpoints_m, dtype=float).reshape(-1)
         cp_out = np.full((u_batch.shape[0], len(cp_pos), 2), np.nan)
-        kernel.run_batch(self.params, self.profile.table, self.profile.step_m, u_batch, float(segment_start_m),
+        kernel.run_batch(self.params, self.effects, self.profile.cells, u_batch, float(segment_start_m),
                          float(segment_length_m), float(start_m), float(start_speed_mps), float(start_time_s),
                          self.dt_s, t_limit, self.line.length_m, np.inf if stop_at_m is None else float(stop_at_m),
                          int(adapt_segments), cp_pos, out, cp_out)
-        return BatchResult(status=out[:, 0].astype(int), arrival_time_s=out[:, 1], final_position_m=out[:, 2],
-                           final_speed_mps=out[:, 3], max_overspeed_mps=out[:, 4], overspeed_integral_m=out[:, 5],
-                           consumed_j=out[:, 6], regenerated_j=out[:, 7], commands=u_batch,
-                           checkpoint_time_s=cp_out[:, :, 0], checkpoint_speed_mps=cp_out[:, :, 1])
+        return BatchResult(status=out.status.astype(int), arrival_time_s=out.t_s, final_position_m=out.position_m,
+                           final_speed_mps=out.speed_mps, max_overspeed_mps=out.max_overspeed_mps,
+                           overspeed_integral_m=out.overspeed_integral_m, consumed_j=out.consumed_j,
+                           regenerated_j=out.regenerated_j, commands=u_batch, checkpoint_time_s=cp_out[:, :, 0],
+                           checkpoint_speed_mps=cp_out[:, :, 1], steps=out.steps)
