@@ -214,8 +214,11 @@ def test_a_python_policy_matches_the_equivalent_command():
     sim = Simulator(line, simple_train())
     traj_cmd = sim.run(SegmentCommand.constant(0.0, line.length_m, 0.7), 0.0, time_limit_s=300.0)
     traj_pol = sim.run(lambda s, v, t: 0.7, 0.0, time_limit_s=300.0)
-    assert traj_pol.final_position_m == pytest.approx(traj_cmd.final_position_m, rel=1e-12)
-    assert traj_pol.net_energy_j == pytest.approx(traj_cmd.net_energy_j, rel=1e-12)
+    # the policy path holds u per control period, so after an event (the traction turning from
+    # force to power limit) its steps are cut at the period ends: the same fourth-order
+    # integration on another step grid, equal to 1e-9, not to the last bit
+    assert traj_pol.final_position_m == pytest.approx(traj_cmd.final_position_m, rel=1e-9)
+    assert traj_pol.net_energy_j == pytest.approx(traj_cmd.net_energy_j, rel=1e-9)
 
 
 # -- ModelEffects: each term acts where it should, in the single run and in the batch kernel -------

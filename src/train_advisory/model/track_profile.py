@@ -9,7 +9,7 @@ positions behind the line origin take the first value of each profile.
 Each of those sums is piecewise linear in ``s`` (gradients, tunnels and limits are piecewise
 constant per car, clothoid curvature and the forecast wind piecewise linear), with breakpoints
 where some car centre crosses a breakpoint of the line: a gradient change, a curve end, a tunnel
-portal, a wind point, the line origin. :class:`TrackCells` holds them exactly: the sorted
+portal, a wind point, the line origin. The cell table holds them exactly: the sorted
 breakpoints (``knot_m``) and, per cell between two breakpoints, each term's value at the cell's
 start and its slope. Inside a cell the model is smooth, so the engine ends its steps on the
 breakpoints (the event rules in :mod:`train_advisory.sim.kernel`) and keeps RK4's fourth order.
@@ -37,21 +37,22 @@ KNOT_MERGE_M = 1e-6          # breakpoints closer than this are one breakpoint
 TARGET_GRID_STEP_M = 1.0     # grid of head positions on which speed targets are tabulated
 
 
-class TrackCells(NamedTuple):
-    """Piecewise-linear track terms; cell ``i`` covers ``[knot_m[i], knot_m[i + 1])`` and the
-    first and last cells extend to minus and plus infinity. Value at ``s`` in cell ``i``:
-    ``x0[i] + x1[i] * (s - knot_m[i])``."""
-
-    knot_m: np.ndarray               # (n + 1,) cell boundaries, increasing
-    sin_slope0: np.ndarray           # mean over cars of sin(theta), + uphill
-    sin_slope1: np.ndarray           # its slope, 1/m
-    curvature0_per_m: np.ndarray     # mean over cars of 1/R
-    curvature1_per_m2: np.ndarray
-    wind0_mps: np.ndarray            # mean over cars of the along-track wind, + tailwind
-    wind1_per_s: np.ndarray          # its slope, (m/s)/m
-    tunnel_c_n_per_mps2: np.ndarray  # extra drag of the cars inside tunnels (constant per cell)
-    tunnel_fraction: np.ndarray      # share of the cars inside a tunnel (constant per cell)
-    speed_limit_mps: np.ndarray      # limit for the whole train (constant per cell)
+# Columns of the cell table (this module is the only one that reads them by number). Row ``i``
+# describes cell ``i`` = ``[knot_m[i], knot_m[i + 1])``; one extra last row holds only the final
+# knot (+inf). The first cell extends to minus infinity. Value at ``s`` in cell ``i``:
+# ``x0 + x1 * (s - knot)``. One 2-D array rather than a tuple of arrays: numba counts references
+# per array at every inlined call, and ten arrays per call cost the kernel more than its physics.
+KNOT_M = 0                # cell start (the first: where its constant formula is anchored)
+SIN_SLOPE0 = 1            # mean over cars of sin(theta), + uphill
+SIN_SLOPE1 = 2            # its slope, 1/m
+CURVATURE0_PER_M = 3      # mean over cars of 1/R
+CURVATURE1_PER_M2 = 4
+WIND0_MPS = 5             # mean over cars of the along-track wind, + tailwind
+WIND1_PER_S = 6           # its slope, (m/s)/m
+TUNNEL_C_N_PER_MPS2 = 7   # extra drag of the cars inside tunnels (constant per cell)
+TUNNEL_FRACTION = 8       # share of the cars inside a tunnel (constant per cell)
+SPEED_LIMIT_MPS = 9       # limit for the whole train (constant per cell)
+N_CELL_COLS = 10
 
 
 class TrackTerms(NamedTuple):
@@ -63,15 +64,18 @@ class TrackTerms(NamedTuple):
 
 
 @jit_inline
+def n_cells(cells):
+    return cells.shape[0] - 1
+
+
+@jit_inline
 def cell_at(cells, s):
     """The cell holding head position ``s`` (binary search)."""
-    knots = cells.knot_m
-    n = knots.shape[0] - 1
     lo = 0
-    hi = n - 1
+    hi = cells.shape[0] - 2
     while lo < hi:
         mid = (lo + hi + 1) // 2
-        if knots[mid] <= s:
+        if cells[mid, KNOT_M] <= s:
             lo = mid
         else:
             hi = mid - 1
@@ -81,16 +85,22 @@ def cell_at(cells, s):
 @jit_inline
 def cell_end_m(cells, i):
     """Where cell ``i`` ends (infinity for the last)."""
-    return cells.knot_m[i + 1]
+    return cells[i + 1, KNOT_M]
+
+
+@jit_inline
+def cell_limit_mps(cells, i):
+    return cells[i, SPEED_LIMIT_MPS]
 
 
 @jit_inline
 def terms_in_cell(cells, i, s):
     """(sin_slope, curvature, wind, tunnel_c, tunnel_fraction) at ``s`` with cell ``i``'s formula
     (its smooth extension when ``s`` is slightly outside)."""
-    d = s - cells.knot_m[i]
-    return (cells.sin_slope0[i] + cells.sin_slope1[i] * d, cells.curvature0_per_m[i] + cells.curvature1_per_m2[i] * d,
-            cells.wind0_mps[i] + cells.wind1_per_s[i] * d, cells.tunnel_c_n_per_mps2[i], cells.tunnel_fraction[i])
+    d = s - cells[i, KNOT_M]
+    return (cells[i, SIN_SLOPE0] + cells[i, SIN_SLOPE1] * d,
+            cells[i, CURVATURE0_PER_M] + cells[i, CURVATURE1_PER_M2] * d,
+            cells[i, WIND0_MPS] + cells[i, WIND1_PER_S] * d, cells[i, TUNNEL_C_N_PER_MPS2], cells[i, TUNNEL_FRACTION])
 
 
 @jit
@@ -100,19 +110,19 @@ def _terms_at(cells, s, out):
         t = terms_in_cell(cells, i, s[j])
         for k in range(5):
             out[j, k] = t[k]
-        out[j, 5] = cells.speed_limit_mps[i]
+        out[j, 5] = cells[i, SPEED_LIMIT_MPS]
 
 
 @jit
 def _lowest_limit(cells, start, end, out):
     for j in range(start.shape[0]):
         i = cell_at(cells, start[j])
-        low = cells.speed_limit_mps[i]
-        n = cells.speed_limit_mps.shape[0]
-        while i + 1 < n and cells.knot_m[i + 1] < end[j]:
+        low = cells[i, SPEED_LIMIT_MPS]
+        n = cells.shape[0] - 1
+        while i + 1 < n and cells[i + 1, KNOT_M] < end[j]:
             i += 1
-            if cells.speed_limit_mps[i] < low:
-                low = cells.speed_limit_mps[i]
+            if cells[i, SPEED_LIMIT_MPS] < low:
+                low = cells[i, SPEED_LIMIT_MPS]
         out[j] = low
 
 
@@ -121,7 +131,7 @@ class TrackProfile:
     line: Line
     train_length_m: float
     cars: int
-    cells: TrackCells
+    cells: np.ndarray     # (n_cells + 1, N_CELL_COLS), the columns above
     step_m: float = TARGET_GRID_STEP_M   # grid on which speed targets are tabulated
 
     @property
@@ -131,7 +141,7 @@ class TrackProfile:
 
     @property
     def n_cells(self) -> int:
-        return len(self.cells.speed_limit_mps)
+        return self.cells.shape[0] - 1
 
     def terms(self, position_m) -> TrackTerms:
         """The track terms at head positions (arrays)."""
@@ -226,9 +236,12 @@ def build_track_profile(line: Line, train: Train, wind: WindProfile | None = Non
         limit[on] = np.minimum(limit[on], value)
     if train.max_speed_mps is not None:
         limit = np.minimum(limit, train.max_speed_mps)
-    cells = TrackCells(
-        knot_m=np.ascontiguousarray(knot_m), sin_slope0=value0[:, 0].copy(), sin_slope1=slope[:, 0].copy(),
-        curvature0_per_m=value0[:, 1].copy(), curvature1_per_m2=slope[:, 1].copy(), wind0_mps=value0[:, 2].copy(),
-        wind1_per_s=slope[:, 2].copy(), tunnel_c_n_per_mps2=value0[:, 3].copy(), tunnel_fraction=value0[:, 4].copy(),
-        speed_limit_mps=limit)
+    cells = np.zeros((len(mid) + 1, N_CELL_COLS))
+    cells[:, KNOT_M] = knot_m
+    cells[:-1, SIN_SLOPE0], cells[:-1, SIN_SLOPE1] = value0[:, 0], slope[:, 0]
+    cells[:-1, CURVATURE0_PER_M], cells[:-1, CURVATURE1_PER_M2] = value0[:, 1], slope[:, 1]
+    cells[:-1, WIND0_MPS], cells[:-1, WIND1_PER_S] = value0[:, 2], slope[:, 2]
+    cells[:-1, TUNNEL_C_N_PER_MPS2], cells[:-1, TUNNEL_FRACTION] = value0[:, 3], value0[:, 4]
+    cells[:-1, SPEED_LIMIT_MPS] = limit
+    cells[-1, SPEED_LIMIT_MPS] = limit[-1]
     return TrackProfile(line=line, train_length_m=train.length_m, cars=train.cars, cells=cells, step_m=step_m)

@@ -8,7 +8,7 @@ the integration error.
 
 **Event rules.** RK4 is fourth order only where the right-hand side is smooth. It is not at: a
 change of the driver command (segment boundaries where ``u`` changes), a breakpoint of the track
-terms (:class:`~train_advisory.model.track_profile.TrackCells`: a car centre crossing a gradient
+terms (the cell table of :mod:`train_advisory.model.track_profile`: a car centre crossing a gradient
 change, a curve end, a tunnel portal, a wind point; a change of the whole-train speed limit), a
 checkpoint whose passing time is wanted, the end of the line, and the stop (``v = 0``, where the
 brakes and resistances stop acting). So one step of :func:`step` never crosses one: every step
@@ -58,7 +58,7 @@ from train_advisory.model.forces import (
     gradient_force_n,
     tunnel_drag_n,
 )
-from train_advisory.model.track_profile import cell_at, cell_end_m, terms_in_cell
+from train_advisory.model.track_profile import cell_at, cell_end_m, cell_limit_mps, n_cells, terms_in_cell
 
 DRIVE_SEGMENTS = 0
 DRIVE_TARGET = 1
@@ -189,7 +189,7 @@ def resistance_at(p, fx, cells, s, v):
 
 @jit_inline
 def speed_limit_at(cells, s):
-    return cells.speed_limit_mps[cell_at(cells, s)]
+    return cell_limit_mps(cells, cell_at(cells, s))
 
 
 @jit_inline
@@ -384,8 +384,8 @@ def _speed_breakpoint(p, fx, u, v0, v_pred):
 @jit_inline
 def _next_cell(cells, i, s):
     """The cell after crossing to ``s`` from cell ``i`` (forward only)."""
-    n = cells.speed_limit_mps.shape[0]
-    while i + 1 < n and cells.knot_m[i + 1] <= s + 1e-9:
+    n = n_cells(cells)
+    while i + 1 < n and cell_end_m(cells, i) <= s + 1e-9:
         i += 1
     return i
 
@@ -568,7 +568,7 @@ def run(p, fx, cells, drive, x_init, dt, t_limit, s_end, s_pause, rec, record, c
     d0 = np.zeros(n)
     work = np.zeros((5, n))
     i = cell_at(cells, x[I_S])
-    max_over = x[I_V] - cells.speed_limit_mps[i]
+    max_over = x[I_V] - cell_limit_mps(cells, i)
     over_int = 0.0
     n_cp = cp_pos.shape[0]
     jcp = 0
@@ -615,10 +615,10 @@ def run(p, fx, cells, drive, x_init, dt, t_limit, s_end, s_pause, rec, record, c
             n_rec += 1
         h_done = y[I_T] - t
         top = peak_speed(x[I_V], a0, y[I_V], a1, h_done)
-        over = top - cells.speed_limit_mps[i_old]
+        over = top - cell_limit_mps(cells, i_old)
         if over > max_over:
             max_over = over
-        over_end = y[I_V] - cells.speed_limit_mps[i_old]
+        over_end = y[I_V] - cell_limit_mps(cells, i_old)
         if over_end > 0.0:
             over_int += over_end * h_done
         for j in range(n):
@@ -668,7 +668,7 @@ def advance(p, fx, cells, u, x, period, s_end, work, out):
     i = cell_at(cells, x[I_S])
     t_end = x[I_T] + period
     top = x[I_V]
-    low_limit = cells.speed_limit_mps[i]
+    low_limit = cell_limit_mps(cells, i)
     first = True
     steps = 0
     status = STATUS_TIME_LIMIT
@@ -684,8 +684,8 @@ def advance(p, fx, cells, u, x, period, s_end, work, out):
         peak = peak_speed(x[I_V], a0, y[I_V], a1, y[I_T] - x[I_T])
         if peak > top:
             top = peak
-        if cells.speed_limit_mps[i_old] < low_limit:
-            low_limit = cells.speed_limit_mps[i_old]
+        if cell_limit_mps(cells, i_old) < low_limit:
+            low_limit = cell_limit_mps(cells, i_old)
         for j in range(n):
             x[j] = y[j]
         if kind == STEP_STOPPED:
