@@ -10,21 +10,45 @@ the same port. The protocol part is small: ``subscribe`` (``throttle_rate``, ``q
 (``/rosapi/topics``, ``/rosapi/get_time``: the stack has no other service), with ``status``
 replies for errors, as rosbridge sends them.
 
+Who may connect (the threat model is in the README): a browser sends an ``Origin``; only the
+bridge's own origin (``http://`` + the Host it was reached by: the driver display) and the
+``allowed_origins`` are accepted, any other page (``http://evil.example``, ``null``, ``file://``)
+gets HTTP 403. The ``Host`` must name this machine (127.0.0.1, localhost, ::1, the bound address,
+``allowed_hosts``; any IP literal when bound to all interfaces), so a DNS-rebound name is refused
+too. Clients without an ``Origin`` (roslibpy, tools: not a browser page) are accepted. With a
+``write_token``, advertising and publishing need ``{"op": "auth", "mac": TOKEN}`` first (or
+``?token=TOKEN`` on the URL). Connections: ``max_clients``, plus ``reserved_display_slots`` that
+only the display's origin may use, and at most ``max_clients_per_origin`` from one origin (clients
+without one count as one origin).
+
+Every request that is not understood gets a ``status`` error reply and the connection stays: JSON
+that is not valid, NaN or Infinity (refused in every numeric field; ``null`` in a float field
+too), deep nesting, lone surrogates, ids that are not strings or integers, stamps out of range,
+throttle rates that are not a finite number of milliseconds up to an hour.
+
 Threads: rclpy spins in its own thread; the websocket server runs on asyncio in the main thread.
-A ROS message is converted to JSON once, then queued to each subscribed client (a bounded queue
-per client and topic: a slow client loses its oldest messages, never blocks the others).
+A ROS message is converted to JSON once in the ROS thread, then handed to asyncio through a
+bounded hand-off (``handoff_queue`` stream messages, the newest of each latched topic; the
+oldest stream messages are dropped and counted when asyncio falls behind) and queued to each
+subscribed client (a bounded queue per client and topic: a slow client loses its oldest
+messages, never blocks the others). A callback that raises is logged and counted, never ends the
+ROS thread; the counts are on ``/diagnostics`` (``train_advisory/rosbridge``).
 """
 
 from __future__ import annotations
 
 import asyncio
 import collections
+import hmac
+import ipaddress
 import json
+import math
 import mimetypes
 import signal
 import sys
 import threading
 import time
+import urllib.parse
 from dataclasses import dataclass, field
 from http import HTTPStatus
 from pathlib import Path
@@ -35,11 +59,22 @@ from rclpy.node import Node
 
 from train_advisory.io import topics
 from train_advisory.io.resources import dmi_dir
-from train_advisory.ros.common import ParameterSpec, declare, qos_for
+from train_advisory.ros import msg_json
+from train_advisory.ros.common import TOPIC_DIAGNOSTICS, ParameterSpec, declare, qos_for
 from train_advisory.ros.msg_json import MessageFieldError, from_json, message_class, normalise_type, to_json
 
 TOPIC_TYPES = {t.name: t.type for t in topics.TOPICS}   # the topics the bridge knows: the contract's
 DMI_DIR = dmi_dir()
+LOOPBACK_NAMES = frozenset({"127.0.0.1", "localhost", "::1"})
+WILDCARD_HOSTS = frozenset({"", "0.0.0.0", "::"})
+MAX_THROTTLE_MS = 3_600_000      # an hour: a larger throttle_rate (or Infinity) would never deliver
+MAX_ID_CHARS = 256
+MAX_PATH_CHARS = 256             # longer HTTP paths are 404 (no file of the display is named so)
+MAX_AUTH_FAILURES = 5            # wrong tokens on one connection before it may not try again
+SECURITY_HEADERS = (("X-Content-Type-Options", "nosniff"), ("X-Frame-Options", "DENY"),
+                    ("Referrer-Policy", "no-referrer"), ("Cross-Origin-Resource-Policy", "same-origin"))
+CSP = ("default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self' data:; connect-src 'self'{ws}; "
+       "base-uri 'none'; form-action 'none'; frame-ancestors 'none'")
 
 
 def _topic_list(value):
@@ -47,6 +82,70 @@ def _topic_list(value):
         return "must be a list of topic names"
     unknown = [t for t in value if t not in TOPIC_TYPES]
     return f"unknown topics {unknown} (known: {sorted(TOPIC_TYPES)})" if unknown else None
+
+
+def normalise_origin(text: str) -> str | None:
+    """``scheme://host[:port]`` in the form a browser sends it (lower case, no default port, no
+    path), or None for anything else (``null``, ``file://``, a path)."""
+    try:
+        url = urllib.parse.urlsplit(text.strip())
+        port = url.port
+    except ValueError:
+        return None
+    if url.scheme not in ("http", "https") or not url.hostname or url.path not in ("", "/") or url.query \
+            or url.fragment or url.username or url.password:
+        return None
+    host = f"[{url.hostname}]" if ":" in url.hostname else url.hostname
+    default = {"http": 80, "https": 443}[url.scheme]
+    return f"{url.scheme}://{host}" + (f":{port}" if port not in (None, default) else "")
+
+
+def _origin_list(value):
+    if not isinstance(value, list) or not all(isinstance(o, str) for o in value):
+        return "must be a list of origins (http://host:port)"
+    bad = [o for o in value if normalise_origin(o) is None]
+    return (f"not origins {bad}: each must be http(s)://host[:port], no path ('null' and file:// pages cannot "
+            f"be allowed)" if bad else None)
+
+
+def _host_list(value):
+    if not isinstance(value, list) or not all(isinstance(h, str) for h in value):
+        return "must be a list of host names"
+    bad = [h for h in value if not h or any(c in h for c in "/:@ ")]
+    return f"not host names {bad} (a name or an IPv4 address, without a port)" if bad else None
+
+
+def _int_at_least(low: int):
+    def check(value):
+        ok = isinstance(value, int) and not isinstance(value, bool) and value >= low
+        return None if ok else f"must be an integer >= {low}, got {value!r}"
+    return check
+
+
+def split_host(header: str) -> tuple[str, int | None] | None:
+    """A Host header's (lower-case name, port or None); None when it is not host[:port]."""
+    text = header.strip().lower()
+    if text.startswith("["):
+        end = text.find("]")
+        if end < 0:
+            return None
+        name, rest = text[1:end], text[end + 1:]
+    else:
+        name, _, port_text = text.partition(":")
+        rest = f":{port_text}" if _ else ""
+    if rest and not (rest.startswith(":") and rest[1:].isdigit() and len(rest) <= 6):
+        return None
+    if not name or any(c in name for c in "/@ \\"):
+        return None
+    return name, int(rest[1:]) if rest else None
+
+
+def _is_ip(name: str) -> bool:
+    try:
+        ipaddress.ip_address(name)
+        return True
+    except ValueError:
+        return False
 
 
 PARAMS = {
@@ -58,8 +157,24 @@ PARAMS = {
                                      check=_topic_list),
     "max_frame_bytes": ParameterSpec(65536, "largest request accepted; larger ones get an error reply"),
     "max_messages_per_s": ParameterSpec(50.0, "requests per second per client (burst of as many)", low=0.1),
-    "max_clients": ParameterSpec(200, "connections at once; more are refused with HTTP 503"),
+    "max_clients": ParameterSpec(200, "connections at once; more are refused with HTTP 503",
+                                 check=_int_at_least(1)),
+    "reserved_display_slots": ParameterSpec(4, "connections beyond max_clients that only the driver display "
+                                               "(the bridge's own origin) may use", check=_int_at_least(0)),
+    "max_clients_per_origin": ParameterSpec(100, "connections at once from one origin (clients without an Origin "
+                                                 "count as one); more are refused with HTTP 503",
+                                            check=_int_at_least(1)),
+    "allowed_origins": ParameterSpec([], "browser origins (http://host:port) allowed besides the bridge's own; "
+                                         "pages from any other origin are refused with HTTP 403",
+                                     check=_origin_list),
+    "allowed_hosts": ParameterSpec([], "Host names accepted besides 127.0.0.1, localhost, ::1 and the bound "
+                                       "address (a DNS name the display is opened by)", check=_host_list),
+    "write_token": ParameterSpec("", "when set, advertising and publishing need {op: auth, mac: TOKEN} first "
+                                     "(or ?token=TOKEN on the URL); empty: off"),
     "max_queue_length": ParameterSpec(100, "largest queue_length a subscription may ask for"),
+    "handoff_queue": ParameterSpec(1000, "ROS messages waiting for the websocket side; beyond it the oldest "
+                                         "stream messages are dropped and counted", check=_int_at_least(1)),
+    "diagnostics_period_s": ParameterSpec(2.0, "period of the bridge's status on /diagnostics", low=0.1),
     "dmi_dir": ParameterSpec("", "folder of the driver display served over HTTP (default: the package's)"),
     "roslibjs_file": ParameterSpec("", "roslib.min.js served as /roslib.min.js (default: the one setup.sh "
                                        "installs into the venv)"),
@@ -67,29 +182,92 @@ PARAMS = {
 ROSLIBJS = Path(sys.prefix) / "share" / "train-advisory" / "node_modules" / "roslib" / "build" / "roslib.min.js"
 
 
-class BridgeNode(Node):
-    """The ROS side: lazily created subscriptions and publishers for the allowed topics."""
+@dataclass
+class Stats:
+    """The bridge's counts, published on /diagnostics."""
 
-    def __init__(self):
-        super().__init__("rosbridge")
+    clients: int = 0
+    callback_errors: int = 0      # a ROS callback (subscription, timer) raised: logged, the thread goes on
+    ros_thread_errors: int = 0    # the executor itself raised: logged, spinning resumes
+    handoff_dropped: int = 0      # stream messages dropped as the asyncio side fell behind
+    request_errors: int = 0       # a request that raised inside the bridge (answered with an error)
+    refused_origin: int = 0
+    refused_host: int = 0
+    refused_full: int = 0
+    auth_failures: int = 0
+    last_error: str = ""
+
+    def values(self) -> dict[str, str]:
+        return {k: str(v) for k, v in self.__dict__.items()}
+
+
+class BridgeNode(Node):
+    """The ROS side: lazily created subscriptions and publishers for the allowed topics, and the
+    bridge's own status on /diagnostics."""
+
+    def __init__(self, **kwargs):
+        super().__init__("rosbridge", **kwargs)
         self.p = declare(self, PARAMS)
         self.readable = set(self.p["readable_topics"])
         self.writable = set(self.p["writable_topics"])
         self.subs = {}
         self.pubs = {}
         self.lock = threading.Lock()
+        self.stats = Stats()
+        self.stats_lock = threading.Lock()
+        self._reported = (0, 0)
+        from diagnostic_msgs.msg import DiagnosticArray
+        self.pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, qos_for(TOPIC_DIAGNOSTICS))
+        self.create_timer(float(self.p["diagnostics_period_s"]), self.guarded("diagnostics", self.publish_diagnostics))
+
+    def count(self, counter: str, text: str) -> None:
+        """Count a failure and log it (one log line every 5 s at most)."""
+        with self.stats_lock:
+            setattr(self.stats, counter, getattr(self.stats, counter) + 1)
+            self.stats.last_error = text[:300]
+        self.get_logger().error(f"{counter.replace('_', ' ')}: {text}", throttle_duration_sec=5.0)
+
+    def guarded(self, what: str, fn):
+        """``fn`` as a ROS callback that logs and counts an exception instead of raising it into the
+        executor (which would end the ROS thread)."""
+        def run(*args):
+            try:
+                fn(*args)
+            except Exception as exc:  # noqa: BLE001 - the bridge outlives a failing callback
+                self.count("callback_errors", f"{what}: {type(exc).__name__}: {exc}")
+        return run
 
     def ensure_subscription(self, topic: str, callback) -> None:
         with self.lock:
             if topic not in self.subs:
-                self.subs[topic] = self.create_subscription(message_class(TOPIC_TYPES[topic]), topic,
-                                                            lambda m, t=topic: callback(t, m), qos_for(topic))
+                self.subs[topic] = self.create_subscription(
+                    message_class(TOPIC_TYPES[topic]), topic,
+                    self.guarded(f"message on {topic}", lambda m, t=topic: callback(t, m)), qos_for(topic))
 
     def publisher(self, topic: str):
         with self.lock:
             if topic not in self.pubs:
                 self.pubs[topic] = self.create_publisher(message_class(TOPIC_TYPES[topic]), topic, qos_for(topic))
             return self.pubs[topic]
+
+    def publish_diagnostics(self) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+        s = self.stats
+        failures, dropped = s.callback_errors + s.ros_thread_errors + s.request_errors, s.handoff_dropped
+        new_failures, new_dropped = failures - self._reported[0], dropped - self._reported[1]
+        self._reported = (failures, dropped)
+        if new_failures or new_dropped:
+            level = DiagnosticStatus.WARN
+            message = (f"{new_failures} errors and {new_dropped} messages dropped since the last report "
+                       f"(last error: {s.last_error or 'none'})")
+        else:
+            level, message = DiagnosticStatus.OK, f"{s.clients} clients"
+        status = DiagnosticStatus(level=level, name="train_advisory/rosbridge", message=message, hardware_id="das",
+                                  values=[KeyValue(key=k, value=v) for k, v in s.values().items()])
+        arr = DiagnosticArray(status=[status])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self.pub_diag.publish(arr)
 
 
 @dataclass
@@ -107,9 +285,20 @@ class Client:
     cid: int
     tokens: float
     stamp: float
+    authenticated: bool = False
+    auth_failures: int = 0
     subs: dict = field(default_factory=dict)
     wake: asyncio.Event = field(default_factory=asyncio.Event)
     last_rate_error: float = 0.0
+
+
+@dataclass(eq=False)
+class Slot:
+    """An admitted connection, from its handshake on: which origin it counts against."""
+
+    origin: str            # "" for a client without an Origin
+    display: bool          # the bridge's own origin: the driver display
+    authenticated: bool    # a right ?token= on the URL
 
 
 class Bridge:
@@ -118,15 +307,54 @@ class Bridge:
     def __init__(self, node: BridgeNode, loop: asyncio.AbstractEventLoop):
         self.node, self.loop = node, loop
         self.p = node.p
+        self.stats = node.stats
         self.clients: set[Client] = set()
+        self.slots: dict[object, Slot] = {}   # connection -> its slot, from the handshake until it ends
         self.latest: dict[str, str] = {}    # last JSON per latched topic, for late subscribers
         self.next_id = 0
         self.dmi_dir = Path(self.p["dmi_dir"]) if self.p["dmi_dir"] else DMI_DIR
+        self.port = int(self.p["port"])
+        bound = str(self.p["host"]).strip().lower().strip("[]")
+        self.any_interface = bound in WILDCARD_HOSTS
+        self.host_names = LOOPBACK_NAMES | {h.lower() for h in self.p["allowed_hosts"]} | \
+            (set() if self.any_interface else {bound})
+        self.allowed_origins = {normalise_origin(o) for o in self.p["allowed_origins"]}
+        self.token = str(self.p["write_token"])
+        # the hand-off from rclpy's thread: stream messages in order (bounded), the newest per latched topic
+        self.handoff: collections.deque = collections.deque(maxlen=int(self.p["handoff_queue"]))
+        self.handoff_latched: dict[str, str] = {}
+        self.handoff_lock = threading.Lock()
+        self.drain_scheduled = False
 
     # -- ROS -> clients -------------------------------------------------------------------------
     def on_ros_message(self, topic: str, msg) -> None:   # rclpy's thread
         text = json.dumps({"op": "publish", "topic": topic, "msg": to_json(msg)}, allow_nan=False)
-        self.loop.call_soon_threadsafe(self.fan_out, topic, text)
+        with self.handoff_lock:
+            if topics.is_latched(topic):
+                self.handoff_latched[topic] = text
+            else:
+                if len(self.handoff) == self.handoff.maxlen:
+                    self.stats.handoff_dropped += 1
+                self.handoff.append((topic, text))
+            if self.drain_scheduled:
+                return
+            self.drain_scheduled = True
+        try:
+            self.loop.call_soon_threadsafe(self.drain)
+        except RuntimeError:   # the loop is closed: shutting down
+            pass
+
+    def drain(self) -> None:
+        with self.handoff_lock:
+            latched, self.handoff_latched = self.handoff_latched, {}
+            stream = list(self.handoff)
+            self.handoff.clear()
+            self.drain_scheduled = False
+        for topic, text in [*latched.items(), *stream]:
+            try:
+                self.fan_out(topic, text)
+            except Exception as exc:  # noqa: BLE001 - one message must not stop the others
+                self.node.count("callback_errors", f"fan-out of {topic}: {type(exc).__name__}: {exc}")
 
     def fan_out(self, topic: str, text: str) -> None:
         if topics.is_latched(topic):
@@ -188,7 +416,7 @@ class Bridge:
         return True
 
     async def handle(self, client: Client, raw) -> None:
-        size = len(raw.encode() if isinstance(raw, str) else raw)
+        size = len(raw.encode("utf-8", "surrogatepass") if isinstance(raw, str) else raw)
         if size > int(self.p["max_frame_bytes"]):
             return await self.error(client, f"frame of {size} bytes is over the limit of "
                                             f"{self.p['max_frame_bytes']} bytes")
@@ -200,19 +428,30 @@ class Bridge:
                                          f"per second; requests dropped")
             return
         try:
-            req = json.loads(raw)
-        except (ValueError, UnicodeDecodeError) as exc:
+            req = msg_json.loads_strict(raw)
+        except ValueError as exc:   # also UnicodeDecodeError, NaN, deep nesting, lone surrogates
             return await self.error(client, f"not valid JSON: {exc}")
         if not isinstance(req, dict) or not isinstance(req.get("op"), str):
             return await self.error(client, "a request must be a JSON object with a string field 'op'")
         op, req_id = req["op"], req.get("id")
+        if req_id is not None and not (isinstance(req_id, str) and len(req_id) <= MAX_ID_CHARS or
+                                       isinstance(req_id, int) and not isinstance(req_id, bool)
+                                       and abs(req_id) < 2**53):
+            return await self.error(client, f"id must be a string of at most {MAX_ID_CHARS} characters "
+                                            f"(or an integer), got {type(req_id).__name__}")
         handler = {"subscribe": self.op_subscribe, "unsubscribe": self.op_unsubscribe,
                    "advertise": self.op_advertise, "unadvertise": self.op_unadvertise,
-                   "publish": self.op_publish, "call_service": self.op_call_service}.get(op)
+                   "publish": self.op_publish, "call_service": self.op_call_service, "auth": self.op_auth}.get(op)
         if handler is None:
-            return await self.error(client, f"unknown op {op!r} (supported: subscribe, unsubscribe, advertise, "
-                                            f"unadvertise, publish, call_service)", req_id)
-        await handler(client, req, req_id)
+            return await self.error(client, f"unknown op {op[:64]!r} (supported: subscribe, unsubscribe, advertise, "
+                                            f"unadvertise, publish, call_service, auth)", req_id)
+        try:
+            await handler(client, req, req_id)
+        except Exception as exc:  # noqa: BLE001 - a request the checks missed: answered, the connection stays
+            if _is_connection_closed(exc):
+                raise
+            self.node.count("request_errors", f"client {client.cid} op {op}: {type(exc).__name__}: {exc}")
+            await self.error(client, f"{op} failed in the bridge: {type(exc).__name__}", req_id)
 
     def _check_type(self, topic: str, req: dict) -> str | None:
         given = req.get("type")
@@ -235,8 +474,10 @@ class Bridge:
             return await self.error(client, problem, req_id)
         throttle = req.get("throttle_rate", 0) or 0
         queue = req.get("queue_length", 0) or 0
-        if isinstance(throttle, bool) or not isinstance(throttle, (int, float)) or throttle < 0:
-            return await self.error(client, "throttle_rate must be a number of milliseconds >= 0", req_id)
+        if isinstance(throttle, bool) or not isinstance(throttle, (int, float)) or not math.isfinite(throttle) \
+                or not 0 <= throttle <= MAX_THROTTLE_MS:
+            return await self.error(client, f"throttle_rate must be a number of milliseconds in "
+                                            f"[0, {MAX_THROTTLE_MS}], got {str(throttle)[:40]}", req_id)
         if isinstance(queue, bool) or not isinstance(queue, int) or queue < 0:
             return await self.error(client, "queue_length must be an integer >= 0", req_id)
         if req.get("compression") not in (None, "none"):
@@ -252,21 +493,40 @@ class Bridge:
             self.offer(client, topic, sub, self.latest[topic], time.monotonic())
 
     async def op_unsubscribe(self, client: Client, req: dict, req_id) -> None:
-        sub = client.subs.pop(req.get("topic"), None)
+        topic = req.get("topic")
+        sub = client.subs.pop(topic, None) if isinstance(topic, str) else None
         if sub is None:
             return await self.error(client, f"not subscribed to {req.get('topic')!r}", req_id)
         if sub.flush is not None:
             sub.flush.cancel()
 
-    def _writable(self, topic) -> str | None:
+    def _writable(self, topic, client: Client | None = None) -> str | None:
         if not isinstance(topic, str) or topic not in self.node.writable:
-            return (f"topic {topic!r} is not writable through the bridge (consumers are read-only; writable: "
-                    f"{', '.join(sorted(self.node.writable)) or 'none'})")
+            return (f"topic {str(topic)[:80]!r} is not writable through the bridge (consumers are read-only; "
+                    f"writable: {', '.join(sorted(self.node.writable)) or 'none'})")
+        if client is not None and self.token and not client.authenticated:
+            return (f"topic {topic} needs authentication: send {{\"op\": \"auth\", \"mac\": TOKEN}} first "
+                    f"(the bridge's write_token)")
         return None
+
+    async def op_auth(self, client: Client, req: dict, req_id) -> None:
+        if not self.token:
+            return await self.reply(client, {"op": "status", "level": "info",
+                                             "msg": "no authentication needed (the bridge has no write_token)"})
+        if client.auth_failures >= MAX_AUTH_FAILURES:
+            return await self.error(client, f"authentication refused: {MAX_AUTH_FAILURES} wrong tokens on this "
+                                            f"connection", req_id)
+        given = req.get("mac", req.get("token"))
+        if isinstance(given, str) and hmac.compare_digest(given.encode(), self.token.encode()):
+            client.authenticated = True
+            return await self.reply(client, {"op": "status", "level": "info", "msg": "authenticated"})
+        client.auth_failures += 1
+        self.stats.auth_failures += 1
+        await self.error(client, "authentication failed: wrong token", req_id)
 
     async def op_advertise(self, client: Client, req: dict, req_id) -> None:
         topic = req.get("topic")
-        problem = self._writable(topic) or self._check_type(topic, req)
+        problem = self._writable(topic, client) or self._check_type(topic, req)
         if problem:
             return await self.error(client, problem, req_id)
         self.node.publisher(topic)
@@ -278,7 +538,7 @@ class Bridge:
 
     async def op_publish(self, client: Client, req: dict, req_id) -> None:
         topic = req.get("topic")
-        problem = self._writable(topic) or self._check_type(topic, req)
+        problem = self._writable(topic, client) or self._check_type(topic, req)
         if problem:
             return await self.error(client, problem, req_id)
         try:
@@ -289,6 +549,8 @@ class Bridge:
 
     async def op_call_service(self, client: Client, req: dict, req_id) -> None:
         service = req.get("service")
+        if not isinstance(service, str) or len(service) > 256:
+            return await self.error(client, "call_service needs a field 'service', a service name", req_id)
         values, ok = None, True
         if service == "/rosapi/topics":
             names = sorted(self.node.readable | self.node.writable)
@@ -298,7 +560,7 @@ class Bridge:
             values = {"time": {"sec": ns // 10**9, "nanosec": ns % 10**9}}
         else:
             ok = False
-            values = f"service {service!r} is not available (the stack offers /rosapi/topics, /rosapi/get_time)"
+            values = f"service {service[:80]!r} is not available (the stack offers /rosapi/topics, /rosapi/get_time)"
         obj = {"op": "service_response", "service": service, "values": values, "result": ok}
         if req_id is not None:
             obj["id"] = req_id
@@ -308,14 +570,17 @@ class Bridge:
     async def serve_client(self, ws) -> None:
         rate = float(self.p["max_messages_per_s"])
         self.next_id += 1
-        client = Client(ws=ws, cid=self.next_id, tokens=rate, stamp=time.monotonic())
+        slot = self.slots.get(ws) or Slot(origin="", display=False, authenticated=False)
+        client = Client(ws=ws, cid=self.next_id, tokens=rate, stamp=time.monotonic(),
+                        authenticated=slot.authenticated)
         self.clients.add(client)
+        self.stats.clients = len(self.clients)
         sender = asyncio.create_task(self.sender(client))
         try:
             async for raw in ws:
                 await self.handle(client, raw)
         except Exception as exc:  # noqa: BLE001 - one client's failure must not reach the others
-            if type(exc).__name__ not in ("ConnectionClosedOK", "ConnectionClosedError", "ConnectionClosed"):
+            if not _is_connection_closed(exc):
                 self.node.get_logger().warning(f"client {client.cid}: {type(exc).__name__}: {exc}")
         finally:
             sender.cancel()
@@ -323,32 +588,113 @@ class Bridge:
                 if sub.flush is not None:
                     sub.flush.cancel()
             self.clients.discard(client)
+            self.slots.pop(ws, None)
+            self.stats.clients = len(self.clients)
+
+    def _host_problem(self, header: str | None) -> str | None:
+        """Why a Host header does not name this bridge (DNS rebinding: a page's own name pointed here)."""
+        parsed = split_host(header) if header else None
+        if parsed is None:
+            return f"Host header {str(header)[:80]!r} is not host:port"
+        name, port = parsed
+        if (port if port is not None else 80) != self.port:
+            return f"Host {header[:80]!r} is not this bridge's port {self.port}"
+        if name in self.host_names or (self.any_interface and _is_ip(name)):
+            return None
+        return (f"Host {name[:80]!r} is not a name of this bridge (accepted: {', '.join(sorted(self.host_names))}"
+                f"{', IP addresses' if self.any_interface else ''}; more with allowed_hosts)")
+
+    def _admit(self, connection, origin: str, display: bool) -> str | None:
+        """Why a websocket may not have a slot now (None: admitted; counted from now)."""
+        from websockets.protocol import State
+
+        for conn in [c for c in self.slots if c.state is State.CLOSED]:   # handshakes that failed later
+            del self.slots[conn]
+        total = len(self.slots)
+        limit = int(self.p["max_clients"]) + (int(self.p["reserved_display_slots"]) if display else 0)
+        if total >= limit:
+            return f"too many clients ({total})"
+        same = sum(1 for s in self.slots.values() if s.origin == origin)
+        if same >= int(self.p["max_clients_per_origin"]):
+            return f"too many clients from {'origin ' + origin if origin else 'clients without an Origin'} ({same})"
+        return None
 
     def process_request(self, connection, request):
+        """The HTTP side of the port: the websocket handshake's checks, and the display's files."""
         from websockets.datastructures import Headers
         from websockets.http11 import Response
 
+        host = _one_header(request.headers, "Host")
+
         def respond(status: HTTPStatus, body: bytes, ctype: str = "text/plain; charset=utf-8"):
             headers = Headers([("Content-Type", ctype), ("Content-Length", str(len(body))),
-                               ("Cache-Control", "no-cache"), ("Connection", "close")])
+                               ("Cache-Control", "no-cache"), ("Connection", "close"), *SECURITY_HEADERS])
+            ws_self = f" ws://{host}" if host and self._host_problem(host) is None else ""
+            headers["Content-Security-Policy"] = CSP.format(ws=ws_self)
             return Response(status.value, status.phrase, headers, body)
 
-        if request.headers.get("Upgrade", "").lower() == "websocket":
-            if len(self.clients) >= int(self.p["max_clients"]):
-                return respond(HTTPStatus.SERVICE_UNAVAILABLE, b"too many clients\n")
+        problem = self._host_problem(host)
+        if problem:
+            self.stats.refused_host += 1
+            return respond(HTTPStatus.FORBIDDEN, f"forbidden: {problem}\n".encode())
+        if (_one_header(request.headers, "Upgrade") or "").lower() == "websocket":
+            origins = request.headers.get_all("Origin")
+            origin, display = "", False
+            if len(origins) > 1:
+                self.stats.refused_origin += 1
+                return respond(HTTPStatus.FORBIDDEN, b"forbidden: more than one Origin header\n")
+            if origins:
+                given = origins[0].strip()
+                origin = normalise_origin(given) or given[:80]
+                display = origin == normalise_origin(f"http://{host}")
+                if not display and origin not in self.allowed_origins:
+                    self.stats.refused_origin += 1
+                    return respond(HTTPStatus.FORBIDDEN, f"forbidden: origin {given[:80]!r} may not connect (the "
+                                                         f"driver display's own origin and allowed_origins may)\n"
+                                   .encode())
+            authenticated = False
+            query = urllib.parse.parse_qs(urllib.parse.urlsplit(request.path).query)
+            if self.token and "token" in query:
+                if not hmac.compare_digest(query["token"][0].encode(), self.token.encode()):
+                    self.stats.auth_failures += 1
+                    return respond(HTTPStatus.FORBIDDEN, b"forbidden: wrong token\n")
+                authenticated = True
+            full = self._admit(connection, origin, display)
+            if full:
+                self.stats.refused_full += 1
+                return respond(HTTPStatus.SERVICE_UNAVAILABLE, f"{full}\n".encode())
+            self.slots[connection] = Slot(origin=origin, display=display, authenticated=authenticated)
             return None
-        path = request.path.split("?", 1)[0]
+        path = urllib.parse.urlsplit(request.path).path
+        if len(path) > MAX_PATH_CHARS or "\x00" in path or "\\" in path:
+            return respond(HTTPStatus.NOT_FOUND, b"not found\n")
         rel = "index.html" if path in ("/", "") else path.lstrip("/")
-        target = (self.dmi_dir / rel).resolve()
-        if rel == "roslib.min.js":
-            target = Path(self.p["roslibjs_file"]) if self.p["roslibjs_file"] else ROSLIBJS
-            if not target.is_file():
-                return respond(HTTPStatus.NOT_FOUND, f"roslibjs not installed at {target}: run scripts/setup.sh\n"
-                                                     .encode())
-        elif self.dmi_dir.resolve() not in target.parents or not target.is_file():
-            return respond(HTTPStatus.NOT_FOUND, f"not found: {path}\n".encode())
+        try:
+            if rel == "roslib.min.js":
+                target = Path(self.p["roslibjs_file"]) if self.p["roslibjs_file"] else ROSLIBJS
+                if not target.is_file():
+                    return respond(HTTPStatus.NOT_FOUND, f"roslibjs not installed at {target}: run scripts/setup.sh\n"
+                                                         .encode())
+            else:
+                target = (self.dmi_dir / rel).resolve()
+                if self.dmi_dir.resolve() not in target.parents or not target.is_file():
+                    return respond(HTTPStatus.NOT_FOUND, f"not found: {path[:80]}\n".encode())
+            body = target.read_bytes()
+        except (OSError, ValueError):   # a name too long, not a name: nothing the display has
+            return respond(HTTPStatus.NOT_FOUND, f"not found: {path[:80]}\n".encode())
         ctype = mimetypes.guess_type(target.name)[0] or "application/octet-stream"
-        return respond(HTTPStatus.OK, target.read_bytes(), ctype)
+        return respond(HTTPStatus.OK, body, ctype)
+
+
+def _is_connection_closed(exc: BaseException) -> bool:
+    from websockets.exceptions import ConnectionClosed
+    return isinstance(exc, ConnectionClosed)
+
+
+def _one_header(headers, name: str) -> str | None:
+    """A header's value; None when absent or given more than once."""
+    values = headers.get_all(name)
+    return values[0] if len(values) == 1 else None
 
 
 async def _serve(node: BridgeNode, stop: asyncio.Event) -> None:
@@ -360,6 +706,9 @@ async def _serve(node: BridgeNode, stop: asyncio.Event) -> None:
                      max_size=max(4 * limit, 1 << 20), ping_interval=20, ping_timeout=20):
         node.get_logger().info(f"rosbridge v2 on ws://{node.p['host']}:{node.p['port']}, driver display on "
                                f"http://{node.p['host']}:{node.p['port']}/")
+        if not bridge.token and node.writable and str(node.p["host"]).strip("[]") not in LOOPBACK_NAMES:
+            node.get_logger().warning(f"listening beyond loopback ({node.p['host']}) with no write_token: any "
+                                      f"client that reaches the port may publish {', '.join(sorted(node.writable))}")
         print(f"rosbridge: listening on ws://{node.p['host']}:{node.p['port']}", flush=True)
         await stop.wait()
 
@@ -371,7 +720,7 @@ def main() -> int:
         node = BridgeNode()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        spinner = threading.Thread(target=_spin, args=(executor,), daemon=True)
+        spinner = threading.Thread(target=_spin, args=(executor, node), daemon=True)
         spinner.start()
 
         async def run():
@@ -401,8 +750,17 @@ def main() -> int:
     return 0
 
 
-def _spin(executor) -> None:
-    try:
-        executor.spin()
-    except (ExternalShutdownException, KeyboardInterrupt):
-        pass
+def _spin(executor, node) -> None:
+    """rclpy's thread: spins until shutdown; an exception out of the executor is logged and counted
+    (``ros_thread_errors`` on /diagnostics) and spinning resumes, instead of the thread ending silently."""
+    while True:
+        try:
+            executor.spin()
+            return
+        except (ExternalShutdownException, KeyboardInterrupt):
+            return
+        except Exception as exc:  # noqa: BLE001 - the bridge outlives it
+            node.count("ros_thread_errors", f"{type(exc).__name__}: {exc}")
+            if not executor.context.ok():
+                return
+            time.sleep(0.05)

@@ -4,6 +4,7 @@ entry-point pattern."""
 
 from __future__ import annotations
 
+import array
 import math
 import sys
 from collections.abc import Callable
@@ -72,19 +73,44 @@ class ParameterSpec:
 
 def declare(node: Node, specs: dict[str, ParameterSpec]) -> dict:
     """Declare every parameter with a descriptor, validate the values given (--params-file,
-    -p ...) and return them; a bad value raises ValueError naming the parameter."""
+    -p ...) and return them; a bad value raises ValueError naming the parameter (one line).
+
+    An integer given for a float parameter (``rate: 10`` in a params file, ``-p rate:=10``) is
+    taken as that float (rclpy alone would refuse it as the wrong type); the range check still
+    applies. A parameter whose default is an empty list is a string array."""
+    from rclpy.exceptions import ParameterException
+    from rclpy.parameter import Parameter
+
+    overrides = getattr(node, "_parameter_overrides", None)   # rclpy's --params-file / -p values, by name
     values = {}
     for name, spec in specs.items():
+        where = f"parameter {node.get_name()}.{name}"
         desc = ParameterDescriptor(description=spec.description, read_only=spec.read_only)
         if isinstance(spec.default, float) and (spec.low is not None or spec.high is not None):
             desc.type = ParameterType.PARAMETER_DOUBLE
             desc.floating_point_range = [FloatingPointRange(
                 from_value=float(spec.low if spec.low is not None else -1e300),
                 to_value=float(spec.high if spec.high is not None else 1e300), step=0.0)]
-        value = node.declare_parameter(name, spec.default, desc).value
+        given = overrides.get(name) if isinstance(overrides, dict) else None
+        if given is not None:
+            value = given.value
+            if isinstance(spec.default, float) and isinstance(value, int) and not isinstance(value, bool):
+                value = float(value)
+                overrides[name] = Parameter(name, value=value)
+            problem = _type_problem(spec.default, value) or _problem(spec, value)
+            if problem:
+                raise ValueError(f"{where}: {problem}")
+        try:
+            if isinstance(spec.default, list) and not spec.default:
+                value = node.declare_parameter(name, Parameter.Type.STRING_ARRAY, desc).value
+                value = [] if value is None else list(value)
+            else:
+                value = node.declare_parameter(name, spec.default, desc).value
+        except ParameterException as exc:   # a type or range rclpy refuses: one line, not a traceback
+            raise ValueError(f"{where}: {exc}") from None
         problem = _problem(spec, value)
         if problem:
-            raise ValueError(f"parameter {node.get_name()}.{name}: {problem}")
+            raise ValueError(f"{where}: {problem}")
         values[name] = value
 
     def on_set(params):
@@ -98,6 +124,19 @@ def declare(node: Node, specs: dict[str, ParameterSpec]) -> dict:
 
     node.add_on_set_parameters_callback(on_set)
     return values
+
+
+def _type_problem(default, value) -> str | None:
+    """The mismatch of a given value and the default's type (floats: see :func:`_problem`)."""
+    if isinstance(default, bool):
+        return None if isinstance(value, bool) else f"must be true or false, got {value!r}"
+    if isinstance(default, int):
+        return None if isinstance(value, int) and not isinstance(value, bool) else f"must be an integer, got {value!r}"
+    if isinstance(default, str):
+        return None if isinstance(value, str) else f"must be a string, got {value!r}"
+    if isinstance(default, list):
+        return None if isinstance(value, (list, tuple, array.array)) else f"must be a list, got {value!r}"
+    return None
 
 
 def _problem(spec: ParameterSpec, value) -> str | None:
