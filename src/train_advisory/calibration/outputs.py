@@ -1,6 +1,9 @@
 """The files of a calibration: report.json (strict JSON), calibrated_train.yaml, figures, report.md.
 
     write_outputs(report, out_dir)
+
+Each file is written atomically (:mod:`train_advisory.io.atomic`): a calibration that fails
+half-way (a full disk, a file-size limit) leaves the previous files of ``out_dir`` as they were.
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from train_advisory.calibration.report import CalibrationReport, calibrated_train
+from train_advisory.io.atomic import atomic_files, write_text
 from train_advisory.io.config_files import save_train
 
 
@@ -18,8 +22,8 @@ def write_outputs(report: CalibrationReport, out_dir: str | Path, plots: bool = 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = {"report": out / "report.json", "train": out / "calibrated_train.yaml"}
-    files["report"].write_text(json.dumps(_finite(report.to_dict()), indent=2, default=_json_default,
-                                          allow_nan=False) + "\n")
+    write_text(files["report"], json.dumps(_finite(report.to_dict()), indent=2, default=_json_default,
+                                           allow_nan=False) + "\n")
     sel = ", ".join(e.id for e in report.search.selected) or "none"
     save_train(calibrated_train(report), files["train"],
                header=f"Calibrated by train-advisory calibrate on runs: "
@@ -27,8 +31,10 @@ def write_outputs(report: CalibrationReport, out_dir: str | Path, plots: bool = 
                       f"Effects added: {sel}. Nominal file: {report.nominal.source}")
     if plots:
         from train_advisory.calibration.figures import write_figures, write_markdown
-        files.update(write_figures(report, out))
-        files["markdown"] = write_markdown(report, out, files)
+        with atomic_files(out) as stage:   # the figures and report.md are written there, then moved in
+            staged = write_figures(report, stage)
+            staged["markdown"] = write_markdown(report, stage, {**files, **staged})
+        files.update({key: out / path.name for key, path in staged.items()})
     return files
 
 

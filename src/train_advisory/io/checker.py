@@ -11,12 +11,18 @@ value through a :class:`Checker` (or a :class:`Section` of one), which raise
 Key paths are dotted, with list indices in brackets (``nodes[2].command``). A key given as
 ``null`` counts as absent. ``notes``, ``sources`` and ``description`` are accepted in every
 mapping for documentation.
+
+Bounded: a file is UTF-8 text of at most ``MAX_INPUT_BYTES``; YAML aliases (``*name``) are refused
+(an alias bomb of a kilobyte expands to gigabytes; no input file needs them), and so is nesting
+deeper than ``MAX_DEPTH``; a value shown in a message is cut to ``MAX_SHOWN`` characters, and the
+whole message stays one line.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import reprlib
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, NoReturn
@@ -26,6 +32,76 @@ import yaml
 from train_advisory.errors import InputError
 
 DOC_KEYS = {"notes", "sources", "description"}
+MAX_INPUT_BYTES = 32 * 1024 * 1024   # the largest bundled input is a few hundred kB
+MAX_DEPTH = 64                       # nesting of mappings and lists
+MAX_SHOWN = 200                      # characters of a value quoted in a message
+MAX_KEY_SHOWN = 200                  # characters of a key path in a message
+MAX_PROBLEM = 600                    # characters of a problem
+
+
+class _Repr(reprlib.Repr):
+    """``repr`` that stops early on big values (a long list is not formatted to be cut)."""
+
+    def __init__(self):
+        super().__init__()
+        self.maxlevel, self.maxlist, self.maxtuple, self.maxdict, self.maxset = 3, 8, 8, 6, 6
+        self.maxstring, self.maxlong, self.maxother = MAX_SHOWN, 60, MAX_SHOWN
+
+
+_REPR = _Repr()
+
+
+def shown(value: Any) -> str:
+    """``repr(value)`` for a message: at most about ``MAX_SHOWN`` characters, on one line."""
+    return _cut(_one_line(_REPR.repr(value)), MAX_SHOWN)
+
+
+def _one_line(text: str) -> str:
+    return text.replace("\r", " ").replace("\n", " ")
+
+
+def _cut(text: str, limit: int) -> str:
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
+
+
+class _BoundedLoader(yaml.SafeLoader):
+    """PyYAML's safe loader without aliases, and with a nesting limit."""
+
+    def compose_node(self, parent, index):
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise yaml.composer.ComposerError(
+                None, None, f"aliases are not accepted (*{_cut(str(event.anchor), 40)}): write the value out",
+                event.start_mark)
+        self._depth = getattr(self, "_depth", 0) + 1
+        try:
+            if self._depth > MAX_DEPTH:
+                raise yaml.composer.ComposerError(None, None, f"nested deeper than {MAX_DEPTH} levels",
+                                                  self.peek_event().start_mark)
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+
+def _depth_ok(value: Any, limit: int = MAX_DEPTH) -> bool:
+    """JSON nesting within ``limit`` (iteratively: no recursion on a hostile file)."""
+    stack = [(value, 1)]
+    while stack:
+        item, depth = stack.pop()
+        if isinstance(item, (dict, list)):
+            if depth > limit:
+                return False
+            stack.extend((v, depth + 1) for v in (item.values() if isinstance(item, dict) else item))
+    return True
+
+
+def load_yaml_text(text: str):
+    """YAML text as read for an input file (safe, no aliases, bounded nesting)."""
+    loader = _BoundedLoader(text)
+    try:
+        return loader.get_single_data()
+    finally:
+        loader.dispose()
 
 
 class _Required:
@@ -53,19 +129,31 @@ def read_input(path: str | Path, fmt: str | None = None) -> tuple[dict, Checker]
     source = str(path)
     fmt = fmt or ("json" if source.lower().endswith(".json") else "yaml")
     try:
-        text = Path(path).read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        why = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
-        raise InputError(source, None, f"cannot read file: {why}") from exc
+        with open(path, "rb") as fh:
+            raw = fh.read(MAX_INPUT_BYTES + 1)
+    except OSError as exc:
+        raise InputError(source, None, f"cannot read file: {exc.strerror or exc}") from exc
+    if len(raw) > MAX_INPUT_BYTES:
+        raise InputError(source, None, f"cannot read file: larger than {MAX_INPUT_BYTES // 2**20} MiB")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        raise InputError(source, None, f"cannot read file: not UTF-8 text (byte 0x{raw[exc.start]:02x} on line "
+                                       f"{line}, offset {exc.start})") from exc
     check = Checker(source)
     if not text.strip():
         check.fail("top level", "file is empty")
     try:
-        data = json.loads(text) if fmt == "json" else yaml.safe_load(text)
+        data = json.loads(text) if fmt == "json" else load_yaml_text(text)
     except json.JSONDecodeError as exc:
-        raise InputError(source, None, f"not valid JSON: {exc}") from exc
+        raise InputError(source, None, f"not valid JSON: {_cut(str(exc), MAX_PROBLEM)}") from exc
     except yaml.YAMLError as exc:
         raise InputError(source, None, f"not valid YAML: {_yaml_problem(exc)}") from exc
+    except (RecursionError, MemoryError) as exc:
+        raise InputError(source, None, f"not valid {fmt.upper()}: nested too deeply or too large") from exc
+    if fmt == "json" and not _depth_ok(data):
+        check.fail("top level", f"nested deeper than {MAX_DEPTH} levels")
     if data is None:
         check.fail("top level", "file is empty")
     check.mapping(data, "top level")
@@ -79,8 +167,8 @@ def _yaml_problem(exc: yaml.YAMLError) -> str:
     if problem and mark is not None:
         context = getattr(exc, "context", None)
         text = f"{context}: {problem}" if context else problem
-        return f"{text} (line {mark.line + 1}, column {mark.column + 1})"
-    return " ".join(str(exc).split())
+        return f"{_cut(' '.join(text.split()), MAX_PROBLEM)} (line {mark.line + 1}, column {mark.column + 1})"
+    return _cut(" ".join(str(exc).split()), MAX_PROBLEM)
 
 
 class Checker:
@@ -91,7 +179,9 @@ class Checker:
         self.source = str(source)
 
     def fail(self, key: str | None, problem: str) -> NoReturn:
-        raise InputError(self.source, key, problem)
+        """Raise the InputError; the key and the problem are cut to one bounded line."""
+        key = None if key is None else _cut(_one_line(str(key)), MAX_KEY_SHOWN)
+        raise InputError(self.source, key, _cut(_one_line(str(problem)), MAX_PROBLEM))
 
     # --- single values -------------------------------------------------------------------------
     def mapping(self, value: Any, key: str) -> dict:
@@ -111,10 +201,10 @@ class Checker:
                maximum: float | None = None) -> float:
         """A finite int or float (not a bool) within ``[minimum, maximum]`` (``exclusive``: ``> minimum``)."""
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            self.fail(key, f"must be a number, got {_kind(value)} {value!r}")
+            self.fail(key, f"must be a number, got {_kind(value)} {shown(value)}")
         x = float(value)
         if not math.isfinite(x):
-            self.fail(key, f"must be finite, got {value!r}")
+            self.fail(key, f"must be finite, got {shown(value)}")
         if minimum is not None and (x < minimum or (exclusive and x == minimum)):
             self.fail(key, f"must be {'>' if exclusive else '>='} {minimum:g}, got {x:g}")
         if maximum is not None and x > maximum:
@@ -124,7 +214,7 @@ class Checker:
     def integer(self, value: Any, key: str, minimum: int | None = None, maximum: int | None = None) -> int:
         """An int (not a bool, not 2.0) within ``[minimum, maximum]``."""
         if isinstance(value, bool) or not isinstance(value, int):
-            self.fail(key, f"must be an integer, got {_kind(value)} {value!r}")
+            self.fail(key, f"must be an integer, got {_kind(value)} {shown(value)}")
         if minimum is not None and value < minimum:
             self.fail(key, f"must be >= {minimum}, got {value}")
         if maximum is not None and value > maximum:
@@ -134,27 +224,27 @@ class Checker:
     def boolean(self, value: Any, key: str) -> bool:
         """``true`` or ``false`` (not 0/1, not ``"yes"``)."""
         if not isinstance(value, bool):
-            self.fail(key, f"must be true or false, got {_kind(value)} {value!r}")
+            self.fail(key, f"must be true or false, got {_kind(value)} {shown(value)}")
         return value
 
     def string(self, value: Any, key: str) -> str:
         """A non-empty string."""
         if not isinstance(value, str) or not value.strip():
-            self.fail(key, f"must be a non-empty string, got {value!r}")
+            self.fail(key, f"must be a non-empty string, got {shown(value)}")
         return value
 
     def choice(self, value: Any, key: str, choices: Iterable[str]) -> str:
         """One of ``choices`` (exact spelling)."""
         choices = tuple(choices)
         if not isinstance(value, str) or value not in choices:
-            self.fail(key, f"must be one of {', '.join(choices)}, got {value!r}")
+            self.fail(key, f"must be one of {', '.join(choices)}, got {shown(value)}")
         return value
 
     # --- lists and mappings --------------------------------------------------------------------
     def list(self, value: Any, key: str, *, nonempty: bool = False, what: str = "values") -> list:
         """A list (``nonempty``: with at least one item); ``what`` names the items in the message."""
         if not isinstance(value, list) or (nonempty and not value):
-            self.fail(key, f"must be a {'non-empty ' if nonempty else ''}list of {what}, got {value!r}")
+            self.fail(key, f"must be a {'non-empty ' if nonempty else ''}list of {what}, got {shown(value)}")
         return value
 
     def numbers(self, value: Any, key: str, *, nonempty: bool = False, minimum: float | None = None,
@@ -164,7 +254,7 @@ class Checker:
         out = []
         for i, x in enumerate(items):
             if isinstance(x, bool) or not isinstance(x, (int, float)):
-                self.fail(f"{key}[{i}]", f"must be a list of numbers: item {i} is {_kind(x)} {x!r}")
+                self.fail(f"{key}[{i}]", f"must be a list of numbers: item {i} is {_kind(x)} {shown(x)}")
             out.append(self.number(x, f"{key}[{i}]", minimum=minimum, exclusive=exclusive, maximum=maximum))
         return out
 
@@ -174,7 +264,7 @@ class Checker:
         for i, x in enumerate(items):
             if not isinstance(x, str):
                 self.fail(f"{key}[{i}]", f"must be a {'non-empty ' if nonempty else ''}list of strings: "
-                                         f"item {i} is {_kind(x)} {x!r} (quote it)")
+                                         f"item {i} is {_kind(x)} {shown(x)} (quote it)")
         return items
 
     def string_map(self, value: Any, key: str) -> dict[str, str]:
@@ -182,9 +272,10 @@ class Checker:
         m = self.mapping(value, key)
         for k, v in m.items():
             if not isinstance(k, str) or not k:
-                self.fail(key, f"keys must be non-empty strings, got {k!r}")
+                self.fail(key, f"keys must be non-empty strings, got {shown(k)}")
             if not isinstance(v, str):
-                self.fail(_join(key, k), f"must be a string, got {_kind(v)} {v!r} (quote it: \"{v}\")")
+                self.fail(_join(key, k),
+                          f"must be a string, got {_kind(v)} {shown(v)} (quote it: \"{_cut(str(v), 40)}\")")
         return m
 
     def rows(self, value: Any, key: str, widths: tuple[int, ...], required_nonempty: bool) -> list[list]:
@@ -196,7 +287,7 @@ class Checker:
         for i, row in enumerate(value):
             if not isinstance(row, list) or len(row) not in widths:
                 want = " or ".join(str(w) for w in widths)
-                self.fail(f"{key}[{i}]", f"must be a list of {want} values, got {row!r}")
+                self.fail(f"{key}[{i}]", f"must be a list of {want} values, got {shown(row)}")
         return value
 
     def no_unknown_keys(self, mapping: dict, allowed: Iterable[str], path: str):

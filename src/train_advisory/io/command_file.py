@@ -8,6 +8,7 @@ import numpy as np
 
 from train_advisory.errors import InputError
 from train_advisory.io.checker import Checker, Section, read_input
+from train_advisory.model.line import MAX_LINE_LENGTH_M
 
 COMMAND_KEYS = {"start_m", "segment_length_m", "u"}
 # what `train-advisory optimize` writes to plan.json (one journey or its legs); only the segments are read
@@ -28,8 +29,8 @@ def load_command_file(path: str | Path):
         start, length, u = _plan_segments(check, check.section(data, "", PLAN_KEYS))
     else:
         top = check.section(data, "", COMMAND_KEYS)
-        start = top.number("start_m", minimum=0.0)
-        length = top.number("segment_length_m", minimum=0.0, exclusive=True)
+        start = top.number("start_m", minimum=0.0, maximum=MAX_LINE_LENGTH_M)
+        length = top.number("segment_length_m", minimum=0.0, exclusive=True, maximum=MAX_LINE_LENGTH_M)
         u = top.numbers("u", nonempty=True)
     for i, x in enumerate(u):
         if abs(x) > 1.0:
@@ -43,7 +44,8 @@ def _plan_segments(check: Checker, top: Section) -> tuple[float, float, list[flo
     top.list("legs", None)
     try:
         segs = top.sections("segments", PLAN_SEGMENT_KEYS, nonempty=True, what="segments")
-        rows = [(s.number("start_m", minimum=0.0), s.number("end_m", minimum=0.0), s.number("u")) for s in segs]
+        rows = [(s.number("start_m", minimum=0.0, maximum=MAX_LINE_LENGTH_M),
+                 s.number("end_m", minimum=0.0, maximum=MAX_LINE_LENGTH_M), s.number("u")) for s in segs]
     except InputError as exc:
         if exc.field == "segments":
             raise

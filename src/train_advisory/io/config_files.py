@@ -13,9 +13,19 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from train_advisory.io.atomic import write_text
 from train_advisory.io.checker import Checker, read_input
-from train_advisory.model.line import CurveSection, Line, Station, StepProfile, Tunnel
-from train_advisory.model.train import Capacity, Davis, LinearEfficiency, ModelEffects, Train, TunnelResistance
+from train_advisory.model.line import MAX_LINE_LENGTH_M, CurveSection, Line, Station, StepProfile, Tunnel
+from train_advisory.model.train import (
+    MAX_CARS,
+    MAX_TRAIN_LENGTH_M,
+    Capacity,
+    Davis,
+    LinearEfficiency,
+    ModelEffects,
+    Train,
+    TunnelResistance,
+)
 from train_advisory.units import kmh_to_mps, mps_to_kmh, permil_to_ratio
 
 MIN_CURVE_RADIUS_M = 100.0
@@ -73,7 +83,8 @@ def load_line(path: str | Path) -> Line:
     name = data.get("name") or line_id
     if not isinstance(name, str):
         check.fail("name", f"must be a string, got {name!r}")
-    length_m = check.number(check.get(data, "length_m", ""), "length_m", minimum=0.0, exclusive=True)
+    length_m = check.number(check.get(data, "length_m", ""), "length_m", minimum=0.0, exclusive=True,
+                            maximum=MAX_LINE_LENGTH_M)
     altitude = data.get("start_altitude_m")
     altitude = 0.0 if altitude is None else check.number(altitude, "start_altitude_m")
 
@@ -164,8 +175,8 @@ def load_train(path: str | Path) -> Train:
         check.fail("name", f"must be a string, got {name!r}")
     mass = num(data, "mass_kg", "", minimum=0.0, exclusive=True)
     k_corr = num(data, "rotating_mass_factor", "", minimum=1.0, maximum=1.5)
-    length = num(data, "length_m", "", minimum=0.0, exclusive=True)
-    cars = check.integer(check.get(data, "cars", ""), "cars", 1)
+    length = num(data, "length_m", "", minimum=0.0, exclusive=True, maximum=MAX_TRAIN_LENGTH_M)
+    cars = check.integer(check.get(data, "cars", ""), "cars", 1, MAX_CARS)
     davis_m = sub("davis", {"a_n", "b_n_per_mps", "c_n_per_mps2"})
     davis = Davis(num(davis_m, "a_n", "davis", minimum=0.0), num(davis_m, "b_n_per_mps", "davis", minimum=0.0),
                   num(davis_m, "c_n_per_mps2", "davis", minimum=0.0))
@@ -266,4 +277,4 @@ def train_to_dict(train: Train) -> dict:
 def save_train(train: Train, path: str | Path, header: str = "") -> None:
     text = yaml.safe_dump(train_to_dict(train), sort_keys=False)
     comment = "".join(f"# {line}\n" for line in header.splitlines())
-    Path(path).write_text(comment + text)
+    write_text(path, comment + text)   # atomically: a failed write leaves the previous file

@@ -6,6 +6,7 @@ from pathlib import Path
 
 from train_advisory.io.checker import read_input
 from train_advisory.model.journey import Journey
+from train_advisory.sim.simulator import MAX_RUNNING_TIME_S
 
 JOURNEY_KEYS = {"journey_id", "line_id", "train_id", "from", "to", "scheduled_running_time_s"}
 
@@ -26,6 +27,7 @@ def load_journey(path: str | Path) -> Journey:
     return Journey(
         journey_id=top.string("journey_id"), line_id=top.string("line_id"), train_id=top.string("train_id"),
         origin=place("from"), destination=place("to"),
-        scheduled_running_time_s=top.number("scheduled_running_time_s", None, minimum=0.0, exclusive=True),
+        scheduled_running_time_s=top.number("scheduled_running_time_s", None, minimum=0.0, exclusive=True,
+                                            maximum=MAX_RUNNING_TIME_S),
         source=str(path),
     )

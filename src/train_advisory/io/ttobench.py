@@ -23,8 +23,16 @@ from pathlib import Path
 import numpy as np
 
 from train_advisory.io.checker import Checker, Section, read_input
-from train_advisory.model.line import CurveSection, Line, Station, StepProfile, Tunnel
-from train_advisory.model.train import Capacity, Davis, LinearEfficiency, Train, TunnelResistance
+from train_advisory.model.line import MAX_LINE_LENGTH_M, CurveSection, Line, Station, StepProfile, Tunnel
+from train_advisory.model.train import (
+    MAX_CARS,
+    MAX_TRAIN_LENGTH_M,
+    Capacity,
+    Davis,
+    LinearEfficiency,
+    Train,
+    TunnelResistance,
+)
 from train_advisory.units import KMH_PER_MPS, kmh_to_mps, permil_to_ratio
 
 _FACTORS = {  # unit -> factor to SI
@@ -123,7 +131,7 @@ def load_ttobench_track(path: str | Path) -> Line:
     stop_entry = top.section("stops", {"unit", "values"}) if stops_ok else None
     if stop_entry is None or stop_entry.data.get("unit") != "m" or not stop_entry.data.get("values"):
         check.fail("stops", "must give 'unit': 'm' and a non-empty list of positions")
-    stops = stop_entry.numbers("values", nonempty=True, minimum=0.0)
+    stops = stop_entry.numbers("values", nonempty=True, minimum=0.0, maximum=MAX_LINE_LENGTH_M)
     if any(b <= a for a, b in zip(stops, stops[1:])):
         check.fail("stops.values", "stop positions must be strictly increasing")
     length = stops[-1]
@@ -199,7 +207,7 @@ def load_ttobench_train(path: str | Path) -> Train:
     ebrake_force = min(_scalar(top, "max reg braking force", ("kN",), **nonneg), inertia * d_max)
     pn_force = min(_scalar(top, "max pn braking force", ("kN",), default=0.0, **nonneg),
                    max(inertia * d_max - ebrake_force, 0.0))
-    cars = _scalar(top, "num coaches", ("-",), default=1.0, minimum=1.0)
+    cars = _scalar(top, "num coaches", ("-",), default=1.0, minimum=1.0, maximum=MAX_CARS)
     if not float(cars).is_integer():
         check.fail("num coaches.value", f"must be a whole number, got {cars:g}")
     _scalar(top, "num seats", ("-",), default=0.0, **nonneg)   # not used by the model
@@ -208,7 +216,7 @@ def load_ttobench_train(path: str | Path) -> Train:
         train_id=train_id,
         name=f"TTOBench {train_id} (no auxiliary power, no curve resistance, constant efficiencies)",
         mass_kg=mass, rotating_mass_factor=1.0 + rho,
-        length_m=_scalar(top, "length", ("m",), default=0.0, **nonneg),  # 0: a point mass when not given
+        length_m=_scalar(top, "length", ("m",), default=0.0, maximum=MAX_TRAIN_LENGTH_M, **nonneg),  # 0: point mass
         cars=int(cars),
         davis=Davis(_scalar(top, "rolling resistance r0", ("kN",), **nonneg),
                     _scalar(top, "rolling resistance r1", ("kN/(km/h)",), **nonneg),

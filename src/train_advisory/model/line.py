@@ -13,6 +13,11 @@ import numpy as np
 
 from train_advisory.errors import InputError
 
+# Bounds on what a line may be, checked where lines come in (the file loaders, the simulator): the
+# longest lines in service are some 2,000 km, a journey between two stops far less; every profile
+# is tabulated along the line, so its length bounds the memory and time of a simulator.
+MAX_LINE_LENGTH_M = 1_000_000.0
+
 
 @dataclass(frozen=True)
 class StepProfile:

@@ -11,6 +11,11 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 
+# Bounds on what a train may be, checked where trains come in (the file loaders, the simulator):
+# the per-car sums are computed car by car, so the number of cars bounds their cost.
+MAX_CARS = 200
+MAX_TRAIN_LENGTH_M = 5_000.0
+
 
 @dataclass(frozen=True)
 class Davis:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from train_advisory.io.atomic import write_text
 from train_advisory.planning.problem import JourneyProblem, Residuals
 from train_advisory.sim.simulator import Trajectory
 from train_advisory.units import J_PER_KWH
@@ -94,4 +95,5 @@ class Plan:
         }
 
     def write_json(self, path: str | Path, **extra) -> None:
-        Path(path).write_text(json.dumps(self.to_dict(**extra), indent=1))
+        """``plan.json``, atomically: a write that fails half-way leaves the previous file."""
+        write_text(path, json.dumps(self.to_dict(**extra), indent=1))

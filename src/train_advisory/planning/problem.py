@@ -13,14 +13,18 @@ Every candidate gets its constraint residuals in a :class:`Residuals`, and the c
 from __future__ import annotations
 
 import dataclasses
+import math
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
 
 from train_advisory.errors import InputError
 from train_advisory.model.journey import TimingWindow
-from train_advisory.sim.simulator import BatchResult, SegmentCommand, Simulator, Trajectory
+from train_advisory.sim.simulator import MAX_RUNNING_TIME_S, BatchResult, SegmentCommand, Simulator, Trajectory
 from train_advisory.units import J_PER_KWH, KMH_PER_MPS
+
+MAX_SEGMENTS = 2000   # the optimiser's dimension: 400 km in 200 m segments
 
 
 @dataclass(frozen=True)
@@ -75,6 +79,13 @@ class JourneyProblem:
 
     def __post_init__(self):
         where = self.sim.line.source or self.sim.line.line_id
+        for name in ("start_m", "destination_m", "arrival_time_s", "start_speed_mps", "start_time_s",
+                     "segment_length_m"):
+            value = getattr(self, name)
+            if not (isinstance(value, numbers.Real) and math.isfinite(value)):
+                raise InputError(where, name, f"must be a finite number, got {value!r}")
+        if self.segment_origin_m is not None and not math.isfinite(self.segment_origin_m):
+            raise InputError(where, "segment_origin_m", f"must be a finite number, got {self.segment_origin_m!r}")
         if not (0.0 <= self.start_m < self.destination_m):
             raise InputError(where, "journey", f"destination {self.destination_m:g} m is not ahead of "
                                                f"{self.start_m:g} m")
@@ -85,6 +96,17 @@ class JourneyProblem:
             raise InputError(where, "arrival_time_s", "the scheduled arrival is not after the start time")
         if not self.segment_length_m > 0:
             raise InputError(where, "segment_length_m", "must be > 0")
+        if self.segment_length_m > self.sim.line.length_m:
+            raise InputError(where, "segment_length_m", f"{self.segment_length_m:g} m is longer than the line "
+                                                        f"({self.sim.line.length_m:g} m)")
+        if self.arrival_time_s - self.start_time_s > MAX_RUNNING_TIME_S:
+            raise InputError(where, "arrival_time_s", f"a running time of {self.arrival_time_s - self.start_time_s:g} "
+                                                      f"s is more than {MAX_RUNNING_TIME_S:g} s")
+        segments = (self.destination_m - self.start_m) / self.segment_length_m
+        if segments > MAX_SEGMENTS:
+            raise InputError(where, "segment_length_m", f"{self.segment_length_m:g} m makes {math.ceil(segments)} "
+                                                        f"segments over {self.destination_m - self.start_m:g} m, "
+                                                        f"more than {MAX_SEGMENTS}: use longer segments")
         if self.segment_origin_m is None:
             object.__setattr__(self, "segment_origin_m", float(self.start_m))
 

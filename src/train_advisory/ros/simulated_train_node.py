@@ -188,9 +188,9 @@ class SimulatedTrainNode(Node):
         self.get_logger().info(f"arrived at {self.t:.1f} s, {summary['final_position_m']:.1f} m, "
                                f"{j_to_kwh(summary['net_energy_j']):.1f} kWh, {wall:.1f} s wall "
                                f"(x{self.t / max(wall, 1e-9):.1f})")
-        if self.p["summary_file"]:
-            with open(self.p["summary_file"], "w") as fh:
-                json.dump(summary, fh, indent=2)
+        if self.p["summary_file"]:   # atomically: a reader never sees half a summary
+            from train_advisory.io.atomic import write_text
+            write_text(self.p["summary_file"], json.dumps(summary, indent=2))
         if self.p["exit_on_arrival"]:
             self.context.try_shutdown()
 

@@ -16,14 +16,17 @@ line.
 
 from __future__ import annotations
 
+import math
+import numbers
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-from train_advisory.model.line import Line
+from train_advisory.errors import InputError
+from train_advisory.model.line import MAX_LINE_LENGTH_M, Line
 from train_advisory.model.track_profile import TrackProfile, build_track_profile
-from train_advisory.model.train import Train
+from train_advisory.model.train import MAX_CARS, MAX_TRAIN_LENGTH_M, Train
 from train_advisory.model.wind import WindProfile
 from train_advisory.sim import kernel
 from train_advisory.sim.kernel import ModelParams
@@ -31,6 +34,48 @@ from train_advisory.sim.kernel import ModelParams
 DEFAULT_DT_S = 0.5              # paper §3.2: RK4 with dt = 0.5 s after a convergence analysis
 DEFAULT_TIME_LIMIT_S = 4 * 3600.0
 _NO_CHECKPOINTS = np.zeros(0)
+
+# Bounds on what a simulator is asked (InputError beyond them, not a MemoryError or a hang): a run
+# records every step, so steps (time limit / dt) bound its memory (MAX_STEPS x 8 columns x 8 bytes
+# = 128 MB); speed targets are tabulated on the grid along the line.
+MIN_DT_S = 1e-3
+MAX_DT_S = 10.0
+MAX_STEPS = 2_000_000
+MAX_GRID_CELLS = 2_000_000
+MAX_RUNNING_TIME_S = 24 * 3600.0   # a scheduled running time (the files, the command line)
+SOURCE = "simulator"               # the source InputErrors of the simulator's own checks name
+
+
+def check_simulator_inputs(line: Line, train: Train, dt_s: float, grid_step_m: float) -> None:
+    """What :class:`Simulator` checks before it builds anything (InputError naming the value)."""
+    if not (isinstance(dt_s, numbers.Real) and math.isfinite(dt_s) and MIN_DT_S <= dt_s <= MAX_DT_S):
+        raise InputError(SOURCE, "dt_s", f"the time step must be within [{MIN_DT_S:g}, {MAX_DT_S:g}] s, "
+                                         f"got {dt_s!r}")
+    where = line.source or line.line_id
+    if not (math.isfinite(line.length_m) and 0.0 < line.length_m <= MAX_LINE_LENGTH_M):
+        raise InputError(where, "length_m", f"the line must be longer than 0 and at most {MAX_LINE_LENGTH_M:g} m, "
+                                            f"got {line.length_m:g}")
+    if not (math.isfinite(grid_step_m) and grid_step_m > 0.0) or line.length_m / grid_step_m > MAX_GRID_CELLS:
+        raise InputError(SOURCE, "grid_step_m", f"{grid_step_m:g} m makes more than {MAX_GRID_CELLS} grid cells "
+                                                f"over {line.length_m:g} m")
+    where = train.source or train.train_id
+    if isinstance(train.cars, bool) or not isinstance(train.cars, numbers.Integral) or not 1 <= train.cars <= MAX_CARS:
+        raise InputError(where, "cars", f"must be a whole number from 1 to {MAX_CARS}, got {train.cars!r}")
+    if not (math.isfinite(train.length_m) and 0.0 <= train.length_m <= MAX_TRAIN_LENGTH_M):
+        raise InputError(where, "length_m", f"must be within [0, {MAX_TRAIN_LENGTH_M:g}] m, got {train.length_m:g}")
+
+
+def check_steps(dt_s: float, start_time_s: float, time_limit_s: float) -> int:
+    """The number of steps a run from ``start_time_s`` to ``time_limit_s`` may take (InputError
+    when the limit is not finite or the steps are more than ``MAX_STEPS``)."""
+    if not (math.isfinite(start_time_s) and math.isfinite(time_limit_s)):
+        raise InputError(SOURCE, "time_limit_s", f"the start time and the time limit must be finite, got "
+                                                 f"{start_time_s:g} and {time_limit_s:g} s")
+    steps = int(np.ceil(max(time_limit_s - start_time_s, 0.0) / dt_s))
+    if steps > MAX_STEPS:
+        raise InputError(SOURCE, "dt_s", f"{time_limit_s - start_time_s:g} s at a time step of {dt_s:g} s is "
+                                         f"{steps} steps, more than {MAX_STEPS}: use a larger time step")
+    return steps
 
 
 @dataclass(frozen=True)
@@ -210,8 +255,7 @@ class Simulator:
 
     def __init__(self, line: Line, train: Train, wind: WindProfile | None = None, *,
                  dt_s: float = DEFAULT_DT_S, grid_step_m: float = 1.0, profile: TrackProfile | None = None):
-        if not dt_s > 0:
-            raise ValueError("dt_s must be > 0")
+        check_simulator_inputs(line, train, dt_s, grid_step_m)
         self.line = line
         self.train = train
         self.wind = wind
@@ -231,6 +275,10 @@ class Simulator:
     def run(self, driver: DriverInput, start_m: float, *, start_speed_mps: float = 0.0,
             start_time_s: float = 0.0, time_limit_s: float | None = None) -> Trajectory:
         t_limit = start_time_s + DEFAULT_TIME_LIMIT_S if time_limit_s is None else float(time_limit_s)
+        check_steps(self.dt_s, start_time_s, t_limit)
+        if isinstance(driver, SegmentCommand) and not math.isfinite(driver.start_m + driver.segment_length_m):
+            raise InputError(SOURCE, "segment_length_m", f"the command's segments must be finite, got "
+                                                         f"{driver.segment_length_m:g} m from {driver.start_m:g} m")
         if callable(driver) and not isinstance(driver, (SegmentCommand, SpeedTargetPolicy)):
             return self._run_python_policy(driver, start_m, start_speed_mps, start_time_s, t_limit)
         n_max = int(np.ceil((t_limit - start_time_s) / self.dt_s)) + 3
@@ -316,6 +364,9 @@ class Simulator:
         if u_batch.ndim != 2:
             raise ValueError("u_batch must be a 2-D array (n_pop, n_segments)")
         t_limit = start_time_s + DEFAULT_TIME_LIMIT_S if time_limit_s is None else float(time_limit_s)
+        check_steps(self.dt_s, start_time_s, t_limit)
+        if not (math.isfinite(segment_start_m) and math.isfinite(segment_length_m) and segment_length_m > 0):
+            raise InputError(SOURCE, "segment_length_m", f"must be finite and > 0, got {segment_length_m:g} m")
         out = np.zeros((u_batch.shape[0], kernel.BATCH_COLS))
         cp_pos = np.asarray(checkpoints_m, dtype=float).reshape(-1)
         cp_out = np.full((u_batch.shape[0], len(cp_pos), 2), np.nan)

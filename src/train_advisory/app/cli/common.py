@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from dataclasses import dataclass
 
@@ -15,6 +16,7 @@ from train_advisory.io.wind_file import load_wind
 from train_advisory.model.line import Line
 from train_advisory.model.train import Train
 from train_advisory.model.wind import WindProfile
+from train_advisory.sim.simulator import MAX_RUNNING_TIME_S
 from train_advisory.units import j_to_kwh, mps_to_kmh
 
 
@@ -59,9 +61,24 @@ def journey_request(args) -> JourneyRequest:
     if destination <= origin:
         raise InputError("--to", None, f"destination {destination:g} m is not ahead of the origin {origin:g} m")
     running_time = args.running_time
+    check_option("--running-time", running_time, 0.0, MAX_RUNNING_TIME_S, "s", low_open=True)
     if running_time is None and same_line and args.origin is None and args.destination is None:
         running_time = journey.scheduled_running_time_s
     return JourneyRequest(line, train, wind, origin, destination, running_time)
+
+
+def check_option(name: str, value: float | None, low: float, high: float, unit: str, *,
+                 low_open: bool = False) -> None:
+    """A numeric command-line option within ``[low, high]`` (``low_open``: ``(low, high]``), finite:
+    otherwise an InputError naming the option (one line, exit 2)."""
+    if value is None:
+        return
+    if not math.isfinite(value):
+        raise InputError(name, None, f"must be a finite number, got {value:g}")
+    if value < low or (low_open and value == low):
+        raise InputError(name, None, f"must be {'>' if low_open else '>='} {low:g} {unit}, got {value:g}")
+    if value > high:
+        raise InputError(name, None, f"must be <= {high:g} {unit}, got {value:g}")
 
 
 def trajectory_summary(traj, destination_m: float) -> dict:

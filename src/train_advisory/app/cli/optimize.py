@@ -9,12 +9,14 @@ from pathlib import Path
 
 import numpy as np
 
-from train_advisory.app.cli.common import ProgressBar, add_journey_args, journey_request
+from train_advisory.app.cli.common import ProgressBar, add_journey_args, check_option, journey_request
 from train_advisory.errors import InputError
 from train_advisory.io import resources
+from train_advisory.io.atomic import atomic_path, write_text
 from train_advisory.io.formats import load_line_file, load_train_file
 from train_advisory.io.ttobench import load_ttobench_journey, load_ttobench_track
 from train_advisory.io.wind_file import load_wind
+from train_advisory.model.line import MAX_LINE_LENGTH_M
 from train_advisory.planning import figures
 from train_advisory.planning.executors import make_executor
 from train_advisory.planning.multi_stop import assemble, plan_legs
@@ -48,7 +50,18 @@ def _settings(args) -> OptimizerSettings:
     return OptimizerSettings.load(args.settings or resources.config_dir() / "optimizer.yaml")
 
 
-def run_legs(args) -> int:
+def run(args) -> int:
+    check_option("--segment-length", args.segment_length, 0.0, MAX_LINE_LENGTH_M, "m", low_open=True)
+    check_option("--margin", args.margin, 0.0, 1000.0, "%")
+    try:
+        return _run_legs(args) if args.journey and args.journey.endswith(".json") else _run(args)
+    except InputError as exc:   # the problem's bounds on segments (<= the line, how many) name the option
+        if exc.field == "segment_length_m":
+            raise InputError("--segment-length", None, exc.problem) from exc
+        raise
+
+
+def _run_legs(args) -> int:
     """A TTOBench journey (stops with windows, timing points): planned leg by leg."""
     journey = load_ttobench_journey(args.journey)
     if args.line:
@@ -106,13 +119,16 @@ def run_legs(args) -> int:
                    "feasible": t.feasible},
         "legs": leg_dicts, "segments": segments,
     }
-    (out / "plan.json").write_text(json.dumps(doc, indent=1))
+    write_text(out / "plan.json", json.dumps(doc, indent=1))
     optimised = concatenate([lp.plan.trajectory for lp in planned.legs])
-    figures.fig6_population([rec for lr in legs for rec in lr.result.history], out / "fig6_population.png")
-    figures.fig7_compare({"optimised": optimised,
-                          "baseline (timetable driving)": concatenate([lp.baseline for lp in planned.legs])},
-                         sim.profile, out / "fig7_speed_energy.png")
-    figures.fig8_altitude(optimised, line, sim.profile, out / "fig8_speed_altitude.png")
+    with atomic_path(out / "fig6_population.png") as tmp:
+        figures.fig6_population([rec for lr in legs for rec in lr.result.history], tmp)
+    with atomic_path(out / "fig7_speed_energy.png") as tmp:
+        figures.fig7_compare({"optimised": optimised,
+                              "baseline (timetable driving)": concatenate([lp.baseline for lp in planned.legs])},
+                             sim.profile, tmp)
+    with atomic_path(out / "fig8_speed_altitude.png") as tmp:
+        figures.fig8_altitude(optimised, line, sim.profile, tmp)
     for i, lp in enumerate(planned.legs):
         lr, plan, r = lp.leg_result, lp.plan, lp.plan.residuals
         print(f"leg {i + 1}: {lr.leg.origin_m:g} -> {lr.leg.destination_m:g} m, depart {lr.departure_s:g} s, "
@@ -124,9 +140,7 @@ def run_legs(args) -> int:
     return 0 if t.feasible else 1
 
 
-def run(args) -> int:
-    if args.journey and args.journey.endswith(".json"):
-        return run_legs(args)
+def _run(args) -> int:
     req = journey_request(args)
     if args.margin is not None and args.running_time is not None:
         raise InputError("--margin", None, "give either --running-time or --margin, not both")
@@ -178,10 +192,13 @@ def run(args) -> int:
         extra["reference_energy_kwh"] = round(ref.energy_kwh, 3)
         extra["gap_pct"] = round(100 * (plan.energy_j / ref.energy_j - 1), 3)
         extra["reference_grid"] = dataclasses.asdict(ref.grid)
-    plan.write_json(out / "plan.json", **extra)
-    figures.fig6_population(result.history, out / "fig6_population.png")
-    figures.fig7_compare(runs, sim.profile, out / "fig7_speed_energy.png")
-    figures.fig8_altitude(plan.trajectory, req.line, sim.profile, out / "fig8_speed_altitude.png")
+    plan.write_json(out / "plan.json", **extra)   # every output atomically (io/atomic.py)
+    with atomic_path(out / "fig6_population.png") as tmp:
+        figures.fig6_population(result.history, tmp)
+    with atomic_path(out / "fig7_speed_energy.png") as tmp:
+        figures.fig7_compare(runs, sim.profile, tmp)
+    with atomic_path(out / "fig8_speed_altitude.png") as tmp:
+        figures.fig8_altitude(plan.trajectory, req.line, sim.profile, tmp)
     r = plan.residuals
     print(f"plan: {plan.energy_kwh:.1f} kWh in {plan.running_time_s:.1f} s "
           f"(baseline {extra['baseline_energy_kwh']:.1f} kWh, saving {extra['saving_pct']:.1f} %"

@@ -5,10 +5,12 @@ from __future__ import annotations
 import argparse
 import json
 
-from train_advisory.app.cli.common import add_journey_args, journey_request, trajectory_summary
+from train_advisory.app.cli.common import add_journey_args, check_option, journey_request, trajectory_summary
+from train_advisory.errors import InputError
 from train_advisory.io.command_file import load_command_file
 from train_advisory.planning.minimum_time import minimum_time_run
 from train_advisory.planning.timetable import timetable_run
+from train_advisory.sim import simulator
 from train_advisory.sim.simulator import Simulator
 from train_advisory.units import mps_to_kmh
 
@@ -26,6 +28,16 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    check_option("--dt", args.dt, simulator.MIN_DT_S, simulator.MAX_DT_S, "s")
+    try:
+        return _run(args)
+    except InputError as exc:   # the simulator's own bounds (steps = time limit / dt) name --dt here
+        if exc.source == simulator.SOURCE and exc.field == "dt_s":
+            raise InputError("--dt", None, exc.problem) from exc
+        raise
+
+
+def _run(args) -> int:
     req = journey_request(args)
     line, train, origin, destination = req.line, req.train, req.origin_m, req.destination_m
     sim = Simulator(line, train, req.wind, dt_s=args.dt)
