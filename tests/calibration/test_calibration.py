@@ -214,6 +214,7 @@ def test_calibrate_cli_skips_runs_of_another_train(tmp_path, monkeypatch, capsys
     import shutil
 
     import yaml
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "io"))   # the bag writer of the io tests
     from test_measured_runs import write
 
     from train_advisory.io.measured_run import read_run
