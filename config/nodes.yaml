@@ -22,6 +22,11 @@ simulated_train:
     speed_gain_per_mps: 0.1
     advice_timeout_s: 5.0
     exit_on_arrival: true
+recorder:
+  ros__parameters:
+    # output_dir: required, -p output_dir:=FOLDER (if FOLDER exists: FOLDER_1, FOLDER_2...)
+    topics: [/train/state, /train/energy, /wind/forecast, /advisory/advice]
+    flush_period_s: 0.5       # data fsynced and metadata.yaml rewritten this often (at most 1 s)
 wind:
   ros__parameters:
     use_sim_time: true
@@ -35,4 +40,12 @@ rosbridge:
     max_frame_bytes: 65536
     max_messages_per_s: 50.0
     max_clients: 200
+    reserved_display_slots: 4     # beyond max_clients, for the driver display's own origin only
+    max_clients_per_origin: 100   # clients without an Origin (roslibpy, tools) count as one origin
     max_queue_length: 100
+    handoff_queue: 1000           # ROS messages waiting for the websocket side (oldest dropped, counted)
+    diagnostics_period_s: 2.0     # the bridge's status (train_advisory/rosbridge) on /diagnostics
+    # Browsers: only the display's own origin (http://<Host>) may connect; other pages get HTTP 403.
+    # allowed_origins: ["http://dashboard.example:8080"] # more browser origins (scheme://host[:port])
+    # allowed_hosts: [das.train.example]                 # Host names besides 127.0.0.1, localhost, ::1, host
+    write_token: ""               # set: publishing /journey needs {"op": "auth", "mac": TOKEN} first

@@ -32,8 +32,11 @@ from train_advisory.planning.problem import JourneyProblem, Tolerances
 from train_advisory.sim.simulator import Simulator
 from train_advisory.units import kmh_to_mps
 
-# a short journey on the bundled line: Besancon platform (51.9 km) to 60 km, 300 s scheduled
-JOURNEY = JourneyTarget("short", origin_m=51_900.0, destination_m=60_000.0, departure_s=100.0, arrival_s=400.0)
+# a short journey on the bundled line: Besancon platform (51.9 km) to 60 km, 300 s scheduled (the
+# minimum-time run takes 221.5 s)
+JOURNEY = JourneyTarget("short", origin_m=51_900.0, destination_m=60_000.0, departure_s=100.0, arrival_s=400.0,
+                        line_id="lgv_rhin_rhone_est", train_id="tgv_dasye")
+LONGER = dataclasses.replace(JOURNEY, journey_id="longer", destination_m=70_000.0, arrival_s=500.0)
 SETTINGS = SessionSettings(initial_budget_s=1.0, replan_budget_s=0.5, replan_period_s=30.0,
                            drift=DriftThresholds(5.0, 3.0), stale_after_s=3.0)
 
@@ -58,7 +61,11 @@ def plans(bundled):
     fast = problem_from(sim, start_m=52_000.0, speed_mps=80.0)
     over = Plan.from_command(fast, np.ones(fast.n_segments))
     assert over.residuals.max_overspeed_mps > 10.0
-    return {"good": good, "over": over}
+    longer = JourneyProblem(sim, LONGER.origin_m, LONGER.destination_m, LONGER.arrival_s, start_speed_mps=0.0,
+                            start_time_s=LONGER.departure_s, segment_origin_m=LONGER.origin_m)
+    longer_plan = Plan.from_command(longer, feasible_start(longer).u)
+    assert longer_plan.residuals.feasible
+    return {"good": good, "over": over, "longer": longer_plan}
 
 
 def result(status, plan, reason="") -> ReplanResult:
@@ -132,36 +139,192 @@ def test_non_finite_energy_is_rejected_and_the_meter_kept(bundled):
     assert session.advice(10.0).consumed_energy_j == 4e6
 
 
-@pytest.mark.parametrize("changes, fragment", [
-    ({"destination_m": math.nan}, "destination_m is not finite"),
-    ({"arrival_s": math.inf}, "arrival_s is not finite"),
-    ({"destination_m": 140_000.0}, "destination_m 140000 is outside the line"),
-    ({"destination_m": 0.0, "origin_m": 0.0}, "destination_m 0 is outside the line"),
-    ({"origin_m": -5.0}, "origin_m -5 is outside the line"),
-    ({"destination_m": 50_000.0}, "not ahead of origin_m 51900"),
-    ({"arrival_s": 100.0}, "arrival_s 100 is not after departure_s 100"),
-])
-def test_a_bad_journey_is_rejected_and_the_current_one_kept(bundled, plans, changes, fragment):
+BAD_JOURNEYS = {   # kind: (changes, fragment of the reason); a msg_json ``null`` is a NaN too
+    "origin NaN": ({"origin_m": math.nan}, "origin_m is not finite"),
+    "destination NaN": ({"destination_m": math.nan}, "destination_m is not finite"),
+    "departure NaN": ({"departure_s": math.nan}, "departure_s is not finite"),
+    "arrival Infinity": ({"arrival_s": math.inf}, "arrival_s is not finite"),
+    "destination off the line": ({"destination_m": 140_000.0}, "destination_m 140000 is outside the line"),
+    "destination at 0": ({"destination_m": 0.0, "origin_m": 0.0}, "destination_m 0 is outside the line"),
+    "origin off the line": ({"origin_m": -5.0}, "origin_m -5 is outside the line"),
+    "destination behind": ({"destination_m": 50_000.0}, "not ahead of origin_m 51900"),
+    "arrival at departure": ({"arrival_s": 100.0}, "arrival_s 100 is not after departure_s 100"),
+    "arrival before departure": ({"arrival_s": 50.0}, "arrival_s 50 is not after departure_s 100"),
+    "faster than possible": ({"arrival_s": 300.0}, "scheduled running time 200.0 s (departure_s 100 to arrival_s "
+                                                   "300) is under the minimum running time 221.5 s"),
+    "another line": ({"line_id": "ch_stgallen_wil"}, "line_id 'ch_stgallen_wil' is not the line this stack runs "
+                                                     "('lgv_rhin_rhone_est')"),
+    "another train": ({"train_id": "flirt"}, "train_id 'flirt' is not the train this stack runs ('tgv_dasye')"),
+    "no line": ({"line_id": ""}, "line_id is empty (this stack runs line 'lgv_rhin_rhone_est')"),
+    "no train": ({"train_id": ""}, "train_id is empty (this stack runs train 'tgv_dasye')"),
+}
+
+
+@pytest.mark.parametrize("kind", list(BAD_JOURNEYS))
+def test_a_bad_journey_is_rejected_and_the_current_one_and_its_plan_kept(bundled, plans, kind):
+    changes, fragment = BAD_JOURNEYS[kind]
     session = with_plan(bundled, plans)
+    plan_id = session.plan_id
     verdict = session.receive_journey(dataclasses.replace(JOURNEY, journey_id="bad", **changes))
-    assert not verdict.accepted and fragment in verdict.reason
-    assert session.journey == JOURNEY and session.plan is plans["good"] and session.status is PlanStatus.OK
+    assert not verdict.accepted and fragment in verdict.reason, verdict.reason
+    assert session.journey == JOURNEY and session.pending_journey is None
+    assert session.plan is plans["good"] and session.plan_id == plan_id and session.status is PlanStatus.OK
+    assert session.next_replan(100.0).reason is not ReplanReason.NO_PLAN       # nothing to plan anew
+    out = session.plan_output()
+    assert out.journey == JOURNEY and out.plan is plans["good"] and out.status is PlanStatus.OK
     assert session.rejections(InputKind.JOURNEY).count == 1
-    assert session.diagnostics(100.0).values["rejected_journeys"] == "1"
-    with pytest.raises(InputError, match=re.escape(fragment)):
-        ReplanSession(bundled["sim"], dataclasses.replace(JOURNEY, **changes), source="j.yaml")
+    d = session.diagnostics(91.0)
+    assert d.values["rejected_journeys"] == "1" and fragment in d.values["last_journey_rejection"]
+    # the display's notice: which journey was rejected, why, and which one is kept
+    assert d.values["journey_notice"].startswith("journey 'bad' rejected: ") and fragment in d.values["journey_notice"]
+    assert d.values["journey_notice"].endswith("journey 'short' kept") and d.level is DiagnosticLevel.WARN
+    assert d.message.startswith("plan ok; journey 'bad' rejected")
+    if changes.get("line_id") != "" and changes.get("train_id") != "":   # the stack's own journey may omit them
+        with pytest.raises(InputError, match=re.escape(fragment)):
+            ReplanSession(bundled["sim"], dataclasses.replace(JOURNEY, **changes), source="j.yaml")
 
 
-def test_a_new_journey_drops_the_plan_and_asks_for_a_first_plan(bundled, plans):
+def test_a_journey_ending_where_the_train_already_is_is_rejected(bundled, plans):
     session = with_plan(bundled, plans)
+    on_plan(session, plans["good"], 58_000.0)
+    verdict = session.receive_journey(dataclasses.replace(JOURNEY, journey_id="behind", destination_m=57_000.0,
+                                                          arrival_s=1_000.0))
+    assert not verdict.accepted and "the train at 58000 m is already at or past destination_m 57000" in verdict.reason
+    assert session.plan is plans["good"] and session.status is PlanStatus.OK and session.journey == JOURNEY
+
+
+def test_a_new_journey_is_pending_and_replaces_the_plan_only_with_its_own_valid_first_plan(bundled, plans):
+    session = with_plan(bundled, plans)
+    old_id = session.plan_id
     on_plan(session, plans["good"], 53_000.0)
     assert session.next_replan(110.0).reason is ReplanReason.NOT_DUE
-    new = dataclasses.replace(JOURNEY, journey_id="longer", destination_m=70_000.0, arrival_s=500.0)
-    assert session.receive_journey(new).accepted
-    assert session.journey == new and session.plan is None
-    assert session.status is PlanStatus.NONE and session.reason == "new journey"
+    assert session.receive_journey(LONGER).accepted
+    # the current journey and its plan stay, marked degraded, until the new journey has a plan
+    assert session.journey == JOURNEY and session.pending_journey == LONGER
+    assert session.plan is plans["good"] and session.plan_id == old_id
+    assert session.status is PlanStatus.DEGRADED and "new journey longer pending" in session.reason
+    out = session.plan_output()
+    assert out.journey == JOURNEY and out.plan is plans["good"]
+    assert session.advice(110.0).plan_id == old_id and session.advice(110.0).action != "none"
+    assert session.diagnostics(110.0).values["pending_journey"] == "longer"
     decision = session.next_replan(110.0)
-    assert decision.reason is ReplanReason.NO_PLAN and decision.request.journey == new
+    assert decision.reason is ReplanReason.NO_PLAN and decision.request.journey == LONGER
+    assert decision.request.previous is None                   # a first plan, on the new journey's grid
+    assert session.next_replan(110.5, busy=True).reason is ReplanReason.BUSY
+    outcome = session.install(decision.request, result(PlanStatus.OK, plans["longer"]))
+    assert outcome.installed and outcome.status is PlanStatus.OK
+    assert session.journey == LONGER and session.pending_journey is None and session.plan is plans["longer"]
+    assert session.status is PlanStatus.OK and session.plan_id not in ("", old_id)
+    out = session.plan_output()
+    assert out.journey == LONGER and out.plan is plans["longer"]
+    assert session.rejections(InputKind.JOURNEY).count == 0 and session.diagnostics(111.0).values["journey_id"] == \
+        "longer"
+
+
+def test_a_replan_for_the_old_journey_is_never_installed_under_the_new_one(bundled, plans):
+    session = with_plan(bundled, plans)
+    on_plan(session, plans["good"], 53_000.0)
+    old_request = session.next_replan(1_000.0).request          # a periodic replan of JOURNEY, in flight...
+    assert old_request.journey == JOURNEY
+    assert session.receive_journey(LONGER).accepted               # ...when a new journey comes
+    new_request = session.next_replan(1_000.0).request
+    assert session.install(new_request, result(PlanStatus.OK, plans["longer"])).installed
+    late = session.install(old_request, result(PlanStatus.OK, plans["good"]))
+    assert late.kind is ReplanOutcomeKind.DROPPED and "journey changed" in late.reason
+    out = session.plan_output()
+    assert out.journey == LONGER and out.plan is plans["longer"] and session.status is PlanStatus.OK
+    # a failure of the old journey's replan does not touch the new journey's plan either
+    assert session.fail(old_request, "replan failed: boom").kind is ReplanOutcomeKind.DROPPED
+    assert session.status is PlanStatus.OK and session.plan is plans["longer"]
+
+
+def test_a_replan_of_the_current_journey_while_another_is_pending_is_kept_under_the_current_one(bundled, plans):
+    session = with_plan(bundled, plans)
+    on_plan(session, plans["good"], 53_000.0)
+    old_request = session.next_replan(1_000.0).request
+    assert session.receive_journey(LONGER).accepted
+    other = dataclasses.replace(plans["good"], energy_j=plans["good"].energy_j + 1.0)
+    assert session.install(old_request, result(PlanStatus.OK, other)).installed
+    assert session.journey == JOURNEY and session.plan is other and session.status is PlanStatus.DEGRADED
+    # the new journey's first plan fails: the current journey's status comes back (that of ``other``)
+    assert session.install(session.next_replan(1_001.0).request, result(PlanStatus.DEGRADED, None, "x")).kind \
+        is ReplanOutcomeKind.JOURNEY_REJECTED
+    assert session.journey == JOURNEY and session.plan is other and session.status is PlanStatus.OK
+
+
+def _failed(plans):
+    over_limit = result(PlanStatus.OK, plans["over"])
+    no_plan = result(PlanStatus.DEGRADED, None, "the replanned command exceeds the speed limit; not returned")
+    missed = plans["longer"]
+    missed = dataclasses.replace(missed, residuals=dataclasses.replace(missed.residuals, feasible=False))
+    off_tolerance = result(PlanStatus.DEGRADED, missed, "the plan misses a punctuality tolerance")
+    nan_energy = result(PlanStatus.OK, dataclasses.replace(plans["longer"], energy_j=math.nan))
+    return {"over the limit": over_limit, "no plan": no_plan, "off tolerance": off_tolerance,
+            "NaN energy": nan_energy}
+
+
+@pytest.mark.parametrize("kind", ["over the limit", "no plan", "off tolerance", "NaN energy", "raises"])
+def test_a_new_journey_whose_first_plan_fails_is_rejected_and_the_old_journey_and_plan_kept(bundled, plans, kind):
+    session = with_plan(bundled, plans)
+    old_id = session.plan_id
+    on_plan(session, plans["good"], 53_000.0)
+    assert session.receive_journey(LONGER).accepted and session.status is PlanStatus.DEGRADED
+    request = session.next_replan(110.0).request
+    if kind == "raises":    # what a NaN journey did before: the replan raised
+        outcome = session.fail(request, "replan failed: cannot convert float NaN to integer")
+    else:
+        outcome = session.install(request, _failed(plans)[kind])
+    assert outcome.kind is ReplanOutcomeKind.JOURNEY_REJECTED and not outcome.installed
+    assert session.journey == JOURNEY and session.pending_journey is None
+    assert session.plan is plans["good"] and session.plan_id == old_id
+    assert session.status is PlanStatus.OK and session.reason == ""            # the status it had before
+    tally = session.rejections(InputKind.JOURNEY)
+    assert tally.count == 1 and tally.last_reason.startswith("journey 'longer': its first plan")
+    d = session.diagnostics(110.0)
+    assert d.level is DiagnosticLevel.WARN and "journey 'longer' rejected" in d.values["journey_notice"]
+    assert d.values["rejected_journeys"] == "1" and d.values["pending_journey"] == ""
+    out = session.plan_output()
+    assert out.journey == JOURNEY and out.plan is plans["good"]
+    # replanning goes on for the kept journey, and the notice goes once a journey is taken
+    assert session.next_replan(200.0).request.journey == JOURNEY
+    assert session.receive_journey(LONGER).accepted and session.journey_notice == ""
+
+
+def test_a_pending_journey_the_train_has_run_past_is_rejected(bundled, plans):
+    session = with_plan(bundled, plans)
+    on_plan(session, plans["good"], 53_000.0)
+    short = dataclasses.replace(JOURNEY, journey_id="shorter", destination_m=56_000.0, arrival_s=400.0)
+    assert session.receive_journey(short).accepted
+    on_plan(session, plans["good"], 56_000.0)
+    decision = session.next_replan(300.0)
+    assert decision.request is None or decision.request.journey == JOURNEY
+    assert session.pending_journey is None and session.journey == JOURNEY and session.plan is plans["good"]
+    assert "already at or past destination_m 56000" in session.rejections(InputKind.JOURNEY).last_reason
+
+
+def test_the_same_journey_again_changes_nothing_and_the_current_one_cancels_a_pending_one(bundled, plans):
+    session = with_plan(bundled, plans)
+    plan_id = session.plan_id
+    assert session.receive_journey(JOURNEY).accepted           # a latched journey delivered again
+    assert session.pending_journey is None and session.plan_id == plan_id and session.status is PlanStatus.OK
+    assert session.receive_journey(LONGER).accepted
+    assert session.receive_journey(LONGER).accepted and session.pending_journey == LONGER
+    assert session.receive_journey(JOURNEY).accepted
+    assert session.pending_journey is None and session.status is PlanStatus.OK and session.plan_id == plan_id
+
+
+def test_the_minimum_running_time_is_computed_once_per_origin_and_destination(bundled, plans, monkeypatch):
+    from train_advisory.onboard import session as session_module
+    calls = []
+    real = session_module.minimum_time_run
+    monkeypatch.setattr(session_module, "minimum_time_run", lambda *a, **k: calls.append(a[1:]) or real(*a, **k))
+    session = with_plan(bundled, plans)
+    assert calls == [(JOURNEY.origin_m, JOURNEY.destination_m)]     # the session's own journey
+    assert session.minimum_running_time_s(JOURNEY.origin_m, JOURNEY.destination_m) == pytest.approx(221.5, abs=0.1)
+    later = dataclasses.replace(JOURNEY, journey_id="later", departure_s=200.0, arrival_s=500.0)
+    assert session.receive_journey(later).accepted
+    assert len(calls) == 1                                          # same origin and destination: cached
+    assert session.receive_journey(LONGER).accepted and len(calls) == 2
 
 
 def test_a_wind_forecast_rebuilds_the_simulator_and_makes_a_replan_due():
@@ -335,9 +498,17 @@ def test_a_result_for_a_replaced_journey_is_dropped(bundled, plans):
     session = session_on(bundled["sim"])
     session.receive_state(JOURNEY.origin_m, 0.0, 60.0)
     request = first_request(session, 60.0)
-    session.receive_journey(dataclasses.replace(JOURNEY, journey_id="next"))
-    outcome = session.install(request, result(PlanStatus.OK, plans["good"]))
-    assert outcome.kind is ReplanOutcomeKind.DROPPED and session.plan is None and session.status is PlanStatus.NONE
+    nxt = dataclasses.replace(JOURNEY, journey_id="next", departure_s=200.0, arrival_s=500.0)
+    assert session.receive_journey(nxt).accepted
+    assert session.status is PlanStatus.NONE and session.reason == "new journey next pending"
+    # not replaced yet: the current journey's first plan is still its own
+    assert session.install(request, result(PlanStatus.OK, plans["good"])).installed and session.journey == JOURNEY
+    request = session.next_replan(60.0).request
+    assert request.journey == nxt
+    assert session.install(request, result(PlanStatus.OK, plans["longer"])).installed and session.journey == nxt
+    stale = ReplanRequest(ReplanReason.PERIOD, session.sample, plans["good"], JOURNEY, bundled["sim"], 0)
+    outcome = session.install(stale, result(PlanStatus.OK, plans["good"]))
+    assert outcome.kind is ReplanOutcomeKind.DROPPED and session.plan is plans["longer"]
 
 
 # -- outputs --------------------------------------------------------------------------------------

@@ -470,3 +470,75 @@ def test_the_wind_node_publishes_the_forecast_of_a_bag_latched():
     bad = subprocess.run([str(BIN / "train-advisory-wind"), "--ros-args", "-p", "bag:=/nonexistent"],
                          env=env_for(60), capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "/nonexistent" in bad.stderr
+
+
+def test_a_nan_journey_during_a_running_stack_is_rejected_and_the_train_keeps_its_plan(tmp_path):
+    """The issue's bad journey (``origin_m`` NaN, arrival Infinity) on /journey while the train
+    runs: rejected, counted and noticed in /diagnostics; the plan and the advice go on. The
+    journey is latched: a restarted replanner gets it again and rejects it again."""
+    from train_advisory_msgs.msg import AdvisoryPlan, Journey
+
+    from train_advisory.ros.common import LATCHED
+    config = {"nodes": [
+        {"name": "replanner", "command": ["train-advisory-replanner", "--ros-args", "--params-file", PARAMS]},
+        {"name": "simulated_train", "command": ["train-advisory-simulated-train", "--ros-args", "--params-file",
+                                                PARAMS, "-p", "rate:=2.0"], "restart": False},
+    ]}
+    cfg = tmp_path / "stack.yaml"
+    cfg.write_text(yaml.safe_dump(config))
+    stack = subprocess.Popen([str(BIN / "train-advisory"), "stack", "--config", str(cfg)], stdout=subprocess.PIPE,
+                             stderr=subprocess.STDOUT, text=True, env=env_for(63))
+    probe = Probe(63)
+    lines = []
+    import threading
+    reader = threading.Thread(target=lambda: lines.extend(iter(stack.stdout.readline, "")), daemon=True)
+    reader.start()
+    try:
+        advice, plans, diags = [], [], []
+        probe.node.create_subscription(Advice, "/advisory/advice", advice.append, STREAM)
+        probe.node.create_subscription(AdvisoryPlan, "/advisory/plan", plans.append, LATCHED)
+        probe.node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, STREAM)
+
+        def replanner_values():
+            for msg in reversed(diags):
+                for s in msg.status:
+                    if s.name == "train_advisory/replanner":
+                        return {kv.key: kv.value for kv in s.values}
+            return {}
+
+        assert probe.spin_until(lambda: any(m.status == Advice.STATUS_OK and m.speed_mps > 0.0 for m in advice), 120)
+        plan = next(p for p in reversed(plans) if p.status == AdvisoryPlan.STATUS_OK)
+        journey = probe.node.create_publisher(Journey, "/journey", LATCHED)
+        assert probe.spin_until(lambda: journey.get_subscription_count() > 0, 30)
+        journey.publish(Journey(journey_id="nan_journey", line_id="lgv_rhin_rhone_est", train_id="tgv_dasye",
+                                origin_m=math.nan, destination_m=131_000.0, departure_time_s=0.0,
+                                scheduled_arrival_time_s=math.inf))
+        assert probe.spin_until(lambda: int(replanner_values().get("rejected_journeys", 0)) >= 1, 20), \
+            replanner_values()
+        notice = replanner_values()["journey_notice"]
+        assert "journey 'nan_journey' rejected: origin_m is not finite" in notice
+        assert "journey 'besancon_belfort' kept" in notice
+        advice.clear()
+        probe.spin_until(lambda: False, 6.0)
+        assert len(advice) >= 5
+        assert all(a.plan_id == plan.plan_id and a.status != Advice.STATUS_NONE and a.action != "none"
+                   for a in advice), [(a.plan_id, a.status, a.action) for a in advice]
+        assert advice[-1].position_m > advice[0].position_m          # the train drives on
+        assert plans[-1].plan_id == plan.plan_id and plans[-1].journey_id == "besancon_belfort"
+        # a restarted replanner gets the latched journey again: rejected again, and it plans its own
+        pid = int(next(re.search(r"started replanner \(pid (\d+)\)", x).group(1) for x in list(lines)
+                       if "started replanner" in x))
+        os.kill(pid, signal.SIGKILL)
+        assert probe.spin_until(lambda: any("restarting replanner" in x for x in list(lines)), 30), lines
+        diags.clear()
+        advice.clear()
+        assert probe.spin_until(lambda: any(a.status == Advice.STATUS_OK and a.action != "none" for a in advice), 120)
+        assert probe.spin_until(lambda: int(replanner_values().get("rejected_journeys", 0)) >= 1, 20)
+        assert "origin_m is not finite" in replanner_values()["journey_notice"]
+        assert replanner_values()["journey_id"] == "besancon_belfort"
+    finally:
+        probe.close()
+        stack.send_signal(signal.SIGINT)
+        stack.wait(timeout=30)
+        reader.join(timeout=5)
+    assert any("rejected /journey 'nan_journey'" in x for x in lines), "".join(lines)[-3000:]

@@ -1,6 +1,7 @@
 // Driver display: connects to the stack's rosbridge endpoint (same host and port as this page)
-// with roslibjs, and shows the advice, the plan ahead and the plan status. SI on the wire; km/h
-// and kWh on the screen only.
+// with roslibjs, and shows the advice, the plan ahead and the plan status, and from the
+// replanner's diagnostics a journey it rejected (the current journey and plan are kept). SI on
+// the wire; km/h and kWh on the screen only.
 "use strict";
 
 const KMH_PER_MPS = 3.6;
@@ -9,7 +10,9 @@ const AHEAD_M = 10000;
 const STATUS = ["ok", "degraded", "stale", "infeasible", "none"];
 const $ = (id) => document.getElementById(id);
 
-const state = { plan: null, advice: null, lastAdvice: 0 };
+const REPLANNER = "train_advisory/replanner";   // its status in /diagnostics
+
+const state = { plan: null, advice: null, lastAdvice: 0, notice: "" };
 window.dmi = state;  // for tests and curious integrators
 
 function fmt(x, digits) {
@@ -60,6 +63,22 @@ function onPlan(p) {
     `${fmt(p.predicted_energy_j / J_PER_KWH, 0)} kWh, arrival error ${fmt(p.arrival_time_error_s, 1)} s`;
   if (!state.advice) setStatus(p.status, p.status_reason);
   draw();
+}
+
+// the replanner's journey notice: why the latest journey it received was rejected ("" once one is taken)
+function onDiagnostics(d) {
+  const status = (d.status || []).find((x) => x.name === REPLANNER);
+  if (!status) return;
+  const kv = Object.fromEntries((status.values || []).map((x) => [x.key, x.value]));
+  state.notice = kv.journey_notice || "";
+  const notice = $("notice");
+  if (state.notice) {
+    notice.className = "banner notice";
+    notice.textContent = "Journey not taken — " + state.notice.charAt(0).toUpperCase() + state.notice.slice(1);
+  } else {
+    notice.className = "banner notice hidden";
+    notice.textContent = "";
+  }
 }
 
 function draw() {
@@ -123,6 +142,9 @@ function connect() {
                        throttle_rate: 200, queue_length: 1 }).subscribe(onAdvice);
     new ROSLIB.Topic({ ros, name: "/advisory/plan", messageType: "train_advisory_msgs/msg/AdvisoryPlan",
                        queue_length: 1 }).subscribe(onPlan);
+    // not throttled: several nodes publish there, a throttle could keep only another node's status
+    new ROSLIB.Topic({ ros, name: "/diagnostics", messageType: "diagnostic_msgs/msg/DiagnosticArray",
+                       throttle_rate: 0, queue_length: 5 }).subscribe(onDiagnostics);
   });
   ros.on("error", () => { $("connection").className = "badge bad"; $("connection").textContent = "error"; });
   ros.on("close", () => {

@@ -10,10 +10,18 @@ ros2msg schemas it carries.
 
 Every problem raises :class:`BagError` naming the bag, the topic (and message index) and what is
 wrong; :func:`read_runs` collects those errors and goes on with the other bags.
+
+A bag cut short at the end (a recorder killed, a machine that lost power, a copy that stopped)
+is salvaged: its records are read in order (:class:`~train_advisory.io.rosbag.McapScan`) up to
+the first incomplete one, the run is checked as usual on that complete part, and a
+:class:`BagSalvageWarning` says how many messages were kept (``MeasuredRun.salvaged`` too). A bag
+so damaged that no run message is left is still a :class:`BagError`. So is a rosbag2 folder
+without ``metadata.yaml`` unless it holds an MCAP file (an unfinished recording), read as above.
 """
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,7 +32,7 @@ from train_advisory.errors import InputError
 from train_advisory.io import topics
 from train_advisory.io.config_files import load_line, load_train
 from train_advisory.io.resources import config_dir
-from train_advisory.io.rosbag import typestore
+from train_advisory.io.rosbag import McapScan, mcap_file_of, typestore
 from train_advisory.model.line import Line
 from train_advisory.model.train import Train
 from train_advisory.model.wind import WindProfile
@@ -42,6 +50,10 @@ STATE_GAP_S = 30.0          # longest gap between two kinematic samples
 
 class BagError(InputError):
     """A bag that cannot be used; ``source`` is the bag, ``field`` the topic."""
+
+
+class BagSalvageWarning(UserWarning):
+    """A bag truncated or damaged at the end was read up to its last complete record."""
 
 
 @dataclass(frozen=True)
@@ -63,6 +75,7 @@ class MeasuredRun:
     consumed_j: np.ndarray
     regenerated_j: np.ndarray
     start_stamp_ns: int
+    salvaged: str | None = None   # why only the complete part of a damaged bag was read; None: read whole
 
     @property
     def net_j(self) -> np.ndarray:
@@ -84,11 +97,16 @@ def _stamp_ns(msg) -> int:
 
 
 def _bag_location(path: Path) -> Path:
-    """The rosbag2 folder, or a bare MCAP file (as written by tools without rosbag2's metadata)."""
+    """The rosbag2 folder, or a bare MCAP file (as written by tools without rosbag2's metadata, or
+    the only MCAP file of a folder whose recording never wrote its metadata.yaml)."""
     if path.is_file() and path.suffix == ".mcap":
         return path.parent if (path.parent / "metadata.yaml").is_file() else path
     if not path.exists():
         raise BagError(str(path), None, "no such bag")
+    if path.is_dir() and not (path / "metadata.yaml").is_file():
+        mcaps = sorted(p for p in path.glob("*.mcap") if not p.name.startswith("."))
+        if len(mcaps) == 1:
+            return mcaps[0]
     if not path.is_dir() or not (path / "metadata.yaml").is_file():
         raise BagError(str(path), None, "not a rosbag2 folder (expected a folder with metadata.yaml and an MCAP "
                                         "file) nor an .mcap file")
@@ -117,9 +135,55 @@ def _read_bare_mcap(path: Path) -> dict[str, list]:
     return out
 
 
-def _read_messages(folder: Path) -> dict[str, list]:
-    if folder.is_file():
-        return _read_bare_mcap(folder)
+def _salvage(src: str, mcap: Path, cause: Exception) -> tuple[dict[str, list], str]:
+    """The run topics' messages of every complete record of ``mcap``, decoded with this project's
+    types, each topic in log-time order; and what was salvaged. A :class:`BagError` when none is left."""
+    why = f"cannot be read ({type(cause).__name__}: {cause}); truncated or corrupt MCAP?"
+    scan = McapScan(mcap)
+    store = typestore()
+    stamped: dict[str, list] = {}
+    for msg in scan.messages():
+        channel = scan.channels[msg.channel_id]
+        want = TYPES.get(channel.topic)
+        if want is None:
+            continue
+        schema = scan.schemas.get(channel.schema_id)
+        if schema is None or schema.name != want:
+            raise BagError(src, channel.topic, f"has type {schema.name if schema else '?'}, expected {want}")
+        try:
+            decoded = store.deserialize_cdr(msg.data, want)
+        except Exception as exc:  # noqa: BLE001 - a complete record with a bad payload
+            raise BagError(src, channel.topic, f"{why} A message at log time {msg.log_time} does not decode "
+                                               f"({type(exc).__name__}: {exc})") from exc
+        stamped.setdefault(channel.topic, []).append((msg.log_time, decoded))
+    kept = sum(len(v) for v in stamped.values())
+    if not kept:
+        raise BagError(src, None, f"{why} Nothing usable is left: no complete run message in {mcap.name} "
+                                  f"({scan.problem or 'no messages'})") from cause
+    out = {topic: [m for _, m in sorted(items, key=lambda x: x[0])] for topic, items in stamped.items()}
+    where = scan.problem or f"rosbags cannot read it ({type(cause).__name__}: {cause}), its records can"
+    note = (f"{mcap.name}: {where}; the complete part is used: {kept} messages kept "
+            f"({', '.join(f'{t} {len(v)}' for t, v in out.items())})")
+    return out, note
+
+
+def _read_messages(folder: Path) -> tuple[dict[str, list], str | None]:
+    """The run topics' messages, and a note when only the complete part of a damaged bag was read."""
+    try:
+        return (_read_bare_mcap(folder) if folder.is_file() else _read_folder(folder)), None
+    except BagError as exc:
+        if exc.__cause__ is None:
+            raise      # a type mismatch, not damage
+        cause = exc.__cause__
+    try:
+        mcap = folder if folder.is_file() else mcap_file_of(folder)
+    except InputError as exc:
+        raise BagError(str(folder), None, f"cannot be read ({type(cause).__name__}: {cause}); {exc.problem}") \
+            from cause
+    return _salvage(str(folder), mcap, cause)
+
+
+def _read_folder(folder: Path) -> dict[str, list]:
     from rosbags.highlevel import AnyReader
 
     src = str(folder)
@@ -167,7 +231,20 @@ def read_run(path: str | Path, line: Line | None = None, train: Train | None = N
     """Read and check one bag; ``line``/``train`` default to ``config/`` entries named by RunInfo."""
     folder = _bag_location(Path(path))
     src = str(folder)
-    msgs = _read_messages(folder)
+    msgs, salvaged = _read_messages(folder)
+    if salvaged:
+        warnings.warn(BagSalvageWarning(f"{src}: {salvaged}"), stacklevel=2)
+    try:
+        return _checked_run(folder, msgs, line, train, salvaged)
+    except BagError as exc:
+        if not salvaged:
+            raise
+        raise BagError(exc.source, exc.field, f"{exc.problem} (the bag is damaged at the end: {salvaged})") from exc
+
+
+def _checked_run(folder: Path, msgs: dict[str, list], line: Line | None, train: Train | None,
+                 salvaged: str | None) -> MeasuredRun:
+    src = str(folder)
     if not msgs:
         raise BagError(src, None, "the bag holds no messages on the run topics "
                                   f"({', '.join(TYPES)}): empty bag")
@@ -245,7 +322,7 @@ def read_run(path: str | Path, line: Line | None = None, train: Train | None = N
         run_id=str(info.run_id) or folder.stem, bag=folder, line=line, train=train.with_mass(float(info.mass_kg)),
         wind=wind, departure_m=dep, arrival_m=arr, scheduled_running_time_s=float(info.scheduled_running_time_s),
         state_t_s=(t_ns - t0) / 1e9, position_m=pos, speed_mps=speed, meter_t_s=(m_ns - t0) / 1e9,
-        consumed_j=cons, regenerated_j=regen, start_stamp_ns=t0,
+        consumed_j=cons, regenerated_j=regen, start_stamp_ns=t0, salvaged=salvaged,
     )
 
 

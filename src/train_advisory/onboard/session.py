@@ -4,13 +4,22 @@ A :class:`ReplanSession` holds the latest train sample, the journey target, the 
 train, wind forecast), the installed plan and its status. It validates every input (and counts
 what it rejects, with the reason), decides when a replan is due, builds the problem of a replan,
 installs a replan's result or keeps the last valid plan marked degraded, and gives the advice,
-the plan and the diagnostics as named results. The replanner node only moves messages in and
+the plan and the diagnostics as named results.
+
+A new journey is checked on receipt (finite numbers, on the line, destination ahead, the line and
+train this session runs, arrival after departure and no earlier than the minimum running time
+allows) and then only *pending*: the current journey and its plan stay (the plan marked degraded,
+"new journey ... pending") until the new journey's own first plan is valid; then journey and plan
+change together. A rejected journey (on receipt, or because its first plan failed) changes
+nothing but the count of rejections and the journey notice of the diagnostics. A replan's result
+is installed only for the journey it was made for. The replanner node only moves messages in and
 out; it calls the session from several threads (input callbacks, timers, the replan worker), so
 every method takes the session's lock, except the optimisation itself, which runs unlocked.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 import time
@@ -25,6 +34,7 @@ from train_advisory.errors import InputError
 from train_advisory.model.wind import WindProfile
 from train_advisory.onboard import advice as advisor
 from train_advisory.onboard.replan import PlanStatus, ReplanResult, replan
+from train_advisory.planning.minimum_time import minimum_time_run
 from train_advisory.planning.optimizer import OptimizerSettings
 from train_advisory.planning.plan import Plan
 from train_advisory.planning.problem import JourneyProblem, Tolerances
@@ -33,8 +43,8 @@ from train_advisory.sim.simulator import Simulator
 __all__ = [
     "AdviceOutput", "DiagnosticLevel", "DiagnosticsSnapshot", "InputKind", "InputVerdict", "JourneyTarget",
     "PlanOutput", "PlanStatus", "RejectionTally", "ReplanDecision", "ReplanOutcome", "ReplanOutcomeKind",
-    "ReplanReason", "ReplanRequest", "ReplanSession", "SessionSettings", "TrainSample", "plan_acceptable",
-    "replan_start_time_s",
+    "ReplanReason", "ReplanRequest", "ReplanSession", "SessionSettings", "TrainSample", "first_plan_valid",
+    "plan_acceptable", "replan_start_time_s",
 ]
 
 
@@ -53,13 +63,16 @@ class TrainSample:
 @dataclass(frozen=True)
 class JourneyTarget:
     """Where and when the train is to go: from ``origin_m`` (the platform it departs from, not
-    before ``departure_s``) to a stop at ``destination_m`` at ``arrival_s``."""
+    before ``departure_s``) to a stop at ``destination_m`` at ``arrival_s``; on line ``line_id``
+    with train ``train_id`` ("" when not given: a received journey must give both)."""
 
     journey_id: str
     origin_m: float
     destination_m: float
     departure_s: float
     arrival_s: float
+    line_id: str = ""
+    train_id: str = ""
 
     def invalid_reason(self, line_length_m: float) -> str | None:
         """Why this target cannot be planned on a line of ``line_length_m``; None when it can."""
@@ -147,9 +160,10 @@ class ReplanDecision:
 
 
 class ReplanOutcomeKind(StrEnum):
-    INSTALLED = "installed"    # the result's plan is the session's plan now
+    INSTALLED = "installed"    # the result's plan is the session's plan now (with its journey)
     DEGRADED = "degraded"      # no plan installed; the last valid plan (if any) is kept, marked degraded
     DROPPED = "dropped"        # the journey changed while the replan ran; its result was discarded
+    JOURNEY_REJECTED = "journey rejected"   # a pending journey's first plan failed: journey and plan kept
 
 
 @dataclass(frozen=True)
@@ -179,6 +193,25 @@ def plan_acceptable(result: ReplanResult, have_plan: bool, tolerances: Tolerance
     if result.plan is None or not advisor.never_over_limit(result.plan, tolerances.overspeed_mps):
         return False
     return result.status in (PlanStatus.OK, PlanStatus.INFEASIBLE) or not have_plan
+
+
+def first_plan_valid(result: ReplanResult, tolerances: Tolerances = Tolerances()) -> bool:
+    """The rule for a new journey's first plan, which replaces the current journey and its plan:
+    acceptable as a first plan (:func:`plan_acceptable` without a plan), and OK, or the fastest
+    plan of an infeasible schedule, or degraded (over budget) but meeting every tolerance."""
+    if not plan_acceptable(result, False, tolerances):
+        return False
+    return result.status in (PlanStatus.OK, PlanStatus.INFEASIBLE) or bool(result.plan.residuals.feasible)
+
+
+@dataclass(frozen=True)
+class _Pending:
+    """A new journey waiting for its first plan, and the status the current plan had before."""
+
+    journey: JourneyTarget
+    token: int
+    kept_status: PlanStatus
+    kept_reason: str
 
 
 # -- outputs --------------------------------------------------------------------------------------
@@ -231,15 +264,20 @@ class ReplanSession:
 
     def __init__(self, sim: Simulator, journey: JourneyTarget, settings: SessionSettings = SessionSettings(), *,
                  source: str = "journey", monotonic: Callable[[], float] = time.monotonic):
-        why = journey.invalid_reason(sim.line.length_m)
-        if why:
-            raise InputError(source, "journey", why)
         self.settings = settings
         self._monotonic = monotonic
         self._lock = threading.Lock()
+        self._min_time_s: dict[tuple[float, float], float] = {}   # minimum running time per (origin, destination)
         self._sim = sim
+        # the stack's own journey may leave line_id and train_id empty; a received one may not
+        why = self._journey_problem(journey, sim, require_ids=False)
+        if why:
+            raise InputError(source, "journey", why)
         self._journey = journey
-        self._journey_generation = 0
+        self._journey_generation = 0     # the token of the current journey (a request carries its journey's)
+        self._last_token = 0
+        self._pending: _Pending | None = None
+        self._journey_notice = ""        # why the latest journey received was rejected ("" once one is taken)
         self._sample: TrainSample | None = None
         self._energy_j = 0.0
         self._plan: Plan | None = None
@@ -258,8 +296,21 @@ class ReplanSession:
 
     @property
     def journey(self) -> JourneyTarget:
+        """The current journey: the one the plan is for (a new one is pending until its first plan)."""
         with self._lock:
             return self._journey
+
+    @property
+    def pending_journey(self) -> JourneyTarget | None:
+        """A new journey waiting for its first plan; None when there is none."""
+        with self._lock:
+            return self._pending.journey if self._pending is not None else None
+
+    @property
+    def journey_notice(self) -> str:
+        """Why the latest journey received was rejected; "" when it was taken (or none came)."""
+        with self._lock:
+            return self._journey_notice
 
     @property
     def sample(self) -> TrainSample | None:
@@ -355,29 +406,137 @@ class ReplanSession:
         sim = Simulator(current.line, current.train, wind, dt_s=current.dt_s, grid_step_m=current.profile.step_m)
         with self._lock:   # built outside the lock: tabulating the profile takes a while
             self._sim = sim
+            self._min_time_s.clear()      # the fastest run depends on the wind
             self._last_replan_clock_s = -math.inf
         return InputVerdict(True)
 
-    def receive_journey(self, journey: JourneyTarget) -> InputVerdict:
-        """A new journey target: the plan is dropped (status NONE) and a first plan is due."""
+    def minimum_running_time_s(self, origin_m: float, destination_m: float, sim: Simulator | None = None) -> float:
+        """The minimum-time run's running time from a standstill at ``origin_m`` to a stop at
+        ``destination_m`` (cached per (origin, destination) until the wind forecast changes).
+        Raises :class:`InputError` when there is no such run."""
+        key = (float(origin_m), float(destination_m))
         with self._lock:
-            why = journey.invalid_reason(self._sim.line.length_m)
+            cached = self._min_time_s.get(key)
+            sim = sim if sim is not None else self._sim
+        if cached is not None:
+            return cached
+        t_min = minimum_time_run(sim, key[0], key[1]).running_time_s   # outside the lock: a simulation
+        with self._lock:
+            if sim is self._sim:
+                self._min_time_s[key] = t_min
+        return t_min
+
+    def _journey_problem(self, journey: JourneyTarget, sim: Simulator, *, require_ids: bool) -> str | None:
+        """Why ``journey`` cannot be planned on ``sim`` (None when it can): the target's own
+        checks, the line and train ids, and a scheduled running time no shorter than the
+        minimum-time run's (less the arrival tolerance, within which that run counts as on time)."""
+        why = journey.invalid_reason(sim.line.length_m)
+        if why:
+            return why
+        for name, what, runs in (("line_id", "line", sim.line.line_id), ("train_id", "train", sim.train.train_id)):
+            given = getattr(journey, name)
+            if not given and require_ids:
+                return f"{name} is empty (this stack runs {what} {runs!r})"
+            if given and given != runs:
+                return f"{name} {given!r} is not the {what} this stack runs ({runs!r})"
+        try:
+            t_min = self.minimum_running_time_s(journey.origin_m, journey.destination_m, sim)
+        except InputError as exc:
+            return f"no run from {journey.origin_m:g} to {journey.destination_m:g} m: {exc.problem}"
+        running = journey.arrival_s - journey.departure_s
+        if running < t_min - self.settings.tolerances.arrival_time_s:
+            return (f"scheduled running time {running:.1f} s (departure_s {journey.departure_s:g} to arrival_s "
+                    f"{journey.arrival_s:g}) is under the minimum running time {t_min:.1f} s from "
+                    f"{journey.origin_m:g} to {journey.destination_m:g} m")
+        return None
+
+    def receive_journey(self, journey: JourneyTarget) -> InputVerdict:
+        """A new journey target. Checked (see :meth:`_journey_problem`, and the train must not be
+        at or past its destination already); a rejected one is counted and changes nothing else.
+        A valid one is *pending*: the current journey and its plan (marked degraded) stay until
+        its first plan is valid (:meth:`install`). The current or pending journey again is a no-op
+        (the current one again cancels a pending one)."""
+        with self._lock:
+            sim, sample, current, pending = self._sim, self._sample, self._journey, self._pending
+            if journey == current:
+                if pending is not None:
+                    self._pending = None
+                    self._set_visible_status(pending.kept_status, pending.kept_reason)
+                return InputVerdict(True, "already the current journey")
+            if pending is not None and journey == pending.journey:
+                return InputVerdict(True, "already pending")
+        why = self._journey_problem(journey, sim, require_ids=True)   # unlocked: may simulate a minimum-time run
+        if not why and sample is not None:
+            why = self._past_destination(sample, journey)
+        with self._lock:
             if why:
+                self._journey_notice = self._notice(journey, why)
                 return self._reject(InputKind.JOURNEY, why)
-            self._journey = journey
-            self._journey_generation += 1
-            self._plan, self._status, self._reason = None, PlanStatus.NONE, "new journey"
-            self._last_replan_clock_s = -math.inf
+            self._last_token += 1
+            kept = (self._pending.kept_status, self._pending.kept_reason) if self._pending is not None \
+                else (self._status, self._reason)
+            self._pending = _Pending(journey, self._last_token, *kept)
+            self._journey_notice = ""
+            if self._plan is not None:
+                self._status, self._reason = PlanStatus.DEGRADED, (
+                    f"new journey {journey.journey_id} pending: the plan of {self._journey.journey_id} is kept "
+                    f"until the new journey's first plan is valid")
+            else:
+                self._reason = f"new journey {journey.journey_id} pending"
         return InputVerdict(True)
+
+    def _past_destination(self, sample: TrainSample, journey: JourneyTarget) -> str | None:
+        """Why ``journey`` cannot be planned from ``sample``: the train is (within
+        ``arriving_within_m``) at or past its destination. None otherwise."""
+        if sample.position_m >= journey.destination_m - self.settings.arriving_within_m:
+            return (f"the train at {sample.position_m:.0f} m is already at or past destination_m "
+                    f"{journey.destination_m:g}")
+        return None
+
+    def _notice(self, journey: JourneyTarget, why: str) -> str:
+        """The journey notice of a rejection; the caller holds the lock."""
+        return f"journey {journey.journey_id!r} rejected: {why}; journey {self._journey.journey_id!r} kept"
+
+    def _set_visible_status(self, status: PlanStatus, reason: str) -> None:
+        self._status, self._reason = status, reason
+
+    def _set_plan_status(self, status: PlanStatus, reason: str) -> None:
+        """The current plan's status; while a journey is pending, the one to restore if it fails
+        (the visible status says "pending" meanwhile). The caller holds the lock."""
+        if self._pending is not None:
+            self._pending = dataclasses.replace(self._pending, kept_status=status, kept_reason=reason)
+        else:
+            self._status, self._reason = status, reason
+
+    def _reject_pending(self, why: str) -> None:
+        """The pending journey is rejected: counted, noticed, the current plan's status back.
+        The caller holds the lock."""
+        pending = self._pending
+        assert pending is not None
+        self._pending = None
+        self._status, self._reason = pending.kept_status, pending.kept_reason
+        self._journey_notice = self._notice(pending.journey, why)
+        self._reject(InputKind.JOURNEY, f"journey {pending.journey.journey_id!r}: {why}")
 
     # -- replanning -----------------------------------------------------------------------------
     def next_replan(self, now_s: float, *, busy: bool = False) -> ReplanDecision:
         """Whether to start a replan at clock time ``now_s``; ``busy``: a replan is still running.
-        A decision to replan is taken as started: the period counts from ``now_s``."""
+        A pending journey's first plan comes before anything else. A decision to replan is taken
+        as started: the period counts from ``now_s``."""
         with self._lock:
-            sample, plan = self._sample, self._plan
+            sample, plan, pending = self._sample, self._plan, self._pending
             if sample is None:
                 return ReplanDecision(ReplanReason.NO_STATE)
+            if pending is not None:
+                past = self._past_destination(sample, pending.journey)
+                if past:
+                    self._reject_pending(past)
+                else:
+                    if busy:
+                        return ReplanDecision(ReplanReason.BUSY)
+                    self._last_replan_clock_s = now_s
+                    return ReplanDecision(ReplanReason.NO_PLAN, ReplanRequest(
+                        ReplanReason.NO_PLAN, sample, None, pending.journey, self._sim, pending.token))
             if sample.position_m >= self._journey.destination_m - self.settings.arriving_within_m:
                 return ReplanDecision(ReplanReason.ARRIVING)
             if plan is None:
@@ -405,7 +564,7 @@ class ReplanSession:
 
     def run_replan(self, request: ReplanRequest, *, executor=None) -> ReplanOutcome:
         """Replan (blocking, without the lock held) and install the result. Never raises: a failed
-        replan degrades the session instead."""
+        replan degrades the session instead (or rejects the pending journey it was for)."""
         try:
             problem = self.problem_for(request)
             first = request.previous is None
@@ -414,32 +573,68 @@ class ReplanSession:
             result = replan(problem, request.previous, budget_s=budget, executor=executor,
                             **({"settings": settings} if settings is not None else {}))
         except Exception as exc:  # noqa: BLE001 - a replan must never take the replanner down
-            return self.degrade(f"replan failed: {exc}")
+            return self.fail(request, f"replan failed: {exc}")
         return self.install(request, result)
 
     def install(self, request: ReplanRequest, result: ReplanResult) -> ReplanOutcome:
-        """Install a replan's result if :func:`plan_acceptable`, else keep the last plan, degraded."""
+        """Install a replan's result, for the journey it was made for only:
+
+        - the pending journey's first plan: if :func:`first_plan_valid`, journey and plan change
+          together; else the journey is rejected and the current one and its plan kept;
+        - the current journey's: installed if :func:`plan_acceptable`, else the last plan is kept,
+          degraded;
+        - any other journey's (replaced meanwhile): dropped."""
         with self._lock:
             self._last_replan_wall_s = result.wall_s
             self._replans[result.status] = self._replans.get(result.status, 0) + 1
+            pending = self._pending
+            if pending is not None and request.journey_generation == pending.token:
+                if first_plan_valid(result, self.settings.tolerances):
+                    self._pending = None
+                    self._journey, self._journey_generation = pending.journey, pending.token
+                    self._journey_notice = ""
+                    return self._install_locked(result)
+                why = f"its first plan is not valid ({result.status}: {result.reason or 'no plan'})"
+                self._reject_pending(why)
+                return ReplanOutcome(ReplanOutcomeKind.JOURNEY_REJECTED, self._status, why, self._plan_id)
             if request.journey_generation != self._journey_generation:
-                return ReplanOutcome(ReplanOutcomeKind.DROPPED, self._status,
-                                     f"the journey changed during the replan for {request.journey.journey_id}",
-                                     self._plan_id)
+                return self._dropped(request)
             if plan_acceptable(result, self._plan is not None, self.settings.tolerances):
-                self._plan, self._plan_id = result.plan, uuid.uuid4().hex[:12]
-                self._status = result.status if result.status in (PlanStatus.OK, PlanStatus.INFEASIBLE) \
-                    else PlanStatus.DEGRADED
-                self._reason = result.reason
-                return ReplanOutcome(ReplanOutcomeKind.INSTALLED, self._status, self._reason, self._plan_id)
-        return self.degrade(result.reason or "replan gave no valid plan")
+                return self._install_locked(result)
+            return self._degrade_locked(result.reason or "replan gave no valid plan")
+
+    def _install_locked(self, result: ReplanResult) -> ReplanOutcome:
+        self._plan, self._plan_id = result.plan, uuid.uuid4().hex[:12]
+        status = result.status if result.status in (PlanStatus.OK, PlanStatus.INFEASIBLE) else PlanStatus.DEGRADED
+        self._set_plan_status(status, result.reason)
+        return ReplanOutcome(ReplanOutcomeKind.INSTALLED, status, result.reason, self._plan_id)
+
+    def _dropped(self, request: ReplanRequest) -> ReplanOutcome:
+        return ReplanOutcome(ReplanOutcomeKind.DROPPED, self._status,
+                             f"the journey changed during the replan for {request.journey.journey_id}",
+                             self._plan_id)
+
+    def _degrade_locked(self, why: str) -> ReplanOutcome:
+        if self._plan is not None:
+            self._set_plan_status(PlanStatus.DEGRADED, why)
+        return ReplanOutcome(ReplanOutcomeKind.DEGRADED, self._status, why, self._plan_id)
+
+    def fail(self, request: ReplanRequest, why: str) -> ReplanOutcome:
+        """A replan for ``request`` failed (raised): the pending journey it was for is rejected;
+        for the current journey, the last plan is kept, degraded; for another one, nothing."""
+        with self._lock:
+            pending = self._pending
+            if pending is not None and request.journey_generation == pending.token:
+                self._reject_pending(f"its first plan failed ({why})")
+                return ReplanOutcome(ReplanOutcomeKind.JOURNEY_REJECTED, self._status, why, self._plan_id)
+            if request.journey_generation != self._journey_generation:
+                return self._dropped(request)
+            return self._degrade_locked(why)
 
     def degrade(self, why: str) -> ReplanOutcome:
         """Keep the last valid plan, marked degraded for ``why`` (no change without a plan)."""
         with self._lock:
-            if self._plan is not None:
-                self._status, self._reason = PlanStatus.DEGRADED, why
-            return ReplanOutcome(ReplanOutcomeKind.DEGRADED, self._status, why, self._plan_id)
+            return self._degrade_locked(why)
 
     # -- outputs --------------------------------------------------------------------------------
     def advice(self, now_s: float) -> AdviceOutput:
@@ -468,16 +663,20 @@ class ReplanSession:
         return PlanOutput(out.plan, out.plan_id, out.journey, out.status, out.reason, out.replan_wall_s, limits)
 
     def diagnostics(self, now_s: float) -> DiagnosticsSnapshot:
-        """WARN while there is no OK plan or the train sample is stale (or missing); else OK."""
+        """WARN while there is no OK plan, the train sample is stale (or missing), or the latest
+        journey received was rejected (the message then says why); else OK."""
         with self._lock:
             sample, status, reason = self._sample, self._status, self._reason
             wall_s, replans, rejections = self._last_replan_wall_s, dict(self._replans), dict(self._rejections)
+            journey, pending, notice = self._journey, self._pending, self._journey_notice
         age = (now_s - sample.time_s) if sample is not None else math.inf
         level, message = DiagnosticLevel.OK, f"plan {status}"
         if status in (PlanStatus.DEGRADED, PlanStatus.INFEASIBLE, PlanStatus.NONE):
             level = DiagnosticLevel.WARN
         if age > self.settings.stale_after_s:
             level, message = DiagnosticLevel.WARN, f"train state stale ({age:.1f} s old); plan {status}"
+        if notice:
+            level, message = DiagnosticLevel.WARN, f"{message}; {notice}"
         values = {
             "plan_status": str(status), "plan_reason": reason, "replan_wall_s": f"{wall_s:.3f}",
             "state_age_s": f"{age:.2f}", "replans_ok": str(replans.get(PlanStatus.OK, 0)),
@@ -488,5 +687,9 @@ class ReplanSession:
             "rejected_journeys": str(rejections[InputKind.JOURNEY].count),
             "rejected_wind_forecasts": str(rejections[InputKind.WIND].count),
             "rejected_energy": str(rejections[InputKind.ENERGY].count),
+            "journey_id": journey.journey_id,
+            "pending_journey": pending.journey.journey_id if pending is not None else "",
+            "last_journey_rejection": rejections[InputKind.JOURNEY].last_reason,
+            "journey_notice": notice,
         }
         return DiagnosticsSnapshot(level, message, values)

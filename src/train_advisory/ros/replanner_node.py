@@ -6,12 +6,16 @@ session calls and the session's results to messages, and runs the timers and the
 Replans run in a worker thread (the numba kernel releases the GIL), so the input callbacks are
 never blocked: periodically, and when the train drifts from the plan. A failed or over-budget
 replan keeps the last valid plan, marked degraded; a plan over the speed limit is never
-published; stale inputs are flagged.
+published; stale inputs are flagged. A journey on ``/journey`` is checked by the session: a bad
+one is logged, counted in ``/diagnostics`` (``rejected_journeys``, ``journey_notice``, which the
+driver display shows) and changes nothing else; a good one keeps the current journey's plan
+(published degraded, "new journey ... pending") until its own first plan is valid.
 """
 
 from __future__ import annotations
 
 import os
+import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 
@@ -96,7 +100,8 @@ class ReplannerNode(Node):
             raise InputError(journey.source, "scheduled_running_time_s", "the replanner needs a scheduled time")
         departure_s = self.p["departure_time_s"]
         target = JourneyTarget(journey_id=journey.journey_id, origin_m=origin, destination_m=destination,
-                               departure_s=departure_s, arrival_s=departure_s + journey.scheduled_running_time_s)
+                               departure_s=departure_s, arrival_s=departure_s + journey.scheduled_running_time_s,
+                               line_id=line.line_id, train_id=train.train_id)
         settings = SessionSettings(
             segment_length_m=self.p["segment_length_m"], initial_budget_s=self.p["initial_budget_s"],
             replan_budget_s=self.p["replan_budget_s"], replan_period_s=self.p["replan_period_s"],
@@ -110,6 +115,8 @@ class ReplannerNode(Node):
                                        initargs=(max(1, min(int(self.p["worker_threads"]),
                                                             numba.config.NUMBA_NUM_THREADS)),))
         self.job: Future | None = None   # the replan in flight (only the timers' group touches it)
+        self.publishing = threading.Lock()   # a plan is taken and published in one go: the latched
+        # topic's last message is the session's latest plan, never an older snapshot
 
         inputs = MutuallyExclusiveCallbackGroup()
         timers = MutuallyExclusiveCallbackGroup()
@@ -147,14 +154,26 @@ class ReplannerNode(Node):
         self.get_logger().info(f"wind forecast received ({len(msg.position_m)} points)")
 
     def on_journey(self, msg: Journey):
+        before = self.session.pending_journey
         verdict = self.session.receive_journey(JourneyTarget(
             journey_id=msg.journey_id, origin_m=msg.origin_m, destination_m=msg.destination_m,
-            departure_s=msg.departure_time_s, arrival_s=msg.scheduled_arrival_time_s))
+            departure_s=msg.departure_time_s, arrival_s=msg.scheduled_arrival_time_s,
+            line_id=msg.line_id, train_id=msg.train_id))
         if not verdict.accepted:
-            self.get_logger().warning(f"rejected {TOPIC_JOURNEY}: {verdict.reason}")
+            self.get_logger().warning(f"rejected {TOPIC_JOURNEY} {msg.journey_id!r}: {verdict.reason}; keeping "
+                                      f"journey {self.session.journey.journey_id!r} and its plan")
+            self.publish_diagnostics()
             return
-        self.get_logger().info(f"new journey {msg.journey_id}: -> {msg.destination_m:g} m by "
-                               f"{msg.scheduled_arrival_time_s:g} s")
+        pending = self.session.pending_journey
+        if pending is None or pending == before:
+            if verdict.reason:
+                self.get_logger().info(f"{TOPIC_JOURNEY} {msg.journey_id!r}: {verdict.reason}")
+            self.publish_plan()
+            return
+        self.get_logger().info(f"new journey {msg.journey_id}: {msg.origin_m:g} -> {msg.destination_m:g} m by "
+                               f"{msg.scheduled_arrival_time_s:g} s; journey {self.session.journey.journey_id} "
+                               f"and its plan kept until its first plan is valid")
+        self.publish_plan()
 
     # -- replanning -------------------------------------------------------------------------------
     def now_s(self) -> float:
@@ -168,7 +187,9 @@ class ReplannerNode(Node):
         self.publish_advice(now)
 
     def tick_until_planned(self):
-        if not self.session.has_plan:
+        # on the wall clock while there is no plan, or a new journey waits for its first plan:
+        # a simulated clock may stand still meanwhile
+        if not self.session.has_plan or self.session.pending_journey is not None:
             self.tick()
 
     def replan_job(self, request: ReplanRequest):
@@ -179,12 +200,20 @@ class ReplannerNode(Node):
         elif outcome.kind is ReplanOutcomeKind.DEGRADED:
             self.get_logger().warning(outcome.reason, throttle_duration_sec=2.0)
             self.publish_plan()
+        elif outcome.kind is ReplanOutcomeKind.JOURNEY_REJECTED:
+            self.get_logger().warning(self.session.journey_notice)
+            self.publish_plan()
+            self.publish_diagnostics()
         else:
             self.get_logger().info(outcome.reason)
 
     # -- outputs ----------------------------------------------------------------------------------
     def publish_plan(self):
-        out = self.session.plan_output()
+        with self.publishing:
+            self._publish_plan()
+
+    def _publish_plan(self):
+        out = self.session.plan_output()   # plan and journey together: a plan goes out under its own journey
         msg = AdvisoryPlan()
         msg.header.stamp = to_stamp(self.now_s())
         msg.header.frame_id = "line"

@@ -9,10 +9,10 @@ from __future__ import annotations
 import argparse
 import sys
 
-from train_advisory.app.cli import calibrate, demo, optimize, simulate, stack
+from train_advisory.app.cli import bag_reindex, calibrate, demo, optimize, simulate, stack
 from train_advisory.errors import InputError
 
-COMMANDS = (simulate, optimize, stack, calibrate, demo)
+COMMANDS = (simulate, optimize, stack, calibrate, demo, bag_reindex)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -6,12 +6,17 @@ The demo's node set is ``config/stack/demo.yaml`` (the bundled copy), the one de
 ``train-advisory stack --config config/stack/demo.yaml`` runs too and that ``docker/stack.yaml``
 and ``config/launch/advisory.launch.py`` are checked against (``tests/app/test_deploy_files.py``).
 The command line only adds parameters to it (:func:`demo_stack`).
+
+The demo succeeds only when the simulated train arrived within the tolerances
+(:func:`arrival_problems`): the planning tolerances plus a closed-loop margin. Otherwise it says
+why on stderr and exits 1, without claiming an energy saving.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import random
 import sys
@@ -22,6 +27,7 @@ from pathlib import Path, PurePosixPath
 from train_advisory.app.supervisor import Stack, StackConfig, load_stack
 from train_advisory.errors import InputError
 from train_advisory.io import resources
+from train_advisory.planning.problem import Tolerances
 from train_advisory.planning.timetable import timetable_run
 from train_advisory.sim.simulator import Simulator
 from train_advisory.units import j_to_kwh, mps_to_kmh
@@ -38,6 +44,47 @@ def add_parser(sub) -> None:
 
 
 DEMO_STACK = PurePosixPath("config/stack/demo.yaml")   # under the bundled data
+
+# What the closed loop may add to the planning tolerances. The plan itself arrives within
+# Tolerances() (5 s, 10 m, 0.5 km/h); the simulated driver follows it with a speed controller, the
+# advice comes every 0.5 s and a replan only every 20 s or on drift, so the closed loop arrives
+# later than the plan: measured 2.8-4.5 s late and 0.2 m short (README). A margin of another 5 s
+# (10 s in all, over twice the worst measured) and 5 m (15 m in all, where the stop by sight ends
+# within a metre) passes every healthy run and still fails anything like a train that stops
+# kilometres short or minutes late. The speed limit gets no margin: the stack's promise is a
+# plan never over the limit by more than the overspeed tolerance, and the closed loop must keep it.
+CLOSED_LOOP_MARGIN = Tolerances(arrival_time_s=5.0, final_position_m=5.0, final_speed_mps=0.0, overspeed_mps=0.0)
+
+
+def arrival_problems(summary: dict, tolerances: Tolerances = Tolerances(),
+                     margin: Tolerances = CLOSED_LOOP_MARGIN) -> list[str]:
+    """Why the simulated train's run (its summary file) did not arrive within the tolerances plus
+    the closed-loop margin; empty when it did. A missing or non-finite figure is a problem too."""
+    figures = {}
+    problems = []
+    for key in ("arrival_time_error_s", "final_position_error_m", "max_overspeed_mps"):
+        value = summary.get(key)
+        try:
+            figures[key] = float(value)
+        except (TypeError, ValueError):
+            problems.append(f"{key} is missing from the summary ({value!r})")
+            continue
+        if not math.isfinite(figures[key]):
+            problems.append(f"{key} is {figures.pop(key)}")
+    late = figures.get("arrival_time_error_s", 0.0)
+    limit = tolerances.arrival_time_s + margin.arrival_time_s
+    if abs(late) > limit:
+        problems.append(f"arrived {abs(late):.1f} s {'late' if late > 0 else 'early'} (allowed ±{limit:g} s)")
+    past = figures.get("final_position_error_m", 0.0)
+    limit = tolerances.final_position_m + margin.final_position_m
+    if abs(past) > limit:
+        problems.append(f"stopped {abs(past):.1f} m {'past' if past > 0 else 'short of'} the stop "
+                        f"(allowed ±{limit:g} m)")
+    over = figures.get("max_overspeed_mps", 0.0)
+    limit = tolerances.overspeed_mps + margin.overspeed_mps
+    if over > limit:
+        problems.append(f"{mps_to_kmh(over):.2f} km/h over the speed limit (allowed {mps_to_kmh(limit):.2f} km/h)")
+    return problems
 
 
 def demo_stack_file() -> Path:
@@ -97,6 +144,9 @@ def run(args) -> int:
             print("demo: the simulated train did not arrive", file=sys.stderr)
             return code or 1
         summary = json.loads(Path(summary_file).read_text())
+    problems = arrival_problems(summary)
+    summary["arrived_within_tolerances"] = not problems
+    summary["problems"] = problems
     origin, destination = journey.positions_m(line)
     base = timetable_run(Simulator(line, train), origin, destination, journey.scheduled_running_time_s)
     summary["baseline_energy_kwh"] = j_to_kwh(base.trajectory.net_energy_j)
@@ -108,7 +158,12 @@ def run(args) -> int:
         print(f"demo: arrived {summary['arrival_time_error_s']:+.1f} s from the schedule, "
               f"{summary['final_position_error_m']:+.1f} m from the stop, max overspeed "
               f"{mps_to_kmh(summary['max_overspeed_mps']):.2f} km/h")
-        print(f"demo: {summary['net_energy_kwh']:.1f} kWh following the advice, against "
-              f"{summary['baseline_energy_kwh']:.1f} kWh for timetable driving on the same running time "
-              f"({summary['saving_pct']:.1f} % saved)")
+        if not problems:
+            print(f"demo: {summary['net_energy_kwh']:.1f} kWh following the advice, against "
+                  f"{summary['baseline_energy_kwh']:.1f} kWh for timetable driving on the same running time "
+                  f"({summary['saving_pct']:.1f} % saved)")
+    if problems:
+        print(f"demo: failed: the train did not arrive within the tolerances: {'; '.join(problems)}",
+              file=sys.stderr)
+        return 1
     return code
