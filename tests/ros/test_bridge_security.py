@@ -11,7 +11,6 @@ import http.client
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -22,6 +21,7 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 from browser import Chromium, free_port  # noqa: E402
 from test_ros_stack import BIN, Probe, env_for  # noqa: E402
+from test_rosbridge import start_bridge  # noqa: E402
 from train_advisory_msgs.msg import Advice, Journey  # noqa: E402
 from websockets.exceptions import InvalidStatus  # noqa: E402
 from websockets.sync.client import connect  # noqa: E402
@@ -35,21 +35,7 @@ BRIDGE = [str(BIN / "train-advisory-bridge")]
 
 def start(port: int, domain: int, *params: str, command=BRIDGE) -> subprocess.Popen:
     """A bridge process on 127.0.0.1:port (``-p`` params), once it accepts connections."""
-    args = [*command, "--ros-args", "-p", f"port:={port}"]
-    for p in params:
-        args += ["-p", p]
-    proc = subprocess.Popen(args, env=env_for(domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            pytest.fail(f"bridge exited {proc.returncode}: {proc.communicate()[0]}")
-        try:
-            socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
-            return proc
-        except OSError:
-            time.sleep(0.2)
-    proc.kill()
-    pytest.fail(f"bridge did not start: {proc.communicate()[0]}")
+    return start_bridge(port, domain, *params, command=command)
 
 
 def stop(proc: subprocess.Popen) -> str:

@@ -99,7 +99,10 @@ def test_demo_closed_loop_arrives_on_time_with_less_energy_and_the_display_follo
     assert summary["net_energy_kwh"] < summary["baseline_energy_kwh"]
 
 
-def test_a_killed_replanner_is_restarted_and_advice_resumes(tmp_path):
+def start_replanner_stack(tmp_path, domain: int):
+    """``train-advisory stack`` with a replanner and a simulated train at x2 (not restarted), its
+    output collected in a thread: (process, a probe on the domain, the output lines, the thread)."""
+    import threading
     config = {"nodes": [
         {"name": "replanner", "command": ["train-advisory-replanner", "--ros-args", "--params-file", PARAMS]},
         {"name": "simulated_train", "command": ["train-advisory-simulated-train", "--ros-args", "--params-file",
@@ -108,12 +111,16 @@ def test_a_killed_replanner_is_restarted_and_advice_resumes(tmp_path):
     cfg = tmp_path / "stack.yaml"
     cfg.write_text(yaml.safe_dump(config))
     stack = subprocess.Popen([str(BIN / "train-advisory"), "stack", "--config", str(cfg)], stdout=subprocess.PIPE,
-                             stderr=subprocess.STDOUT, text=True, env=env_for(52))
-    probe = Probe(52)
-    lines = []
-    import threading
+                             stderr=subprocess.STDOUT, text=True, env=env_for(domain))
+    probe = Probe(domain)
+    lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(iter(stack.stdout.readline, "")), daemon=True)
     reader.start()
+    return stack, probe, lines, reader
+
+
+def test_a_killed_replanner_is_restarted_and_advice_resumes(tmp_path):
+    stack, probe, lines, reader = start_replanner_stack(tmp_path, 52)
     try:
         got = []
         probe.node.create_subscription(Advice, "/advisory/advice", lambda m: got.append(m), STREAM)
@@ -479,20 +486,7 @@ def test_a_nan_journey_during_a_running_stack_is_rejected_and_the_train_keeps_it
     from train_advisory_msgs.msg import AdvisoryPlan, Journey
 
     from train_advisory.ros.common import LATCHED
-    config = {"nodes": [
-        {"name": "replanner", "command": ["train-advisory-replanner", "--ros-args", "--params-file", PARAMS]},
-        {"name": "simulated_train", "command": ["train-advisory-simulated-train", "--ros-args", "--params-file",
-                                                PARAMS, "-p", "rate:=2.0"], "restart": False},
-    ]}
-    cfg = tmp_path / "stack.yaml"
-    cfg.write_text(yaml.safe_dump(config))
-    stack = subprocess.Popen([str(BIN / "train-advisory"), "stack", "--config", str(cfg)], stdout=subprocess.PIPE,
-                             stderr=subprocess.STDOUT, text=True, env=env_for(63))
-    probe = Probe(63)
-    lines = []
-    import threading
-    reader = threading.Thread(target=lambda: lines.extend(iter(stack.stdout.readline, "")), daemon=True)
-    reader.start()
+    stack, probe, lines, reader = start_replanner_stack(tmp_path, 63)
     try:
         advice, plans, diags = [], [], []
         probe.node.create_subscription(Advice, "/advisory/advice", advice.append, STREAM)

@@ -22,14 +22,16 @@ from train_advisory.ros.common import LATCHED, STREAM  # noqa: E402
 DOMAIN = 58
 
 
-def start_bridge(port: int, domain: int, *params: str) -> subprocess.Popen:
-    """A bridge process on 127.0.0.1:port, once it accepts connections."""
-    args = [str(BIN / "train-advisory-bridge"), "--ros-args", "-p", f"port:={port}"]
+def start_bridge(port: int, domain: int, *params: str, command=None) -> subprocess.Popen:
+    """A bridge process on 127.0.0.1:port (``-p`` params), once it accepts connections."""
+    args = [*(command or [str(BIN / "train-advisory-bridge")]), "--ros-args", "-p", f"port:={port}"]
     for p in params:
         args += ["-p", p]
     proc = subprocess.Popen(args, env=env_for(domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     deadline = time.monotonic() + 30
     while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            pytest.fail(f"bridge exited {proc.returncode}: {proc.communicate()[0]}")
         try:
             socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
             return proc
