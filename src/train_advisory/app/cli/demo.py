@@ -124,8 +124,7 @@ def demo_stack(*, port: int, rate: float, summary_file: str, exit_on_arrival: bo
         for value in extra:
             command += ["-p", value]
         nodes.append(replace(node, command=command))
-    return StackConfig(nodes=nodes, env={**base.env, "ROS_DOMAIN_ID": domain}, grace_s=base.grace_s,
-                       source=base.source)
+    return replace(base, nodes=nodes, env={**base.env, "ROS_DOMAIN_ID": domain})
 
 
 def run(args) -> int:
