@@ -36,51 +36,43 @@ from train_advisory.sim.simulator import SegmentCommand, Simulator
 SEGMENT_M = 200.0
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
-def _floor_rhs(s, v, u, grid_sin, m_eff, mass, a, b, c, f_max, p_max, aux, out):
-    x = s
-    i = int(x)
+@njit(cache=True, error_model="numpy", nogil=True, inline="always")
+def _floor_rhs(s, v, u, grid_sin, m_eff, mass, a, b, c, f_max, p_max, aux):
+    """(ds/dt, dv/dt, dE/dt): Davis, the gradient on a 1 m grid (linear between points), traction
+    min(F, P/v), the power drawn through an efficiency linear in power."""
+    i = int(s)
     n = grid_sin.shape[0]
     if i < 0:
         i = 0
     if i >= n - 1:
         i = n - 2
-    f = x - i
+    f = s - i
     sin_slope = (1.0 - f) * grid_sin[i] + f * grid_sin[i + 1]
     speed = v if v > 0.0 else 0.0
     cap = f_max if speed * f_max <= p_max else p_max / speed
     traction = u * cap if u > 0.0 else 0.0
     resist = a + b * speed + c * speed * speed
-    out[0] = speed
-    out[1] = (traction - resist - mass * 9.80665 * sin_slope) / m_eff
     p_mech = traction * speed
     eta = 8.6e-9 * p_mech + 0.8
-    out[2] = p_mech / eta + aux
+    return speed, (traction - resist - mass * 9.80665 * sin_slope) / m_eff, p_mech / eta + aux
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
 def floor_run(n_steps, dt, s0, u, grid_sin, m_eff, mass, a, b, c, f_max, p_max, aux):
-    """The bare RK4: state (s, v, E), ``n_steps`` steps of ``dt`` with a constant command."""
-    x = np.array([s0, 0.0, 0.0])
-    k1 = np.zeros(3)
-    k2 = np.zeros(3)
-    k3 = np.zeros(3)
-    k4 = np.zeros(3)
-    tmp = np.zeros(3)
+    """The bare RK4: state (s, v, E) in local variables, ``n_steps`` steps of ``dt`` with a
+    constant command; the fastest plain way to write it in numba."""
+    s, v, e = s0, 0.0, 0.0
     for _ in range(n_steps):
-        _floor_rhs(x[0], x[1], u, grid_sin, m_eff, mass, a, b, c, f_max, p_max, aux, k1)
-        for j in range(3):
-            tmp[j] = x[j] + 0.5 * dt * k1[j]
-        _floor_rhs(tmp[0], tmp[1], u, grid_sin, m_eff, mass, a, b, c, f_max, p_max, aux, k2)
-        for j in range(3):
-            tmp[j] = x[j] + 0.5 * dt * k2[j]
-        _floor_rhs(tmp[0], tmp[1], u, grid_sin, m_eff, mass, a, b, c, f_max, p_max, aux, k3)
-        for j in range(3):
-            tmp[j] = x[j] + dt * k3[j]
-        _floor_rhs(tmp[0], tmp[1], u, grid_sin, m_eff, mass, a, b, c, f_max, p_max, aux, k4)
-        for j in range(3):
-            x[j] += dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-    return x
+        k1s, k1v, k1e = _floor_rhs(s, v, u, grid_sin, m_eff, mass, a, b, c, f_max, p_max, aux)
+        k2s, k2v, k2e = _floor_rhs(s + 0.5 * dt * k1s, v + 0.5 * dt * k1v, u, grid_sin, m_eff, mass, a, b, c,
+                                   f_max, p_max, aux)
+        k3s, k3v, k3e = _floor_rhs(s + 0.5 * dt * k2s, v + 0.5 * dt * k2v, u, grid_sin, m_eff, mass, a, b, c,
+                                   f_max, p_max, aux)
+        k4s, k4v, k4e = _floor_rhs(s + dt * k3s, v + dt * k3v, u, grid_sin, m_eff, mass, a, b, c, f_max, p_max, aux)
+        s += dt / 6.0 * (k1s + 2.0 * (k2s + k3s) + k4s)
+        v += dt / 6.0 * (k1v + 2.0 * (k2v + k3v) + k4v)
+        e += dt / 6.0 * (k1e + 2.0 * (k2e + k3e) + k4e)
+    return s, v, e
 
 
 def all_effects(train):

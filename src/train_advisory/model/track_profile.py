@@ -93,14 +93,44 @@ def cell_limit_mps(cells, i):
     return cells[i, SPEED_LIMIT_MPS]
 
 
+class Cell(NamedTuple):
+    """One cell of the table as scalars, read once per engine step: inside a step every stage of
+    RK4 evaluates the track terms from these, without touching the table again."""
+
+    knot_m: float
+    end_m: float
+    sin_slope0: float
+    sin_slope1: float
+    curvature0_per_m: float
+    curvature1_per_m2: float
+    wind0_mps: float
+    wind1_per_s: float
+    tunnel_c_n_per_mps2: float
+    tunnel_fraction: float
+    speed_limit_mps: float
+
+
+@jit_inline
+def load_cell(cells, i):
+    """Cell ``i`` of the table as a :class:`Cell`."""
+    return Cell(cells[i, KNOT_M], cells[i + 1, KNOT_M], cells[i, SIN_SLOPE0], cells[i, SIN_SLOPE1],
+                cells[i, CURVATURE0_PER_M], cells[i, CURVATURE1_PER_M2], cells[i, WIND0_MPS], cells[i, WIND1_PER_S],
+                cells[i, TUNNEL_C_N_PER_MPS2], cells[i, TUNNEL_FRACTION], cells[i, SPEED_LIMIT_MPS])
+
+
+@jit_inline
+def cell_terms(cell, s):
+    """(sin_slope, curvature, wind, tunnel_c, tunnel_fraction) at ``s`` with the cell's formula
+    (its smooth extension when ``s`` is slightly outside)."""
+    d = s - cell.knot_m
+    return (cell.sin_slope0 + cell.sin_slope1 * d, cell.curvature0_per_m + cell.curvature1_per_m2 * d,
+            cell.wind0_mps + cell.wind1_per_s * d, cell.tunnel_c_n_per_mps2, cell.tunnel_fraction)
+
+
 @jit_inline
 def terms_in_cell(cells, i, s):
-    """(sin_slope, curvature, wind, tunnel_c, tunnel_fraction) at ``s`` with cell ``i``'s formula
-    (its smooth extension when ``s`` is slightly outside)."""
-    d = s - cells[i, KNOT_M]
-    return (cells[i, SIN_SLOPE0] + cells[i, SIN_SLOPE1] * d,
-            cells[i, CURVATURE0_PER_M] + cells[i, CURVATURE1_PER_M2] * d,
-            cells[i, WIND0_MPS] + cells[i, WIND1_PER_S] * d, cells[i, TUNNEL_C_N_PER_MPS2], cells[i, TUNNEL_FRACTION])
+    """:func:`cell_terms` of cell ``i`` of the table."""
+    return cell_terms(load_cell(cells, i), s)
 
 
 @jit

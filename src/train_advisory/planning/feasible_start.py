@@ -18,7 +18,7 @@ import numpy as np
 
 from train_advisory._jit import jit
 from train_advisory.errors import InputError
-from train_advisory.model.track_profile import cell_at
+from train_advisory.model.track_profile import cell_at, load_cell
 from train_advisory.planning.minimum_time import speed_ceiling
 from train_advisory.planning.problem import JourneyProblem, Residuals
 from train_advisory.sim.kernel import (
@@ -29,8 +29,10 @@ from train_advisory.sim.kernel import (
     STEP_EVENT,
     STEP_STOPPED,
     ebrake_capacity_n,
+    load_state,
     resistance_at,
     step,
+    store_state,
 )
 from train_advisory.sim.simulator import Trajectory
 from train_advisory.units import KMH_PER_MPS
@@ -59,10 +61,7 @@ def _run_segment(p, fx, cells, target, step_m, u_k, seg_end, is_last, x0, dt, t_
     inside the segment and at its end (negative when under it everywhere), and writes the state
     at ``seg_end`` into ``anchor``. Last segment: returns the stop position minus ``seg_end``.
     """
-    x = x0.copy()
-    y = np.zeros(N_STATE)
-    d0 = np.zeros(N_STATE)
-    work = np.zeros((5, N_STATE))
+    x = load_state(x0)
     i = cell_at(cells, x[I_S])
     excess = -1e9
     s_event = np.inf if is_last else seg_end
@@ -70,21 +69,17 @@ def _run_segment(p, fx, cells, target, step_m, u_k, seg_end, is_last, x0, dt, t_
         if x[I_T] >= t_max:
             if is_last:
                 return 1e6
-            for j in range(N_STATE):
-                anchor[j] = x[j]
+            store_state(x, anchor)
             return excess
         h = dt if x[I_T] + dt <= t_max else t_max - x[I_T]
-        kind, i, _, _ = step(p, fx, cells, i, u_k, x, h, s_event, d0, work, y)
-        for j in range(N_STATE):
-            x[j] = y[j]
+        kind, i, _, _, x, _ = step(p, fx, cells, i, load_cell(cells, i), u_k, x, h, s_event, None)
         if kind == STEP_STOPPED:
             if is_last:
                 return x[I_S] - seg_end
             # stalled before the end of the segment: far under the target, never chosen
             return -1.0 - (seg_end - x[I_S]) / (seg_end - x0[I_S] + 1.0) if x[I_S] < seg_end else excess
         if not is_last and kind == STEP_EVENT:
-            for j in range(N_STATE):
-                anchor[j] = x[j]
+            store_state(x, anchor)
             e = x[I_V] - _target_at(target, step_m, seg_end - 1e-6)
             return e if e > excess else excess
         if not is_last:

@@ -69,7 +69,6 @@ class SimulatedTrainNode(Node):
         self.origin_m, self.destination_m = journey.positions_m(line)
         self.scheduled_s = journey.scheduled_running_time_s
         self.x = self.sim.new_state(self.origin_m)
-        self.work = np.zeros((6, kernel.N_STATE))
         self.t = 0.0
         self.u = 0.0
         self.target_mps = 0.0
@@ -127,7 +126,7 @@ class SimulatedTrainNode(Node):
         if stopping is not None:
             u = stopping
         # the engine's one stepper, u held for the control period (event-aware inside it)
-        sample = self.sim.advance(self.x, u, self.sim.dt_s, work=self.work)
+        sample = self.sim.advance(self.x, u, self.sim.dt_s)
         self.t = float(self.x[kernel.I_T])
         self.steps += 1
         self.moved = self.moved or self.x[kernel.I_V] > 0.5

@@ -58,7 +58,7 @@ from train_advisory.model.forces import (
     gradient_force_n,
     tunnel_drag_n,
 )
-from train_advisory.model.track_profile import cell_at, cell_end_m, cell_limit_mps, n_cells, terms_in_cell
+from train_advisory.model.track_profile import cell_at, cell_end_m, cell_limit_mps, cell_terms, load_cell, n_cells
 
 DRIVE_SEGMENTS = 0
 DRIVE_TARGET = 1
@@ -106,6 +106,7 @@ class TrainParams(NamedTuple):
     eta_r_factor: float
     aux_power_w: float
     curve_k_m: float
+    inverse_inertia_per_kg: float   # 1 / (mass_kg rotating_mass_factor): a product per stage, not a division
 
 
 class EffectParams(NamedTuple):
@@ -170,9 +171,9 @@ def new_batch_out(n: int) -> BatchOut:
 
 # -- the model at one point ---------------------------------------------------------------------
 @jit_inline
-def resistance_n(p, fx, cells, i, s, v):
-    """Davis + tunnel + curve resistance, and the weight force, at (s, v) in cell ``i``."""
-    sin_slope, curvature, wind, tunnel_c, tunnel_fraction = terms_in_cell(cells, i, s)
+def resistance_n(p, fx, cell, s, v):
+    """Davis + tunnel + curve resistance, and the weight force, at (s, v) with ``cell``'s terms."""
+    sin_slope, curvature, wind, tunnel_c, tunnel_fraction = cell_terms(cell, s)
     if fx is not None:
         wind += fx.wind_offset_mps
         tunnel_c += fx.tunnel_extra_c_n_per_mps2 * tunnel_fraction
@@ -184,7 +185,7 @@ def resistance_n(p, fx, cells, i, s, v):
 @jit_inline
 def resistance_at(p, fx, cells, s, v):
     """:func:`resistance_n` at any position (finds the cell)."""
-    return resistance_n(p, fx, cells, cell_at(cells, s), s, v)
+    return resistance_n(p, fx, load_cell(cells, cell_at(cells, s)), s, v)
 
 
 @jit_inline
@@ -219,13 +220,16 @@ def pantograph_power_w(p, fx, traction_n, ebrake_n, speed):
 
 
 @jit_inline
-def _rhs(p, fx, cells, i, s, v, u, out, clamp):
-    """Fill ``out`` with the time derivative of the state at (s, v) under command u, with cell
-    ``i``'s track terms; returns the acceleration. With ``clamp``, a standing train does not roll
-    back (at v <= 0 a negative acceleration is 0); a speed step to the stand needs the
-    acceleration just before it, unclamped."""
+def _rhs(p, fx, cell, s, v, u, clamp, works):
+    """The time derivative of the state at (s, v) under command u with ``cell``'s track terms.
+
+    Returns (acceleration, derivative as a state tuple). With ``clamp``, a standing train does not
+    roll back (at v <= 0 a negative acceleration is 0); a speed step to the stand needs the
+    acceleration just before it, unclamped. With ``works`` None the work integrals' derivatives
+    are 0 (numba compiles that variant without them: a batch of the optimiser needs only the
+    energies)."""
     speed = v if v > 0.0 else 0.0
-    resist, weight = resistance_n(p, fx, cells, i, s, speed)
+    resist, weight = resistance_n(p, fx, cell, s, speed)
     traction = 0.0
     ebrake = 0.0
     pbrake = 0.0
@@ -234,93 +238,105 @@ def _rhs(p, fx, cells, i, s, v, u, out, clamp):
     elif u < 0.0:
         e_cap = ebrake_capacity_n(p, speed)
         ebrake, pbrake = brake_split_n(-u * (e_cap + p.pneumatic_max_force_n), e_cap)
-    accel = (traction - ebrake - pbrake - resist + weight) / (p.mass_kg * p.rotating_mass_factor)
+    accel = (traction - ebrake - pbrake - resist + weight) * p.inverse_inertia_per_kg
     if clamp and v <= 0.0 and accel < 0.0:
         accel = 0.0
     power = pantograph_power_w(p, fx, traction, ebrake, speed)
-    out[I_S] = speed
-    out[I_V] = accel
-    out[I_T] = 1.0
-    out[I_E_CONS] = power if power > 0.0 else 0.0
-    out[I_E_REGEN] = -power if power < 0.0 else 0.0
-    if out.shape[0] <= I_W_TRACTION:
-        return accel
-    out[I_W_TRACTION] = traction * speed
-    out[I_W_EBRAKE] = ebrake * speed
-    out[I_W_PBRAKE] = pbrake * speed
-    out[I_W_RESIST] = resist * speed
-    out[I_W_WEIGHT] = weight * speed
-    return accel
+    if works is None:
+        return accel, (speed, accel, 1.0, power if power > 0.0 else 0.0, -power if power < 0.0 else 0.0,
+                       0.0, 0.0, 0.0, 0.0, 0.0)
+    return accel, (speed, accel, 1.0, power if power > 0.0 else 0.0, -power if power < 0.0 else 0.0,
+                   traction * speed, ebrake * speed, pbrake * speed, resist * speed, weight * speed)
 
 
 @jit_inline
 def derivatives(p, fx, cells, i, s, v, u, out):
-    """The time derivative of the state (into ``out``) at (s, v) under command u with cell ``i``'s
-    track terms; returns the acceleration (a standing train does not roll back)."""
-    return _rhs(p, fx, cells, i, s, v, u, out, True)
+    """The time derivative of the state (into the array ``out``, as long as the state) at (s, v)
+    under command u with cell ``i``'s track terms; returns the acceleration (a standing train does
+    not roll back)."""
+    accel, d = _rhs(p, fx, load_cell(cells, i), s, v, u, True, True)
+    for j in range(out.shape[0]):
+        out[j] = d[j]
+    return accel
+
+
+# -- the state as a tuple of N_STATE floats: what one step reads and writes -------------------------
+# Inside a step the state and the RK4 stages are plain tuples of floats (registers to the
+# compiler): numba counts references on every array passed to an inlined function, at every
+# stage, which cost the engine more than its physics (299 ns per step with arrays, 80 ns without,
+# in a micro-benchmark).
+@jit_inline
+def load_state(x):
+    """The state array ``x`` (``N_STATE`` or ``N_STATE_ENERGY`` long) as a state tuple."""
+    if x.shape[0] > N_STATE_ENERGY:
+        return (x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9])
+    return (x[0], x[1], x[2], x[3], x[4], 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 @jit_inline
-def _stage(p, fx, cells, i, u, y, c, out):
-    """The derivative along independent component ``c`` (time, position or speed)."""
-    a = _rhs(p, fx, cells, i, y[I_S], y[I_V], u, out, c != I_V)
-    if c != I_T:
-        inv = 1.0 / out[c]
-        for j in range(out.shape[0]):
-            out[j] *= inv
-    return a
+def store_state(xs, x):
+    """Write the state tuple ``xs`` into the array ``x`` (as many components as it holds)."""
+    for j in range(x.shape[0]):
+        x[j] = xs[j]
 
 
 @jit_inline
-def rk4(p, fx, cells, i, u, x, c, delta, d0, work, y):
-    """One RK4 step of ``delta`` along state component ``c`` from ``x`` into ``y``; ``d0`` is the
-    time derivative at ``x`` (already computed). Returns the acceleration at the last stage, an
-    estimate of the acceleration at the step's end."""
-    k1 = work[0]
-    k2 = work[1]
-    k3 = work[2]
-    k4 = work[3]
-    tmp = work[4]   # rows as long as the state
-    n = x.shape[0]
-    inv = 1.0 if c == I_T else 1.0 / d0[c]
-    for j in range(n):
-        k1[j] = d0[j] * inv
-        tmp[j] = x[j] + 0.5 * delta * k1[j]
-    _stage(p, fx, cells, i, u, tmp, c, k2)
-    for j in range(n):
-        tmp[j] = x[j] + 0.5 * delta * k2[j]
-    _stage(p, fx, cells, i, u, tmp, c, k3)
-    for j in range(n):
-        tmp[j] = x[j] + delta * k3[j]
-    a_end = _stage(p, fx, cells, i, u, tmp, c, k4)
-    for j in range(n):
-        y[j] = x[j] + delta / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-    y[c] = x[c] + delta
-    return a_end
+def _axpy(x, h, k):
+    return (x[0] + h * k[0], x[1] + h * k[1], x[2] + h * k[2], x[3] + h * k[3], x[4] + h * k[4],
+            x[5] + h * k[5], x[6] + h * k[6], x[7] + h * k[7], x[8] + h * k[8], x[9] + h * k[9])
 
 
 @jit_inline
-def rk4_time(p, fx, cells, i, u, x, h, d0, work, y):
-    """:func:`rk4` along time (the common step), with plain stages: the generic one's branches on
-    the independent component cost about twice the step in the hot loop."""
-    k2 = work[1]
-    k3 = work[2]
-    k4 = work[3]
-    tmp = work[4]
-    n = x.shape[0]
-    for j in range(n):
-        tmp[j] = x[j] + 0.5 * h * d0[j]
-    _rhs(p, fx, cells, i, tmp[I_S], tmp[I_V], u, k2, True)
-    for j in range(n):
-        tmp[j] = x[j] + 0.5 * h * k2[j]
-    _rhs(p, fx, cells, i, tmp[I_S], tmp[I_V], u, k3, True)
-    for j in range(n):
-        tmp[j] = x[j] + h * k3[j]
-    a_end = _rhs(p, fx, cells, i, tmp[I_S], tmp[I_V], u, k4, True)
-    for j in range(n):
-        y[j] = x[j] + h / 6.0 * (d0[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-    y[I_T] = x[I_T] + h
-    return a_end
+def _scaled(d, f):
+    return (d[0] * f, d[1] * f, d[2] * f, d[3] * f, d[4] * f, d[5] * f, d[6] * f, d[7] * f, d[8] * f, d[9] * f)
+
+
+@jit_inline
+def _rk4_sum(x, w, k1, k2, k3, k4):
+    return (x[0] + w * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]), x[1] + w * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
+            x[2] + w * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]), x[3] + w * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),
+            x[4] + w * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]), x[5] + w * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5]),
+            x[6] + w * (k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6]), x[7] + w * (k1[7] + 2.0 * (k2[7] + k3[7]) + k4[7]),
+            x[8] + w * (k1[8] + 2.0 * (k2[8] + k3[8]) + k4[8]), x[9] + w * (k1[9] + 2.0 * (k2[9] + k3[9]) + k4[9]))
+
+
+@jit_inline
+def _set(x, j, value):
+    """``x`` with component ``j`` replaced by ``value``."""
+    return (value if j == 0 else x[0], value if j == 1 else x[1], value if j == 2 else x[2],
+            value if j == 3 else x[3], value if j == 4 else x[4], value if j == 5 else x[5],
+            value if j == 6 else x[6], value if j == 7 else x[7], value if j == 8 else x[8],
+            value if j == 9 else x[9])
+
+
+@jit_inline
+def _stage(d, c):
+    """An RK4 stage along the independent component ``c``: the time derivative ``d`` divided by
+    that component's (time: ``d`` itself)."""
+    if c == I_T:
+        return d
+    return _scaled(d, 1.0 / (d[I_S] if c == I_S else d[I_V]))
+
+
+@jit_inline
+def rk4(p, fx, cell, u, x, c, delta, d0, works):
+    """One RK4 step of ``delta`` along state component ``c`` (``I_T``, ``I_S`` or ``I_V``) from
+    the state tuple ``x``; ``d0`` is the time derivative at ``x`` (already computed). The stages
+    are the time derivatives divided by the independent component's. Returns (state after the
+    step, acceleration at the last stage: an estimate of the acceleration at the step's end)."""
+    clamp = c != I_V
+    k1 = _stage(d0, c)
+    _, d = _rhs(p, fx, cell, x[I_S] + 0.5 * delta * k1[I_S], x[I_V] + 0.5 * delta * k1[I_V], u, clamp, works)
+    k2 = _stage(d, c)
+    _, d = _rhs(p, fx, cell, x[I_S] + 0.5 * delta * k2[I_S], x[I_V] + 0.5 * delta * k2[I_V], u, clamp, works)
+    k3 = _stage(d, c)
+    a_end, d = _rhs(p, fx, cell, x[I_S] + delta * k3[I_S], x[I_V] + delta * k3[I_V], u, clamp, works)
+    k4 = _stage(d, c)
+    y = _rk4_sum(x, delta / 6.0, k1, k2, k3, k4)
+    # the independent component lands exactly (x[c] by a static index: a tuple indexed at run
+    # time goes through memory)
+    x_c = x[I_S] if c == I_S else (x[I_V] if c == I_V else x[I_T])
+    return _set(y, c, x_c + delta), a_end
 
 
 @jit_inline
@@ -354,30 +370,37 @@ def peak_speed(v0, a0, v1, a1, h):
 
 
 @jit_inline
+def _nearer_kink(best, v0, force_n, power_w, lo, hi):
+    """``best`` or the corner speed ``power_w / force_n`` if it lies in (lo, hi) and is nearer to
+    ``v0`` (compared without dividing: the common step has no corner in its range)."""
+    if force_n > 0.0 and lo * force_n < power_w < hi * force_n:
+        vk = power_w / force_n
+        if abs(vk - v0) > 1e-9 and (best < 0.0 or abs(vk - v0) < abs(best - v0)):
+            return vk
+    return best
+
+
+@jit_inline
 def _speed_breakpoint(p, fx, u, v0, v_pred):
     """The nearest speed between ``v0`` and ``v_pred`` (exclusive of v0) where the forces under
     command ``u`` have a kink: ``min(F, P/v)`` of traction or electric brake turning from force to
     power limit, or the brake demand starting to need the pneumatic brake. -1 if none."""
-    best = -1.0
     lo = v0 if v0 < v_pred else v_pred
     hi = v0 if v0 > v_pred else v_pred
-    for r in range(2):
-        vk = -1.0
-        if u > 0.0 and r == 0:
-            f = p.traction_max_force_n
-            if fx is not None:
-                if fx.adhesion_max_force_n < f:
-                    f = fx.adhesion_max_force_n
-            vk = p.traction_max_power_w / f if f > 0.0 else -1.0
-        elif u < 0.0 and r == 0:
-            vk = p.ebrake_max_power_w / p.ebrake_max_force_n if p.ebrake_max_force_n > 0.0 else -1.0
-        elif u < 0.0 and r == 1 and u > -1.0 and p.pneumatic_max_force_n > 0.0:
-            e_split = -u * p.pneumatic_max_force_n / (1.0 + u)   # e_cap at which the split changes
-            if e_split < p.ebrake_max_force_n and e_split > 0.0:
-                vk = p.ebrake_max_power_w / e_split
-        if vk > 0.0 and lo < vk < hi and abs(vk - v0) > 1e-9:
-            if best < 0.0 or abs(vk - v0) < abs(best - v0):
-                best = vk
+    best = -1.0
+    if u > 0.0:
+        f = p.traction_max_force_n
+        if fx is not None:
+            if fx.adhesion_max_force_n < f:
+                f = fx.adhesion_max_force_n
+        best = _nearer_kink(best, v0, f, p.traction_max_power_w, lo, hi)
+    elif u < 0.0:
+        best = _nearer_kink(best, v0, p.ebrake_max_force_n, p.ebrake_max_power_w, lo, hi)
+        if u > -1.0 and p.pneumatic_max_force_n > 0.0:
+            # the electric capacity at which the split changes: -u Fp / (1 + u), below its maximum
+            e_split_num = -u * p.pneumatic_max_force_n
+            if e_split_num < p.ebrake_max_force_n * (1.0 + u):
+                best = _nearer_kink(best, v0, e_split_num, p.ebrake_max_power_w * (1.0 + u), lo, hi)
     return best
 
 
@@ -391,24 +414,22 @@ def _next_cell(cells, i, s):
 
 
 @jit_inline
-def step(p, fx, cells, i, u, x, h, s_event, d0, work, y):
-    """One event-aware step from ``x`` (in cell ``i``) with command ``u`` held: a time step of
-    ``h``, or shorter when the train reaches ``s_event``, the end of cell ``i`` or a stand first.
+def step(p, fx, cells, i, cell, u, x, h, s_event, works):
+    """One event-aware step from the state tuple ``x`` (in cell ``i``, whose :class:`Cell` is
+    ``cell``) with command ``u`` held: a time step of ``h``, or shorter when the train reaches
+    ``s_event``, the end of cell ``i`` or a stand first.
 
-    Returns (kind, cell after the step, acceleration at the start, acceleration at the end);
-    ``d0`` holds the time derivative at ``x`` afterwards (the start's power, for records)."""
+    Returns (kind, cell after the step, acceleration at the start, acceleration at the end, state
+    after the step, time derivative at the start: its power, for records)."""
     s0 = x[I_S]
     v0 = x[I_V]
-    a0 = derivatives(p, fx, cells, i, s0, v0, u, d0)
-    knot = cell_end_m(cells, i)
+    a0, d0 = _rhs(p, fx, cell, s0, v0, u, True, works)
+    knot = cell.end_m
     target = s_event if s_event < knot else knot
     kind_at_target = STEP_EVENT if s_event <= knot else STEP_KNOT
     if v0 <= 0.0 and a0 <= 0.0:          # standing, and nothing pulls it away: time passes
-        for j in range(x.shape[0]):
-            y[j] = x[j] + h * d0[j]
-        y[I_S] = s0
-        y[I_V] = 0.0
-        return STEP_STOPPED, i, 0.0, 0.0
+        y = _set(_set(_axpy(x, h, d0), I_S, s0), I_V, 0.0)
+        return STEP_STOPPED, i, 0.0, 0.0, y, d0
     gap = target - s0
     # where the step would end, from the acceleration at its start
     if a0 < 0.0 and v0 + a0 * h <= 0.0:
@@ -418,16 +439,18 @@ def step(p, fx, cells, i, u, x, h, s_event, d0, work, y):
         reach = s0 + v0 * h + 0.5 * a0 * h * h
         stops = False
     margin = 0.02 * (reach - s0) + 1e-9
-    # the first try: a speed step to a stand before the event, a position step onto the event, or
-    # a time step (cut at the predicted crossing at walking pace)
+    # the first try: a speed step onto a kink of the forces or to a stand before the event, a
+    # position step onto the event, or a time step (cut at the predicted crossing at walking pace)
     c = I_T
     delta = h
     v_pred = v0 + a0 * h
     v_kink = _speed_breakpoint(p, fx, u, v0, v_pred + 0.02 * (v_pred - v0)) if v0 > 0.0 else -1.0
-    t_kink = (v_kink - v0) / a0 if v_kink > 0.0 else np.inf
-    t_target = gap / v0 if v0 > 0.0 else np.inf
-    if v_kink > 0.0 and t_kink < 1.2 * t_target and v_kink > 0.05:
-        # a kink of the forces in speed comes first: a speed step onto it
+    # (v_kink - v0) / a0 < 1.2 gap / v0, without dividing (a0 and v_kink - v0 share their sign)
+    kink_first = False
+    if v_kink > 0.05:
+        lhs = (v_kink - v0) * v0
+        kink_first = lhs < 1.2 * gap * a0 if a0 > 0.0 else lhs > 1.2 * gap * a0
+    if kink_first:
         c = I_V
         delta = v_kink - v0
     elif stops and reach < target - margin and v0 > 0.0:
@@ -448,28 +471,23 @@ def step(p, fx, cells, i, u, x, h, s_event, d0, work, y):
     tried_speed = c == I_V
     tried_position = c == I_S
     snap = EVENT_SNAP_M if (c == I_T and delta < h) else 0.0   # only a cut step may land a hair short
+    y = x
     a_end = 0.0
     for _ in range(4):
-        if c == I_T:
-            a_end = rk4_time(p, fx, cells, i, u, x, delta, d0, work, y)
-        else:
-            a_end = rk4(p, fx, cells, i, u, x, c, delta, d0, work, y)
+        y, a_end = rk4(p, fx, cell, u, x, c, delta, d0, works)
         if c == I_V:
-            to_stand = x[I_V] + delta <= 0.0
             if (x[I_T] < y[I_T] <= x[I_T] + 1.5 * h and s0 <= y[I_S] < target
                     and a_end * delta > 0.0 and a0 * delta > 0.0):
-                if to_stand:
-                    y[I_V] = 0.0
-                    return STEP_STOPPED, _next_cell(cells, i, y[I_S]), a0, a_end
-                return STEP_TIME, i, a0, a_end          # on a speed breakpoint of the forces
+                if x[I_V] + delta <= 0.0:       # to the stand
+                    return STEP_STOPPED, _next_cell(cells, i, y[I_S]), a0, a_end, _set(y, I_V, 0.0), d0
+                return STEP_TIME, i, a0, a_end, y, d0          # on a speed breakpoint of the forces
             c = I_T          # not where predicted: a time step decides
             delta = h
             tried_speed = True
             continue
         if c == I_S:
             if y[I_V] > 0.0 and x[I_T] < y[I_T] <= x[I_T] + 2.0 * h:
-                y[I_S] = target
-                return kind_at_target, _next_cell(cells, i, target), a0, a_end
+                return kind_at_target, _next_cell(cells, i, target), a0, a_end, _set(y, I_S, target), d0
             c = I_T
             delta = h
             continue
@@ -481,23 +499,21 @@ def step(p, fx, cells, i, u, x, h, s_event, d0, work, y):
                 delta = -v0
                 continue
             theta = v0 / (v0 - y[I_V]) if v0 - y[I_V] > 0.0 else 0.0   # last resort: interpolate
-            for j in range(x.shape[0]):
-                y[j] = x[j] + theta * (y[j] - x[j])
-            y[I_V] = 0.0
-            return STEP_STOPPED, _next_cell(cells, i, y[I_S]), a0, a_end
+            y = _set(_axpy(x, theta, _axpy(y, -1.0, x)), I_V, 0.0)
+            return STEP_STOPPED, _next_cell(cells, i, y[I_S]), a0, a_end, y, d0
         if y[I_S] > target + EVENT_SNAP_M and v0 >= V_POSITION_MIN_MPS and not tried_position:
             tried_position = True       # crossed it after all (the prediction was short)
             c = I_S
             delta = gap
             continue
         if y[I_S] >= target - snap:
-            return kind_at_target, _next_cell(cells, i, y[I_S] if y[I_S] > target else target), a0, a_end
-        return STEP_TIME, i, a0, a_end
-    return STEP_TIME, _next_cell(cells, i, y[I_S]), a0, a_end
+            return kind_at_target, _next_cell(cells, i, y[I_S] if y[I_S] > target else target), a0, a_end, y, d0
+        return STEP_TIME, i, a0, a_end, y, d0
+    return STEP_TIME, _next_cell(cells, i, y[I_S]), a0, a_end, y, d0
 
 
 @jit_inline
-def _target_u(p, fx, cells, i, drive, s, v, dt):
+def _target_u(p, fx, cell, drive, s, v, dt):
     """Command that reaches the tabulated target speed at the position one step ahead."""
     target = drive.target_mps
     s_ahead = s + v * dt
@@ -515,9 +531,24 @@ def _target_u(p, fx, cells, i, drive, s, v, dt):
     if v_target < STOP_OVERSHOOT_MPS:
         # aim below zero near a stop, else the approach to v = 0 is only asymptotic
         v_target -= STOP_OVERSHOOT_MPS
+    accel = (v_target - v) / dt
+    # and never above the target at any grid point the step may reach: a step that ends early
+    # (on a track breakpoint, a limit change) must not be above the target there either
+    k_first = int(s / drive.target_step_m) + 1
+    k_last = int(s_ahead / drive.target_step_m) + 1
+    if k_first < 0:
+        k_first = 0
+    if k_last > n - 1:
+        k_last = n - 1
+    for k in range(k_first, k_last + 1):
+        gap = k * drive.target_step_m - s
+        if gap > 0.0:
+            a_k = (target[k] * target[k] - v * v) / (2.0 * gap)
+            if a_k < accel:
+                accel = a_k
     # forces at the middle of the step predict the step better on a changing gradient
-    resist, weight = resistance_n(p, fx, cells, i, s + 0.5 * v * dt, v)
-    need = p.mass_kg * p.rotating_mass_factor * (v_target - v) / dt + resist - weight
+    resist, weight = resistance_n(p, fx, cell, s + 0.5 * v * dt, v)
+    need = p.mass_kg * p.rotating_mass_factor * accel + resist - weight
     if need >= 0.0:
         u = need / traction_capacity_n(p, fx, v)
     else:
@@ -553,22 +584,21 @@ def _next_change(drive, k):
 
 
 @jit
-def run(p, fx, cells, drive, x_init, dt, t_limit, s_end, s_pause, rec, record, cp_pos, cp_out):
+def run(p, fx, cells, drive, x_init, dt, t_limit, s_end, s_pause, rec, cp_pos, cp_out):
     """Integrate from state ``x_init`` until the train stops, passes ``s_end`` (plus
     ``END_OF_LINE_OVERRUN_M``) or reaches ``t_limit`` — or reaches ``s_pause``: then the state
     there is returned with STATUS_PAUSED.
 
-    ``rec`` (a :class:`Record`) is filled when ``record``. ``cp_out[j]`` receives [time, speed]
+    ``rec`` (a :class:`Record`) receives the steps, and the state's work integrals are integrated;
+    ``rec`` None: neither (numba compiles that variant without them, for batches). ``cp_out[j]``
+    receives [time, speed]
     when the head passes checkpoint ``cp_pos[j]`` (sorted; rows already filled, i.e. not NaN, are
     kept). Returns (status, n_records, max_overspeed_mps, overspeed_integral_m, steps, final
     state)."""
-    x = x_init.copy()
-    n = x.shape[0]
-    y = np.zeros(n)
-    d0 = np.zeros(n)
-    work = np.zeros((5, n))
+    x = load_state(x_init)
     i = cell_at(cells, x[I_S])
-    max_over = x[I_V] - cell_limit_mps(cells, i)
+    cell = load_cell(cells, i)
+    max_over = x[I_V] - cell.speed_limit_mps
     over_int = 0.0
     n_cp = cp_pos.shape[0]
     jcp = 0
@@ -582,7 +612,9 @@ def run(p, fx, cells, drive, x_init, dt, t_limit, s_end, s_pause, rec, record, c
     k_change, s_change = _next_change(drive, k) if segments else (0, np.inf)
     s_stop_line = s_end + END_OF_LINE_OVERRUN_M
     n_rec = 0
-    n_max = rec.t_s.shape[0]
+    n_max = 0
+    if rec is not None:
+        n_max = rec.t_s.shape[0]
     steps = 0
     status = STATUS_TIME_LIMIT
     while True:
@@ -594,16 +626,22 @@ def run(p, fx, cells, drive, x_init, dt, t_limit, s_end, s_pause, rec, record, c
         if segments:
             u = drive.u_seg[k]
         else:
-            u = _target_u(p, fx, cells, i, drive, x[I_S], x[I_V], h)
+            u = _target_u(p, fx, cell, drive, x[I_S], x[I_V], h)
         ev = s_pause if s_pause < s_stop_line else s_stop_line
         if s_change < ev:
             ev = s_change
         if jcp < n_cp and cp_pos[jcp] < ev:
             ev = cp_pos[jcp]
+        limit = cell.speed_limit_mps
         i_old = i
-        kind, i, a0, a1 = step(p, fx, cells, i, u, x, h, ev, d0, work, y)
+        if rec is None:
+            kind, i, a0, a1, y, d0 = step(p, fx, cells, i, cell, u, x, h, ev, None)
+        else:
+            kind, i, a0, a1, y, d0 = step(p, fx, cells, i, cell, u, x, h, ev, True)
+        if i != i_old:
+            cell = load_cell(cells, i)
         steps += 1
-        if record and n_rec < n_max:
+        if rec is not None and n_rec < n_max:
             rec.t_s[n_rec] = t
             rec.position_m[n_rec] = x[I_S]
             rec.speed_mps[n_rec] = x[I_V]
@@ -614,15 +652,13 @@ def run(p, fx, cells, drive, x_init, dt, t_limit, s_end, s_pause, rec, record, c
             rec.regenerated_j[n_rec] = x[I_E_REGEN]
             n_rec += 1
         h_done = y[I_T] - t
-        top = peak_speed(x[I_V], a0, y[I_V], a1, h_done)
-        over = top - cell_limit_mps(cells, i_old)
+        over = peak_speed(x[I_V], a0, y[I_V], a1, h_done) - limit
         if over > max_over:
             max_over = over
-        over_end = y[I_V] - cell_limit_mps(cells, i_old)
+        over_end = y[I_V] - limit
         if over_end > 0.0:
             over_int += over_end * h_done
-        for j in range(n):
-            x[j] = y[j]
+        x = y
         if kind == STEP_STOPPED:
             status = STATUS_STOPPED
             break
@@ -641,7 +677,7 @@ def run(p, fx, cells, drive, x_init, dt, t_limit, s_end, s_pause, rec, record, c
             if segments and s >= s_change - EVENT_SNAP_M:
                 k = k_change
                 k_change, s_change = _next_change(drive, k)
-    if record and n_rec < n_max:
+    if rec is not None and n_rec < n_max:
         rec.t_s[n_rec] = x[I_T]
         rec.position_m[n_rec] = x[I_S]
         rec.speed_mps[n_rec] = x[I_V]
@@ -651,20 +687,21 @@ def run(p, fx, cells, drive, x_init, dt, t_limit, s_end, s_pause, rec, record, c
         rec.consumed_j[n_rec] = x[I_E_CONS]
         rec.regenerated_j[n_rec] = x[I_E_REGEN]
         n_rec += 1
-    return status, n_rec, max_over, over_int, steps, x
+    x_final = x_init.copy()
+    store_state(x, x_final)
+    return status, n_rec, max_over, over_int, steps, x_final
 
 
 @jit
-def advance(p, fx, cells, u, x, period, s_end, work, out):
-    """Hold ``u`` for ``period`` seconds from state ``x`` (updated in place), through as many
-    event-aware steps as the track needs, or until the train stands or passes ``s_end``.
+def advance(p, fx, cells, u, x_state, period, s_end, out):
+    """Hold ``u`` for ``period`` seconds from the state array ``x_state`` (updated in place),
+    through as many event-aware steps as the track needs, or until the train stands or passes
+    ``s_end``.
 
     ``out`` receives [acceleration at the start, power at the start, max speed over the period,
     lowest speed limit met, steps]. Returns the status: STATUS_TIME_LIMIT when the period is
     over, STATUS_STOPPED, or STATUS_END_OF_LINE."""
-    n = x.shape[0]
-    y = np.zeros(n)
-    d0 = work[5]
+    x = load_state(x_state)
     i = cell_at(cells, x[I_S])
     t_end = x[I_T] + period
     top = x[I_V]
@@ -674,8 +711,8 @@ def advance(p, fx, cells, u, x, period, s_end, work, out):
     status = STATUS_TIME_LIMIT
     while x[I_T] < t_end - 1e-9:
         h = t_end - x[I_T]
-        i_old = i
-        kind, i, a0, a1 = step(p, fx, cells, i, u, x, h, s_end, d0, work, y)
+        limit = cell_limit_mps(cells, i)
+        kind, i, a0, a1, y, d0 = step(p, fx, cells, i, load_cell(cells, i), u, x, h, s_end, True)
         steps += 1
         if first:
             out[0] = a0
@@ -684,20 +721,15 @@ def advance(p, fx, cells, u, x, period, s_end, work, out):
         peak = peak_speed(x[I_V], a0, y[I_V], a1, y[I_T] - x[I_T])
         if peak > top:
             top = peak
-        if cell_limit_mps(cells, i_old) < low_limit:
-            low_limit = cell_limit_mps(cells, i_old)
-        for j in range(n):
-            x[j] = y[j]
+        if limit < low_limit:
+            low_limit = limit
+        x = y
         if kind == STEP_STOPPED:
             if x[I_T] < t_end - 1e-9:
                 # standing for the rest of the period (auxiliaries only; no roll-back)
-                a_rest = derivatives(p, fx, cells, i, x[I_S], 0.0, u, d0)
+                a_rest, d_rest = _rhs(p, fx, load_cell(cells, i), x[I_S], 0.0, u, True, True)
                 if a_rest <= 0.0:
-                    for j in range(n):
-                        x[j] += (t_end - x[I_T]) * d0[j] if j != I_T else 0.0
-                    x[I_T] = t_end
-                    x[I_S] = y[I_S]
-                    x[I_V] = 0.0
+                    x = _set(_set(_set(_axpy(x, t_end - x[I_T], d_rest), I_T, t_end), I_S, x[I_S]), I_V, 0.0)
                     status = STATUS_STOPPED
                     break
             else:
@@ -706,6 +738,7 @@ def advance(p, fx, cells, u, x, period, s_end, work, out):
         if kind == STEP_EVENT:
             status = STATUS_END_OF_LINE
             break
+    store_state(x, x_state)
     out[2] = top
     out[3] = low_limit
     out[4] = steps
@@ -714,12 +747,12 @@ def advance(p, fx, cells, u, x, period, s_end, work, out):
 
 # -- runs with a stop at a destination and batches ------------------------------------------------
 @jit
-def _stop_error(p, fx, cells, drive, base, k0, delta, x, dt, t_limit, s_end, dest, rec, cp_pos, cp_out):
+def _stop_error(p, fx, cells, drive, base, k0, delta, x, dt, t_limit, s_end, dest, cp_pos, cp_out):
     u = drive.u_seg
     for k in range(k0, u.shape[0]):
         v = base[k - k0] + delta
         u[k] = 1.0 if v > 1.0 else (-1.0 if v < -1.0 else v)
-    status, _, max_over, over_int, steps, y = run(p, fx, cells, drive, x, dt, t_limit, s_end, np.inf, rec, False,
+    status, _, max_over, over_int, steps, y = run(p, fx, cells, drive, x, dt, t_limit, s_end, np.inf, None,
                                                   cp_pos, cp_out)
     if status == STATUS_STOPPED:
         err = y[I_S] - dest
@@ -737,12 +770,11 @@ def run_stop_at(p, fx, cells, drive, x0, dt, t_limit, s_end, dest, n_adapt, cp_p
     paper's adaptation of trajectories, extended to the stop position. ``drive.u_seg`` is
     overwritten with the adapted command. A run that stops or times out before the adapted
     segments is returned as it is."""
-    rec = new_record_jit(1)
     u = drive.u_seg
     n = u.shape[0]
     k0 = n - n_adapt if n_adapt < n else 1
     pause_at = drive.seg_origin_m + k0 * drive.seg_length_m
-    status, _, max_over, over_int, steps, x = run(p, fx, cells, drive, x0, dt, t_limit, s_end, pause_at, rec, False,
+    status, _, max_over, over_int, steps, x = run(p, fx, cells, drive, x0, dt, t_limit, s_end, pause_at, None,
                                                   cp_pos, cp_out)
     if status != STATUS_PAUSED:
         return status, max_over, over_int, steps, x
@@ -757,7 +789,7 @@ def run_stop_at(p, fx, cells, drive, x0, dt, t_limit, s_end, dest, n_adapt, cp_p
     lo = -2.0
     hi = 2.0
     scratch[:] = cp_before
-    err_lo, st, mo1, oi1, n1, y1 = _stop_error(p, fx, cells, drive, base, k0, lo, x, dt, t_limit, s_cut, dest, rec,
+    err_lo, st, mo1, oi1, n1, y1 = _stop_error(p, fx, cells, drive, base, k0, lo, x, dt, t_limit, s_cut, dest,
                                                cp_pos, scratch)
     steps += n1
     best_err = err_lo
@@ -772,7 +804,7 @@ def run_stop_at(p, fx, cells, drive, x0, dt, t_limit, s_end, dest, n_adapt, cp_p
                 mid = hi - err_hi * (hi - lo) / (err_hi - err_lo)
             scratch[:] = cp_before
             err, st_m, mo_m, oi_m, n_m, y_m = _stop_error(p, fx, cells, drive, base, k0, mid, x, dt, t_limit, s_cut,
-                                                          dest, rec, cp_pos, scratch)
+                                                          dest, cp_pos, scratch)
             steps += n_m
             if abs(err) < abs(best_err):
                 best_err, best_delta, st, mo1, oi1, y1 = err, mid, st_m, mo_m, oi_m, y_m
@@ -790,16 +822,10 @@ def run_stop_at(p, fx, cells, drive, x0, dt, t_limit, s_end, dest, n_adapt, cp_p
                 side = 1
     cp_out[:] = cp_before
     # sets u to the chosen command and fills the checkpoints
-    _, _, _, _, n_f, _ = _stop_error(p, fx, cells, drive, base, k0, best_delta, x, dt, t_limit, s_cut, dest, rec,
+    _, _, _, _, n_f, _ = _stop_error(p, fx, cells, drive, base, k0, best_delta, x, dt, t_limit, s_cut, dest,
                                      cp_pos, cp_out)
     steps += n_f
     return st, max(max_over, mo1), over_int + oi1, steps, y1
-
-
-@jit_inline
-def new_record_jit(n):
-    return Record(np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n),
-                  np.zeros(n))
 
 
 @jit
@@ -817,8 +843,7 @@ def _run_one(p, fx, cells, u, seg_origin_m, seg_length_m, s0, v0, t0, dt, t_limi
         status, max_over, over_int, steps, x = run_stop_at(p, fx, cells, drive, x0, dt, t_limit, s_end, dest, n_adapt,
                                                            cp_pos, cp_i)
     else:
-        rec = new_record_jit(1)
-        status, _, max_over, over_int, steps, x = run(p, fx, cells, drive, x0, dt, t_limit, s_end, np.inf, rec, False,
+        status, _, max_over, over_int, steps, x = run(p, fx, cells, drive, x0, dt, t_limit, s_end, np.inf, None,
                                                       cp_pos, cp_i)
     for j in range(N_STATE_ENERGY):
         final[j] = x[j]

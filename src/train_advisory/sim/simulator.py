@@ -245,6 +245,7 @@ def model_params(train: Train) -> TrainParams:
         eta_r_c_per_w=train.recovery_efficiency.slope_per_w, eta_r_d=train.recovery_efficiency.intercept,
         eta_r_factor=train.recovery_efficiency_factor,
         aux_power_w=train.aux_power_w, curve_k_m=train.curve_resistance_k_m,
+        inverse_inertia_per_kg=1.0 / (train.actual_mass_kg * train.rotating_mass_factor),
     )
 
 
@@ -327,7 +328,7 @@ class Simulator:
         x0[kernel.I_S], x0[kernel.I_V], x0[kernel.I_T] = start_m, start_speed_mps, start_time_s
         status, n, max_over, over_int, _, x = kernel.run(
             self.params, self.effects, self.profile.cells, drive, x0, self.dt_s, t_limit, self.line.length_m,
-            np.inf, rec, True, _NO_CHECKPOINTS, np.zeros((0, 2)))
+            np.inf, rec, _NO_CHECKPOINTS, np.zeros((0, 2)))
         return self._trajectory(rec, n, status, max_over, over_int, x)
 
     def _trajectory(self, rec: kernel.Record, n: int, status, max_over, over_int, x) -> Trajectory:
@@ -348,21 +349,19 @@ class Simulator:
         x[kernel.I_S], x[kernel.I_V], x[kernel.I_T] = position_m, speed_mps, time_s
         return x
 
-    def advance(self, state: np.ndarray, u: float, period_s: float, *, work: np.ndarray | None = None) -> StepSample:
+    def advance(self, state: np.ndarray, u: float, period_s: float) -> StepSample:
         """Hold ``u`` for ``period_s`` from ``state`` (updated in place) with the engine's
         event-aware steps: the path of drivers that decide outside the kernel (a Python policy, the
         simulated train node)."""
-        work = np.zeros((6, kernel.N_STATE)) if work is None else work
         out = np.zeros(5)
         status = kernel.advance(self.params, self.effects, self.profile.cells, float(np.clip(u, -1.0, 1.0)), state,
-                                float(period_s), self.line.length_m + kernel.END_OF_LINE_OVERRUN_M, work, out)
+                                float(period_s), self.line.length_m + kernel.END_OF_LINE_OVERRUN_M, out)
         name = {kernel.STATUS_TIME_LIMIT: "running", kernel.STATUS_STOPPED: "stopped",
                 kernel.STATUS_END_OF_LINE: "end_of_line"}[status]
         return StepSample(name, float(out[0]), float(out[1]), float(out[2]), float(out[3]), int(out[4]))
 
     def _run_python_policy(self, policy: Policy, s0, v0, t0, t_limit) -> Trajectory:
         x = self.new_state(s0, v0, t0)
-        work = np.zeros((6, kernel.N_STATE))
         rows = []
         limit0 = float(self.profile.speed_limit_mps(s0))
         max_over = v0 - limit0
@@ -373,7 +372,7 @@ class Simulator:
             h = min(self.dt_s, t_limit - t)
             u = float(np.clip(policy(float(x[kernel.I_S]), float(x[kernel.I_V]), t), -1.0, 1.0))
             row = [t, x[kernel.I_S], x[kernel.I_V], 0.0, u, 0.0, x[kernel.I_E_CONS], x[kernel.I_E_REGEN]]
-            sample = self.advance(x, u, h, work=work)
+            sample = self.advance(x, u, h)
             row[3], row[5] = sample.accel_mps2, sample.power_w
             rows.append(row)
             over = sample.max_speed_mps - sample.lowest_limit_mps
