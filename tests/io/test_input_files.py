@@ -205,9 +205,12 @@ def test_documentation_keys_and_ttobench_keys_we_ignore_are_accepted(tmp_path):
 
 
 def test_a_yaml_key_that_is_not_a_string_is_reported_not_a_crash(tmp_path):
-    path = _write(tmp_path, "stack", "nodes:\n  - {name: a, command: [x]}\non: true\n")   # YAML 1.1: on = True
+    path = _write(tmp_path, "stack", "nodes:\n  - {name: a, command: [x]}\ntrue: 1\n")   # a bool key
     err = _error("stack", path)
     assert err.field == "True" and "unknown key" in err.problem
+    path = _write(tmp_path, "stack", "nodes:\n  - {name: a, command: [x]}\non: true\n")   # YAML 1.2: "on" is a string
+    err = _error("stack", path)
+    assert err.field == "on" and "unknown key" in err.problem
 
 
 # --- wrongly typed or out-of-range values --------------------------------------------------------

@@ -15,7 +15,10 @@
 
 Executables without a path are looked up next to this Python (the project's venv) first, then on
 ``PATH``; one that is found nowhere is an InputError before anything starts (exit 2).
-``ROS_AUTOMATIC_DISCOVERY_RANGE`` defaults to LOCALHOST.
+Environment: every node gets the supervisor's own environment (``ROS_DOMAIN_ID`` and
+``ROS_AUTOMATIC_DISCOVERY_RANGE`` included, as they are), with ``ROS_AUTOMATIC_DISCOVERY_RANGE``
+set to LOCALHOST only where it is unset or empty, and the stack file's ``env`` on top
+(:func:`node_environment`).
 
 Nothing outlives the supervisor:
 
@@ -110,6 +113,17 @@ def load_stack(path: str | Path) -> StackConfig:
                                                    exclusive=True, maximum=86_400.0))
 
 
+def node_environment(stack_env: dict[str, str], environ=None) -> dict[str, str]:
+    """The environment of every node: ``environ`` (default: this process's own), with
+    ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` only where it is unset or empty, then ``stack_env``
+    (the stack file's ``env``) on top. ``ROS_DOMAIN_ID`` and a range set here pass unchanged."""
+    env = dict(os.environ if environ is None else environ)
+    if not env.get("ROS_AUTOMATIC_DISCOVERY_RANGE"):
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.update(stack_env)
+    return env
+
+
 def _resolve(command: list[str]) -> list[str]:
     from train_advisory.io.resources import bundled_path
     # relative file arguments that do not exist here are taken from the project (config/...)
@@ -186,7 +200,7 @@ class Stack:
         self.config = config
         self.log = log or (lambda msg: print(f"[stack] {msg}", flush=True))
         self.warn = warn or (lambda msg: print(f"[stack] {msg}", file=sys.stderr, flush=True))
-        self.env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", **config.env}
+        self.env = node_environment(config.env)
         if sys.stderr.isatty():   # the nodes' stderr is a pipe to us now: keep ROS's colours on a terminal
             self.env.setdefault("RCUTILS_COLORIZED_OUTPUT", "1")
         self.running = [_Running(spec, i) for i, spec in enumerate(config.nodes)]

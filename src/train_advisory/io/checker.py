@@ -12,6 +12,13 @@ Key paths are dotted, with list indices in brackets (``nodes[2].command``). A ke
 ``null`` counts as absent. ``notes``, ``sources`` and ``description`` are accepted in every
 mapping for documentation.
 
+YAML is read as YAML 1.2 (ruamel.yaml's pure-Python safe loader, :func:`load_yaml_text`):
+``8.8e6`` and ``1e3`` are numbers, only ``true``/``false`` are booleans (``yes``, ``no``, ``on``,
+``off`` are strings), ``0o17`` is octal and ``017`` is 17, and a key given twice in one mapping is
+an error naming the key and both lines. Values are plain Python types (dict, list, str, int, float,
+bool, None; a date for an unquoted ``2024-01-01``). :func:`dump_yaml_text` writes YAML that a 1.2
+and a 1.1 reader read back the same.
+
 Bounded: a file is UTF-8 text of at most ``MAX_INPUT_BYTES``; YAML aliases (``*name``) are refused
 (an alias bomb of a kilobyte expands to gigabytes; no input file needs them), and so is nesting
 deeper than ``MAX_DEPTH``; a value shown in a message is cut to ``MAX_SHOWN`` characters, and the
@@ -22,12 +29,19 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import reprlib
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, NoReturn
 
 import yaml
+from ruamel.yaml import YAML
+from ruamel.yaml.composer import Composer, ComposerError
+from ruamel.yaml.constructor import SafeConstructor
+from ruamel.yaml.error import MarkedYAMLError, YAMLError
+from ruamel.yaml.events import AliasEvent
+from ruamel.yaml.nodes import ScalarNode
 
 from train_advisory.errors import InputError
 
@@ -64,23 +78,72 @@ def _cut(text: str, limit: int) -> str:
     return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
 
 
-class _BoundedLoader(yaml.SafeLoader):
-    """PyYAML's safe loader without aliases, and with a nesting limit."""
+class _BoundedComposer(Composer):
+    """ruamel.yaml's composer without aliases, with a nesting limit, and refusing a key given twice
+    in one mapping (naming its key path and both lines)."""
 
     def compose_node(self, parent, index):
-        if self.check_event(yaml.AliasEvent):
-            event = self.peek_event()
-            raise yaml.composer.ComposerError(
-                None, None, f"aliases are not accepted (*{_cut(str(event.anchor), 40)}): write the value out",
-                event.start_mark)
-        self._depth = getattr(self, "_depth", 0) + 1
+        if self.parser.check_event(AliasEvent):
+            event = self.parser.peek_event()
+            raise ComposerError(None, None,
+                                f"aliases are not accepted (*{_cut(str(event.anchor), 40)}): write the value out",
+                                event.start_mark)
+        if not hasattr(self, "_path"):
+            self._path = []
+        # index: the key node of a mapping value, the position of a list item, None for a key
+        self._path.append(f"[{index}]" if isinstance(index, int) else
+                          str(index.value) if isinstance(index, ScalarNode) else "?" if index is not None else None)
         try:
-            if self._depth > MAX_DEPTH:
-                raise yaml.composer.ComposerError(None, None, f"nested deeper than {MAX_DEPTH} levels",
-                                                  self.peek_event().start_mark)
+            if len(self._path) > MAX_DEPTH:
+                raise ComposerError(None, None, f"nested deeper than {MAX_DEPTH} levels",
+                                    self.parser.peek_event().start_mark)
             return super().compose_node(parent, index)
         finally:
-            self._depth -= 1
+            self._path.pop()
+
+    def compose_mapping_node(self, anchor):
+        node = super().compose_mapping_node(anchor)
+        seen = {}
+        for key_node, _ in node.value:
+            if isinstance(key_node, ScalarNode):
+                first = seen.setdefault((key_node.tag, key_node.value), key_node)
+                if first is not key_node:
+                    raise _DuplicateKey(_key_path([*self._path, key_node.value]),
+                                        first.start_mark.line + 1, key_node.start_mark.line + 1)
+        return node
+
+
+def _key_path(pieces) -> str:
+    """``["nodes", "[2]", "name"]`` as ``nodes[2].name`` (keys of keys, None, are left out)."""
+    out = ""
+    for piece in pieces:
+        if piece is not None:
+            out += piece if piece.startswith("[") or not out else f".{piece}"
+    return out
+
+
+class _DuplicateKey(YAMLError):
+    def __init__(self, path: str, first_line: int, line: int):
+        super().__init__(path)
+        self.path, self.first_line, self.line = path, first_line, line
+
+
+class _StrictConstructor(SafeConstructor):
+    """The safe constructor (plain dict, list, str, int, float, bool, None), refusing keys that are
+    equal only once constructed (``1`` and ``0x1``); the composer refuses the same key written twice."""
+
+    def check_mapping_key(self, node, key_node, mapping, key, value):
+        if key in mapping:
+            raise MarkedYAMLError("while constructing a mapping", node.start_mark,
+                                  f"duplicate key {shown(key)}: give each key once", key_node.start_mark)
+        return True
+
+
+def _yaml12() -> YAML:
+    y = YAML(typ="safe", pure=True)   # pure: the C (libyaml) parser would be YAML 1.1
+    y.Composer, y.Constructor = _BoundedComposer, _StrictConstructor
+    y.allow_duplicate_keys = False
+    return y
 
 
 def _depth_ok(value: Any, limit: int = MAX_DEPTH) -> bool:
@@ -95,13 +158,39 @@ def _depth_ok(value: Any, limit: int = MAX_DEPTH) -> bool:
     return True
 
 
-def load_yaml_text(text: str):
-    """YAML text as read for an input file (safe, no aliases, bounded nesting)."""
-    loader = _BoundedLoader(text)
+def load_yaml_text(text: str, source: str = "<text>"):
+    """YAML text as read for an input file: YAML 1.2, safe (plain Python types), no aliases,
+    bounded nesting, no duplicate keys. The one YAML reader of the program (:func:`read_input`
+    calls it). Raises ``InputError(source, None, "not valid YAML: ...")``."""
     try:
-        return loader.get_single_data()
-    finally:
-        loader.dispose()
+        return _yaml12().load(text)
+    except _DuplicateKey as exc:
+        lines = f"twice on line {exc.line}" if exc.first_line == exc.line else \
+            f"on line {exc.first_line} and again on line {exc.line}"
+        raise InputError(source, _cut(_one_line(exc.path), MAX_KEY_SHOWN) or None,
+                         f"duplicate key: given {lines} (give each key once)") from exc
+    except YAMLError as exc:
+        raise InputError(source, None, f"not valid YAML: {_yaml_problem(exc)}") from exc
+    except (RecursionError, MemoryError) as exc:
+        raise InputError(source, None, "not valid YAML: nested too deeply or too large") from exc
+
+
+class _Dumper(yaml.SafeDumper):
+    """PyYAML's safe dumper that also quotes strings a YAML 1.2 reader would take for numbers
+    (``"1e3"``, ``"8.8e6"``, ``"0o17"``): what it writes reads back the same with 1.1 and 1.2."""
+
+
+_Dumper.add_implicit_resolver("tag:yaml.org,2002:float",
+                              re.compile(r"^[-+]?(?:\.[0-9]+|[0-9]+(?:\.[0-9]*)?)(?:[eE][-+]?[0-9]+)?$"),
+                              list("-+.0123456789"))
+_Dumper.add_implicit_resolver("tag:yaml.org,2002:int", re.compile(r"^0o[0-7]+$"), ["0"])
+
+
+def dump_yaml_text(data, **options) -> str:
+    """``data`` (plain types) as YAML text (PyYAML's ``safe_dump`` options, ``sort_keys=False``
+    by default) that reads back unchanged through :func:`load_yaml_text`."""
+    options.setdefault("sort_keys", False)
+    return yaml.dump(data, Dumper=_Dumper, **options)
 
 
 class _Required:
@@ -144,14 +233,15 @@ def read_input(path: str | Path, fmt: str | None = None) -> tuple[dict, Checker]
     check = Checker(source)
     if not text.strip():
         check.fail("top level", "file is empty")
-    try:
-        data = json.loads(text) if fmt == "json" else load_yaml_text(text)
-    except json.JSONDecodeError as exc:
-        raise InputError(source, None, f"not valid JSON: {_cut(str(exc), MAX_PROBLEM)}") from exc
-    except yaml.YAMLError as exc:
-        raise InputError(source, None, f"not valid YAML: {_yaml_problem(exc)}") from exc
-    except (RecursionError, MemoryError) as exc:
-        raise InputError(source, None, f"not valid {fmt.upper()}: nested too deeply or too large") from exc
+    if fmt == "json":
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise InputError(source, None, f"not valid JSON: {_cut(str(exc), MAX_PROBLEM)}") from exc
+        except (RecursionError, MemoryError) as exc:
+            raise InputError(source, None, "not valid JSON: nested too deeply or too large") from exc
+    else:
+        data = load_yaml_text(text, source)
     if fmt == "json" and not _depth_ok(data):
         check.fail("top level", f"nested deeper than {MAX_DEPTH} levels")
     if data is None:
@@ -160,8 +250,8 @@ def read_input(path: str | Path, fmt: str | None = None) -> tuple[dict, Checker]
     return data, check
 
 
-def _yaml_problem(exc: yaml.YAMLError) -> str:
-    """PyYAML's multi-line message as one line: the problem and where (messages stay one line)."""
+def _yaml_problem(exc: YAMLError) -> str:
+    """ruamel.yaml's multi-line message as one line: the problem and where (messages stay one line)."""
     mark = getattr(exc, "problem_mark", None)
     problem = getattr(exc, "problem", None)
     if problem and mark is not None:

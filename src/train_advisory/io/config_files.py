@@ -11,10 +11,9 @@ import math
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from train_advisory.io.atomic import write_text
-from train_advisory.io.checker import Checker, read_input
+from train_advisory.io.checker import Checker, dump_yaml_text, read_input
 from train_advisory.model.line import MAX_LINE_LENGTH_M, CurveSection, Line, Station, StepProfile, Tunnel
 from train_advisory.model.train import (
     MAX_CARS,
@@ -275,6 +274,6 @@ def train_to_dict(train: Train) -> dict:
 
 
 def save_train(train: Train, path: str | Path, header: str = "") -> None:
-    text = yaml.safe_dump(train_to_dict(train), sort_keys=False)
+    text = dump_yaml_text(train_to_dict(train))
     comment = "".join(f"# {line}\n" for line in header.splitlines())
     write_text(path, comment + text)   # atomically: a failed write leaves the previous file

@@ -83,8 +83,10 @@ def journey_setup(journey_file=None, line_file=None, train_file=None):
 
 def bundled_runs() -> tuple[list[Path], list[Path]]:
     """The bundled measured runs split into (identification, validation), per ``bags/split.yaml``."""
-    import yaml
+    from train_advisory.io.checker import read_input
 
-    split = yaml.safe_load((bags_dir() / "split.yaml").read_text())
+    data, check = read_input(bags_dir() / "split.yaml", "yaml")
+    top = check.section(data, "", {"identification", "validation"})
     runs = bags_dir() / "runs"
-    return [runs / r for r in split["identification"]], [runs / r for r in split["validation"]]
+    return ([runs / r for r in top.strings("identification", nonempty=True)],
+            [runs / r for r in top.strings("validation", nonempty=True)])

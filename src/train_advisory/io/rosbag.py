@@ -26,11 +26,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
 
-import yaml
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from train_advisory.errors import InputError
 from train_advisory.io import atomic, topics
+from train_advisory.io.checker import dump_yaml_text, load_yaml_text, read_input
 from train_advisory.io.resources import msg_dir
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -108,15 +108,15 @@ def metadata_text(mcap_name: str, connections: list[TopicCount], start_ns: int |
         "custom_data": dict(custom_data) if custom_data else None,
         "ros_distro": "jazzy",
     }}
-    return yaml.safe_dump(doc, sort_keys=False, default_flow_style=False)
+    return dump_yaml_text(doc, default_flow_style=False)
 
 
 def _read_metadata(folder: Path) -> dict:
     try:
-        doc = yaml.safe_load((folder / "metadata.yaml").read_text())
+        doc, _ = read_input(folder / "metadata.yaml", "yaml")
         info = doc["rosbag2_bagfile_information"]
         return info if isinstance(info, dict) else {}
-    except (OSError, yaml.YAMLError, KeyError, TypeError):
+    except (InputError, KeyError):
         return {}
 
 
@@ -230,7 +230,7 @@ class BagWriter:
             digest = next((c.type_description_hash for _, c in self._connections.values() if c.msgtype == msgtype), "")
         qos = offered_qos(topic)
         channel_id = self._writer.register_channel(topic, "cdr", schema_id,
-                                                   {"offered_qos_profiles": yaml.safe_dump(qos, sort_keys=False)})
+                                                   {"offered_qos_profiles": dump_yaml_text(qos)})
         self._connections[topic] = (channel_id, TopicCount(topic, msgtype, "cdr", qos, digest))
         return channel_id
 
@@ -597,8 +597,8 @@ def reindex(folder: str | Path, *, store=None) -> ReindexReport:
         msgtype = schema.name if schema is not None else ""
         qos = ch.metadata.get("offered_qos_profiles", "")
         try:
-            qos_list = yaml.safe_load(qos) if qos else []
-        except yaml.YAMLError:
+            qos_list = load_yaml_text(qos) if qos else []
+        except InputError:
             qos_list = []
         try:
             digest = store.hash_rihs01(msgtype)
