@@ -209,6 +209,8 @@ def _in_place_writes(tree: ast.AST) -> list[int]:
             target = node.args[0] if func.attr in ("savefig", "to_csv", "tofile") and node.args else func.value
             if func.attr == "dump" and len(node.args) > 1:
                 target = node.args[1]
+            elif func.attr == "dump" and not any(k.arg == "stream" for k in node.keywords):
+                continue      # yaml.dump(data): returns the text, writes nothing
             if func.attr in WRITERS_OF_FILES and _root_name(target) not in staged:
                 found.append(node.lineno)
             name, at, target = func.attr, 0, func.value        # path.open(mode)
@@ -244,6 +246,7 @@ def test_the_in_place_write_detector_itself():
     assert flagged("Path(p).write_text('x')") == 1
     assert flagged("with open(p, 'w') as fh:\n    json.dump(d, fh)") == 2
     assert flagged("fig.savefig(out / 'f.png')") == 1
+    assert flagged("yaml.dump(d, Dumper=D)") == 0 and flagged("yaml.dump(d, stream=fh)") == 1
     assert flagged("p.open('wb')") == 1 and flagged("open(p)") == 0 and flagged("p.open('rb')") == 0
     assert flagged("with atomic_path(p) as tmp:\n    fig.savefig(tmp)") == 0
     assert flagged("with atomic.atomic_path(p) as tmp, tmp.open('wb') as out:\n    out.write(b'x')") == 0

@@ -171,6 +171,10 @@ def _message_types(tree: ast.Module) -> dict[str, str]:
     return out
 
 
+# the two places that take a run-time topic's QoS from the bag or the graph, not the contract
+RECORDED_QOS = {("bag_player_node.py", "qos_profile(spec)"), ("recorder_node.py", "recording_qos(topic, offered)")}
+
+
 def test_the_nodes_publish_and_subscribe_with_the_contracts_types_and_qos():
     names = _common_topic_names()
     assert {t.name for t in names.values()} >= set(topics.BY_NAME) - {topics.CLOCK.name, topics.RUN_INFO.name}
@@ -195,6 +199,11 @@ def test_the_nodes_publish_and_subscribe_with_the_contracts_types_and_qos():
                 latched = qos_expr.id == "LATCHED"
             elif isinstance(qos_expr, ast.Constant) and isinstance(qos_expr.value, int):
                 latched = False   # a depth: rclpy's default profile, volatile
+            elif (path.name, ast.unparse(qos_expr)) in RECORDED_QOS:
+                # what a bag recorded (the player) or what the publishers offer (the recorder),
+                # for topics known only at run time: tests/ros/test_bag_qos.py
+                assert topic is None, where
+                continue
             else:
                 raise AssertionError(f"{where}: QoS {ast.unparse(qos_expr)} is neither qos_for(), LATCHED nor STREAM")
             if topic is None:

@@ -58,15 +58,51 @@ def typestore():
     return store
 
 
-def offered_qos(topic: str) -> list[dict]:
-    """The topic's QoS as rosbag2 v9 writes it (``offered_qos_profiles``), from the topic contract
-    (a topic outside it is a stream): ``ros2 bag play`` then replays latched topics latched."""
-    spec = topics.BY_NAME[topic].qos if topic in topics.BY_NAME else topics.STREAM_QOS
+def offered_qos(topic: str, offered: list[topics.QosSpec] | None = None) -> list[dict]:
+    """The QoS profiles offered on a topic as rosbag2 v9 writes them (``offered_qos_profiles``):
+    ``offered`` (one per publisher, as a recorder saw them), else the topic contract's (a topic
+    outside it is a stream). ``ros2 bag play`` then replays latched topics latched."""
+    if not offered:
+        offered = [topics.BY_NAME[topic].qos if topic in topics.BY_NAME else topics.STREAM_QOS]
     zero = {"sec": 0, "nsec": 0}
     return [{"history": spec.history, "depth": spec.depth, "reliability": spec.reliability,
              "durability": spec.durability, "deadline": dict(zero), "lifespan": dict(zero),
              "liveliness": "automatic", "liveliness_lease_duration": dict(zero),
-             "avoid_ros_namespace_conventions": False}]
+             "avoid_ros_namespace_conventions": False} for spec in offered]
+
+
+MAX_PLAYBACK_DEPTH = 1000   # a recorded history depth above this is replayed with this depth
+
+
+def recorded_qos(profiles) -> topics.QosSpec | None:
+    """The QoS to replay a connection with, from its recorded ``offered_qos_profiles`` (rosbags'
+    ``Qos`` objects, as ``ros2 bag record`` and this project's writer store them): what ``ros2 bag
+    play`` does, so a topic recorded latched is replayed latched. ``None`` when the bag recorded
+    none (bags written before QoS was stored) or the profile is not one a publisher can offer
+    (unknown policies): the caller falls back to the topic contract. Several publishers: the
+    first profile, made transient-local if any of them was (a late subscriber still gets it)."""
+    if not isinstance(profiles, (list, tuple)) or not profiles:
+        return None
+    try:
+        first = profiles[0]
+        history = first.history.name.lower()
+        reliability = first.reliability.name.lower()
+        durability = "transient_local" if any(p.durability.name == "TRANSIENT_LOCAL" for p in profiles) \
+            else first.durability.name.lower()
+        depth = int(first.depth)
+    except (AttributeError, TypeError, ValueError, OverflowError):
+        return None
+    if history == "system_default":
+        history = "keep_last"
+    if reliability == "system_default":
+        reliability = "reliable"
+    if durability == "system_default":
+        durability = "volatile"
+    if history not in ("keep_last", "keep_all") or reliability not in ("reliable", "best_effort") or \
+            durability not in ("transient_local", "volatile"):
+        return None
+    depth = min(max(depth, 1), MAX_PLAYBACK_DEPTH)
+    return topics.QosSpec(depth=depth, durability=durability, reliability=reliability, history=history)
 
 
 # -- metadata.yaml --------------------------------------------------------------------------------
@@ -191,6 +227,7 @@ class BagWriter:
         self.closed = False
         self._connections: dict[str, tuple[int, TopicCount]] = {}   # topic -> (channel id, metadata entry)
         self._schemas: dict[str, int] = {}
+        self.offered: dict[str, list[topics.QosSpec]] = {}   # topic -> the publishers' QoS (see offer)
         self._start_ns: int | None = None
         self._end_ns: int | None = None
         self._durable = (0, {}, None, None)       # (offset, counts, start, end) at the last flush
@@ -228,11 +265,17 @@ class BagWriter:
             schema_id = self._schemas[msgtype] = self._writer.register_schema(msgtype, encoding, msgdef.encode())
         else:
             digest = next((c.type_description_hash for _, c in self._connections.values() if c.msgtype == msgtype), "")
-        qos = offered_qos(topic)
+        qos = offered_qos(topic, self.offered.get(topic))
         channel_id = self._writer.register_channel(topic, "cdr", schema_id,
                                                    {"offered_qos_profiles": dump_yaml_text(qos)})
         self._connections[topic] = (channel_id, TopicCount(topic, msgtype, "cdr", qos, digest))
         return channel_id
+
+    def offer(self, topic: str, profiles: list[topics.QosSpec]) -> None:
+        """The QoS the topic's publishers offer (a recorder asks the graph), stored in the bag for
+        ``ros2 bag play``; call before the topic's first message. Without it the topic
+        contract's QoS is stored."""
+        self.offered[topic] = list(profiles)
 
     def write(self, topic: str, msgtype: str, timestamp_ns: int, data: bytes) -> None:
         """Take one message (log time ``timestamp_ns``); flushes when the flush period has passed."""

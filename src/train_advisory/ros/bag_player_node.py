@@ -2,9 +2,12 @@
 
 Messages are published as raw CDR in bag-time order, paced at ``rate`` times real time, from
 ``start_offset_s`` into the bag; ``/clock`` follows the bag time so nodes with ``use_sim_time``
-see the recorded time. Every topic is published with the QoS of the stack's topic contract
-(:mod:`train_advisory.io.topics`): the latched ones (run info, wind forecast, journey, plans) so
-that subscribers that join late still get them; a topic outside the contract as a stream.
+see the recorded time. Every topic is published with the QoS recorded in the bag (its
+``offered_qos_profiles``, as ``ros2 bag play`` does: a topic recorded latched is replayed latched,
+so subscribers that join late still get it); a bag that recorded none (written before QoS was
+stored) gets the stack's topic contract (:mod:`train_advisory.io.topics`): the latched ones (run
+info, wind forecast, journey, plans) latched, the rest, and topics outside the contract, as
+streams. Latched topics before ``start_offset_s`` are still delivered.
 """
 
 from __future__ import annotations
@@ -18,7 +21,8 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 
 from train_advisory.errors import InputError
 from train_advisory.io import topics
-from train_advisory.ros.common import ParameterSpec, declare, qos_for, spin_node, to_stamp
+from train_advisory.io.rosbag import recorded_qos
+from train_advisory.ros.common import ParameterSpec, declare, qos_for, qos_profile, spin_node, to_stamp
 from train_advisory.ros.msg_json import message_class
 
 PARAMS = {
@@ -32,6 +36,14 @@ PARAMS = {
 }
 
 
+def playback_qos(conn) -> topics.QosSpec:
+    """The QoS a bag connection is replayed with: the recorded one, else the topic contract's."""
+    spec = recorded_qos(getattr(getattr(conn, "ext", None), "offered_qos_profiles", None))
+    if spec is not None:
+        return spec
+    return topics.BY_NAME[conn.topic].qos if conn.topic in topics.BY_NAME else topics.STREAM_QOS
+
+
 class BagPlayerNode(Node):
     def __init__(self):
         super().__init__("bag_player")
@@ -42,10 +54,14 @@ class BagPlayerNode(Node):
         except Exception as exc:  # noqa: BLE001 - rosbags raises several types for a bad folder
             raise InputError(self.p["bag"], None, f"cannot open the bag: {exc}") from exc
         self.pubs = {}
+        self.latched = set()
         for conn in self.reader.connections:
             if conn.topic not in self.pubs:
+                spec = playback_qos(conn)
+                if spec.durability == "transient_local":
+                    self.latched.add(conn.topic)
                 self.pubs[conn.topic] = self.create_publisher(message_class(conn.msgtype), conn.topic,
-                                                              qos_for(conn.topic))
+                                                              qos_profile(spec))
         self.clock_pub = self.create_publisher(ClockMsg, topics.CLOCK.name, qos_for(topics.CLOCK))
         self.messages = self.reader.messages()
         self.t0_bag = self.reader.start_time + int(self.p["start_offset_s"] * 1e9)
@@ -77,7 +93,7 @@ class BagPlayerNode(Node):
                     return
             conn, stamp_ns, raw = self.pending
             if stamp_ns < self.t0_bag:
-                if not topics.is_latched(conn.topic):
+                if conn.topic not in self.latched:
                     self.pending = None
                     continue  # before the start offset; latched topics are still delivered
             elif stamp_ns > bag_now:

@@ -29,6 +29,29 @@ def qos_profile(spec: QosSpec) -> QoSProfile:
                       durability=_DURABILITY[spec.durability])
 
 
+def qos_spec(profile: QoSProfile) -> QosSpec:
+    """A profile as contract data (the inverse of :func:`qos_profile`); policies outside the
+    contract's (system default, unknown) read as the ROS defaults: keep last, reliable, volatile."""
+    def name(policy, table, default):
+        return next((key for key, value in table.items() if value == policy), default)
+    return QosSpec(depth=max(int(profile.depth), 1), durability=name(profile.durability, _DURABILITY, "volatile"),
+                   reliability=name(profile.reliability, _RELIABILITY, "reliable"),
+                   history=name(profile.history, _HISTORY, "keep_last"))
+
+
+def recording_qos(topic: str, offered: list[QosSpec]) -> QoSProfile:
+    """The subscription a recorder takes on ``topic`` given what its publishers offer (as ``ros2
+    bag record`` adapts it): transient-local when every publisher is, best-effort when any is;
+    with no publisher known, the contract's."""
+    if not offered:
+        return qos_for(topic)
+    latched = all(spec.durability == "transient_local" for spec in offered)
+    best_effort = any(spec.reliability == "best_effort" for spec in offered)
+    base = topics.LATCHED_QOS if latched else topics.STREAM_QOS
+    return qos_profile(QosSpec(depth=max(base.depth, max(spec.depth for spec in offered)),
+                               durability=base.durability, reliability="best_effort" if best_effort else "reliable"))
+
+
 # latched topics (a plan, a forecast, a journey): late subscribers get the last message
 LATCHED = qos_profile(topics.LATCHED_QOS)
 STREAM = qos_profile(topics.STREAM_QOS)

@@ -25,7 +25,16 @@ from rclpy.node import Node
 from train_advisory.errors import InputError
 from train_advisory.io import topics
 from train_advisory.io.rosbag import BagWriter
-from train_advisory.ros.common import STREAM, TOPIC_DIAGNOSTICS, ParameterSpec, declare, qos_for, spin_node, to_stamp
+from train_advisory.ros.common import (
+    STREAM,
+    TOPIC_DIAGNOSTICS,
+    ParameterSpec,
+    declare,
+    qos_spec,
+    recording_qos,
+    spin_node,
+    to_stamp,
+)
 from train_advisory.ros.msg_json import message_class
 
 DIAGNOSTIC_NAME = "train_advisory/recorder"
@@ -67,9 +76,13 @@ class RecorderNode(Node):
         for topic, types in self.get_topic_names_and_types():
             if topic in self.p["topics"] and topic not in self.subscribed and types:
                 type_name = types[0]
+                # what the publishers offer goes into the bag, as ros2 bag record stores it
+                offered = [qos_spec(info.qos_profile) for info in self.get_publishers_info_by_topic(topic)]
+                with self.lock:
+                    self.bag.offer(topic, offered)
                 self.create_subscription(message_class(type_name), topic,
                                          lambda data, t=topic, m=type_name: self.on_message(t, m, data),
-                                         qos_for(topic), raw=True)
+                                         recording_qos(topic, offered), raw=True)
                 self.subscribed.add(topic)
 
     def on_message(self, topic, type_name, data: bytes):
