@@ -44,7 +44,8 @@ WRITERS = textwrap.dedent("""
         train = load_train(resources.train_path("tgv_dasye"))
         return SimpleNamespace(to_dict=lambda: {"error_pct": list(range(100_000)) if big else 1.0},
                                with_effects=train, nominal=train, search=SimpleNamespace(selected=[]),
-                               identification=[SimpleNamespace(run_id="r1")])
+                               identification=[SimpleNamespace(run_id="r1")],
+                               residual_rows=lambda: [("r1", "identification", 1.0, 1.1, 1.0, 1.0, 10.0, 1.0, 0.1)])
 
     def figure(path):
         import matplotlib
@@ -57,6 +58,9 @@ WRITERS = textwrap.dedent("""
     resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))   # from here on, writes fail past it
     if case == "plan.json":
         plan().write_json(out / "plan.json", note="x")
+    elif case == "plan.csv":
+        from train_advisory.planning.plan import write_plan_csv
+        write_plan_csv(out / "plan.csv", [plan()])
     elif case == "calibrated_train.yaml":
         from train_advisory.io.config_files import save_train
         save_train(report(False).with_effects, out / "calibrated_train.yaml", header="calibrated")
@@ -83,6 +87,7 @@ WRITERS = textwrap.dedent("""
 
 CASES = {   # case -> (files there before, file-size limit in bytes)
     "plan.json": (["plan.json"], 20_000),
+    "plan.csv": (["plan.csv"], 20_000),
     "calibrated_train.yaml": (["calibrated_train.yaml"], 400),
     "report.json": (["report.json", "calibrated_train.yaml"], 20_000),
     "report.json+calibrated_train.yaml": (["calibrated_train.yaml"], 400),
@@ -114,7 +119,7 @@ def test_a_write_that_fails_half_way_leaves_the_previous_file(tmp_path, case):
 def test_the_writers_write_when_nothing_fails(tmp_path):
     script = tmp_path / "writers.py"
     script.write_text(WRITERS)
-    for case in ("plan.json", "report.json+calibrated_train.yaml", "figures"):
+    for case in ("plan.json", "plan.csv", "report.json+calibrated_train.yaml", "figures"):
         out = tmp_path / case
         out.mkdir()
         (out / "report.md").write_text(GOOD)
@@ -128,6 +133,10 @@ def test_the_writers_write_when_nothing_fails(tmp_path):
         if case == "plan.json":
             import json
             assert len(json.loads((out / "plan.json").read_text())["segments"]) == 2000
+        if case == "plan.csv":
+            assert len((out / "plan.csv").read_text().splitlines()) == 2001   # the header and 2000 segments
+        if case == "report.json+calibrated_train.yaml":
+            assert (out / "residuals.csv").read_text().startswith("run_id,set,")
 
 
 def test_an_error_while_writing_leaves_the_previous_file(tmp_path):

@@ -1,4 +1,5 @@
-"""The files of a calibration: report.json (strict JSON), calibrated_train.yaml, figures, report.md.
+"""The files of a calibration: report.json (strict JSON), calibrated_train.yaml, residuals.csv,
+figures, report.md.
 
     write_outputs(report, out_dir)
 
@@ -13,15 +14,16 @@ from pathlib import Path
 
 import numpy as np
 
-from train_advisory.calibration.report import CalibrationReport, calibrated_train
+from train_advisory.calibration.report import RESIDUALS_CSV_COLUMNS, CalibrationReport, calibrated_train
 from train_advisory.io.atomic import atomic_files, write_text
 from train_advisory.io.config_files import save_train
+from train_advisory.io.csv_files import write_csv
 
 
 def write_outputs(report: CalibrationReport, out_dir: str | Path, plots: bool = True) -> dict[str, Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    files = {"report": out / "report.json", "train": out / "calibrated_train.yaml"}
+    files = {"report": out / "report.json", "train": out / "calibrated_train.yaml", "residuals": out / "residuals.csv"}
     write_text(files["report"], json.dumps(_finite(report.to_dict()), indent=2, default=_json_default,
                                            allow_nan=False) + "\n")
     sel = ", ".join(e.id for e in report.search.selected) or "none"
@@ -29,6 +31,7 @@ def write_outputs(report: CalibrationReport, out_dir: str | Path, plots: bool = 
                header=f"Calibrated by train-advisory calibrate on runs: "
                       f"{', '.join(m.run_id for m in report.identification)}\n"
                       f"Effects added: {sel}. Nominal file: {report.nominal.source}")
+    write_csv(files["residuals"], RESIDUALS_CSV_COLUMNS, report.residual_rows())
     if plots:
         from train_advisory.calibration.figures import write_figures, write_markdown
         with atomic_files(out) as stage:   # the figures and report.md are written there, then moved in

@@ -1,7 +1,8 @@
 """The whole calibration of measured runs, as one named result, and its files.
 
     report = calibrate_runs(ident_runs, valid_runs, nominal)     # MeasuredRun lists
-    write_outputs(report, out_dir)   # calibration.outputs: report.json, calibrated_train.yaml, PNG figures, report.md
+    write_outputs(report, out_dir)   # calibration.outputs: report.json, calibrated_train.yaml, residuals.csv,
+                                     # PNG figures, report.md
 
 Steps: the nominal model's error; sensitivity of the energy to the 11 parameters (±10 %); the 8
 parameters identified on the identification runs (regularised toward the nominal); the effect
@@ -36,6 +37,12 @@ from train_advisory.calibration.identification import (
 )
 from train_advisory.io.measured_run import BagError, MeasuredRun
 from train_advisory.model.train import Train
+from train_advisory.units import J_PER_KWH
+
+MODELS = ("nominal", "calibrated", "with_effects")
+# residuals.csv, one row per run (see README "Using it")
+RESIDUALS_CSV_COLUMNS = ("run_id", "set", "measured_energy_kwh", *(f"{m}_energy_kwh" for m in MODELS),
+                         *(f"{m}_error_pct" for m in MODELS))
 
 
 @dataclass(frozen=True)
@@ -67,6 +74,23 @@ class CalibrationReport:
     def per_run_error_pct(self) -> dict[str, dict[str, float]]:
         runs = self.identification + self.validation
         return {name: errors_pct(runs, train) for name, train in self.models().items()}
+
+    def residual_rows(self) -> list[tuple]:
+        """The rows of ``residuals.csv`` (:data:`RESIDUALS_CSV_COLUMNS`): per run, its set
+        (identification or validation), the cumulative net energy at its last sample point as
+        measured (the meter as recorded) and as each model gives it on the measured trajectory,
+        kWh (the values the error compares, ``RunModel.measured_at`` / ``simulated_at``), and
+        each model's error on the run, % (``per_run_error_pct``: the relative L2 norm along the
+        run, not the difference of the final energies)."""
+        errors = self.per_run_error_pct()
+        models = self.models()
+        rows = []
+        for split, runs in (("identification", self.identification), ("validation", self.validation)):
+            for m in runs:
+                energies = [float(m.simulated_at(models[name])[-1]) / J_PER_KWH for name in MODELS]
+                rows.append((m.run_id, split, float(m.measured_at(0.0)[-1]) / J_PER_KWH, *energies,
+                             *(errors[name][m.run_id] for name in MODELS)))
+        return rows
 
     def to_dict(self) -> dict:
         s = self.search

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from train_advisory.planning.plan import Plan
+from train_advisory.planning.plan import COAST_BAND_U, FULL_POWER_U, Plan
 
 ACTIONS = ("accelerate", "hold", "coast", "brake", "none")
 
@@ -24,12 +24,12 @@ class Advice:
 
 def action_for(u: float, speed_mps: float, target_speed_mps: float) -> str:
     """The driver-facing name of a command: full or rising power = accelerate, part power near
-    the target = hold, zero = coast, negative = brake."""
-    if u < -0.02:
+    the target = hold, zero = coast, negative = brake (the bands of ``planning.plan.phase_of``)."""
+    if u < -COAST_BAND_U:
         return "brake"
-    if u <= 0.02:
+    if u <= COAST_BAND_U:
         return "coast"
-    if u >= 0.95 or speed_mps < target_speed_mps - 2.0:
+    if u >= FULL_POWER_U or speed_mps < target_speed_mps - 2.0:
         return "accelerate"
     return "hold"
 

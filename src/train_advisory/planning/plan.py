@@ -1,4 +1,10 @@
-"""A plan: the optimised command with its predicted speed and passing times, as data and JSON."""
+"""A plan: the optimised command with its predicted speed and passing times, as data, JSON and CSV.
+
+The driving phase of a segment is read from its command alone (:func:`phase_of`): ``power`` at
+``u >= FULL_POWER_U`` (0.95), ``coast`` at ``|u| <= COAST_BAND_U`` (0.02), ``brake`` below
+``-COAST_BAND_U`` and ``hold`` (part power, as when holding a speed) in between. The onboard
+advice names the same bands (:func:`train_advisory.onboard.advice.action_for`).
+"""
 
 from __future__ import annotations
 
@@ -9,9 +15,28 @@ from pathlib import Path
 import numpy as np
 
 from train_advisory.io.atomic import write_text
+from train_advisory.io.csv_files import write_csv
 from train_advisory.planning.problem import JourneyProblem, Residuals
 from train_advisory.sim.simulator import Trajectory
 from train_advisory.units import J_PER_KWH
+
+FULL_POWER_U = 0.95    # u at or above: full power
+COAST_BAND_U = 0.02    # |u| at or below: coasting (neither traction nor brake)
+
+# plan.csv, one row per segment (see README "Using it")
+PLAN_CSV_COLUMNS = ("leg", "start_m", "end_m", "u", "phase", "entry_speed_mps", "exit_speed_mps",
+                    "entry_time_s", "exit_time_s", "net_energy_j")
+
+
+def phase_of(u: float) -> str:
+    """The driving phase of command ``u`` (-1 = full brake ... 1 = full power): ``power``
+    (u >= 0.95), ``hold`` (0.02 < u < 0.95), ``coast`` (|u| <= 0.02) or ``brake`` (u < -0.02)."""
+    u = float(u)
+    if u < -COAST_BAND_U:
+        return "brake"
+    if u <= COAST_BAND_U:
+        return "coast"
+    return "power" if u >= FULL_POWER_U else "hold"
 
 
 @dataclass(frozen=True)
@@ -97,3 +122,27 @@ class Plan:
     def write_json(self, path: str | Path, **extra) -> None:
         """``plan.json``, atomically: a write that fails half-way leaves the previous file."""
         write_text(path, json.dumps(self.to_dict(**extra), indent=1))
+
+    def segment_energy_j(self) -> np.ndarray:
+        """The net energy of each segment, J (+ drawn): the trajectory's cumulative net energy
+        interpolated at the segment bounds, as the speeds and times are; NaN without a trajectory."""
+        if self.trajectory is None:
+            return np.full(len(self.u), np.nan)
+        traj = self.trajectory
+        pos, order = np.unique(traj.position_m, return_index=True)
+        bounds = np.append(self.start_m, self.end_m[-1:])
+        return np.diff(np.interp(bounds, pos, traj.net_energy_j_series[order]))
+
+    def csv_rows(self, leg: int = 0) -> list[tuple]:
+        """The rows of ``plan.csv`` (:data:`PLAN_CSV_COLUMNS`) for this plan, as leg ``leg``; full
+        precision (plan.json rounds)."""
+        return [(leg, float(a), float(b), float(u), phase_of(u), float(v), float(v2), float(t), float(t2), float(e))
+                for a, b, u, v, v2, t, t2, e in zip(self.start_m, self.end_m, self.u, self.speed_mps,
+                                                    self.exit_speed_mps, self.passing_time_s, self.exit_time_s,
+                                                    self.segment_energy_j())]
+
+
+def write_plan_csv(path: str | Path, plans: list[Plan]) -> None:
+    """``plan.csv``: one row per segment of each plan (a journey's legs in order; the ``leg``
+    column is the plan's index), atomically."""
+    write_csv(path, PLAN_CSV_COLUMNS, [row for i, plan in enumerate(plans) for row in plan.csv_rows(i)])

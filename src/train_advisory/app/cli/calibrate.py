@@ -92,6 +92,6 @@ def run(args) -> int:
         print("  effect found: none")
     if d["effects"]["unexplained"]:
         print(f"  residual unexplained: {' '.join(d['effects']['notes'])}")
-    print(f"  wrote {', '.join(str(files[k]) for k in ('report', 'train'))}"
+    print(f"  wrote {', '.join(str(files[k]) for k in ('report', 'train', 'residuals'))}"
           + (f", {files['markdown']}" if "markdown" in files else ""))
     return 0

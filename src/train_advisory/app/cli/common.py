@@ -6,6 +6,7 @@ import argparse
 import math
 import sys
 from dataclasses import dataclass
+from pathlib import Path
 
 from train_advisory.errors import InputError
 from train_advisory.io import resources
@@ -79,6 +80,21 @@ def check_option(name: str, value: float | None, low: float, high: float, unit: 
         raise InputError(name, None, f"must be {'>' if low_open else '>='} {low:g} {unit}, got {value:g}")
     if value > high:
         raise InputError(name, None, f"must be <= {high:g} {unit}, got {value:g}")
+
+
+def check_output_file(name: str, path: str | None) -> None:
+    """An output file named on the command line (``--csv FILE``) that can be created: its folder
+    exists, and it is not itself a folder; otherwise an InputError naming the option and the path
+    (one line, exit 2), before any work is done."""
+    if path is None:
+        return
+    target = Path(path)
+    folder = target.parent
+    if not folder.is_dir():
+        why = "is not a folder" if folder.exists() else "does not exist"
+        raise InputError(name, None, f"cannot write {path}: the folder {folder} {why}")
+    if target.is_dir():
+        raise InputError(name, None, f"cannot write {path}: it is a folder")
 
 
 def trajectory_summary(traj, destination_m: float) -> dict:

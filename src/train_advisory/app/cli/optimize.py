@@ -1,4 +1,4 @@
-"""``train-advisory optimize``: the energy-optimal plan (plan.json and the paper's figures)."""
+"""``train-advisory optimize``: the energy-optimal plan (plan.json, plan.csv and the paper's figures)."""
 
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ from train_advisory.planning import figures
 from train_advisory.planning.executors import make_executor
 from train_advisory.planning.multi_stop import assemble, plan_legs
 from train_advisory.planning.optimizer import OptimizerSettings, optimize
-from train_advisory.planning.plan import Plan
+from train_advisory.planning.plan import Plan, write_plan_csv
 from train_advisory.planning.problem import JourneyProblem
 from train_advisory.planning.timetable import resolve_running_time, timetable_run
 from train_advisory.sim.simulator import Simulator, concatenate
@@ -31,8 +31,8 @@ REFERENCE_GRIDS = {"coarse": (0.5, 21, 4), "fine": (0.25, 41, 8)}
 
 
 def add_parser(sub) -> None:
-    p: argparse.ArgumentParser = sub.add_parser("optimize", help="energy-optimal plan with CMA-ES: plan.json and "
-                                                                 "figures")
+    p: argparse.ArgumentParser = sub.add_parser("optimize", help="energy-optimal plan with CMA-ES: plan.json, "
+                                                                 "plan.csv and figures")
     add_journey_args(p)
     p.add_argument("--margin", type=float, help="running time = minimum running time + PCT %%")
     p.add_argument("--segment-length", type=float, default=200.0, help="segment length, m (default 200)")
@@ -120,6 +120,7 @@ def _run_legs(args) -> int:
         "legs": leg_dicts, "segments": segments,
     }
     write_text(out / "plan.json", json.dumps(doc, indent=1))
+    write_plan_csv(out / "plan.csv", [lp.plan for lp in planned.legs])
     optimised = concatenate([lp.plan.trajectory for lp in planned.legs])
     with atomic_path(out / "fig6_population.png") as tmp:
         figures.fig6_population([rec for lr in legs for rec in lr.result.history], tmp)
@@ -136,7 +137,7 @@ def _run_legs(args) -> int:
               f"{lr.leg.arrival_latest_s} s), {plan.energy_kwh:.2f} kWh, "
               f"{'feasible' if r.feasible else 'NOT feasible'}")
     print(f"journey: {j_to_kwh(t.energy_j):.2f} kWh (baseline {j_to_kwh(t.baseline_energy_j):.2f} kWh, saving "
-          f"{doc['totals']['saving_pct']:.1f} %); wrote {out / 'plan.json'} and 3 figures")
+          f"{doc['totals']['saving_pct']:.1f} %); wrote {out / 'plan.json'}, plan.csv and 3 figures")
     return 0 if t.feasible else 1
 
 
@@ -193,6 +194,7 @@ def _run(args) -> int:
         extra["gap_pct"] = round(100 * (plan.energy_j / ref.energy_j - 1), 3)
         extra["reference_grid"] = dataclasses.asdict(ref.grid)
     plan.write_json(out / "plan.json", **extra)   # every output atomically (io/atomic.py)
+    write_plan_csv(out / "plan.csv", [plan])
     with atomic_path(out / "fig6_population.png") as tmp:
         figures.fig6_population(result.history, tmp)
     with atomic_path(out / "fig7_speed_energy.png") as tmp:
@@ -207,5 +209,6 @@ def _run(args) -> int:
     print(f"residuals: arrival {r.arrival_time_error_s:+.2f} s, position {r.final_position_error_m:+.2f} m, "
           f"final speed {r.final_speed_mps:.2f} m/s, overspeed {mps_to_kmh(r.max_overspeed_mps):.2f} km/h"
           f" -> {'feasible' if r.feasible else 'NOT feasible'}")
-    print(f"wrote {out / 'plan.json'} and 3 figures ({result.evaluations} evaluations, {result.wall_s:.1f} s)")
+    print(f"wrote {out / 'plan.json'}, plan.csv and 3 figures ({result.evaluations} evaluations, "
+          f"{result.wall_s:.1f} s)")
     return 0 if r.feasible else 1

@@ -1,18 +1,30 @@
-"""``train-advisory simulate``: one run, its running time, net energy and maximum overspeed."""
+"""``train-advisory simulate``: one run, its running time, net energy and maximum overspeed
+(``--csv FILE``: the run itself, one row per recorded step)."""
 
 from __future__ import annotations
 
 import argparse
 import json
 
-from train_advisory.app.cli.common import add_journey_args, check_option, journey_request, trajectory_summary
+from train_advisory.app.cli.common import (
+    add_journey_args,
+    check_option,
+    check_output_file,
+    journey_request,
+    trajectory_summary,
+)
 from train_advisory.errors import InputError
 from train_advisory.io.command_file import load_command_file
+from train_advisory.io.csv_files import write_csv
 from train_advisory.planning.minimum_time import minimum_time_run
 from train_advisory.planning.timetable import timetable_run
 from train_advisory.sim import simulator
-from train_advisory.sim.simulator import Simulator
+from train_advisory.sim.simulator import Simulator, Trajectory
 from train_advisory.units import mps_to_kmh
+
+# --csv FILE, one row per recorded step (see README "Using it")
+TRAJECTORY_CSV_COLUMNS = ("t_s", "position_m", "speed_mps", "accel_mps2", "u", "power_w", "consumed_j",
+                          "regenerated_j", "speed_limit_mps")
 
 
 def add_parser(sub) -> None:
@@ -24,11 +36,13 @@ def add_parser(sub) -> None:
     g.add_argument("--minimum-time", action="store_true", help="the minimum-time run")
     p.add_argument("--dt", type=float, default=0.5, help="RK4 time step, s (default 0.5)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--csv", metavar="FILE", help="write the trajectory (one row per step) to FILE")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     check_option("--dt", args.dt, simulator.MIN_DT_S, simulator.MAX_DT_S, "s")
+    check_output_file("--csv", args.csv)
     try:
         return _run(args)
     except InputError as exc:   # the simulator's own bounds (steps = time limit / dt) name --dt here
@@ -54,6 +68,8 @@ def _run(args) -> int:
         driving = (f"timetable driving: the minimum-time profile capped at "
                    f"{mps_to_kmh(timetable.cruise_speed_mps):.1f} km/h to run in the scheduled "
                    f"{req.running_time_s:g} s (minimum {timetable.minimum_time.running_time_s:.1f} s)")
+    if args.csv:
+        write_trajectory_csv(args.csv, traj, sim)
     summary = {"line_id": line.line_id, "train_id": train.train_id, "origin_m": origin,
                "destination_m": destination, "driving": driving, **trajectory_summary(traj, destination)}
     if args.json:
@@ -68,4 +84,18 @@ def _run(args) -> int:
         print(f"  net energy     {summary['net_energy_kwh']:.1f} kWh (consumed {summary['consumed_kwh']:.1f}, "
               f"regenerated {summary['regenerated_kwh']:.1f})")
         print(f"  max overspeed  {summary['max_overspeed_kmh']:.2f} km/h")
+        if args.csv:
+            print(f"  wrote          {args.csv} ({len(traj.t_s)} steps)")
     return 0
+
+
+def write_trajectory_csv(path: str, traj: Trajectory, sim: Simulator) -> None:
+    """``--csv FILE``: :data:`TRAJECTORY_CSV_COLUMNS`, one row per step of ``traj``; the speed limit
+    is the whole-train limit at the head's position (``sim.profile``)."""
+    limit = sim.profile.speed_limit_mps(traj.position_m)
+    columns = (traj.t_s, traj.position_m, traj.speed_mps, traj.accel_mps2, traj.u, traj.power_w, traj.consumed_j,
+               traj.regenerated_j, limit)
+    try:
+        write_csv(path, TRAJECTORY_CSV_COLUMNS, zip(*(c.tolist() for c in columns)))
+    except OSError as exc:   # e.g. no permission, a full disk: the file is left as it was
+        raise InputError("--csv", None, f"cannot write {path}: {exc.strerror or exc}") from exc
