@@ -13,4 +13,7 @@ fi
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 cd "$ROOT"
 .venv/bin/ruff check src tests benchmarks scripts bags
+# numba compiles the engine's variants on first use (several minutes on 2 cores) and caches them
+# next to the sources: once here, so no test pays it inside its own timeout
+.venv/bin/python scripts/warm_up.py
 exec .venv/bin/python -m pytest "$@"

@@ -69,7 +69,8 @@ def test_pyproject_declares_every_runtime_dependency():
     meta = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     declared = {d.split("[")[0].split(">")[0].split("=")[0].strip().lower().replace("_", "-")
                 for d in meta["dependencies"] + [x for v in meta["optional-dependencies"].values() for x in v]}
-    import_names = {"numpy": "numpy", "numba": "numba", "yaml": "pyyaml", "cma": "cma", "matplotlib": "matplotlib",
+    import_names = {"numpy": "numpy", "numba": "numba", "yaml": "pyyaml", "ruamel": "ruamel.yaml", "cma": "cma",
+                    "matplotlib": "matplotlib",
                     "rosbags": "rosbags", "mcap": "mcap", "mcap_ros2": "mcap-ros2-support",
                     "websockets": "websockets", "distributed": "distributed", "rclpy": "ros-jazzy-rclpy"}
     ros_built = {"train_advisory_msgs"}                                      # msg/, built by scripts/setup.sh
