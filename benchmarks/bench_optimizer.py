@@ -62,7 +62,8 @@ def main() -> None:
     journey = load_journey(bundled.journey_path())
     line = load_line(bundled.line_path(journey.line_id))
     sim = Simulator(line, load_train(bundled.train_path(journey.train_id)))
-    origin, destination = journey.positions_m(line)
+    route = journey.route(line)
+    origin, destination = route.origin_m, route.destination_m
     optimize(JourneyProblem(sim, origin, origin + 20_000, 400.0), settings)  # compile / load caches
 
     default, problem, result = plan_case(sim, origin, destination, journey.scheduled_running_time_s, settings, True)

@@ -22,7 +22,7 @@ from train_advisory.sim.simulator import SegmentCommand, Simulator
 def main() -> None:
     t0 = time.perf_counter()
     journey, line, train = resources.journey_setup()
-    origin, _ = journey.positions_m(line)
+    origin = journey.route(line).origin_m
     destination = origin + 6_000.0
     for each in (train, train.with_effects(tunnel_extra_c_n_per_mps2=1.0)):   # nominal and effects variants
         sim = Simulator(line, each)

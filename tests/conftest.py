@@ -13,6 +13,6 @@ from train_advisory.sim.simulator import Simulator  # noqa: E402
 @pytest.fixture(scope="session")
 def bundled():
     journey, line, train = bundled_setup()
-    origin, destination = journey.positions_m(line)
-    return {"journey": journey, "line": line, "train": train, "origin_m": origin, "destination_m": destination,
-            "sim": Simulator(line, train)}
+    route = journey.route(line)
+    return {"journey": journey, "line": route.line, "train": train, "origin_m": route.origin_m,
+            "destination_m": route.destination_m, "sim": Simulator(route.line, train)}

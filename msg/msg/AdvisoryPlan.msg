@@ -13,7 +13,8 @@ float64 planned_from_position_m
 float64 planned_from_time_s
 float64 destination_m
 float64 scheduled_arrival_time_s
-float64[] segment_start_m    # per segment: start position, command u in [-1, 1],
+float64[] segment_start_m    # per segment: start position (the line's chainage: decreasing along a
+                             # run towards decreasing chainage), command u in [-1, 1],
 float64[] segment_end_m
 float64[] u
 float64[] planned_speed_mps  # planned speed and passing (clock) time at the segment start
@@ -25,3 +26,6 @@ float64 final_position_error_m
 float64 final_speed_mps
 float64 max_overspeed_mps
 float64 replan_wall_s
+float64[] restriction_start_m  # the temporary speed restrictions the plan obeys (the journey's):
+float64[] restriction_end_m    # the line's chainage, start < end; the limit, m/s
+float64[] restriction_limit_mps

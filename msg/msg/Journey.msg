@@ -10,3 +10,9 @@ float64 scheduled_arrival_time_s  # clock time of the scheduled arrival at desti
 float64[] timing_point_position_m # optional intermediate timing points
 float64[] timing_point_earliest_s # clock times; NaN = unbounded
 float64[] timing_point_latest_s
+# temporary speed restrictions (track works) in force on the way: the line's chainage, start < end
+# whichever way the train runs; the limit for the whole train, m/s. A journey received again with
+# other restrictions is a new journey: the replanner plans it at once.
+float64[] restriction_start_m
+float64[] restriction_end_m
+float64[] restriction_limit_mps

@@ -143,12 +143,12 @@ def test_journey_file_errors(tmp_path):
     _expect(load_journey, _write(tmp_path, _mutated(base, lambda d: d.update(scheduled_running_time_s=-3))),
             "scheduled_running_time_s", "must be >")
     line = load_line(bundled.line_path("lgv_rhin_rhone_est"))
-    backwards = load_journey(_write(tmp_path, _mutated(base, lambda d: d.update({"from": d["to"], "to": d["from"]}))))
-    with pytest.raises(InputError, match="not ahead of the origin"):
-        backwards.positions_m(line)
+    nowhere = load_journey(_write(tmp_path, _mutated(base, lambda d: d.update({"to": d["from"]}))))
+    with pytest.raises(InputError, match="is the origin"):
+        nowhere.route(line)
     unknown = load_journey(_write(tmp_path, _mutated(base, lambda d: d.update(to="Paris Gare de Lyon"))))
     with pytest.raises(InputError, match="no station named 'Paris Gare de Lyon'"):
-        unknown.positions_m(line)
+        unknown.route(line)
     with pytest.raises(InputError, match="outside the line"):
         line.resolve_position("150000")
 

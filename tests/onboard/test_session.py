@@ -9,6 +9,7 @@ import pytest
 from factories import flat_line, simple_train
 
 from train_advisory.errors import InputError
+from train_advisory.model.line import SpeedRestriction
 from train_advisory.onboard import replan as replan_module
 from train_advisory.onboard.advice import DriftThresholds
 from train_advisory.onboard.replan import ReplanResult
@@ -157,6 +158,16 @@ BAD_JOURNEYS = {   # kind: (changes, fragment of the reason); a msg_json ``null`
     "another train": ({"train_id": "flirt"}, "train_id 'flirt' is not the train this stack runs ('tgv_dasye')"),
     "no line": ({"line_id": ""}, "line_id is empty (this stack runs line 'lgv_rhin_rhone_est')"),
     "no train": ({"train_id": ""}, "train_id is empty (this stack runs train 'tgv_dasye')"),
+    "restriction off the line": ({"restrictions": (SpeedRestriction(130_000.0, 140_000.0, 20.0),)},
+                                 "restriction 0 (130000 to 140000 m) is not a stretch of the line"),
+    "restriction backwards": ({"restrictions": (SpeedRestriction(56_000.0, 55_000.0, 20.0),)},
+                              "restriction 0 (56000 to 55000 m) is not a stretch of the line"),
+    "restriction NaN": ({"restrictions": (SpeedRestriction(55_000.0, 56_000.0, math.nan),)},
+                        "restriction 0 is not finite"),
+    "restriction at walking pace": ({"restrictions": (SpeedRestriction(55_000.0, 56_000.0, 0.5),)},
+                                    "restriction 0: limit 0.5 m/s is outside 1.39 to 138.9 m/s"),
+    "too many restrictions": ({"restrictions": tuple(SpeedRestriction(55_000.0 + i, 55_001.0 + i, 20.0)
+                                                     for i in range(201))}, "201 temporary speed restrictions"),
 }
 
 
@@ -600,3 +611,49 @@ def test_diagnostics_levels(bundled, plans):
     assert d.values["plan_reason"] == "replan failed: boom"
     assert list(d.values)[:9] == ["plan_status", "plan_reason", "replan_wall_s", "state_age_s", "replans_ok",
                                   "replans_degraded", "replans_infeasible", "rejected_inputs", "last_rejection"]
+
+
+# -- temporary speed restrictions ----------------------------------------------------------------
+TSR = SpeedRestriction(55_000.0, 57_000.0, kmh_to_mps(160.0))
+
+
+def test_a_restriction_on_the_current_journey_is_taken_at_once_and_replanned_on_its_line(bundled, plans):
+    session = with_plan(bundled, plans)
+    on_plan(session, plans["good"], 53_000.0)
+    in_flight = session.next_replan(200.0).request                       # a replan for the old limits
+    assert in_flight is not None
+    restricted = dataclasses.replace(JOURNEY, restrictions=(TSR,))
+    verdict = session.receive_journey(restricted)
+    assert verdict.accepted and "temporary speed restrictions changed" in verdict.reason
+    assert session.journey == restricted and session.pending_journey is None       # never pending
+    assert session.plan is plans["good"] and session.status is PlanStatus.DEGRADED   # kept until the replan
+    # the replan for the old limits is dropped; the next one is due at once, on the restricted line
+    assert session.install(in_flight, result(PlanStatus.OK, plans["good"])).kind is ReplanOutcomeKind.DROPPED
+    request = session.next_replan(200.5).request
+    assert request is not None and request.journey == restricted
+    limits = request.sim.profile.speed_limit_mps(np.array([54_000.0, 56_000.0, 57_100.0, 58_000.0]))
+    assert limits[1] == pytest.approx(TSR.limit_mps) and limits[2] == pytest.approx(TSR.limit_mps)  # train length
+    assert limits[0] > TSR.limit_mps and limits[3] > TSR.limit_mps
+    assert session.sim is request.sim                                    # the current journey's simulator
+    problem = session.problem_for(request)
+    plan = Plan.from_command(problem, feasible_start(problem).u)
+    assert plan.residuals.max_overspeed_mps <= 1e-9                      # obeys it
+    assert session.install(request, result(PlanStatus.OK, plan)).installed
+    assert session.status is PlanStatus.OK
+    out = session.plan_output()
+    crossing = (out.plan.start_m < TSR.end_m) & (out.plan.end_m > TSR.start_m)
+    assert np.all(out.segment_limit_mps[crossing] <= TSR.limit_mps + 1e-12)
+    # lifted again: the same rule
+    assert session.receive_journey(JOURNEY).accepted and session.journey == JOURNEY
+
+
+def test_a_restriction_is_taken_even_when_the_schedule_can_no_longer_be_kept(bundled, plans):
+    session = with_plan(bundled, plans)
+    slow = dataclasses.replace(JOURNEY, restrictions=(SpeedRestriction(52_500.0, 59_500.0, kmh_to_mps(40.0)),))
+    assert session.minimum_running_time_s(slow.origin_m, slow.destination_m, slow.restrictions) > \
+        slow.arrival_s - slow.departure_s                                 # 40 km/h over 7 km: too slow
+    assert session.receive_journey(slow).accepted and session.journey == slow
+    # a new journey (another id) under the same restriction is checked against its schedule as before
+    other = dataclasses.replace(slow, journey_id="other")
+    verdict = session.receive_journey(other)
+    assert not verdict.accepted and "under the minimum running time" in verdict.reason

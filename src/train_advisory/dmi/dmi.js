@@ -54,7 +54,44 @@ function onAdvice(a) {
   $("consumed").textContent = fmt(a.consumed_energy_j / J_PER_KWH, 1);
   $("predicted").textContent = fmt(a.predicted_energy_j / J_PER_KWH, 1);
   setStatus(a.status, state.plan ? state.plan.status_reason : "");
+  showRestriction();
   draw();
+}
+
+// The temporary speed restriction the train is in, or the next one ahead (within the plan), as
+// {limit_mps, from_m, to_m, distance_m}: chainage from_m (where the train meets it) and to_m
+// (where it ends), distance_m 0 when in it; null when there is none ahead. Positions are the
+// line's chainage; the run may go towards decreasing chainage.
+function nextRestriction(p, position_m) {
+  const starts = (p && p.restriction_start_m) || [], ends = p.restriction_end_m || [], lim = p.restriction_limit_mps || [];
+  if (!starts.length || starts.length !== ends.length || starts.length !== lim.length) return null;
+  const dir = p.destination_m < p.planned_from_position_m ? -1 : 1;
+  const here = dir * (Number.isFinite(position_m) ? position_m : p.planned_from_position_m);
+  let best = null;
+  for (let i = 0; i < starts.length; i++) {
+    const a = Math.min(dir * starts[i], dir * ends[i]), b = Math.max(dir * starts[i], dir * ends[i]);
+    if (b <= here) continue;                      // behind the train
+    const d = Math.max(a - here, 0);
+    if (best === null || d < best.distance_m) {
+      best = { limit_mps: lim[i], from_m: dir * a, to_m: dir * b, distance_m: d };
+    }
+  }
+  return best;
+}
+state.nextRestriction = nextRestriction;
+
+function showRestriction() {
+  const el = $("restriction");
+  const r = state.plan ? nextRestriction(state.plan, state.advice ? state.advice.position_m : NaN) : null;
+  if (!r) {
+    el.className = "banner restriction hidden";
+    el.textContent = "";
+    return;
+  }
+  const where = `km ${fmt(r.from_m / 1000, 1)}–${fmt(r.to_m / 1000, 1)}`;
+  el.className = "banner restriction";
+  el.textContent = `Speed restriction ${fmt(r.limit_mps * KMH_PER_MPS, 0)} km/h ` +
+    (r.distance_m > 0 ? `in ${fmt(r.distance_m / 1000, 1)} km (${where})` : `now, until km ${fmt(r.to_m / 1000, 1)}`);
 }
 
 function onPlan(p) {
@@ -62,6 +99,7 @@ function onPlan(p) {
   $("journey").textContent = `${p.journey_id}: to ${fmt(p.destination_m / 1000, 1)} km, predicted ` +
     `${fmt(p.predicted_energy_j / J_PER_KWH, 0)} kWh, arrival error ${fmt(p.arrival_time_error_s, 1)} s`;
   if (!state.advice) setStatus(p.status, p.status_reason);
+  showRestriction();
   draw();
 }
 
@@ -92,8 +130,13 @@ function draw() {
     ctx.fillText("no plan yet", w / 2 - 30, h / 2);
     return;
   }
-  const s0 = a && Number.isFinite(a.position_m) && a.position_m > 0 ? a.position_m : p.planned_from_position_m;
-  const s1 = Math.min(s0 + AHEAD_M, p.destination_m);
+  // positions are the line's chainage; a train running towards decreasing chainage reads the
+  // profile left to right too: every position is taken as `dir * chainage` (distance along the run)
+  const dir = p.destination_m < p.planned_from_position_m ? -1 : 1;
+  const along = (c) => dir * c;
+  const s0 = a && Number.isFinite(a.position_m) && a.position_m >= 0 ? along(a.position_m)
+    : along(p.planned_from_position_m);
+  const s1 = Math.min(s0 + AHEAD_M, along(p.destination_m));
   const vmax = Math.max(...(p.speed_limit_mps || []).filter(Number.isFinite), ...p.planned_speed_mps, 1) * 1.1;
   const x = (s) => pad + (w - 2 * pad) * (s - s0) / Math.max(s1 - s0, 1);
   const y = (v) => h - pad - (h - 2 * pad) * v / vmax;
@@ -107,7 +150,7 @@ function draw() {
     ctx.strokeStyle = "#ff5050"; ctx.lineWidth = 2; ctx.beginPath();
     let first = true;
     for (let i = 0; i < n; i++) {
-      const a0 = Math.max(p.segment_start_m[i], s0), a1 = Math.min(p.segment_end_m[i], s1);
+      const a0 = Math.max(along(p.segment_start_m[i]), s0), a1 = Math.min(along(p.segment_end_m[i]), s1);
       if (a1 <= a0) continue;
       const v = p.speed_limit_mps[i];
       if (first) { ctx.moveTo(x(a0), y(v)); first = false; } else { ctx.lineTo(x(a0), y(v)); }
@@ -118,7 +161,7 @@ function draw() {
   ctx.strokeStyle = "#5ab0ff"; ctx.lineWidth = 2.5; ctx.beginPath();
   let started = false;
   for (let i = 0; i < n; i++) {
-    const s = p.segment_start_m[i];
+    const s = along(p.segment_start_m[i]);
     if (s < s0 - 200 || s > s1) continue;
     const px = x(Math.max(s, s0)), py = y(p.planned_speed_mps[i]);
     if (!started) { ctx.moveTo(px, py); started = true; } else { ctx.lineTo(px, py); }
@@ -129,8 +172,8 @@ function draw() {
     ctx.beginPath(); ctx.arc(x(s0), y(a.speed_mps), 6, 0, 2 * Math.PI); ctx.fill();
   }
   ctx.fillStyle = "#888";
-  ctx.fillText(`${fmt(s0 / 1000, 1)} km`, pad, h - 8);
-  ctx.fillText(`${fmt(s1 / 1000, 1)} km`, w - pad - 50, h - 8);
+  ctx.fillText(`${fmt(along(s0) / 1000, 1)} km`, pad, h - 8);
+  ctx.fillText(`${fmt(along(s1) / 1000, 1)} km`, w - pad - 50, h - 8);
 }
 
 function connect() {

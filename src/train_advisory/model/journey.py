@@ -8,7 +8,50 @@ from dataclasses import dataclass
 import numpy as np
 
 from train_advisory.errors import InputError
-from train_advisory.model.line import Line
+from train_advisory.model.line import Direction, Line, SpeedRestriction
+
+
+@dataclass(frozen=True)
+class Route:
+    """A run over a line between two places: the line as travelled (:meth:`Line.in_direction`)
+    and the origin and destination as run positions on it (``origin_m < destination_m``). Its
+    ``line.chainage`` converts run positions back to the line's chainage."""
+
+    line: Line
+    origin_m: float
+    destination_m: float
+
+    @property
+    def direction(self) -> Direction:
+        return self.line.direction
+
+    @property
+    def origin_chainage_m(self) -> float:
+        return float(self.line.chainage.chainage_m(self.origin_m))
+
+    @property
+    def destination_chainage_m(self) -> float:
+        return float(self.line.chainage.chainage_m(self.destination_m))
+
+
+def route_between(line: Line, origin: str | float, destination: str | float, source: str = "journey",
+                  field: str | None = "to", restrictions: tuple[SpeedRestriction, ...] = (),
+                  restrictions_field: str = "temporary_speed_restrictions") -> Route:
+    """The route from ``origin`` to ``destination`` (stations or chainages in metres) on ``line``,
+    in whichever direction they lie: towards decreasing chainage the line is mirrored. The
+    temporary speed ``restrictions`` (chainage) lower the line's limits first."""
+    to_chainage = line.chainage.chainage_m
+    o, d = float(to_chainage(line.resolve_position(origin))), float(to_chainage(line.resolve_position(destination)))
+    if d == o:
+        raise InputError(source, field, f"destination {d:g} m is the origin: a journey needs two places")
+    base = line.in_direction(Direction.INCREASING)
+    for i, r in enumerate(restrictions):
+        if not (0.0 <= r.start_m < r.end_m <= base.length_m):
+            raise InputError(source, f"{restrictions_field}[{i}]",
+                             f"{r.start_m:g} to {r.end_m:g} m is not a stretch of the line (0 to {base.length_m:g} m, "
+                             "start_m < end_m)")
+    travelled = base.with_restrictions(tuple(restrictions)).in_direction(Direction.of(o, d))
+    return Route(travelled, float(travelled.chainage.position_m(o)), float(travelled.chainage.position_m(d)))
 
 
 @dataclass(frozen=True)
@@ -20,21 +63,15 @@ class Journey:
     destination: str
     scheduled_running_time_s: float | None
     source: str = ""
+    # temporary speed restrictions on the way, in the line's chainage
+    restrictions: tuple[SpeedRestriction, ...] = ()
 
-    def positions_m(self, line: Line) -> tuple[float, float]:
-        """(origin_m, destination_m) on ``line``; the destination must lie ahead of the origin."""
+    def route(self, line: Line) -> Route:
+        """The journey's route on ``line``: towards increasing or decreasing chainage, whichever
+        way its destination lies."""
         if line.line_id != self.line_id:
             raise InputError(self.source, "line_id", f"journey is on {self.line_id!r}, not on {line.line_id!r}")
-        o, d = line.resolve_position(self.origin), line.resolve_position(self.destination)
-        if d <= o:
-            raise InputError(self.source, "to", f"destination {d:g} m is not ahead of the origin {o:g} m")
-        return o, d
-
-
-
-
-
-
+        return route_between(line, self.origin, self.destination, self.source or "journey", "to", self.restrictions)
 
 @dataclass(frozen=True)
 class TimingWindow:

@@ -231,7 +231,7 @@ def _per_car_terms(line: Line, train: Train, wind: WindProfile, head: np.ndarray
 
 def build_track_profile(line: Line, train: Train, wind: WindProfile | None = None,
                         step_m: float = TARGET_GRID_STEP_M) -> TrackProfile:
-    wind = wind or WindProfile.calm()
+    wind = (wind or WindProfile.calm()).as_travelled(line.chainage)   # wind files are in chainage
     offsets = car_offsets_m(train.length_m, train.cars)
     base = _line_breakpoints(line, wind)
     limit_starts = line.speed_limits.starts_m

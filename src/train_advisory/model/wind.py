@@ -7,12 +7,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from train_advisory.errors import InputError
+from train_advisory.model.line import Chainage, Direction
 
 
 @dataclass(frozen=True)
 class WindProfile:
-    """Along-track wind component (m/s, + = tailwind) at positions (m), linearly interpolated
-    between points and held constant beyond the first and last."""
+    """Along-track wind component (m/s) at positions (m) of the line's chainage, linearly
+    interpolated between points and held constant beyond the first and last. The component is
+    along increasing chainage: + is a tailwind for a train running towards increasing chainage,
+    a headwind for one running back (:meth:`as_travelled` gives it as the train feels it)."""
 
     position_m: np.ndarray
     along_track_mps: np.ndarray
@@ -40,6 +43,14 @@ class WindProfile:
         if np.any(np.abs(wind) > 60.0):
             raise InputError(source, "along_track_mps", "a wind over 60 m/s along the track is not plausible")
         return WindProfile(pos, wind)
+
+    def as_travelled(self, chainage: Chainage) -> WindProfile:
+        """The wind along the run of a line travelled as ``chainage`` says: run positions, +
+        tailwind. Itself for a train running towards increasing chainage."""
+        if chainage.direction is Direction.INCREASING:
+            return self
+        return WindProfile(np.ascontiguousarray(chainage.position_m(self.position_m)[::-1]),
+                           np.ascontiguousarray(-self.along_track_mps[::-1]))
 
     def __call__(self, position_m):
         return np.interp(position_m, self.position_m, self.along_track_mps)

@@ -6,7 +6,9 @@ what it rejects, with the reason), decides when a replan is due, builds the prob
 installs a replan's result or keeps the last valid plan marked degraded, and gives the advice,
 the plan and the diagnostics as named results.
 
-A new journey is checked on receipt (finite numbers, on the line, destination ahead, the line and
+The current journey received again with other temporary speed restrictions is taken at once (a
+restriction is obeyed whatever the schedule; the replan it triggers may be the fastest plan,
+marked infeasible). A new journey is checked on receipt (finite numbers, on the line, destination ahead, the line and
 train this session runs, arrival after departure and no earlier than the minimum running time
 allows) and then only *pending*: the current journey and its plan stay (the plan marked degraded,
 "new journey ... pending") until the new journey's own first plan is valid; then journey and plan
@@ -31,6 +33,7 @@ from enum import StrEnum
 import numpy as np
 
 from train_advisory.errors import InputError
+from train_advisory.model.line import MAX_RESTRICTION_MPS, MIN_RESTRICTION_MPS, SpeedRestriction
 from train_advisory.model.wind import WindProfile
 from train_advisory.onboard import advice as advisor
 from train_advisory.onboard.replan import PlanStatus, ReplanResult, replan
@@ -46,6 +49,9 @@ __all__ = [
     "ReplanReason", "ReplanRequest", "ReplanSession", "SessionSettings", "TrainSample", "first_plan_valid",
     "plan_acceptable", "replan_start_time_s",
 ]
+
+
+MAX_RESTRICTIONS = 200          # temporary speed restrictions on one journey (a message is bounded)
 
 
 # -- inputs ---------------------------------------------------------------------------------------
@@ -64,7 +70,9 @@ class TrainSample:
 class JourneyTarget:
     """Where and when the train is to go: from ``origin_m`` (the platform it departs from, not
     before ``departure_s``) to a stop at ``destination_m`` at ``arrival_s``; on line ``line_id``
-    with train ``train_id`` ("" when not given: a received journey must give both)."""
+    with train ``train_id`` ("" when not given: a received journey must give both), under the
+    temporary speed ``restrictions``. Positions are run positions on the session's line as
+    travelled (the node converts from the line's chainage)."""
 
     journey_id: str
     origin_m: float
@@ -73,6 +81,7 @@ class JourneyTarget:
     arrival_s: float
     line_id: str = ""
     train_id: str = ""
+    restrictions: tuple[SpeedRestriction, ...] = ()
 
     def invalid_reason(self, line_length_m: float) -> str | None:
         """Why this target cannot be planned on a line of ``line_length_m``; None when it can."""
@@ -87,6 +96,17 @@ class JourneyTarget:
             return f"destination_m {self.destination_m:g} is not ahead of origin_m {self.origin_m:g}"
         if not self.arrival_s > self.departure_s:
             return f"arrival_s {self.arrival_s:g} is not after departure_s {self.departure_s:g}"
+        if len(self.restrictions) > MAX_RESTRICTIONS:
+            return f"{len(self.restrictions)} temporary speed restrictions: at most {MAX_RESTRICTIONS}"
+        for i, r in enumerate(self.restrictions):
+            if not all(math.isfinite(x) for x in (r.start_m, r.end_m, r.limit_mps)):
+                return f"restriction {i} is not finite"
+            if not 0.0 <= r.start_m < r.end_m <= line_length_m:
+                return (f"restriction {i} ({r.start_m:g} to {r.end_m:g} m) is not a stretch of the line "
+                        f"(0 to {line_length_m:g}, start < end)")
+            if not MIN_RESTRICTION_MPS <= r.limit_mps <= MAX_RESTRICTION_MPS:
+                return (f"restriction {i}: limit {r.limit_mps:g} m/s is outside {MIN_RESTRICTION_MPS:.2f} to "
+                        f"{MAX_RESTRICTION_MPS:.1f} m/s")
         return None
 
 
@@ -267,8 +287,10 @@ class ReplanSession:
         self.settings = settings
         self._monotonic = monotonic
         self._lock = threading.Lock()
-        self._min_time_s: dict[tuple[float, float], float] = {}   # minimum running time per (origin, destination)
-        self._sim = sim
+        # minimum running time per (restrictions, origin, destination), for the current wind
+        self._min_time_s: dict[tuple[tuple[SpeedRestriction, ...], float, float], float] = {}
+        self._sim = sim          # the line as travelled without restrictions, the train, the latest wind
+        self._restricted: dict[tuple[SpeedRestriction, ...], Simulator] = {}   # per journey restrictions
         # the stack's own journey may leave line_id and train_id empty; a received one may not
         why = self._journey_problem(journey, sim, require_ids=False)
         if why:
@@ -291,8 +313,23 @@ class ReplanSession:
     # -- read-only views ------------------------------------------------------------------------
     @property
     def sim(self) -> Simulator:
+        """The simulator of the current journey (its restrictions on the line, the latest wind)."""
         with self._lock:
+            return self._sim_for_locked(self._journey.restrictions)
+
+    def _sim_for_locked(self, restrictions: tuple[SpeedRestriction, ...]) -> Simulator:
+        """The simulator a journey is planned on: the line with the journey's temporary speed
+        ``restrictions`` (one per set of restrictions, built once per wind forecast). The caller
+        holds the lock; building one tabulates a track profile (tens of milliseconds)."""
+        if not restrictions:
             return self._sim
+        sim = self._restricted.get(restrictions)
+        if sim is None:
+            base = self._sim
+            sim = Simulator(base.line.with_restrictions(restrictions), base.train, base.wind,
+                            dt_s=base.dt_s, grid_step_m=base.profile.step_m)
+            self._restricted[restrictions] = sim
+        return sim
 
     @property
     def journey(self) -> JourneyTarget:
@@ -356,6 +393,15 @@ class ReplanSession:
             return self._rejections[kind]
 
     # -- inputs ---------------------------------------------------------------------------------
+    def reject(self, kind: InputKind, why: str) -> InputVerdict:
+        """Reject an input the caller found wrong before it reached the session (e.g. a journey
+        the other way along the line): counted and reported like the session's own rejections
+        (a journey's ``why`` is also the journey notice of the diagnostics)."""
+        with self._lock:
+            if kind is InputKind.JOURNEY:
+                self._journey_notice = why
+            return self._reject(kind, why)
+
     def _reject(self, kind: InputKind, why: str) -> InputVerdict:
         """Count a rejection; the caller holds the lock."""
         self._rejections[kind] = RejectionTally(self._rejections[kind].count + 1, why)
@@ -402,27 +448,31 @@ class ReplanSession:
         except InputError as exc:
             with self._lock:
                 return self._reject(InputKind.WIND, str(exc))
-        current = self.sim
+        with self._lock:
+            current = self._sim
         sim = Simulator(current.line, current.train, wind, dt_s=current.dt_s, grid_step_m=current.profile.step_m)
         with self._lock:   # built outside the lock: tabulating the profile takes a while
             self._sim = sim
+            self._restricted.clear()      # rebuilt with the new wind when next needed
             self._min_time_s.clear()      # the fastest run depends on the wind
             self._last_replan_clock_s = -math.inf
         return InputVerdict(True)
 
-    def minimum_running_time_s(self, origin_m: float, destination_m: float, sim: Simulator | None = None) -> float:
+    def minimum_running_time_s(self, origin_m: float, destination_m: float,
+                               restrictions: tuple[SpeedRestriction, ...] = ()) -> float:
         """The minimum-time run's running time from a standstill at ``origin_m`` to a stop at
-        ``destination_m`` (cached per (origin, destination) until the wind forecast changes).
+        ``destination_m`` under ``restrictions`` (cached until the wind forecast changes).
         Raises :class:`InputError` when there is no such run."""
-        key = (float(origin_m), float(destination_m))
+        key = (tuple(restrictions), float(origin_m), float(destination_m))
         with self._lock:
             cached = self._min_time_s.get(key)
-            sim = sim if sim is not None else self._sim
+            base = self._sim
+            sim = self._sim_for_locked(key[0])
         if cached is not None:
             return cached
-        t_min = minimum_time_run(sim, key[0], key[1]).running_time_s   # outside the lock: a simulation
+        t_min = minimum_time_run(sim, key[1], key[2]).running_time_s   # outside the lock: a simulation
         with self._lock:
-            if sim is self._sim:
+            if base is self._sim:
                 self._min_time_s[key] = t_min
         return t_min
 
@@ -440,7 +490,7 @@ class ReplanSession:
             if given and given != runs:
                 return f"{name} {given!r} is not the {what} this stack runs ({runs!r})"
         try:
-            t_min = self.minimum_running_time_s(journey.origin_m, journey.destination_m, sim)
+            t_min = self.minimum_running_time_s(journey.origin_m, journey.destination_m, journey.restrictions)
         except InputError as exc:
             return f"no run from {journey.origin_m:g} to {journey.destination_m:g} m: {exc.problem}"
         running = journey.arrival_s - journey.departure_s
@@ -465,6 +515,8 @@ class ReplanSession:
                 return InputVerdict(True, "already the current journey")
             if pending is not None and journey == pending.journey:
                 return InputVerdict(True, "already pending")
+        if dataclasses.replace(journey, restrictions=current.restrictions) == current:
+            return self._change_restrictions(journey, sim)
         why = self._journey_problem(journey, sim, require_ids=True)   # unlocked: may simulate a minimum-time run
         if not why and sample is not None:
             why = self._past_destination(sample, journey)
@@ -484,6 +536,27 @@ class ReplanSession:
             else:
                 self._reason = f"new journey {journey.journey_id} pending"
         return InputVerdict(True)
+
+    def _change_restrictions(self, journey: JourneyTarget, sim: Simulator) -> InputVerdict:
+        """The current journey with other temporary speed restrictions: taken at once, never
+        pending nor refused for its schedule (a restriction is to be obeyed, whether the
+        timetable can still be kept or not: the replan then gives the fastest plan, marked
+        infeasible). The plan made before is kept, marked degraded, until the replan, which is due
+        at once; a replan still running for the old restrictions is dropped."""
+        why = journey.invalid_reason(sim.line.length_m)
+        with self._lock:
+            if why:
+                self._journey_notice = self._notice(journey, why)
+                return self._reject(InputKind.JOURNEY, why)
+            self._last_token += 1
+            self._journey, self._journey_generation = journey, self._last_token
+            self._journey_notice = ""
+            self._last_replan_clock_s = -math.inf
+            reason = (f"temporary speed restrictions changed ({len(journey.restrictions)} in force): replanning; "
+                      "the plan shown was made before")
+            if self._plan is not None:
+                self._status, self._reason = PlanStatus.DEGRADED, reason
+        return InputVerdict(True, reason)
 
     def _past_destination(self, sample: TrainSample, journey: JourneyTarget) -> str | None:
         """Why ``journey`` cannot be planned from ``sample``: the train is (within
@@ -536,7 +609,8 @@ class ReplanSession:
                         return ReplanDecision(ReplanReason.BUSY)
                     self._last_replan_clock_s = now_s
                     return ReplanDecision(ReplanReason.NO_PLAN, ReplanRequest(
-                        ReplanReason.NO_PLAN, sample, None, pending.journey, self._sim, pending.token))
+                        ReplanReason.NO_PLAN, sample, None, pending.journey,
+                        self._sim_for_locked(pending.journey.restrictions), pending.token))
             if sample.position_m >= self._journey.destination_m - self.settings.arriving_within_m:
                 return ReplanDecision(ReplanReason.ARRIVING)
             if plan is None:
@@ -550,7 +624,8 @@ class ReplanSession:
             if busy:
                 return ReplanDecision(ReplanReason.BUSY)
             self._last_replan_clock_s = now_s
-            return ReplanDecision(reason, ReplanRequest(reason, sample, plan, self._journey, self._sim,
+            return ReplanDecision(reason, ReplanRequest(reason, sample, plan, self._journey,
+                                                        self._sim_for_locked(self._journey.restrictions),
                                                         self._journey_generation))
 
     def problem_for(self, request: ReplanRequest) -> JourneyProblem:
@@ -654,7 +729,7 @@ class ReplanSession:
 
     def plan_output(self) -> PlanOutput:
         with self._lock:
-            plan, sim = self._plan, self._sim
+            plan, sim = self._plan, self._sim_for_locked(self._journey.restrictions)
             out = PlanOutput(plan, self._plan_id, self._journey, self._status, self._reason,
                              self._last_replan_wall_s)
         if plan is None:

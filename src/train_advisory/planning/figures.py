@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from train_advisory.model.line import Line  # noqa: E402
+from train_advisory.model.line import Chainage, Direction, Line  # noqa: E402
 from train_advisory.model.track_profile import TrackProfile  # noqa: E402
 from train_advisory.sim.simulator import Trajectory  # noqa: E402
 from train_advisory.units import J_PER_KWH, KMH_PER_MPS  # noqa: E402
@@ -43,7 +43,21 @@ def fig6_population(history, path: str | Path, max_boxes: int = 40) -> None:
     plt.close(fig)
 
 
-def fig7_compare(runs: dict[str, Trajectory], profile: TrackProfile, path: str | Path) -> None:
+def _km(chainage: Chainage, position_m) -> np.ndarray:
+    """Run positions as the line's chainage in km (the x axis of every figure)."""
+    return np.asarray(chainage.chainage_m(np.asarray(position_m, dtype=float))) / 1e3
+
+
+def _chainage_axes(chainage: Chainage, *axes) -> None:
+    """Label the x axes as chainage; a run towards decreasing chainage still reads left to right."""
+    for ax in axes:
+        ax.set_xlabel("chainage (km)" + (", decreasing" if chainage.direction is Direction.DECREASING else ""))
+        if chainage.direction is Direction.DECREASING:
+            ax.invert_xaxis()
+
+
+def fig7_compare(runs: dict[str, Trajectory], profile: TrackProfile, path: str | Path,
+                 chainage: Chainage = Chainage()) -> None:
     """Speed and cumulative energy vs position for the optimised run and others (paper Fig. 7)."""
     fig, (ax_v, ax_e) = plt.subplots(1, 2, figsize=(13, 4.8))
     first = next(iter(runs.values()))
@@ -51,15 +65,14 @@ def fig7_compare(runs: dict[str, Trajectory], profile: TrackProfile, path: str |
     for traj in runs.values():
         lo, hi = min(lo, traj.position_m[0]), max(hi, traj.position_m[-1])
     s = np.linspace(lo, hi, 3000)
-    ax_v.plot(s / 1e3, profile.speed_limit_mps(s) * KMH_PER_MPS, "k--", lw=1, label="speed limit")
+    ax_v.plot(_km(chainage, s), profile.speed_limit_mps(s) * KMH_PER_MPS, "k--", lw=1, label="speed limit")
     for name, traj in runs.items():
-        ax_v.plot(traj.position_m / 1e3, traj.speed_mps * KMH_PER_MPS, label=name)
-        ax_e.plot(traj.position_m / 1e3, traj.net_energy_j_series / J_PER_KWH,
+        ax_v.plot(_km(chainage, traj.position_m), traj.speed_mps * KMH_PER_MPS, label=name)
+        ax_e.plot(_km(chainage, traj.position_m), traj.net_energy_j_series / J_PER_KWH,
                   label=f"{name}: {traj.net_energy_j / J_PER_KWH:.0f} kWh")
-    ax_v.set_xlabel("position (km)")
+    _chainage_axes(chainage, ax_v, ax_e)
     ax_v.set_ylabel("speed (km/h)")
     ax_v.legend(fontsize=8)
-    ax_e.set_xlabel("position (km)")
     ax_e.set_ylabel("cumulative net energy (kWh)")
     ax_e.legend(fontsize=8)
     fig.tight_layout()
@@ -71,13 +84,12 @@ def fig8_altitude(traj: Trajectory, line: Line, profile: TrackProfile, path: str
     """Optimised speed with the track's altitude (paper Fig. 8)."""
     fig, (ax_v, ax_h) = plt.subplots(1, 2, figsize=(13, 4.8))
     s = np.linspace(traj.position_m[0], traj.position_m[-1], 3000)
-    ax_v.plot(s / 1e3, profile.speed_limit_mps(s) * KMH_PER_MPS, "k--", lw=1, label="speed limit")
-    ax_v.plot(traj.position_m / 1e3, traj.speed_mps * KMH_PER_MPS, label="optimised")
-    ax_v.set_xlabel("position (km)")
+    ax_v.plot(_km(line.chainage, s), profile.speed_limit_mps(s) * KMH_PER_MPS, "k--", lw=1, label="speed limit")
+    ax_v.plot(_km(line.chainage, traj.position_m), traj.speed_mps * KMH_PER_MPS, label="optimised")
     ax_v.set_ylabel("speed (km/h)")
     ax_v.legend(fontsize=8)
-    ax_h.plot(s / 1e3, line.altitude_m(s), color="tab:brown")
-    ax_h.set_xlabel("position (km)")
+    ax_h.plot(_km(line.chainage, s), line.altitude_m(s), color="tab:brown")
+    _chainage_axes(line.chainage, ax_v, ax_h)
     ax_h.set_ylabel("altitude (m)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -16,6 +16,7 @@ import numpy as np
 
 from train_advisory.io.atomic import write_text
 from train_advisory.io.csv_files import write_csv
+from train_advisory.model.line import Chainage
 from train_advisory.planning.problem import JourneyProblem, Residuals
 from train_advisory.sim.simulator import Trajectory
 from train_advisory.units import J_PER_KWH
@@ -62,6 +63,9 @@ class Plan:
     running_time_s: float
     residuals: Residuals
     trajectory: Trajectory = field(repr=False, compare=False)
+    # positions above are run positions on the line as travelled; this gives the line's chainage
+    # (plan.json and plan.csv are written in chainage)
+    chainage: Chainage = Chainage()
 
     @staticmethod
     def from_command(problem: JourneyProblem, u: np.ndarray, trajectory: Trajectory | None = None) -> Plan:
@@ -76,7 +80,8 @@ class Plan:
             scheduled_arrival_s=problem.arrival_time_s, segment_length_m=problem.segment_length_m,
             start_m=bounds[:-1], end_m=bounds[1:], u=np.asarray(u, dtype=float).copy(), speed_mps=v_at[:-1],
             passing_time_s=t_at[:-1], exit_speed_mps=v_at[1:], exit_time_s=t_at[1:], energy_j=traj.net_energy_j,
-            running_time_s=traj.running_time_s, residuals=problem.trajectory_residuals(traj), trajectory=traj)
+            running_time_s=traj.running_time_s, residuals=problem.trajectory_residuals(traj), trajectory=traj,
+            chainage=problem.sim.line.chainage)
 
     @property
     def energy_kwh(self) -> float:
@@ -96,9 +101,10 @@ class Plan:
 
     def to_dict(self, **extra) -> dict:
         r = self.residuals
+        km = self.chainage.chainage_m
         return {
-            "line_id": self.line_id, "train_id": self.train_id, "origin_m": self.origin_m,
-            "destination_m": self.destination_m, "start_time_s": self.start_time_s,
+            "line_id": self.line_id, "train_id": self.train_id, "direction": self.chainage.direction.label,
+            "origin_m": km(self.origin_m), "destination_m": km(self.destination_m), "start_time_s": self.start_time_s,
             "scheduled_arrival_s": self.scheduled_arrival_s, "segment_length_m": self.segment_length_m,
             "totals": {
                 "energy_kwh": round(self.energy_kwh, 3),
@@ -111,7 +117,7 @@ class Plan:
                 **extra,
             },
             "segments": [
-                {"start_m": round(float(a), 3), "end_m": round(float(b), 3), "u": round(float(u), 5),
+                {"start_m": round(float(km(a)), 3), "end_m": round(float(km(b)), 3), "u": round(float(u), 5),
                  "speed_mps": round(float(v), 4), "passing_time_s": round(float(t), 3),
                  "exit_speed_mps": round(float(v2), 4), "exit_time_s": round(float(t2), 3)}
                 for a, b, u, v, t, v2, t2 in zip(self.start_m, self.end_m, self.u, self.speed_mps,
@@ -135,8 +141,10 @@ class Plan:
 
     def csv_rows(self, leg: int = 0) -> list[tuple]:
         """The rows of ``plan.csv`` (:data:`PLAN_CSV_COLUMNS`) for this plan, as leg ``leg``; full
-        precision (plan.json rounds)."""
-        return [(leg, float(a), float(b), float(u), phase_of(u), float(v), float(v2), float(t), float(t2), float(e))
+        precision (plan.json rounds); positions are the line's chainage."""
+        km = self.chainage.chainage_m
+        return [(leg, float(km(a)), float(km(b)), float(u), phase_of(u), float(v), float(v2), float(t), float(t2),
+                 float(e))
                 for a, b, u, v, v2, t, t2, e in zip(self.start_m, self.end_m, self.u, self.speed_mps,
                                                     self.exit_speed_mps, self.passing_time_s, self.exit_time_s,
                                                     self.segment_energy_j())]

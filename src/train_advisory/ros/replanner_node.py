@@ -14,6 +14,7 @@ driver display shows) and changes nothing else; a good one keeps the current jou
 
 from __future__ import annotations
 
+import math
 import os
 import threading
 import time
@@ -28,9 +29,11 @@ from train_advisory_msgs.msg import Advice, AdvisoryPlan, EnergyMeter, Journey, 
 
 from train_advisory.errors import InputError
 from train_advisory.io import resources as bundled
+from train_advisory.model.line import Chainage, Direction, SpeedRestriction
 from train_advisory.onboard.advice import DriftThresholds
 from train_advisory.onboard.session import (
     DiagnosticLevel,
+    InputKind,
     JourneyTarget,
     PlanStatus,
     ReplanOutcomeKind,
@@ -95,13 +98,17 @@ class ReplannerNode(Node):
         self.p = declare(self, PARAMS)
         journey, line, train = bundled.journey_setup(self.p["journey_file"], self.p["line_file"],
                                                      self.p["train_file"])
-        origin, destination = journey.positions_m(line)
+        route = journey.route(line)   # the session runs on the line as travelled, in run positions;
+        self.chainage = route.line.chainage   # messages carry the line's chainage (converted here)
+        # the session applies each journey's own restrictions: its line has none
+        line, origin, destination = line.in_direction(route.direction), route.origin_m, route.destination_m
         if journey.scheduled_running_time_s is None:
             raise InputError(journey.source, "scheduled_running_time_s", "the replanner needs a scheduled time")
         departure_s = self.p["departure_time_s"]
         target = JourneyTarget(journey_id=journey.journey_id, origin_m=origin, destination_m=destination,
                                departure_s=departure_s, arrival_s=departure_s + journey.scheduled_running_time_s,
-                               line_id=line.line_id, train_id=train.train_id)
+                               line_id=line.line_id, train_id=train.train_id,
+                               restrictions=tuple(self.chainage.restriction(r) for r in journey.restrictions))
         settings = SessionSettings(
             segment_length_m=self.p["segment_length_m"], initial_budget_s=self.p["initial_budget_s"],
             replan_budget_s=self.p["replan_budget_s"], replan_period_s=self.p["replan_period_s"],
@@ -133,13 +140,13 @@ class ReplannerNode(Node):
         wall = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.5, self.tick_until_planned, callback_group=timers, clock=wall)
         self.create_timer(1.0, self.publish_diagnostics, callback_group=timers, clock=wall)
-        self.get_logger().info(f"replanning {journey.journey_id}: {origin:g} -> {destination:g} m, arrival at "
-                               f"{target.arrival_s:g} s")
+        self.get_logger().info(f"replanning {journey.journey_id}: {route.origin_chainage_m:g} -> "
+                               f"{route.destination_chainage_m:g} m, arrival at {target.arrival_s:g} s")
 
     # -- inputs -----------------------------------------------------------------------------------
     def on_state(self, msg: TrainState):
-        verdict = self.session.receive_state(msg.position_m, msg.speed_mps, stamp_s(msg.header.stamp),
-                                             time.monotonic())
+        position_m = float(self.chainage.position_m(float(msg.position_m)))   # chainage -> run position
+        verdict = self.session.receive_state(position_m, msg.speed_mps, stamp_s(msg.header.stamp), time.monotonic())
         if not verdict.accepted:
             self.get_logger().warning(f"rejected {TOPIC_STATE}: {verdict.reason}", throttle_duration_sec=2.0)
 
@@ -155,10 +162,12 @@ class ReplannerNode(Node):
 
     def on_journey(self, msg: Journey):
         before = self.session.pending_journey
-        verdict = self.session.receive_journey(JourneyTarget(
-            journey_id=msg.journey_id, origin_m=msg.origin_m, destination_m=msg.destination_m,
-            departure_s=msg.departure_time_s, arrival_s=msg.scheduled_arrival_time_s,
-            line_id=msg.line_id, train_id=msg.train_id))
+        why = wrong_direction(msg, self.chainage)
+        try:
+            target = None if why else journey_target(msg, self.chainage)
+        except InputError as exc:
+            why = f"{exc.field}: {exc.problem}"
+        verdict = self.session.reject(InputKind.JOURNEY, why) if why else self.session.receive_journey(target)
         if not verdict.accepted:
             self.get_logger().warning(f"rejected {TOPIC_JOURNEY} {msg.journey_id!r}: {verdict.reason}; keeping "
                                       f"journey {self.session.journey.journey_id!r} and its plan")
@@ -219,15 +228,16 @@ class ReplannerNode(Node):
         msg.header.frame_id = "line"
         msg.plan_id, msg.journey_id = out.plan_id, out.journey.journey_id
         msg.status, msg.status_reason = PLAN_STATUS[out.status], out.reason
-        msg.destination_m = out.journey.destination_m
+        km = self.chainage.chainage_m
+        msg.destination_m = float(km(out.journey.destination_m))
         msg.scheduled_arrival_time_s = out.journey.arrival_s
         msg.replan_wall_s = out.replan_wall_s
         plan = out.plan
         if plan is not None:
             r = plan.residuals
-            msg.planned_from_position_m, msg.planned_from_time_s = plan.origin_m, plan.start_time_s
-            msg.segment_start_m = plan.start_m.tolist()
-            msg.segment_end_m = plan.end_m.tolist()
+            msg.planned_from_position_m, msg.planned_from_time_s = float(km(plan.origin_m)), plan.start_time_s
+            msg.segment_start_m = km(plan.start_m).tolist()
+            msg.segment_end_m = km(plan.end_m).tolist()
             msg.u = plan.u.tolist()
             msg.planned_speed_mps = plan.speed_mps.tolist()
             msg.passing_time_s = plan.passing_time_s.tolist()
@@ -235,6 +245,10 @@ class ReplannerNode(Node):
             msg.predicted_energy_j = plan.energy_j
             msg.arrival_time_error_s, msg.final_position_error_m = r.arrival_time_error_s, r.final_position_error_m
             msg.final_speed_mps, msg.max_overspeed_mps = r.final_speed_mps, r.max_overspeed_mps
+        shown = [self.chainage.restriction(r) for r in out.journey.restrictions]   # back to chainage
+        msg.restriction_start_m = [r.start_m for r in shown]
+        msg.restriction_end_m = [r.end_m for r in shown]
+        msg.restriction_limit_mps = [r.limit_mps for r in shown]
         self.pub_plan.publish(msg)
 
     def publish_advice(self, now: float):
@@ -244,7 +258,7 @@ class ReplannerNode(Node):
         msg.plan_id = a.plan_id
         msg.consumed_energy_j = a.consumed_energy_j
         msg.status, msg.action, msg.u = ADVICE_STATUS[a.status], a.action, a.u
-        msg.position_m, msg.speed_mps = a.position_m, a.speed_mps
+        msg.position_m, msg.speed_mps = float(self.chainage.chainage_m(a.position_m)), a.speed_mps
         msg.target_speed_mps, msg.time_ahead_s = a.target_speed_mps, a.time_ahead_s
         if a.predicted_energy_j is not None:
             msg.predicted_energy_j = a.predicted_energy_j
@@ -264,6 +278,35 @@ class ReplannerNode(Node):
     def destroy_node(self):
         self.pool.shutdown(wait=False, cancel_futures=True)
         return super().destroy_node()
+
+
+def journey_target(msg: Journey, chainage: Chainage) -> JourneyTarget:
+    """A received journey (chainage) as the session's target: run positions on the line as the
+    session travels it. Its restriction arrays must have one entry each per restriction
+    (InputError naming the field otherwise); the session checks their values."""
+    starts, ends, limits = (list(getattr(msg, f"restriction_{name}")) for name in ("start_m", "end_m", "limit_mps"))
+    for name, values in (("restriction_end_m", ends), ("restriction_limit_mps", limits)):
+        if len(values) != len(starts):
+            raise InputError(TOPIC_JOURNEY, name, f"has {len(values)} values for {len(starts)} restriction_start_m: "
+                                                  "one per restriction")
+    restrictions = tuple(chainage.restriction(SpeedRestriction(float(a), float(b), float(v)))
+                         if a < b else SpeedRestriction(float(a), float(b), float(v))   # (the session names it)
+                         for a, b, v in zip(starts, ends, limits))
+    return JourneyTarget(journey_id=msg.journey_id, origin_m=float(chainage.position_m(float(msg.origin_m))),
+                         destination_m=float(chainage.position_m(float(msg.destination_m))),
+                         departure_s=msg.departure_time_s, arrival_s=msg.scheduled_arrival_time_s,
+                         line_id=msg.line_id, train_id=msg.train_id, restrictions=restrictions)
+
+
+def wrong_direction(msg: Journey, chainage: Chainage) -> str | None:
+    """Why a received journey cannot be run by this replanner: it goes the other way along the
+    line than the journey the replanner was started with (the engine runs on the line as
+    travelled; turning round means a new session). None when it goes the same way."""
+    o, d = float(msg.origin_m), float(msg.destination_m)
+    if not (math.isfinite(o) and math.isfinite(d)) or o == d or Direction.of(o, d) is chainage.direction:
+        return None   # the session's own checks name what is wrong
+    return (f"journey {msg.journey_id!r} runs towards {Direction.of(o, d).label} chainage ({o:g} -> {d:g} m), "
+            f"this replanner towards {chainage.direction.label}: restart the stack with that journey")
 
 
 def main() -> int:

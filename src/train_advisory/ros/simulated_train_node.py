@@ -65,8 +65,10 @@ class SimulatedTrainNode(Node):
         if self.p["mass_kg"] > 0:
             train = train.with_mass(self.p["mass_kg"])
         wind = load_wind(self.p["wind_file"]) if self.p["wind_file"] else None
-        self.sim = Simulator(line, train, wind, dt_s=self.p["dt_s"])
-        self.origin_m, self.destination_m = journey.positions_m(line)
+        route = journey.route(line)   # either direction: the engine runs on the line as travelled
+        self.sim = Simulator(route.line, train, wind, dt_s=self.p["dt_s"])
+        self.chainage = route.line.chainage   # messages and the summary carry the line's chainage
+        self.origin_m, self.destination_m = route.origin_m, route.destination_m
         self.scheduled_s = journey.scheduled_running_time_s
         self.x = self.sim.new_state(self.origin_m)
         self.t = 0.0
@@ -85,7 +87,8 @@ class SimulatedTrainNode(Node):
         self.create_subscription(Advice, TOPIC_ADVICE, self.on_advice, STREAM)
         wall = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(self.p["dt_s"] / self.p["rate"], self.step, clock=wall)
-        self.get_logger().info(f"simulated train at {self.origin_m:g} m, waiting for advice; x{self.p['rate']:g}")
+        self.get_logger().info(f"simulated train at {self.chainage.chainage_m(self.origin_m):g} m "
+                               f"({self.chainage.direction.label} chainage), waiting for advice; x{self.p['rate']:g}")
 
     def on_advice(self, msg: Advice):
         if msg.status in (Advice.STATUS_NONE,) or not math.isfinite(msg.u):
@@ -102,7 +105,8 @@ class SimulatedTrainNode(Node):
         stamp = to_stamp(self.t)
         self.pub_clock.publish(ClockMsg(clock=stamp))
         if self.steps % max(int(self.p["state_every_steps"]), 1) == 0:
-            st = TrainState(position_m=float(self.x[kernel.I_S]), speed_mps=float(self.x[kernel.I_V]))
+            st = TrainState(position_m=float(self.chainage.chainage_m(float(self.x[kernel.I_S]))),
+                            speed_mps=float(self.x[kernel.I_V]))
             st.header.stamp, st.header.frame_id = stamp, "line"
             self.pub_state.publish(st)
         if self.t >= self.next_energy_t:
@@ -166,7 +170,8 @@ class SimulatedTrainNode(Node):
         summary = {
             "arrival_time_s": self.t, "scheduled_arrival_time_s": self.scheduled_s,
             "arrival_time_error_s": self.t - (self.scheduled_s or 0.0),
-            "final_position_m": float(self.x[kernel.I_S]), "destination_m": self.destination_m,
+            "final_position_m": float(self.chainage.chainage_m(float(self.x[kernel.I_S]))),
+            "destination_m": float(self.chainage.chainage_m(self.destination_m)),
             "final_position_error_m": float(self.x[kernel.I_S] - self.destination_m),
             "max_overspeed_mps": max(self.max_over, 0.0),
             "consumed_j": float(self.x[kernel.I_E_CONS]), "regenerated_j": float(self.x[kernel.I_E_REGEN]),

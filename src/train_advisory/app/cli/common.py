@@ -12,28 +12,34 @@ from train_advisory.errors import InputError
 from train_advisory.io import resources
 from train_advisory.io.config_files import load_line, load_train
 from train_advisory.io.formats import load_line_file, load_train_file
-from train_advisory.io.journey_file import load_journey
+from train_advisory.io.journey_file import MAX_RESTRICTION_KMH, MIN_RESTRICTION_KMH, load_journey
 from train_advisory.io.wind_file import load_wind
-from train_advisory.model.line import Line
+from train_advisory.model.journey import Route, route_between
+from train_advisory.model.line import MAX_LINE_LENGTH_M, Line, SpeedRestriction
 from train_advisory.model.train import Train
 from train_advisory.model.wind import WindProfile
 from train_advisory.sim.simulator import MAX_RUNNING_TIME_S
-from train_advisory.units import j_to_kwh, mps_to_kmh
+from train_advisory.units import j_to_kwh, kmh_to_mps, mps_to_kmh
 
 
 def add_journey_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--line", help="line file (YAML, or TTOBench track JSON); default: the journey's line")
     p.add_argument("--train", help="train file (YAML, or TTOBench train JSON); default: the journey's train")
     p.add_argument("--journey", help=f"journey file; default: config/journeys/{resources.DEFAULT_JOURNEY}.yaml")
-    p.add_argument("--from", dest="origin", help="origin: station name or position in m")
-    p.add_argument("--to", dest="destination", help="destination: station name or position in m")
+    p.add_argument("--from", dest="origin", help="origin: station name or chainage in m")
+    p.add_argument("--to", dest="destination", help="destination: station name or chainage in m (behind the "
+                                                    "origin: the train runs towards decreasing chainage)")
     p.add_argument("--wind", help="wind file (YAML/JSON: position_m, along_track_mps)")
     p.add_argument("--running-time", type=float, help="scheduled running time, s (default: the journey's)")
+    p.add_argument("--restriction", action="append", default=[], metavar="START_M:END_M:KMH",
+                   help="a temporary speed restriction (chainage, km/h), on top of the journey's; repeatable")
 
 
 @dataclass(frozen=True)
 class JourneyRequest:
-    """The journey the arguments name, resolved against the default journey."""
+    """The journey the arguments name, resolved against the default journey: ``line`` as
+    travelled, ``origin_m`` and ``destination_m`` run positions on it (``line.chainage`` gives
+    the line's chainage back)."""
 
     line: Line
     train: Train
@@ -41,6 +47,10 @@ class JourneyRequest:
     origin_m: float
     destination_m: float
     running_time_s: float | None   # None: the arguments name no running time
+
+    @property
+    def route(self) -> Route:
+        return Route(self.line, self.origin_m, self.destination_m)
 
 
 def journey_request(args) -> JourneyRequest:
@@ -54,18 +64,39 @@ def journey_request(args) -> JourneyRequest:
     if args.origin is None and not same_line:
         origin = 0.0
     else:
-        origin = line.resolve_position(args.origin if args.origin is not None else journey.origin)
+        origin = args.origin if args.origin is not None else journey.origin
     if args.destination is None and not same_line:
         destination = line.length_m
     else:
-        destination = line.resolve_position(args.destination if args.destination is not None else journey.destination)
-    if destination <= origin:
-        raise InputError("--to", None, f"destination {destination:g} m is not ahead of the origin {origin:g} m")
+        destination = args.destination if args.destination is not None else journey.destination
+    extra = tuple(parse_restriction(text) for text in getattr(args, "restriction", []))
+    for r in extra:
+        if r.end_m > line.length_m:
+            raise InputError("--restriction", None, f"{r.start_m:g} to {r.end_m:g} m is not a stretch of the line "
+                                                    f"(0 to {line.length_m:g} m)")
+    route = route_between(line, origin, destination, "--to" if args.destination is not None else
+                          (journey.source or "journey"), None if args.destination is not None else "to",
+                          (journey.restrictions if same_line else ()) + extra)
     running_time = args.running_time
     check_option("--running-time", running_time, 0.0, MAX_RUNNING_TIME_S, "s", low_open=True)
     if running_time is None and same_line and args.origin is None and args.destination is None:
         running_time = journey.scheduled_running_time_s
-    return JourneyRequest(line, train, wind, origin, destination, running_time)
+    return JourneyRequest(route.line, train, wind, route.origin_m, route.destination_m, running_time)
+
+
+def parse_restriction(text: str) -> SpeedRestriction:
+    """``--restriction START_M:END_M:KMH`` as a restriction (chainage; the limit in km/h)."""
+    parts = text.split(":")
+    try:
+        start, end, kmh = (float(x) for x in parts)
+    except ValueError:
+        raise InputError("--restriction", None, f"must be START_M:END_M:KMH (three numbers), got {text!r}") from None
+    check_option("--restriction", start, 0.0, MAX_LINE_LENGTH_M, "m")
+    check_option("--restriction", end, 0.0, MAX_LINE_LENGTH_M, "m")
+    check_option("--restriction", kmh, MIN_RESTRICTION_KMH, MAX_RESTRICTION_KMH, "km/h")
+    if end <= start:
+        raise InputError("--restriction", None, f"END_M {end:g} must be greater than START_M {start:g} (chainage)")
+    return SpeedRestriction(start, end, kmh_to_mps(kmh))
 
 
 def check_option(name: str, value: float | None, low: float, high: float, unit: str, *,

@@ -40,6 +40,8 @@ def add_parser(sub) -> None:
     p.add_argument("--keep-serving", action="store_true", help="keep the stack up after the train has stopped")
     p.add_argument("--port", type=int, default=9090, help="rosbridge and driver display port (default 9090)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--journey", help="journey file (default: the bundled default journey; e.g. "
+                                     "config/journeys/belfort_besancon.yaml, the return journey)")
     p.set_defaults(func=run)
 
 
@@ -101,15 +103,19 @@ def _config_file(path: str) -> str:
     return str(resources.config_dir().joinpath(*parts[1:])) if parts[:1] == ("config",) else path
 
 
-def demo_stack(*, port: int, rate: float, summary_file: str, exit_on_arrival: bool, domain: str) -> StackConfig:
+def demo_stack(*, port: int, rate: float, summary_file: str, exit_on_arrival: bool, domain: str,
+               journey_file: str | None = None) -> StackConfig:
     """The stack of ``config/stack/demo.yaml`` with what the command line sets: the bridge's
-    port; the simulated train's rate, summary file and exit_on_arrival; ``ROS_DOMAIN_ID``."""
+    port; the simulated train's rate, summary file and exit_on_arrival; ``ROS_DOMAIN_ID``; the
+    journey of the replanner and the simulated train."""
     path = demo_stack_file()
     base = load_stack(path)
+    journey = [f"journey_file:={journey_file}"] if journey_file else []
     overrides = {
         "rosbridge": [f"port:={port}"],
+        "replanner": journey,
         "simulated_train": [f"rate:={rate}", f"summary_file:={summary_file}",
-                            f"exit_on_arrival:={'true' if exit_on_arrival else 'false'}"],
+                            f"exit_on_arrival:={'true' if exit_on_arrival else 'false'}", *journey],
     }
     missing = sorted(set(overrides) - {n.name for n in base.nodes})
     if missing:
@@ -128,12 +134,13 @@ def demo_stack(*, port: int, rate: float, summary_file: str, exit_on_arrival: bo
 
 
 def run(args) -> int:
-    journey, line, train = resources.journey_setup()
+    journey_file = str(Path(args.journey).resolve()) if args.journey else None
+    journey, line, train = resources.journey_setup(journey_file)
     with tempfile.TemporaryDirectory(prefix="train-advisory-demo-") as tmp:
         summary_file = os.path.join(tmp, "summary.json")
         domain = os.environ.get("ROS_DOMAIN_ID") or str(random.randint(30, 99))
         config = demo_stack(port=args.port, rate=args.rate, summary_file=summary_file,
-                            exit_on_arrival=not args.keep_serving, domain=domain)
+                            exit_on_arrival=not args.keep_serving, domain=domain, journey_file=journey_file)
         print(f"demo: {journey.journey_id} on {line.name}, x{args.rate:g} simulated time, ROS_DOMAIN_ID={domain}",
               flush=True)
         print(f"demo: driver display at http://127.0.0.1:{args.port}/ (rosbridge ws://127.0.0.1:{args.port})",
@@ -146,8 +153,9 @@ def run(args) -> int:
     problems = arrival_problems(summary)
     summary["arrived_within_tolerances"] = not problems
     summary["problems"] = problems
-    origin, destination = journey.positions_m(line)
-    base = timetable_run(Simulator(line, train), origin, destination, journey.scheduled_running_time_s)
+    route = journey.route(line)
+    base = timetable_run(Simulator(route.line, train), route.origin_m, route.destination_m,
+                         journey.scheduled_running_time_s)
     summary["baseline_energy_kwh"] = j_to_kwh(base.trajectory.net_energy_j)
     summary["net_energy_kwh"] = j_to_kwh(summary["net_energy_j"])
     summary["saving_pct"] = 100 * (1 - summary["net_energy_kwh"] / summary["baseline_energy_kwh"])

@@ -77,6 +77,9 @@ def _run_legs(args) -> int:
     for flag in ("origin", "destination", "running_time", "margin"):
         if getattr(args, flag) is not None:
             raise InputError(f"--{flag.replace('_', '-')}", None, "the journey file sets the stops and times")
+    if args.restriction:
+        raise InputError("--restriction", None, "not available for a TTOBench journey (planned leg by leg on its "
+                                                "own track)")
     train = load_train_file(args.train)
     sim = Simulator(line, train, load_wind(args.wind) if args.wind else None)
     settings = _settings(args)
@@ -127,7 +130,7 @@ def _run_legs(args) -> int:
     with atomic_path(out / "fig7_speed_energy.png") as tmp:
         figures.fig7_compare({"optimised": optimised,
                               "baseline (timetable driving)": concatenate([lp.baseline for lp in planned.legs])},
-                             sim.profile, tmp)
+                             sim.profile, tmp, line.chainage)
     with atomic_path(out / "fig8_speed_altitude.png") as tmp:
         figures.fig8_altitude(optimised, line, sim.profile, tmp)
     for i, lp in enumerate(planned.legs):
@@ -198,7 +201,7 @@ def _run(args) -> int:
     with atomic_path(out / "fig6_population.png") as tmp:
         figures.fig6_population(result.history, tmp)
     with atomic_path(out / "fig7_speed_energy.png") as tmp:
-        figures.fig7_compare(runs, sim.profile, tmp)
+        figures.fig7_compare(runs, sim.profile, tmp, req.line.chainage)
     with atomic_path(out / "fig8_speed_altitude.png") as tmp:
         figures.fig8_altitude(plan.trajectory, req.line, sim.profile, tmp)
     r = plan.residuals

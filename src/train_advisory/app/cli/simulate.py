@@ -6,6 +6,8 @@ from __future__ import annotations
 import argparse
 import json
 
+import numpy as np
+
 from train_advisory.app.cli.common import (
     add_journey_args,
     check_option,
@@ -56,7 +58,7 @@ def _run(args) -> int:
     line, train, origin, destination = req.line, req.train, req.origin_m, req.destination_m
     sim = Simulator(line, train, req.wind, dt_s=args.dt)
     if args.command:
-        command = load_command_file(args.command)
+        command = load_command_file(args.command, line.chainage)
         traj = sim.run(command, origin)
         driving = f"segment command from {args.command} ({len(command.u)} segments of {command.segment_length_m:g} m)"
     elif args.minimum_time or req.running_time_s is None:
@@ -70,14 +72,17 @@ def _run(args) -> int:
                    f"{req.running_time_s:g} s (minimum {timetable.minimum_time.running_time_s:.1f} s)")
     if args.csv:
         write_trajectory_csv(args.csv, traj, sim)
-    summary = {"line_id": line.line_id, "train_id": train.train_id, "origin_m": origin,
-               "destination_m": destination, "driving": driving, **trajectory_summary(traj, destination)}
+    chainage = line.chainage
+    summary = {"line_id": line.line_id, "train_id": train.train_id, "direction": line.direction.label,
+               "origin_m": chainage.chainage_m(origin), "destination_m": chainage.chainage_m(destination),
+               "driving": driving, **trajectory_summary(traj, destination)}
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
-        print(f"{line.name}: {origin / 1e3:.1f} km -> {destination / 1e3:.1f} km with {train.name}")
+        print(f"{line.name}: {summary['origin_m'] / 1e3:.1f} km -> {summary['destination_m'] / 1e3:.1f} km "
+              f"({line.direction.label} chainage) with {train.name}")
         print(f"  driving        {driving}")
-        print(f"  ended          {traj.status} at {traj.final_position_m / 1e3:.3f} km "
+        print(f"  ended          {traj.status} at {chainage.chainage_m(traj.final_position_m) / 1e3:.3f} km "
               f"(error {summary['final_position_error_m']:+.2f} m, speed {traj.final_speed_mps:.2f} m/s)")
         m, s = divmod(traj.running_time_s, 60)
         print(f"  running time   {traj.running_time_s:.1f} s ({int(m)} min {s:04.1f} s)")
@@ -90,10 +95,12 @@ def _run(args) -> int:
 
 
 def write_trajectory_csv(path: str, traj: Trajectory, sim: Simulator) -> None:
-    """``--csv FILE``: :data:`TRAJECTORY_CSV_COLUMNS`, one row per step of ``traj``; the speed limit
-    is the whole-train limit at the head's position (``sim.profile``)."""
+    """``--csv FILE``: :data:`TRAJECTORY_CSV_COLUMNS`, one row per step of ``traj``; ``position_m``
+    is the head's chainage on the line; the speed limit is the whole-train limit at the head's
+    position (``sim.profile``)."""
     limit = sim.profile.speed_limit_mps(traj.position_m)
-    columns = (traj.t_s, traj.position_m, traj.speed_mps, traj.accel_mps2, traj.u, traj.power_w, traj.consumed_j,
+    chainage_m = np.asarray(sim.line.chainage.chainage_m(traj.position_m), dtype=float)
+    columns = (traj.t_s, chainage_m, traj.speed_mps, traj.accel_mps2, traj.u, traj.power_w, traj.consumed_j,
                traj.regenerated_j, limit)
     try:
         write_csv(path, TRAJECTORY_CSV_COLUMNS, zip(*(c.tolist() for c in columns)))
