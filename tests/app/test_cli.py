@@ -46,9 +46,12 @@ def test_simulate_a_command_file_and_a_ttobench_pair(tmp_path):
     out = json.loads(run_cli("simulate", "--json", "--command", cmd).stdout)
     assert out["status"] == "stopped" and out["net_energy_kwh"] > 0
     tto = config_dir() / "ttobench"
-    out = json.loads(run_cli("simulate", "--json", "--line", tto / "tracks" / "CH_StGallen_Wil.json", "--train",
-                             tto / "trains" / "CH_Stadler_FLIRT_TPF.json").stdout)
+    proc = run_cli("simulate", "--json", "--line", tto / "tracks" / "CH_StGallen_Wil.json", "--train",
+                   tto / "trains" / "CH_Stadler_FLIRT_TPF.json")
+    out = json.loads(proc.stdout)
     assert out["status"] == "stopped" and out["line_id"] == "CH_StGallen_Wil"
+    for name in ("tracks/CH_StGallen_Wil.json", "trains/CH_Stadler_FLIRT_TPF.json"):   # said, not dropped
+        assert f"{name}: ETCS braking data: ignored" in proc.stderr
 
 
 def test_simulate_with_wind(tmp_path):

@@ -197,7 +197,8 @@ def test_documentation_keys_and_ttobench_keys_we_ignore_are_accepted(tmp_path):
     train = _edited("ttobench_train", _set("num seats", {"unit": "-", "value": 300}))
     assert "ETCS braking data" in train
     assert load_ttobench_train(_write(tmp_path, "ttobench_train", train)).cars == 4
-    track = _edited("ttobench_track", _set("ETCS braking data", {"M_NVAVADH": {"unit": "-", "value": 0}}))
+    track = _edited("ttobench_track", _set("ETCS braking data", {"M_NVAVADH": {"unit": "-", "value": 0},
+                                                                 "Kt_int": {"unit": "-", "value": 1.15}}))
     track["metadata"]["anything"] = "metadata is free-form"
     assert load_ttobench_track(_write(tmp_path, "ttobench_track", track)).length_m == track["stops"]["values"][-1]
     level = _edited("ttobench_track", _drop("gradients"))   # optional in the format: a level track
@@ -278,18 +279,18 @@ BAD_VALUES = [
     ("stack", _set("env", ["ROS_DOMAIN_ID=42"]), "env", "must be a mapping"),
     ("stack", _set("env", {"ROS_DOMAIN_ID": 42}), "env.ROS_DOMAIN_ID", "must be a string"),
     ("ttobench_track", _set("stops", "values", [0, "end"]), "stops.values[1]", "list of numbers"),
-    ("ttobench_track", _set("stops", "unit", "km"), "stops", "'unit': 'm'"),
+    ("ttobench_track", _set("stops", "unit", "mi"), "stops.unit", "unknown unit 'mi' for a length: give one of m, km"),
     ("ttobench_track", _set("speed limits", "values", 0, 1, "fast"), "speed limits.values[0][1]",
      "must be a number"),
     ("ttobench_track", _set("speed limits", "values", 0, [0.0]), "speed limits.values[0]", "list of 2 values"),
     ("ttobench_track", _set("tunnels", "values", 0, 2, 0), "tunnels.values[0][2]", "must be > 0"),
     ("ttobench_track", _set("altitude", "value", "high"), "altitude.value", "must be a finite number"),
     ("ttobench_track", _set("speed limits", "units", "velocity", "mph"), "speed limits.units.velocity",
-     "expected 'km/h'"),
+     "give one of m/s, km/h"),
     ("ttobench_track", _set("metadata", "id", 7), "metadata.id", "must be a non-empty string"),
     ("ttobench_track", _set("ETCS braking data", "on"), "ETCS braking data", "must be a mapping"),
     ("ttobench_train", _set("mass", "value", -5), "mass.value", "must be > 0"),
-    ("ttobench_train", _set("mass", "unit", "t"), "mass.unit", "expected one of ('kg',)"),
+    ("ttobench_train", _set("mass", "unit", "lb"), "mass.unit", "unknown unit 'lb' for a mass: give one of kg, t"),
     ("ttobench_train", _set("num coaches", "value", 2.5), "num coaches.value", "whole number"),
     ("ttobench_train", _set("max speed", 160), "max speed", "must be a mapping"),
     ("ttobench_train", _set("rolling resistance r1", "value", -0.01), "rolling resistance r1.value",

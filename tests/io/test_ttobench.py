@@ -92,10 +92,10 @@ def test_minimum_time_on_ttobench(track, train):
 
 def test_bad_ttobench_files(tmp_path):
     raw = json.loads((TTOBENCH / "trains" / "CH_Stadler_FLIRT_TPF.json").read_text())
-    raw["mass"]["unit"] = "t"
+    raw["mass"]["unit"] = "lb"   # t and kg are TTOBench's (tests/io/test_ttobench_units.py)
     bad = tmp_path / "train.json"
     bad.write_text(json.dumps(raw))
-    with pytest.raises(InputError, match=r"mass.unit: expected one of \('kg',\)"):
+    with pytest.raises(InputError, match=r"mass.unit: unknown unit 'lb' for a mass: give one of kg, t"):
         load_ttobench_train(bad)
     track = json.loads((TTOBENCH / "tracks" / "00_reference.json").read_text())
     track["speed limits"]["units"]["velocity"] = "mph"
