@@ -49,3 +49,19 @@ rosbridge:
     # allowed_origins: ["http://dashboard.example:8080"] # more browser origins (scheme://host[:port])
     # allowed_hosts: [das.train.example]                 # Host names besides 127.0.0.1, localhost, ::1, host
     write_token: ""               # set: publishing /journey needs {"op": "auth", "mac": TOKEN} first
+foxglove:                         # the Foxglove WebSocket endpoint (demo/stack --foxglove-port PORT); read-only
+  ros__parameters:
+    host: 127.0.0.1               # this machine only
+    port: 8765                    # Foxglove's default; --foxglove-port sets it
+    topics: [/train/state, /train/energy, /wind/forecast, /journey, /advisory/plan, /advisory/advice, /diagnostics]
+    max_frame_bytes: 65536
+    max_messages_per_s: 50.0
+    max_clients: 32
+    max_clients_per_origin: 32    # clients without an Origin (Foxglove/Lichtblick desktop, tools) count as one
+    queue_length: 100             # per client and subscription; a slow client loses its oldest messages
+    handoff_queue: 1000
+    diagnostics_period_s: 2.0     # the endpoint's status (train_advisory/foxglove) on /diagnostics
+    # Browsers: no page may connect unless its origin is listed (the endpoint serves none of its own).
+    # allowed_origins: ["https://app.foxglove.dev"]      # the Foxglove web app (--foxglove-origin)
+    allow_null_origin: false      # true: also Origin null/file:// (a viewer whose page is a local file; any
+                                  # page's sandboxed iframe sends null too) (--foxglove-allow-null-origin)

@@ -72,7 +72,8 @@ def test_pyproject_declares_every_runtime_dependency():
     import_names = {"numpy": "numpy", "numba": "numba", "yaml": "pyyaml", "ruamel": "ruamel.yaml", "cma": "cma",
                     "matplotlib": "matplotlib",
                     "rosbags": "rosbags", "mcap": "mcap", "mcap_ros2": "mcap-ros2-support",
-                    "websockets": "websockets", "distributed": "distributed", "rclpy": "ros-jazzy-rclpy"}
+                    "websockets": "websockets", "cbor2": "cbor2", "distributed": "distributed",
+                    "rclpy": "ros-jazzy-rclpy"}
     ros_built = {"train_advisory_msgs"}                                      # msg/, built by scripts/setup.sh
     ros_common = {"rcl_interfaces", "builtin_interfaces", "diagnostic_msgs", "rosgraph_msgs", "std_msgs"}
     import ast

@@ -5,10 +5,20 @@ Why our own and not rosbridge_suite or the ``rosbridge-server-rs`` wheel: rosbri
 wheel; the Rust server (0.1.x) is young, and the stack needs what neither gives as such — an
 allow-list per topic, consumers that are read-only except for named inputs, frame-size and rate
 limits with an error reply instead of a dropped connection, and the driver display served from
-the same port. The protocol part is small: ``subscribe`` (``throttle_rate``, ``queue_length``),
-``unsubscribe``, ``advertise``, ``unadvertise``, ``publish`` and ``call_service``
-(``/rosapi/topics``, ``/rosapi/get_time``: the stack has no other service), with ``status``
-replies for errors, as rosbridge sends them.
+the same port. The protocol part is small: ``subscribe`` (``throttle_rate``, ``queue_length``,
+``compression``), ``unsubscribe``, ``advertise``, ``unadvertise``, ``publish`` and ``call_service``
+(``/rosapi/topics``, ``/rosapi/topics_and_raw_types``, ``/rosapi/get_time``: the stack has no other
+service), with ``status`` replies for errors, as rosbridge sends them.
+
+``/rosapi/topics_and_raw_types`` answers as rosapi does: ``topics``, ``types`` and
+``typedefs_full_text`` (each type's ``.msg`` text with its dependencies appended,
+:mod:`train_advisory.ros.msg_defs`), with ``/rosout`` (:data:`ROSOUT`) after the allowed topics as
+in any ROS 2 graph: what Foxglove's and Lichtblick's rosbridge player ask first.
+``compression: "cbor"`` on a subscribe sends that subscription's messages as binary frames holding
+the CBOR encoding of the ``publish`` object, as rosbridge does (numeric arrays as RFC 8746 typed
+arrays, byte arrays as byte strings: :func:`msg_json.to_cbor_values`); ``"cbor-raw"`` (what that
+player subscribes with) sends ``{"secs", "nsecs", "bytes"}`` with the serialised CDR message as
+``msg``; ``"none"`` (the default) is JSON text; any other value is a status error.
 
 Who may connect (the threat model is in the README): a browser sends an ``Origin``; only the
 bridge's own origin (``http://`` + the Host it was reached by: the driver display) and the
@@ -53,15 +63,23 @@ from dataclasses import dataclass, field
 from http import HTTPStatus
 from pathlib import Path
 
+import cbor2
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from train_advisory.io import topics
 from train_advisory.io.resources import dmi_dir
-from train_advisory.ros import msg_json
+from train_advisory.ros import msg_defs, msg_json
 from train_advisory.ros.common import TOPIC_DIAGNOSTICS, ParameterSpec, declare, qos_for
-from train_advisory.ros.msg_json import MessageFieldError, from_json, message_class, normalise_type, to_json
+from train_advisory.ros.msg_json import (
+    MessageFieldError,
+    from_json,
+    message_class,
+    normalise_type,
+    to_cbor_values,
+    to_json,
+)
 
 TOPIC_TYPES = {t.name: t.type for t in topics.TOPICS}   # the topics the bridge knows: the contract's
 DMI_DIR = dmi_dir()
@@ -270,13 +288,48 @@ class BridgeNode(Node):
         self.pub_diag.publish(arr)
 
 
+COMPRESSIONS = ("none", "cbor", "cbor-raw")
+# what rosbridge lists besides the allowed topics in /rosapi/topics_and_raw_types: the /rosout that
+# every ROS 2 node publishes. Foxglove's and Lichtblick's rosbridge player tell ROS 2 from ROS 1 by
+# its type (and would read CDR as ROS 1 without it); it is not readable through the bridge.
+ROSOUT = ("/rosout", "rcl_interfaces/msg/Log")
+
+
+class Payload(str):
+    """A ROS message for the clients: the JSON text of its ``publish`` (the ``str`` itself, made once
+    in the ROS thread) and, for CBOR subscriptions, the CBOR bytes of the same object
+    (``compression: cbor``) or of ``{secs, nsecs, bytes}`` with the message's CDR bytes
+    (``cbor-raw``), each encoded on first use and kept."""
+
+    def __new__(cls, text: str, topic: str = "", msg=None):
+        self = super().__new__(cls, text)
+        self.topic, self.msg, self.stamp_ns, self._encoded = topic, msg, time.time_ns(), {}
+        return self
+
+    def encoded(self, compression: str) -> str | bytes:
+        """What a subscription with that compression sends: this text, or binary CBOR."""
+        if compression == "none":
+            return self
+        if compression not in self._encoded:
+            if compression == "cbor":
+                msg = to_cbor_values(self.msg)
+            else:   # cbor-raw, as rosbridge sends it: the receive time and the serialised message
+                from rclpy.serialization import serialize_message
+
+                msg = {"secs": self.stamp_ns // 10**9, "nsecs": self.stamp_ns % 10**9,
+                       "bytes": serialize_message(self.msg)}
+            self._encoded[compression] = cbor2.dumps({"op": "publish", "topic": self.topic, "msg": msg})
+        return self._encoded[compression]
+
+
 @dataclass
 class Subscription:
     throttle_s: float
     queue: collections.deque
     last_sent: float = 0.0
     flush: asyncio.TimerHandle | None = None
-    pending: str | None = None       # newest message held back by the throttle
+    pending: Payload | None = None   # newest message held back by the throttle
+    compression: str = "none"        # cbor and cbor-raw: binary frames
 
 
 @dataclass(eq=False)
@@ -310,7 +363,7 @@ class Bridge:
         self.stats = node.stats
         self.clients: set[Client] = set()
         self.slots: dict[object, Slot] = {}   # connection -> its slot, from the handshake until it ends
-        self.latest: dict[str, str] = {}    # last JSON per latched topic, for late subscribers
+        self.latest: dict[str, Payload] = {}    # last message per latched topic, for late subscribers
         self.next_id = 0
         self.dmi_dir = Path(self.p["dmi_dir"]) if self.p["dmi_dir"] else DMI_DIR
         self.port = int(self.p["port"])
@@ -328,7 +381,7 @@ class Bridge:
 
     # -- ROS -> clients -------------------------------------------------------------------------
     def on_ros_message(self, topic: str, msg) -> None:   # rclpy's thread
-        text = json.dumps({"op": "publish", "topic": topic, "msg": to_json(msg)}, allow_nan=False)
+        text = Payload(json.dumps({"op": "publish", "topic": topic, "msg": to_json(msg)}, allow_nan=False), topic, msg)
         with self.handoff_lock:
             if topics.is_latched(topic):
                 self.handoff_latched[topic] = text
@@ -371,7 +424,7 @@ class Bridge:
             if sub.flush is None:
                 sub.flush = self.loop.call_later(sub.throttle_s - (now - sub.last_sent), self.flush, client, topic)
             return
-        sub.queue.append(text)   # a full queue drops its oldest message
+        sub.queue.append(text.encoded(sub.compression))   # a full queue drops its oldest message
         sub.last_sent = now
         client.wake.set()
 
@@ -480,13 +533,16 @@ class Bridge:
                                             f"[0, {MAX_THROTTLE_MS}], got {str(throttle)[:40]}", req_id)
         if isinstance(queue, bool) or not isinstance(queue, int) or queue < 0:
             return await self.error(client, "queue_length must be an integer >= 0", req_id)
-        if req.get("compression") not in (None, "none"):
-            return await self.error(client, f"compression {req.get('compression')!r} is not supported (none)", req_id)
+        compression = req.get("compression")
+        if compression is not None and compression not in COMPRESSIONS:
+            return await self.error(client, f"compression {str(compression)[:40]!r} is not supported (supported: "
+                                            f"{', '.join(COMPRESSIONS)})", req_id)
         depth = min(queue or 10, int(self.p["max_queue_length"]))
         old = client.subs.get(topic)
         if old is not None and old.flush is not None:
             old.flush.cancel()
-        sub = Subscription(throttle_s=float(throttle) / 1000.0, queue=collections.deque(maxlen=depth))
+        sub = Subscription(throttle_s=float(throttle) / 1000.0, queue=collections.deque(maxlen=depth),
+                           compression=compression or "none")
         client.subs[topic] = sub
         self.node.ensure_subscription(topic, self.on_ros_message)
         if topic in self.latest:
@@ -552,15 +608,20 @@ class Bridge:
         if not isinstance(service, str) or len(service) > 256:
             return await self.error(client, "call_service needs a field 'service', a service name", req_id)
         values, ok = None, True
-        if service == "/rosapi/topics":
+        if service in ("/rosapi/topics", "/rosapi/topics_and_raw_types"):
             names = sorted(self.node.readable | self.node.writable)
             values = {"topics": names, "types": [TOPIC_TYPES[t] for t in names]}
+            if service == "/rosapi/topics_and_raw_types":
+                values["topics"].append(ROSOUT[0])
+                values["types"].append(ROSOUT[1])
+                values["typedefs_full_text"] = [msg_defs.full_text(t) for t in values["types"]]
         elif service == "/rosapi/get_time":
             ns = self.node.get_clock().now().nanoseconds
             values = {"time": {"sec": ns // 10**9, "nanosec": ns % 10**9}}
         else:
             ok = False
-            values = f"service {service[:80]!r} is not available (the stack offers /rosapi/topics, /rosapi/get_time)"
+            values = (f"service {service[:80]!r} is not available (the stack offers /rosapi/topics, "
+                      f"/rosapi/topics_and_raw_types, /rosapi/get_time)")
         obj = {"op": "service_response", "service": service, "values": values, "result": ok}
         if req_id is not None:
             obj["id"] = req_id

@@ -10,6 +10,8 @@ deep inside ``publish``): numbers must be finite (``null``, NaN and Infinity are
 must fit their type, strings must be valid Unicode and within their bound, a
 ``builtin_interfaces/Time`` needs ``0 <= sec`` and ``nanosec < 10**9``. :func:`loads_strict` parses
 a request: no NaN/Infinity constants, no lone surrogates, a bounded nesting depth.
+
+:func:`to_cbor_values` is the message for rosbridge's ``compression: cbor`` (``cbor2`` encodes it).
 """
 
 from __future__ import annotations
@@ -125,6 +127,47 @@ def to_json(msg) -> dict:
         else:
             out[name] = _scalar_to_json(value)
     return out
+
+
+# CBOR (rosbridge's ``compression: cbor``): numeric arrays as RFC 8746 typed arrays, little-endian,
+# with the tags rosbridge_library's cbor_conversion uses and roslibjs decodes into typed arrays;
+# uint8/char/byte arrays as a byte string.
+CBOR_TYPED_ARRAYS = {"uint16": (69, "<u2"), "uint32": (70, "<u4"), "uint64": (71, "<u8"), "int8": (72, "i1"),
+                     "int16": (77, "<i2"), "int32": (78, "<i4"), "int64": (79, "<i8"), "float": (85, "<f4"),
+                     "float32": (85, "<f4"), "double": (86, "<f8"), "float64": (86, "<f8")}
+CBOR_BYTE_STRINGS = {"uint8", "char", "octet", "byte"}
+
+
+def to_cbor_values(msg) -> dict:
+    """A message as CBOR-ready values, as rosbridge's CBOR compression sends it: the same object as
+    :func:`to_json` except that numeric arrays are typed arrays (``cbor2.CBORTag``), byte arrays
+    byte strings, and floats stay floats when not finite (CBOR has NaN and Infinity)."""
+    from cbor2 import CBORTag
+
+    out = {}
+    for name, type_str in msg.get_fields_and_field_types().items():
+        value = getattr(msg, name)
+        base, seq = _base(type_str)
+        if hasattr(value, "get_fields_and_field_types"):
+            out[name] = to_cbor_values(value)
+        elif seq and base in CBOR_BYTE_STRINGS:
+            out[name] = bytes(value) if not isinstance(value, list) else b"".join(
+                v if isinstance(v, bytes) else bytes([v]) for v in value)
+        elif seq and base in CBOR_TYPED_ARRAYS:
+            tag, dtype = CBOR_TYPED_ARRAYS[base]
+            out[name] = CBORTag(tag, np.asarray(value, dtype=dtype).tobytes())
+        elif seq:
+            out[name] = [to_cbor_values(v) if hasattr(v, "get_fields_and_field_types") else _scalar_to_cbor(v)
+                         for v in value]
+        else:
+            out[name] = _scalar_to_cbor(value)
+    return out
+
+
+def _scalar_to_cbor(value):
+    if isinstance(value, (float, np.floating)):
+        return float(value)
+    return _scalar_to_json(value)
 
 
 def _base(type_str: str) -> tuple[str, bool]:

@@ -24,6 +24,7 @@ import tempfile
 from dataclasses import replace
 from pathlib import Path, PurePosixPath
 
+from train_advisory.app.cli.stack import add_foxglove_arguments, with_foxglove
 from train_advisory.app.supervisor import Stack, StackConfig, load_stack
 from train_advisory.errors import InputError
 from train_advisory.io import resources
@@ -40,6 +41,7 @@ def add_parser(sub) -> None:
     p.add_argument("--keep-serving", action="store_true", help="keep the stack up after the train has stopped")
     p.add_argument("--port", type=int, default=9090, help="rosbridge and driver display port (default 9090)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_foxglove_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -101,9 +103,15 @@ def _config_file(path: str) -> str:
     return str(resources.config_dir().joinpath(*parts[1:])) if parts[:1] == ("config",) else path
 
 
-def demo_stack(*, port: int, rate: float, summary_file: str, exit_on_arrival: bool, domain: str) -> StackConfig:
+def demo_stack(*, port: int, rate: float, summary_file: str, exit_on_arrival: bool, domain: str,
+               foxglove_port: int | None = None, foxglove_origins=(), foxglove_allow_null_origin: bool = False
+               ) -> StackConfig:
     """The stack of ``config/stack/demo.yaml`` with what the command line sets: the bridge's
-    port; the simulated train's rate, summary file and exit_on_arrival; ``ROS_DOMAIN_ID``."""
+    port; the simulated train's rate, summary file and exit_on_arrival; ``ROS_DOMAIN_ID``; the
+    Foxglove endpoint when ``foxglove_port`` is given (:func:`stack.with_foxglove`)."""
+    if foxglove_port is not None and foxglove_port == port:
+        raise InputError("--foxglove-port", None, f"{foxglove_port} is the rosbridge port (--port) too: choose "
+                                                  f"another (Foxglove's default is 8765)")
     path = demo_stack_file()
     base = load_stack(path)
     overrides = {
@@ -124,7 +132,9 @@ def demo_stack(*, port: int, rate: float, summary_file: str, exit_on_arrival: bo
         for value in extra:
             command += ["-p", value]
         nodes.append(replace(node, command=command))
-    return replace(base, nodes=nodes, env={**base.env, "ROS_DOMAIN_ID": domain})
+    config = replace(base, nodes=nodes, env={**base.env, "ROS_DOMAIN_ID": domain})
+    return with_foxglove(config, foxglove_port, foxglove_origins, params_file=_config_file("config/nodes.yaml"),
+                         allow_null_origin=foxglove_allow_null_origin)
 
 
 def run(args) -> int:
@@ -132,12 +142,17 @@ def run(args) -> int:
     with tempfile.TemporaryDirectory(prefix="train-advisory-demo-") as tmp:
         summary_file = os.path.join(tmp, "summary.json")
         domain = os.environ.get("ROS_DOMAIN_ID") or str(random.randint(30, 99))
+        foxglove_port = getattr(args, "foxglove_port", None)
         config = demo_stack(port=args.port, rate=args.rate, summary_file=summary_file,
-                            exit_on_arrival=not args.keep_serving, domain=domain)
+                            exit_on_arrival=not args.keep_serving, domain=domain, foxglove_port=foxglove_port,
+                            foxglove_origins=getattr(args, "foxglove_origin", []),
+                            foxglove_allow_null_origin=getattr(args, "foxglove_allow_null_origin", False))
         print(f"demo: {journey.journey_id} on {line.name}, x{args.rate:g} simulated time, ROS_DOMAIN_ID={domain}",
               flush=True)
         print(f"demo: driver display at http://127.0.0.1:{args.port}/ (rosbridge ws://127.0.0.1:{args.port})",
               flush=True)
+        if foxglove_port is not None:
+            print(f"demo: Foxglove WebSocket at ws://127.0.0.1:{foxglove_port} (Foxglove, Lichtblick)", flush=True)
         code = Stack(config).run()
         if not os.path.exists(summary_file):
             print("demo: the simulated train did not arrive", file=sys.stderr)
