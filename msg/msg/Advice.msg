@@ -15,3 +15,7 @@ float64 target_speed_mps     # planned speed here
 float64 time_ahead_s         # + ahead of the plan's schedule, - behind
 float64 predicted_energy_j   # plan's net energy for the rest of the journey
 float64 consumed_energy_j    # net energy metered since the start of the run
+string next_action             # the plan's next phase: accelerate / hold / coast / brake / none (in the last)
+float64 next_action_position_m # where it begins (the line's chainage); NaN with none
+float64 next_action_distance_m # how far ahead, m
+float64 next_target_speed_mps  # the speed it holds (hold) or reaches at its end

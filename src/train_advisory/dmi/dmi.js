@@ -38,6 +38,17 @@ function setStatus(code, reason) {
   }
 }
 
+// the plan's next phase and where it begins: "then COAST in 2.3 km" (in metres under 1 km)
+function nextText(a) {
+  const d = a.next_action_distance_m;
+  if (!a.next_action || a.next_action === "none" || !Number.isFinite(d)) return "";
+  const where = d < 1000 ? `${Math.max(Math.round(d / 10) * 10, 0)} m` : `${fmt(d / 1000, 1)} km`;
+  const speed = a.next_action === "hold" && Number.isFinite(a.next_target_speed_mps)
+    ? ` at ${fmt(a.next_target_speed_mps * KMH_PER_MPS, 0)} km/h` : "";
+  return `then ${a.next_action.toUpperCase()}${speed} in ${where}`;
+}
+state.nextText = nextText;
+
 function onAdvice(a) {
   state.advice = a;
   state.lastAdvice = Date.now();
@@ -45,6 +56,7 @@ function onAdvice(a) {
   $("action").className = "action " + action;
   $("action").textContent = action === "none" ? "—" : action.toUpperCase();
   $("u").textContent = fmt(a.u, 2);
+  $("next").textContent = nextText(a);
   $("speed").textContent = fmt(a.speed_mps * KMH_PER_MPS, 0);
   $("target").textContent = fmt(a.target_speed_mps * KMH_PER_MPS, 0);
   const ahead = a.time_ahead_s;

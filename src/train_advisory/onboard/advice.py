@@ -5,6 +5,7 @@ The replanner node only moves messages in and out of these functions.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -14,12 +15,19 @@ from train_advisory.planning.plan import COAST_BAND_U, FULL_POWER_U, Plan
 ACTIONS = ("accelerate", "hold", "coast", "brake", "none")
 
 
+# the driver-facing action of each phase kind (planning/phases.py)
+PHASE_ACTIONS = {"power": "accelerate", "hold": "hold", "coast": "coast", "brake": "brake"}
+
+
 @dataclass(frozen=True)
 class Advice:
     action: str
     u: float
     target_speed_mps: float
     time_ahead_s: float   # + ahead of the plan's schedule, - behind
+    next_action: str = "none"          # the plan's next phase ("none": the train is in the last one)
+    next_change_m: float = math.nan    # where it begins (run position)
+    next_target_speed_mps: float = math.nan
 
 
 def action_for(u: float, speed_mps: float, target_speed_mps: float) -> str:
@@ -40,7 +48,11 @@ def advice(plan: Plan | None, position_m: float, speed_mps: float, time_s: float
     u = plan.u_at(position_m)
     target = plan.speed_at(position_m)
     ahead = plan.time_at(position_m) - time_s
-    return Advice(action_for(u, speed_mps, target), u, target, ahead)
+    nxt = plan.next_phase_change(position_m)
+    if nxt is None:
+        return Advice(action_for(u, speed_mps, target), u, target, ahead)
+    return Advice(action_for(u, speed_mps, target), u, target, ahead, PHASE_ACTIONS[nxt.kind], nxt.start_m,
+                  nxt.target_speed_mps)
 
 
 @dataclass(frozen=True)

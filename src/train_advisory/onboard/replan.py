@@ -10,6 +10,7 @@ status ``infeasible`` and the reason.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from enum import StrEnum
@@ -20,12 +21,16 @@ from train_advisory.errors import InputError
 from train_advisory.planning.feasible_start import feasible_start
 from train_advisory.planning.minimum_time import minimum_time_run
 from train_advisory.planning.optimizer import OptimizerSettings, Phase, optimize
+from train_advisory.planning.phases import DriveabilityRule
 from train_advisory.planning.plan import Plan
 from train_advisory.planning.problem import JourneyProblem
 
-# a short search around the warm start: the previous plan is already near the optimum
-REPLAN_SETTINGS = OptimizerSettings(phases=(Phase(10, 0.03, False, 60), Phase(2, 0.015, True, 60)),
-                                    tol_sigma=1e-3)
+# a short search around the warm start: the previous plan is already near the optimum, and
+# driveable: its phase switching points and levels are what is searched (no free phases, which
+# would break the phases up again)
+REPLAN_SETTINGS = OptimizerSettings(phases=(), tol_sigma=1e-3, driveability=DriveabilityRule(), phase_iterations=60)
+# the free search, for settings without a driveability rule
+FREE_REPLAN_PHASES = (Phase(10, 0.03, False, 60), Phase(2, 0.015, True, 60))
 
 
 
@@ -70,8 +75,8 @@ def replan(problem: JourneyProblem, previous: Plan | None = None, *, budget_s: f
     u_best, warm = None, False
 
     def budgeted(seconds):
-        return OptimizerSettings(phases=settings.phases, popsize=settings.popsize, tol_sigma=settings.tol_sigma,
-                                 time_budget_s=max(seconds, 0.0), seed=settings.seed)
+        phases = settings.phases if settings.phases or settings.driveability is not None else FREE_REPLAN_PHASES
+        return dataclasses.replace(settings, phases=phases, time_budget_s=max(seconds, 0.0))
 
     if previous is not None:
         # the previous plan from here; if the train drifted, the augmented Lagrangian pulls it back

@@ -251,6 +251,9 @@ class AdviceOutput:
     time_ahead_s: float        # + ahead of the plan's schedule, - behind
     consumed_energy_j: float   # the meter's net energy so far (consumed - regenerated)
     predicted_energy_j: float | None   # the plan's net energy from here to the destination; None without a plan
+    next_action: str = "none"          # the plan's next phase and where it begins (run position)
+    next_change_m: float = math.nan
+    next_target_speed_mps: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -725,7 +728,8 @@ class ReplanSession:
         stale = now_s - sample.time_s > self.settings.stale_after_s
         return AdviceOutput(plan_id, PlanStatus.STALE if stale else status, a.action, a.u, s, v,
                             a.target_speed_mps, a.time_ahead_s, energy_j,
-                            advisor.remaining_energy_j(plan, s) if plan is not None else None)
+                            advisor.remaining_energy_j(plan, s) if plan is not None else None,
+                            a.next_action, a.next_change_m, a.next_target_speed_mps)
 
     def plan_output(self) -> PlanOutput:
         with self._lock:

@@ -25,6 +25,7 @@ import numpy as np
 from train_advisory.io.checker import read_input
 from train_advisory.planning.executors import KernelThreads
 from train_advisory.planning.feasible_start import FeasibleStart, feasible_start
+from train_advisory.planning.phases import Driveability, DriveabilityRule, driveable_command
 from train_advisory.planning.problem import JourneyProblem, Residuals
 from train_advisory.sim.simulator import Trajectory
 from train_advisory.units import j_to_kwh
@@ -53,6 +54,12 @@ class _ConstrainedFitnessAL(cma.ConstrainedFitnessAL):
         return self._al
 
 
+def constrained_fitness(f, g) -> cma.ConstrainedFitnessAL:
+    """pycma's augmented Lagrangian fitness of objective ``f`` and constraints ``g`` (<= 0
+    feasible), quiet (no file loggers), without archives: ``update(es)`` every iteration."""
+    return _ConstrainedFitnessAL(f, g, archives=False)
+
+
 @dataclass(frozen=True)
 class Phase:
     block_segments: int     # segments sharing one decision variable
@@ -68,6 +75,10 @@ class OptimizerSettings:
     tol_sigma: float = 1e-3             # stop a phase when sigma falls under this
     time_budget_s: float | None = None  # wall-clock budget over all phases
     seed: int = 1
+    # driveable plans: after the free phases, a search over phase switching points under this rule
+    # (planning/phases.py); None: the free command is the plan
+    driveability: DriveabilityRule | None = None
+    phase_iterations: int = 150         # CMA-ES iterations of that search
 
     @staticmethod
     def load(path: str | Path) -> OptimizerSettings:
@@ -87,14 +98,25 @@ class OptimizerSettings:
                              diagonal=p.boolean("diagonal"),
                              max_iterations=p.integer("max_iterations", minimum=1))
                        for p in top.sections("phases", PHASE_KEYS, nonempty=True, what="phases"))
+        rule, iterations = None, default.phase_iterations
+        if top.has("driveability"):
+            d = top.section("driveability", DRIVEABILITY_KEYS)
+            base = DriveabilityRule()
+            rule = DriveabilityRule(
+                min_phase_s=d.number("min_phase_s", base.min_phase_s, minimum=0.0),
+                max_short_share=d.number("max_short_share", base.max_short_share, minimum=0.0, maximum=1.0),
+                max_changes_per_min=d.number("max_changes_per_min", base.max_changes_per_min, minimum=0.0,
+                                             exclusive=True))
+            iterations = d.integer("max_iterations", iterations, minimum=1)
         return OptimizerSettings(
             phases=phases, popsize=popsize,
             tol_sigma=top.number("tol_sigma", default.tol_sigma, minimum=0.0, exclusive=True),
             time_budget_s=top.number("time_budget_s", None, minimum=0.0, exclusive=True),
-            seed=top.integer("seed", default.seed, minimum=0))
+            seed=top.integer("seed", default.seed, minimum=0), driveability=rule, phase_iterations=iterations)
 
 
-SETTINGS_KEYS = {"popsize", "tol_sigma", "time_budget_s", "seed", "phases"}
+SETTINGS_KEYS = {"popsize", "tol_sigma", "time_budget_s", "seed", "phases", "driveability"}
+DRIVEABILITY_KEYS = {"min_phase_s", "max_short_share", "max_changes_per_min", "max_iterations"}
 PHASE_KEYS = {"block_segments", "sigma0", "diagonal", "max_iterations"}
 
 
@@ -123,6 +145,17 @@ class OptimizationResult:
     wall_s: float
     history: list[IterationRecord] = field(default_factory=list)
     stop_reason: str = ""
+    # with a driveability rule: the free command's energy (the cost of driveability is measured
+    # against it) and the driveable command's phases; None without one
+    free_energy_kwh: float | None = None
+    driveability: Driveability | None = None
+
+    @property
+    def driveability_cost_pct(self) -> float | None:
+        """What driveability costs, % of the free command's energy (None without a rule)."""
+        if self.free_energy_kwh is None:
+            return None
+        return 100.0 * (self.energy_kwh / self.free_energy_kwh - 1.0)
 
 
 def _expand(x: np.ndarray, block: int, n: int) -> np.ndarray:
@@ -211,8 +244,24 @@ def optimize(problem: JourneyProblem, settings: OptimizerSettings, *, executor=N
         if stop_reason == "time budget":
             break
 
+    free_kwh, driveability = None, None
+    if settings.driveability is not None:
+        left = None if settings.time_budget_s is None else settings.time_budget_s - (time.perf_counter() - t_start)
+        if left is None or left > 0.0:
+            found = driveable_command(problem, u_best, settings.driveability, max_iterations=settings.phase_iterations,
+                                      seed=settings.seed, time_budget_s=left)
+            evaluations += found.evaluations
+            free_kwh = found.unconstrained_energy_kwh
+            if found.feasible:   # else the free command stays the plan (its phases say it is not driveable)
+                u_best = found.u
+            else:
+                stop_reason += "; no driveable command met the constraints"
     traj = problem.simulate(u_best)
     residuals = problem.trajectory_residuals(traj)
+    if settings.driveability is not None:
+        from train_advisory.planning.phases import assess, phases_of
+        driveability = assess(phases_of(problem, u_best, traj), settings.driveability)
     return OptimizationResult(u=u_best, trajectory=traj, residuals=residuals, energy_kwh=j_to_kwh(traj.net_energy_j),
                               start=start, start_energy_kwh=start_energy, evaluations=evaluations,
-                              wall_s=time.perf_counter() - t_start, history=history, stop_reason=stop_reason)
+                              wall_s=time.perf_counter() - t_start, history=history, stop_reason=stop_reason,
+                              free_energy_kwh=free_kwh, driveability=driveability)

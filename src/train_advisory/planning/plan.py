@@ -17,27 +17,20 @@ import numpy as np
 from train_advisory.io.atomic import write_text
 from train_advisory.io.csv_files import write_csv
 from train_advisory.model.line import Chainage
+from train_advisory.planning.phases import (  # noqa: F401 - phase_of and the bands were defined here first
+    COAST_BAND_U,
+    FULL_POWER_U,
+    DrivePhase,
+    phase_of,
+    phases_of,
+)
 from train_advisory.planning.problem import JourneyProblem, Residuals
 from train_advisory.sim.simulator import Trajectory
 from train_advisory.units import J_PER_KWH
 
-FULL_POWER_U = 0.95    # u at or above: full power
-COAST_BAND_U = 0.02    # |u| at or below: coasting (neither traction nor brake)
-
 # plan.csv, one row per segment (see README "Using it")
 PLAN_CSV_COLUMNS = ("leg", "start_m", "end_m", "u", "phase", "entry_speed_mps", "exit_speed_mps",
                     "entry_time_s", "exit_time_s", "net_energy_j")
-
-
-def phase_of(u: float) -> str:
-    """The driving phase of command ``u`` (-1 = full brake ... 1 = full power): ``power``
-    (u >= 0.95), ``hold`` (0.02 < u < 0.95), ``coast`` (|u| <= 0.02) or ``brake`` (u < -0.02)."""
-    u = float(u)
-    if u < -COAST_BAND_U:
-        return "brake"
-    if u <= COAST_BAND_U:
-        return "coast"
-    return "power" if u >= FULL_POWER_U else "hold"
 
 
 @dataclass(frozen=True)
@@ -66,6 +59,8 @@ class Plan:
     # positions above are run positions on the line as travelled; this gives the line's chainage
     # (plan.json and plan.csv are written in chainage)
     chainage: Chainage = Chainage()
+    # the command's driving phases (planning/phases.py): what the driver is shown
+    phases: tuple[DrivePhase, ...] = ()
 
     @staticmethod
     def from_command(problem: JourneyProblem, u: np.ndarray, trajectory: Trajectory | None = None) -> Plan:
@@ -81,11 +76,18 @@ class Plan:
             start_m=bounds[:-1], end_m=bounds[1:], u=np.asarray(u, dtype=float).copy(), speed_mps=v_at[:-1],
             passing_time_s=t_at[:-1], exit_speed_mps=v_at[1:], exit_time_s=t_at[1:], energy_j=traj.net_energy_j,
             running_time_s=traj.running_time_s, residuals=problem.trajectory_residuals(traj), trajectory=traj,
-            chainage=problem.sim.line.chainage)
+            chainage=problem.sim.line.chainage, phases=tuple(phases_of(problem, np.asarray(u, dtype=float), traj)))
 
     @property
     def energy_kwh(self) -> float:
         return self.energy_j / J_PER_KWH
+
+    def next_phase_change(self, position_m: float) -> DrivePhase | None:
+        """The phase the driver changes to next after ``position_m`` (None in the last one)."""
+        for p in self.phases:
+            if p.start_m > position_m + 1e-6:
+                return p
+        return None
 
     def u_at(self, position_m: float) -> float:
         k = int(np.clip(np.searchsorted(self.end_m, position_m, side="right"), 0, len(self.u) - 1))
@@ -116,6 +118,12 @@ class Plan:
                 "feasible": r.feasible,
                 **extra,
             },
+            "phases": [
+                {"kind": p.kind, "start_m": round(float(km(p.start_m)), 3), "end_m": round(float(km(p.end_m)), 3),
+                 "start_s": round(p.start_s, 3), "end_s": round(p.end_s, 3), "u": round(p.u, 5),
+                 "target_speed_mps": round(p.target_speed_mps, 4)}
+                for p in self.phases
+            ],
             "segments": [
                 {"start_m": round(float(km(a)), 3), "end_m": round(float(km(b)), 3), "u": round(float(u), 5),
                  "speed_mps": round(float(v), 4), "passing_time_s": round(float(t), 3),

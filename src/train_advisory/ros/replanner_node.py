@@ -262,6 +262,10 @@ class ReplannerNode(Node):
         msg.target_speed_mps, msg.time_ahead_s = a.target_speed_mps, a.time_ahead_s
         if a.predicted_energy_j is not None:
             msg.predicted_energy_j = a.predicted_energy_j
+        msg.next_action = a.next_action
+        msg.next_action_position_m = float(self.chainage.chainage_m(a.next_change_m))
+        msg.next_action_distance_m = a.next_change_m - a.position_m
+        msg.next_target_speed_mps = a.next_target_speed_mps
         self.pub_advice.publish(msg)
 
     def publish_diagnostics(self):

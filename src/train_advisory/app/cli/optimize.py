@@ -189,6 +189,13 @@ def _run(args) -> int:
         "optimize_wall_s": round(result.wall_s, 3),
         "executor": executor.name,
     }
+    if result.driveability is not None:   # the driveability rule of the settings, and what it costs
+        d = result.driveability
+        extra.update(driveable=d.meets_rule, changes_per_min=round(d.changes_per_min, 3),
+                     short_phase_share=round(d.short_share, 3), n_phases=len(d.phases))
+        if result.free_energy_kwh is not None:
+            extra.update(free_energy_kwh=round(result.free_energy_kwh, 3),
+                         driveability_cost_pct=round(result.driveability_cost_pct, 3))
     runs = {"optimised": plan.trajectory, "baseline (timetable driving)": baseline.trajectory}
     if args.reference:
         from train_advisory.planning.reference import GridSettings, solve_reference
@@ -212,6 +219,12 @@ def _run(args) -> int:
     print(f"residuals: arrival {r.arrival_time_error_s:+.2f} s, position {r.final_position_error_m:+.2f} m, "
           f"final speed {r.final_speed_mps:.2f} m/s, overspeed {mps_to_kmh(r.max_overspeed_mps):.2f} km/h"
           f" -> {'feasible' if r.feasible else 'NOT feasible'}")
+    if result.driveability is not None:
+        d = result.driveability
+        cost = (f", {result.driveability_cost_pct:+.2f} % against the free command "
+                f"({result.free_energy_kwh:.1f} kWh)") if result.free_energy_kwh is not None else ""
+        print(f"phases: {len(d.phases)}, {d.changes_per_min:.2f} changes a minute, {100 * d.short_share:.0f} % "
+              f"under the minimum phase -> {'driveable' if d.meets_rule else 'NOT driveable'}{cost}")
     print(f"wrote {out / 'plan.json'}, plan.csv and 3 figures ({result.evaluations} evaluations, "
           f"{result.wall_s:.1f} s)")
     return 0 if r.feasible else 1

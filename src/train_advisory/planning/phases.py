@@ -1,0 +1,337 @@
+"""Driveable plans: the command as a short sequence of driving phases a driver can follow.
+
+The energy-optimal control of a train is a short sequence of maximum power, speed hold, coasting
+and braking (Pontryagin's principle; Howlett, Khmelnitsky). CMA-ES on free segment commands finds
+a cheap command, but one that flips between kinds every few seconds: no driver can follow it. This
+module turns such a command into a driveable one and searches the phase space:
+
+1. **Phases** (:func:`phases_of`): consecutive segments of one kind (:func:`plan.phase_of`: power,
+   hold, coast, brake) are one phase, with its command level (the segments' time-weighted mean),
+   bounds, duration and mean speed.
+2. **Merge** (:func:`merge_short_phases`): the shortest phase (in planned time) is absorbed by its
+   neighbours (by the neighbour of the same kind on both sides, else the longer one) until no phase
+   but the final stop is under ``min_phase_s`` and there is at most ``max_changes_per_min`` change
+   of kind per minute on average. Every phase then gets one command level.
+3. **Search** (:func:`driveable_command`): CMA-ES with pycma's augmented Lagrangian over the phase
+   switching points (continuous, in segments) and the levels of the hold and brake phases (power
+   is 1, coasting 0) — a few dozen variables instead of hundreds — for the least energy that
+   meets the problem's constraints. The kinds and their order stay those of the merge; each
+   candidate is checked against the driveability rule on its own simulated times, a candidate that
+   breaks it counts as infeasible.
+
+The rule (:class:`DriveabilityRule`): at most ``max_changes_per_min`` changes of kind per minute
+over the run, and at most ``max_short_share`` of the phases shorter than ``min_phase_s`` (the final
+stop exempt). The result says what driveability costs: its energy against the unconstrained
+command's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from train_advisory.planning.problem import JourneyProblem
+from train_advisory.sim.simulator import Trajectory
+
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")
+    import cma
+
+KINDS = ("power", "hold", "coast", "brake")
+FULL_POWER_U = 0.95    # u at or above: full power
+COAST_BAND_U = 0.02    # |u| at or below: coasting (neither traction nor brake)
+
+
+def phase_of(u: float) -> str:
+    """The driving phase of command ``u`` (-1 = full brake ... 1 = full power): ``power``
+    (u >= 0.95), ``hold`` (0.02 < u < 0.95), ``coast`` (|u| <= 0.02) or ``brake`` (u < -0.02)."""
+    u = float(u)
+    if u < -COAST_BAND_U:
+        return "brake"
+    if u <= COAST_BAND_U:
+        return "coast"
+    return "power" if u >= FULL_POWER_U else "hold"
+
+
+
+
+@dataclass(frozen=True)
+class DriveabilityRule:
+    min_phase_s: float = 10.0            # a phase shorter than this is "short"
+    max_short_share: float = 0.10        # at most this share of the phases may be short (final stop exempt)
+    max_changes_per_min: float = 1.0     # changes of kind per minute of running, on average
+
+
+@dataclass(frozen=True)
+class DrivePhase:
+    """One phase of a plan: ``kind`` from ``start_m`` to ``end_m`` (run positions), entered at
+    ``start_s`` and left at ``end_s`` (planned clock times), at command level ``u``;
+    ``target_speed_mps`` is the planned speed it holds (a hold phase) or reaches at its end."""
+
+    kind: str
+    start_m: float
+    end_m: float
+    start_s: float
+    end_s: float
+    u: float
+    target_speed_mps: float
+    first_segment: int
+    n_segments: int
+
+    @property
+    def duration_s(self) -> float:
+        return self.end_s - self.start_s
+
+
+@dataclass(frozen=True)
+class Driveability:
+    """How driveable a command is: its phases, changes of kind per minute, the share of short
+    phases (final stop exempt), and whether it meets the rule."""
+
+    phases: tuple[DrivePhase, ...]
+    changes_per_min: float
+    short_share: float
+    n_short: int
+    meets_rule: bool
+
+
+def _segment_times(problem: JourneyProblem, traj: Trajectory) -> tuple[np.ndarray, np.ndarray]:
+    """Planned (time, speed) at each segment bound (the trajectory interpolated; a bound not
+    reached gets the last time)."""
+    bounds = problem.segment_bounds_m()
+    pos, order = np.unique(traj.position_m, return_index=True)
+    return np.interp(bounds, pos, traj.t_s[order]), np.interp(bounds, pos, traj.speed_mps[order])
+
+
+def kinds_of(u: np.ndarray) -> np.ndarray:
+    return np.array([KINDS.index(phase_of(x)) for x in u], dtype=int)
+
+
+def phases_of(problem: JourneyProblem, u: np.ndarray, traj: Trajectory | None = None) -> list[DrivePhase]:
+    """The phases of command ``u`` on ``problem`` (simulated when ``traj`` is not given)."""
+    traj = traj if traj is not None else problem.simulate(u)
+    t_at, v_at = _segment_times(problem, traj)
+    bounds = problem.segment_bounds_m()
+    kinds = kinds_of(u)
+    phases = []
+    i = 0
+    n = len(u)
+    while i < n:
+        j = i
+        while j + 1 < n and kinds[j + 1] == kinds[i]:
+            j += 1
+        dt = np.maximum(np.diff(t_at[i:j + 2]), 1e-9)
+        level = float(np.sum(u[i:j + 1] * dt) / np.sum(dt))
+        kind = KINDS[kinds[i]]
+        target = float(np.sum(0.5 * (v_at[i:j + 1] + v_at[i + 1:j + 2]) * dt) / np.sum(dt)) if kind == "hold" \
+            else float(v_at[j + 1])
+        phases.append(DrivePhase(kind, float(bounds[i]), float(bounds[j + 1]), float(t_at[i]), float(t_at[j + 1]),
+                                 level, target, i, j - i + 1))
+        i = j + 1
+    return phases
+
+
+def assess(phases: list[DrivePhase], rule: DriveabilityRule) -> Driveability:
+    """The driveability of ``phases`` under ``rule``."""
+    running_s = max(phases[-1].end_s - phases[0].start_s, 1e-9)
+    changes = len(phases) - 1
+    judged = phases[:-1] if len(phases) > 1 and phases[-1].kind == "brake" else phases   # the final stop
+    n_short = sum(p.duration_s < rule.min_phase_s for p in judged)
+    share = n_short / max(len(judged), 1)
+    per_min = changes / (running_s / 60.0)
+    ok = per_min <= rule.max_changes_per_min + 1e-9 and share <= rule.max_short_share + 1e-9
+    return Driveability(tuple(phases), per_min, share, n_short, ok)
+
+
+def meets_rule(u: np.ndarray, t_at: np.ndarray, rule: DriveabilityRule) -> bool:
+    """:func:`assess`'s verdict from a command and its passing times at the segment bounds alone
+    (for a whole population, without building phases)."""
+    if not np.all(np.isfinite(t_at)):
+        return False
+    kinds = kinds_of(u)
+    cut = np.flatnonzero(np.diff(kinds) != 0) + 1                  # first segment of each later phase
+    starts = np.concatenate([[0], cut])
+    ends = np.append(cut, len(u))
+    durations = t_at[ends] - t_at[starts]
+    if len(starts) > 1 and KINDS[kinds[starts[-1]]] == "brake":
+        durations = durations[:-1]                                  # the final stop is exempt
+    running_s = max(t_at[-1] - t_at[0], 1e-9)
+    per_min = (len(starts) - 1) / (running_s / 60.0)
+    share = float(np.mean(durations < rule.min_phase_s)) if len(durations) else 0.0
+    return per_min <= rule.max_changes_per_min + 1e-9 and share <= rule.max_short_share + 1e-9
+
+
+def command_of(kinds: list[str], starts: np.ndarray, levels: np.ndarray, n: int) -> np.ndarray:
+    """The segment command of phases ``kinds`` beginning at segments ``starts`` (``starts[0] = 0``,
+    increasing) at ``levels``."""
+    u = np.empty(n)
+    ends = np.append(starts[1:], n)
+    for kind, a, b, level in zip(kinds, starts, ends, levels):
+        u[a:b] = 1.0 if kind == "power" else 0.0 if kind == "coast" else level
+    return u
+
+
+def _level_bounds(kind: str) -> tuple[float, float]:
+    """The command levels a phase of ``kind`` may take (inside its band, so the kind stays)."""
+    return {"power": (1.0, 1.0), "coast": (0.0, 0.0), "hold": (0.03, FULL_POWER_U - 0.005),
+            "brake": (-1.0, -0.03)}[kind]
+
+
+def merge_short_phases(problem: JourneyProblem, u: np.ndarray, rule: DriveabilityRule,
+                       max_rounds: int = 400) -> np.ndarray:
+    """A command of few, long phases made from ``u``: the shortest phase is absorbed by its
+    neighbours until the rule holds (see the module docstring); each phase then has one level."""
+    u = np.asarray(u, dtype=float).copy()
+    n = len(u)
+    for _ in range(max_rounds):
+        traj = problem.simulate(u)
+        phases = phases_of(problem, u, traj)
+        d = assess(phases, rule)
+        if len(phases) <= 2:
+            break
+        # the levels of each phase made uniform (a hold is one notch, a brake one step)
+        judged = phases[:-1] if phases[-1].kind == "brake" else phases
+        too_many = d.changes_per_min > rule.max_changes_per_min
+        short = [k for k, p in enumerate(judged) if p.duration_s < rule.min_phase_s]
+        if not short and not too_many:
+            break
+        pool = short if short else list(range(len(judged)))
+        k = min(pool, key=lambda i: phases[i].duration_s)
+        before = phases[k - 1] if k > 0 else None
+        after = phases[k + 1] if k + 1 < len(phases) else None
+        if before is not None and after is not None and before.kind == after.kind:
+            into = before
+            span = (before.first_segment, after.first_segment + after.n_segments)
+        elif before is None or (after is not None and after.duration_s > before.duration_s
+                                and not (k + 1 == len(phases) - 1 and after.kind == "brake")):
+            into, span = after, (phases[k].first_segment, after.first_segment + after.n_segments)
+        else:
+            into, span = before, (before.first_segment, phases[k].first_segment + phases[k].n_segments)
+        lo, hi = _level_bounds(into.kind)
+        u[span[0]:span[1]] = np.clip(into.u, lo, hi) if lo < hi else lo
+    # one level per phase
+    phases = phases_of(problem, u)
+    for p in phases:
+        lo, hi = _level_bounds(p.kind)
+        u[p.first_segment:p.first_segment + p.n_segments] = np.clip(p.u, lo, hi) if lo < hi else lo
+    return u[:n]
+
+
+@dataclass(frozen=True)
+class DriveableResult:
+    """The driveable command, its phases and driveability, its energy, and the unconstrained
+    command's energy it is compared with (the cost of driveability)."""
+
+    u: np.ndarray
+    trajectory: Trajectory
+    driveability: Driveability
+    energy_kwh: float
+    unconstrained_energy_kwh: float
+    feasible: bool
+    evaluations: int
+    wall_s: float
+
+    @property
+    def cost_pct(self) -> float:
+        """What driveability costs, % of the unconstrained command's energy."""
+        return 100.0 * (self.energy_kwh / self.unconstrained_energy_kwh - 1.0)
+
+
+class _PhaseSpace:
+    """Decode a search vector into a command: internal switching points (segments, continuous)
+    shifted from the merged command's, and levels of the hold and brake phases."""
+
+    def __init__(self, kinds: list[str], starts: np.ndarray, levels: np.ndarray, n: int):
+        self.kinds, self.starts0, self.levels0, self.n = kinds, starts.astype(float), levels, n
+        self.free = [k for k, kind in enumerate(kinds) if kind in ("hold", "brake")]
+        self.dim = (len(kinds) - 1) + len(self.free)
+
+    def command(self, x: np.ndarray, switch_scale: float, level_scale: float) -> np.ndarray:
+        m = len(self.kinds) - 1
+        cuts = self.starts0[1:] + switch_scale * x[:m]
+        cuts = np.clip(np.round(np.sort(cuts)), 1, self.n - 1).astype(int)
+        starts = np.concatenate([[0], cuts])
+        starts = np.maximum.accumulate(starts)
+        for k in range(1, len(starts)):            # every phase at least one segment
+            starts[k] = max(starts[k], starts[k - 1] + 1)
+        starts = np.minimum(starts, self.n - (len(starts) - np.arange(len(starts))))
+        levels = self.levels0.copy()
+        for j, k in enumerate(self.free):
+            lo, hi = _level_bounds(self.kinds[k])
+            levels[k] = np.clip(levels[k] + level_scale * x[m + j], lo, hi)
+        return command_of(self.kinds, starts, levels, self.n)
+
+
+def driveable_command(problem: JourneyProblem, u_free: np.ndarray, rule: DriveabilityRule = DriveabilityRule(), *,
+                      max_iterations: int = 150, seed: int = 1, time_budget_s: float | None = None,
+                      switch_scale: float = 3.0, level_scale: float = 0.1, sigma0: float = 0.5) -> DriveableResult:
+    """The cheapest driveable command found near ``u_free`` (the unconstrained optimum), see the
+    module docstring. ``feasible`` is False when no candidate met both the problem's constraints
+    and the rule (the merged command is returned then)."""
+    from train_advisory.planning.optimizer import constrained_fitness
+    t0 = time.perf_counter()
+    n = problem.n_segments
+    bounds = problem.segment_bounds_m()
+    n_windows = len(problem.timing_points)
+    free_traj = problem.simulate(u_free)
+    unconstrained_kwh = free_traj.net_energy_j / 3.6e6
+    merged = merge_short_phases(problem, u_free, rule)
+    phases = phases_of(problem, merged)
+    kinds = [p.kind for p in phases]
+    space = _PhaseSpace(kinds, np.array([p.first_segment for p in phases]), np.array([p.u for p in phases]), n)
+    evaluations = 0
+    best_u, best_e = merged, np.inf
+
+    def consider(U: np.ndarray):
+        """Simulate a population with passing times at every segment bound (checkpoints after the
+        timing points'), its energies, constraints and verdicts on the rule; keep the best."""
+        nonlocal evaluations, best_u, best_e
+        res = problem.sim.run_batch(U, segment_start_m=problem.segment_start_m,
+                                    segment_length_m=problem.segment_length_m, start_m=problem.start_m,
+                                    start_speed_mps=problem.start_speed_mps, start_time_s=problem.start_time_s,
+                                    time_limit_s=problem.arrival_time_s, stop_at_m=problem.destination_m,
+                                    adapt_segments=problem.adapt_segments,
+                                    checkpoints_m=[w.position_m for w in problem.timing_points] + list(bounds))
+        t_at = res.checkpoint_time_s[:, n_windows:].copy()
+        t_at[:, 0] = problem.start_time_s
+        t_at[:, -1] = np.where(np.isnan(t_at[:, -1]), res.arrival_time_s, t_at[:, -1])   # the stop itself
+        res = dataclasses.replace(res, checkpoint_time_s=res.checkpoint_time_s[:, :n_windows],
+                                  checkpoint_speed_mps=res.checkpoint_speed_mps[:, :n_windows])
+        evaluations += len(U)
+        energy = problem.energy_kwh(res)
+        G = problem.constraint_values(res)
+        rule_ok = np.array([meets_rule(c, t, rule) for c, t in zip(res.commands, t_at)])
+        for i in np.flatnonzero(np.all(G <= 0.0, axis=1) & rule_ok):
+            if energy[i] < best_e:
+                best_u, best_e = res.commands[i].copy(), float(energy[i])
+        return res, energy, G, rule_ok
+
+    consider(merged[None, :])
+    if space.dim >= 2:
+        cache: dict[bytes, tuple[float, np.ndarray]] = {}
+        cfun = constrained_fitness(lambda x: cache[x.tobytes()][0], lambda x: list(cache[x.tobytes()][1]))
+        es = cma.CMAEvolutionStrategy(np.zeros(space.dim), sigma0,
+                                      {"seed": seed, "verbose": -9, "verb_log": 0, "tolx": 0, "tolfun": 0,
+                                       "tolflatfitness": 10**9, "tolstagnation": 10**9, "maxiter": max_iterations})
+        scale = 100.0 / max(unconstrained_kwh, 1e-9)
+        for _ in range(max_iterations):
+            X = np.array(es.ask())
+            U = np.array([space.command(x, switch_scale, level_scale) for x in X])
+            _, energy, G, rule_ok = consider(U)
+            for x, e, g, ok in zip(X, energy, G, rule_ok):
+                cache[x.tobytes()] = (float(e) * scale, np.append(g, 0.0 if ok else 1.0))
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                es.tell(list(X), [cfun(x) for x in X])
+                cfun.update(es)
+            if es.sigma < 1e-3 or (time_budget_s is not None and time.perf_counter() - t0 > time_budget_s):
+                break
+    traj = problem.simulate(best_u)
+    d = assess(phases_of(problem, best_u, traj), rule)
+    feasible = bool(np.isfinite(best_e)) and d.meets_rule
+    return DriveableResult(best_u, traj, d, traj.net_energy_j / 3.6e6, unconstrained_kwh, feasible, evaluations,
+                           time.perf_counter() - t0)

@@ -1,0 +1,137 @@
+"""Driveable plans (#11 item 1): the command as a short sequence of power / hold / coast / brake
+phases, at most one change of kind a minute and few short phases; what it costs against the free
+command; the phases in plan.json and in the advice."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from train_advisory.errors import InputError
+from train_advisory.io import resources as bundled
+from train_advisory.onboard.advice import advice
+from train_advisory.planning.optimizer import OptimizerSettings, optimize
+from train_advisory.planning.phases import (
+    KINDS,
+    DriveabilityRule,
+    assess,
+    kinds_of,
+    meets_rule,
+    merge_short_phases,
+    phase_of,
+    phases_of,
+)
+from train_advisory.planning.plan import Plan
+from train_advisory.planning.problem import JourneyProblem
+
+SETTINGS = OptimizerSettings.load(bundled.config_dir() / "optimizer.yaml")
+RULE = DriveabilityRule()
+
+
+@pytest.fixture(scope="module")
+def driveable(bundled):
+    problem = JourneyProblem(bundled["sim"], bundled["origin_m"], bundled["destination_m"],
+                             bundled["journey"].scheduled_running_time_s)
+    return problem, optimize(problem, SETTINGS)
+
+
+def test_the_bundled_settings_ask_for_driveable_plans():
+    assert SETTINGS.driveability == RULE and SETTINGS.phase_iterations >= 50
+
+
+def test_the_default_journey_plan_is_driveable_feasible_and_costs_little(driveable):
+    problem, result = driveable
+    d = result.driveability
+    assert result.residuals.feasible
+    assert d.meets_rule and d.changes_per_min <= 1.0 and d.short_share <= 0.10
+    assert 4 <= len(d.phases) <= 25
+    # the free command flips kind several times a minute; driveability costs under 1 % against it
+    free = assess(phases_of(problem, result.start.u if result.start else result.u), RULE)
+    assert result.free_energy_kwh is not None
+    assert -0.05 <= result.driveability_cost_pct <= 1.0, result.driveability_cost_pct
+    assert len(d.phases) < len(free.phases) or free.meets_rule
+    # the command is made of the phases: one kind per phase, power at 1, coasting at 0, one level each
+    for p in d.phases:
+        seg = result.u[p.first_segment:p.first_segment + p.n_segments]
+        assert all(phase_of(x) == p.kind for x in seg[:-problem.adapt_segments or None]) or p is d.phases[-1]
+        if p.kind == "power":
+            assert np.all(seg == 1.0)
+        if p.kind == "coast":
+            assert np.all(seg == 0.0)
+    assert d.phases[0].start_m == pytest.approx(problem.start_m) and d.phases[-1].end_m >= problem.destination_m - 1
+    assert all(a.end_m == b.start_m for a, b in zip(d.phases, d.phases[1:]))
+
+
+def test_the_plan_carries_its_phases_and_the_advice_names_the_next_one(driveable):
+    problem, result = driveable
+    plan = Plan.from_command(problem, result.u, result.trajectory)
+    doc = plan.to_dict()
+    assert [p["kind"] for p in doc["phases"]] == [p.kind for p in result.driveability.phases]
+    assert all(p["kind"] in KINDS for p in doc["phases"])
+    second = plan.phases[1]
+    here = 0.5 * (plan.phases[0].start_m + second.start_m)
+    a = advice(plan, here, plan.speed_at(here), plan.time_at(here))
+    assert a.next_change_m == pytest.approx(second.start_m)
+    assert a.next_action == {"power": "accelerate", "hold": "hold", "coast": "coast", "brake": "brake"}[second.kind]
+    last = advice(plan, plan.phases[-1].start_m + 10.0, 10.0, plan.time_at(plan.phases[-1].start_m + 10.0))
+    assert last.next_action == "none" and np.isnan(last.next_change_m)
+
+
+def test_merging_turns_a_flickering_command_into_long_phases(bundled):
+    problem = JourneyProblem(bundled["sim"], bundled["origin_m"], bundled["origin_m"] + 30_000.0, 520.0)
+    n = problem.n_segments
+    u = np.where(np.arange(n) % 3 == 0, 0.0, 1.0)               # power, power, coast, ... every few seconds
+    u[-10:] = -0.6
+    before = assess(phases_of(problem, u), RULE)
+    assert not before.meets_rule and before.changes_per_min > 5
+    merged = merge_short_phases(problem, u, RULE)
+    after = assess(phases_of(problem, merged), RULE)
+    assert after.meets_rule and len(after.phases) < len(before.phases) / 5
+
+
+def test_the_fast_verdict_agrees_with_the_phases(bundled):
+    problem = JourneyProblem(bundled["sim"], bundled["origin_m"], bundled["origin_m"] + 30_000.0, 520.0)
+    rng = np.random.default_rng(3)
+    bounds = problem.segment_bounds_m()
+    for trial in range(12):
+        blocks = rng.integers(1, 30, size=40)
+        levels = rng.choice([1.0, 0.5, 0.0, -0.5], size=40)
+        u = np.repeat(levels, blocks)[:problem.n_segments]
+        u = np.pad(u, (0, problem.n_segments - len(u)), constant_values=-0.5)
+        traj = problem.simulate(u, time_limit_s=3000.0)
+        pos, order = np.unique(traj.position_m, return_index=True)
+        if traj.final_position_m < bounds[-1] - 1:
+            continue
+        t_at = np.interp(bounds, pos, traj.t_s[order])
+        rule = dataclasses.replace(RULE, max_changes_per_min=float(rng.uniform(0.5, 6.0)))
+        assert meets_rule(u, t_at, rule) == assess(phases_of(problem, u, traj), rule).meets_rule, trial
+    assert list(kinds_of(np.array([1.0, 0.5, 0.0, -0.5]))) == [0, 1, 2, 3]
+
+
+@pytest.mark.parametrize("section, field, fragment", [
+    ({"min_phase_s": -1}, "driveability.min_phase_s", "must be >= 0"),
+    ({"max_short_share": 1.5}, "driveability.max_short_share", "must be <= 1"),
+    ({"max_changes_per_min": 0}, "driveability.max_changes_per_min", "must be > 0"),
+    ({"max_iterations": 0}, "driveability.max_iterations", "must be >= 1"),
+    ({"min_phase": 10}, "driveability", "min_phase"),
+])
+def test_a_bad_driveability_section_is_named(tmp_path, section, field, fragment):
+    import yaml
+    data = yaml.safe_load((bundled.config_dir() / "optimizer.yaml").read_text())
+    data["driveability"] = section
+    path = tmp_path / "optimizer.yaml"
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(InputError) as err:
+        OptimizerSettings.load(path)
+    assert err.value.field.startswith(field) and fragment in str(err.value), str(err.value)
+
+
+def test_without_the_section_the_free_command_is_the_plan(tmp_path):
+    import yaml
+    data = yaml.safe_load((bundled.config_dir() / "optimizer.yaml").read_text())
+    data.pop("driveability")
+    path = tmp_path / "optimizer.yaml"
+    path.write_text(yaml.safe_dump(data))
+    assert OptimizerSettings.load(path).driveability is None
