@@ -1,5 +1,7 @@
 """The CMA-ES optimiser and the DP reference: constraints, savings, gap, structure, replanning."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from factories import flat_line, simple_train
@@ -57,7 +59,8 @@ GAP_PCT = 1.0  # stated gap of CMA-ES to the DP reference on the small journey
 
 
 def test_cma_es_is_within_the_stated_gap_of_the_reference(small_journey):
-    result = optimize(small_journey, SETTINGS)
+    # the free command: the reference's decision space (a driveable plan costs more, tests/planning/test_phases.py)
+    result = optimize(small_journey, dataclasses.replace(SETTINGS, driveability=None))
     ref = solve_reference(small_journey, GridSettings(0.25, 41, 8))
     assert result.residuals.feasible
     gap = 100 * (result.energy_kwh / ref.energy_kwh - 1)

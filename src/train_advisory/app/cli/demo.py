@@ -143,7 +143,7 @@ def demo_stack(*, port: int, rate: float, summary_file: str, exit_on_arrival: bo
 
 
 def run(args) -> int:
-    journey_file = str(Path(args.journey).resolve()) if args.journey else None
+    journey_file = str(Path(args.journey).resolve()) if getattr(args, "journey", None) else None
     journey, line, train = resources.journey_setup(journey_file)
     with tempfile.TemporaryDirectory(prefix="train-advisory-demo-") as tmp:
         summary_file = os.path.join(tmp, "summary.json")
