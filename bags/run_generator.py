@@ -27,6 +27,7 @@ is not recorded.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import shutil
 import sys
 from dataclasses import dataclass, field
@@ -39,6 +40,7 @@ from train_advisory.io.config_files import load_line, load_train
 from train_advisory.io.resources import line_path, train_path
 from train_advisory.io.rosbag import BagWriter, typestore
 from train_advisory.io.topics import ENERGY, RUN_INFO, STATE, WIND, Topic
+from train_advisory.model.journey import route_between
 from train_advisory.model.train import Davis, LinearEfficiency, Train
 from train_advisory.model.wind import WindProfile
 from train_advisory.sim.simulator import Simulator
@@ -159,6 +161,7 @@ class Driver:
 
 
 def simulate(line, nominal: Train, truth: Truth, spec: RunSpec):
+    """The truth run of ``spec`` on ``line`` as travelled (run positions; see ``generate``)."""
     train = truth_train(nominal, truth).with_mass(spec.mass_kg)
     wind = forecast(line.length_m, spec)
     sim = Simulator(line, train, wind)
@@ -253,19 +256,24 @@ def generate(settings: dict, out_dir: Path, line=None, nominal: Train | None = N
     out_dir.mkdir(parents=True, exist_ok=True)
     made = []
     for k, r in enumerate(settings["runs"]):
-        spec = RunSpec(run_id=r["run_id"], departure_m=line.resolve_position(r["from"]),
-                       arrival_m=line.resolve_position(r["to"]), driver=drivers[r["driver"]],
+        # a run may go either way: it is simulated on the line as travelled, written in chainage
+        route = route_between(line, r["from"], r["to"], "generator settings", f"runs[{k}].to")
+        spec = RunSpec(run_id=r["run_id"], departure_m=route.origin_m, arrival_m=route.destination_m,
+                       driver=drivers[r["driver"]],
                        mass_kg=float(r.get("mass_kg", nominal.mass_kg)), wind_mps=float(r.get("wind_mps", 0.0)),
                        wind_swing_mps=float(r.get("wind_swing_mps", 0.0)))
-        traj, cons, regen, wind = simulate(line, nominal, truth, spec)
+        traj, cons, regen, wind = simulate(route.line, nominal, truth, spec)
         if traj.status != "stopped":
             raise RuntimeError(f"run {spec.run_id}: the driver did not stop ({traj.status})")
         samples = measure(traj, cons, regen, recorder, rng, traj.running_time_s)
+        chainage = route.line.chainage
+        samples = (samples[0], np.asarray(chainage.chainage_m(samples[1]), dtype=float), *samples[2:])
+        spec = dataclasses.replace(spec, departure_m=route.origin_chainage_m, arrival_m=route.destination_chainage_m)
         scheduled = 60.0 * np.ceil(traj.running_time_s * 1.02 / 60.0)
         path = out_dir / spec.run_id
         write_bag(path, spec, line, nominal.train_id, scheduled, wind, samples, EPOCH_NS + k * 7200 * 10**9)
         made.append(GeneratedRun(spec.run_id, path, traj.running_time_s, float(cons[-1] - regen[-1]),
-                                 traj.final_position_m - spec.arrival_m))
+                                 traj.final_position_m - route.destination_m))
     return made
 
 

@@ -33,7 +33,7 @@ from train_advisory.io import topics
 from train_advisory.io.config_files import load_line, load_train
 from train_advisory.io.resources import config_dir
 from train_advisory.io.rosbag import McapScan, mcap_file_of, typestore
-from train_advisory.model.line import Line
+from train_advisory.model.line import Direction, Line
 from train_advisory.model.train import Train
 from train_advisory.model.wind import WindProfile
 
@@ -58,7 +58,10 @@ class BagSalvageWarning(UserWarning):
 
 @dataclass(frozen=True)
 class MeasuredRun:
-    """One run as measured. Times are seconds from the first ``/train/state`` stamp."""
+    """One run as measured. Times are seconds from the first ``/train/state`` stamp. ``line`` is
+    the line as the run travelled it (:meth:`Line.in_direction`), and ``departure_m``,
+    ``arrival_m`` and ``position_m`` are run positions on it: a run towards decreasing chainage
+    reads like any other; ``line.chainage`` converts back to the bag's positions."""
 
     run_id: str
     bag: Path
@@ -267,10 +270,14 @@ def _checked_run(folder: Path, msgs: dict[str, list], line: Line | None, train: 
     if not info.mass_kg > 0:
         raise BagError(src, f"{TOPIC_INFO}.mass_kg", "must be > 0")
     dep, arr = float(info.departure_position_m), float(info.arrival_position_m)
-    if not (0 <= dep < arr <= line.length_m):
+    if not (max(dep, arr) <= line.length_m and dep != arr):
         raise BagError(src, f"{TOPIC_INFO}.arrival_position_m",
-                       f"departure {dep:g} m / arrival {arr:g} m not in order on line {line.line_id} "
+                       f"departure {dep:g} m / arrival {arr:g} m are not two places on line {line.line_id} "
                        f"(0 - {line.length_m:g} m)")
+    # a run towards decreasing chainage is read on the line as travelled: every position below is
+    # a run position on `line` (line.chainage gives the bag's chainage back)
+    line = line.in_direction(Direction.of(dep, arr))
+    dep, arr = float(line.chainage.position_m(dep)), float(line.chainage.position_m(arr))
 
     wind_msg = msgs[TOPIC_WIND][-1]
     try:
@@ -284,6 +291,7 @@ def _checked_run(folder: Path, msgs: dict[str, list], line: Line | None, train: 
     pos = np.array([m.position_m for m in states], float)
     speed = np.array([m.speed_mps for m in states], float)
     _check_series(src, TOPIC_STATE, t_ns, {"position_m": pos, "speed_mps": speed})
+    pos = np.asarray(line.chainage.position_m(pos), dtype=float)
     neg = np.flatnonzero((speed < 0) | (speed > MAX_SPEED_MPS))
     if len(neg):
         raise BagError(src, f"{TOPIC_STATE}[{neg[0]}].speed_mps",

@@ -68,7 +68,8 @@ class TrackPositionNode(Node):
             t, kind, i = self.events[self.next]
             self.next += 1
             if kind == 0:
-                msg = TrainState(position_m=float(r.position_m[i]), speed_mps=float(r.speed_mps[i]))
+                msg = TrainState(position_m=float(r.line.chainage.chainage_m(float(r.position_m[i]))),  # as recorded
+                                 speed_mps=float(r.speed_mps[i]))
                 msg.header.stamp, msg.header.frame_id = self.stamp(t), "line"
                 self.pub_state.publish(msg)
             else:
