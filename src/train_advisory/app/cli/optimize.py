@@ -9,16 +9,24 @@ from pathlib import Path
 
 import numpy as np
 
-from train_advisory.app.cli.common import ProgressBar, add_journey_args, check_option, journey_request
+from train_advisory.app.cli.common import (
+    JourneyRequest,
+    ProgressBar,
+    add_journey_args,
+    check_option,
+    journey_request,
+)
 from train_advisory.errors import InputError
 from train_advisory.io import resources
 from train_advisory.io.atomic import atomic_path, write_text
 from train_advisory.io.formats import load_line_file, load_train_file
+from train_advisory.io.measured_run import read_run
 from train_advisory.io.ttobench import load_ttobench_journey, load_ttobench_track
 from train_advisory.io.wind_file import load_wind
 from train_advisory.model.line import MAX_LINE_LENGTH_M
 from train_advisory.planning import figures
 from train_advisory.planning.executors import make_executor
+from train_advisory.planning.measured import MeasuredJourney, measured_journey
 from train_advisory.planning.multi_stop import assemble, plan_legs
 from train_advisory.planning.optimizer import OptimizerSettings, optimize
 from train_advisory.planning.plan import Plan, write_plan_csv
@@ -28,6 +36,9 @@ from train_advisory.sim.simulator import Simulator, concatenate
 from train_advisory.units import j_to_kwh, mps_to_kmh
 
 REFERENCE_GRIDS = {"coarse": (0.5, 21, 4), "fine": (0.25, 41, 8)}
+# the options that name a journey (argparse dest -> the flag as typed)
+JOURNEY_FLAGS = {"origin": "--from", "destination": "--to", "running_time": "--running-time", "margin": "--margin",
+                 "journey": "--journey"}
 
 
 def add_parser(sub) -> None:
@@ -42,6 +53,8 @@ def add_parser(sub) -> None:
     p.add_argument("--settings", help="optimiser settings YAML (default config/optimizer.yaml)")
     p.add_argument("--seed", type=int, help="random seed (overrides the settings)")
     p.add_argument("--progress", action="store_true", help="show the progress bar even when not on a terminal")
+    p.add_argument("--against", metavar="BAG", help="a measured run (rosbag2 folder or MCAP file): plan its journey "
+                                                   "on its recorded running time and compare with its meter")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=run)
 
@@ -74,9 +87,9 @@ def _run_legs(args) -> int:
         line = load_ttobench_track(track)
     if not args.train:
         raise InputError(args.journey, None, "a TTOBench journey names no train: give --train")
-    for flag in ("origin", "destination", "running_time", "margin"):
-        if getattr(args, flag) is not None:
-            raise InputError(f"--{flag.replace('_', '-')}", None, "the journey file sets the stops and times")
+    for dest, flag in JOURNEY_FLAGS.items():
+        if dest != "journey" and getattr(args, dest) is not None:
+            raise InputError(flag, None, "the journey file sets the stops and times")
     if args.restriction:
         raise InputError("--restriction", None, "not available for a TTOBench journey (planned leg by leg on its "
                                                 "own track)")
@@ -144,8 +157,29 @@ def _run_legs(args) -> int:
     return 0 if t.feasible else 1
 
 
+def _against_request(args) -> tuple[JourneyRequest, MeasuredJourney]:
+    """``--against BAG``: the measured run's journey (its line, train with the declared mass, wind,
+    departure, arrival and recorded running time); ``--line``/``--train`` replace the files its
+    RunInfo names (e.g. a calibrated train)."""
+    for dest, flag in JOURNEY_FLAGS.items():
+        if getattr(args, dest) is not None:
+            raise InputError(flag, None, "--against takes the journey from the measured run")
+    if args.restriction:
+        raise InputError("--restriction", None, "--against plans the measured run's journey as it was driven")
+    run = read_run(args.against, load_line_file(args.line) if args.line else None,
+                   load_train_file(args.train) if args.train else None)
+    measured = measured_journey(run)
+    wind = load_wind(args.wind) if args.wind else run.wind
+    return JourneyRequest(run.line, run.train, wind, measured.origin_m, measured.destination_m,
+                          measured.running_time_s), measured
+
+
 def _run(args) -> int:
-    req = journey_request(args)
+    measured = None
+    if args.against:
+        req, measured = _against_request(args)
+    else:
+        req = journey_request(args)
     if args.margin is not None and args.running_time is not None:
         raise InputError("--margin", None, "give either --running-time or --margin, not both")
     if args.margin is not None and not args.margin >= 0:
@@ -197,6 +231,12 @@ def _run(args) -> int:
             extra.update(free_energy_kwh=round(result.free_energy_kwh, 3),
                          driveability_cost_pct=round(result.driveability_cost_pct, 3))
     runs = {"optimised": plan.trajectory, "baseline (timetable driving)": baseline.trajectory}
+    if measured is not None:   # the paper's comparison: the plan against the measured driving, same time
+        extra.update(measured_run=measured.run.run_id,
+                     measured_energy_kwh=round(j_to_kwh(measured.measured_energy_j), 3),
+                     measured_running_time_s=round(measured.running_time_s, 3),
+                     saving_vs_measured_pct=round(100 * (1 - plan.energy_j / measured.measured_energy_j), 3))
+        runs[f"measured ({measured.run.run_id})"] = measured.trajectory
     if args.reference:
         from train_advisory.planning.reference import GridSettings, solve_reference
         ref = solve_reference(problem, GridSettings(*REFERENCE_GRIDS[args.reference]))
@@ -212,6 +252,9 @@ def _run(args) -> int:
     with atomic_path(out / "fig8_speed_altitude.png") as tmp:
         figures.fig8_altitude(plan.trajectory, req.line, sim.profile, tmp)
     r = plan.residuals
+    if measured is not None:
+        print(f"measured run {measured.run.run_id}: {extra['measured_energy_kwh']:.1f} kWh on the meter in "
+              f"{measured.running_time_s:.1f} s; the plan saves {extra['saving_vs_measured_pct']:.1f} % of it")
     print(f"plan: {plan.energy_kwh:.1f} kWh in {plan.running_time_s:.1f} s "
           f"(baseline {extra['baseline_energy_kwh']:.1f} kWh, saving {extra['saving_pct']:.1f} %"
           + (f", reference {extra['reference_energy_kwh']:.1f} kWh, gap {extra['gap_pct']:.2f} %" if args.reference
