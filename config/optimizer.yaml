@@ -15,4 +15,5 @@ phases:
 # points and the hold/brake levels, so that the plan changes kind (power, hold, coast, brake) at
 # most max_changes_per_min times a minute on average and at most max_short_share of its phases
 # last under min_phase_s (the final stop exempt). Remove the section for the free command.
-driveability: {min_phase_s: 10.0, max_short_share: 0.1, max_changes_per_min: 1.0, max_iterations: 150}
+# The search starts from the free command and from the feasible start, restarts times each.
+driveability: {min_phase_s: 10.0, max_short_share: 0.1, max_changes_per_min: 1.0, max_iterations: 150, restarts: 1}

@@ -47,11 +47,11 @@ def test_the_default_journey_plan_is_driveable_feasible_and_costs_little(driveab
     assert result.residuals.feasible
     assert d.meets_rule and d.changes_per_min <= 1.0 and d.short_share <= 0.10
     assert 4 <= len(d.phases) <= 25
-    # the free command flips kind several times a minute; driveability costs under 1 % against it
-    free = assess(phases_of(problem, result.start.u if result.start else result.u), RULE)
+    # driveability costs under 1 % against the best free command found (0 when the phase search
+    # beat the free search)
     assert result.free_energy_kwh is not None
-    assert -0.05 <= result.driveability_cost_pct <= 1.0, result.driveability_cost_pct
-    assert len(d.phases) < len(free.phases) or free.meets_rule
+    assert 0.0 <= result.driveability_cost_pct <= 1.0, (result.driveability_cost_pct, result.free_energy_kwh)
+    assert result.energy_kwh <= 1.01 * result.free_energy_kwh
     # the command is made of the phases: one kind per phase, power at 1, coasting at 0, one level each
     for p in d.phases:
         seg = result.u[p.first_segment:p.first_segment + p.n_segments]

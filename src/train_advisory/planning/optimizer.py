@@ -79,6 +79,7 @@ class OptimizerSettings:
     # (planning/phases.py); None: the free command is the plan
     driveability: DriveabilityRule | None = None
     phase_iterations: int = 150         # CMA-ES iterations of that search
+    phase_restarts: int = 1             # searches from each start (other seeds)
 
     @staticmethod
     def load(path: str | Path) -> OptimizerSettings:
@@ -98,7 +99,7 @@ class OptimizerSettings:
                              diagonal=p.boolean("diagonal"),
                              max_iterations=p.integer("max_iterations", minimum=1))
                        for p in top.sections("phases", PHASE_KEYS, nonempty=True, what="phases"))
-        rule, iterations = None, default.phase_iterations
+        rule, iterations, restarts = None, default.phase_iterations, default.phase_restarts
         if top.has("driveability"):
             d = top.section("driveability", DRIVEABILITY_KEYS)
             base = DriveabilityRule()
@@ -108,15 +109,17 @@ class OptimizerSettings:
                 max_changes_per_min=d.number("max_changes_per_min", base.max_changes_per_min, minimum=0.0,
                                              exclusive=True))
             iterations = d.integer("max_iterations", iterations, minimum=1)
+            restarts = d.integer("restarts", restarts, minimum=1)
         return OptimizerSettings(
             phases=phases, popsize=popsize,
             tol_sigma=top.number("tol_sigma", default.tol_sigma, minimum=0.0, exclusive=True),
             time_budget_s=top.number("time_budget_s", None, minimum=0.0, exclusive=True),
-            seed=top.integer("seed", default.seed, minimum=0), driveability=rule, phase_iterations=iterations)
+            seed=top.integer("seed", default.seed, minimum=0), driveability=rule, phase_iterations=iterations,
+            phase_restarts=restarts)
 
 
 SETTINGS_KEYS = {"popsize", "tol_sigma", "time_budget_s", "seed", "phases", "driveability"}
-DRIVEABILITY_KEYS = {"min_phase_s", "max_short_share", "max_changes_per_min", "max_iterations"}
+DRIVEABILITY_KEYS = {"min_phase_s", "max_short_share", "max_changes_per_min", "max_iterations", "restarts"}
 PHASE_KEYS = {"block_segments", "sigma0", "diagonal", "max_iterations"}
 
 
@@ -152,10 +155,12 @@ class OptimizationResult:
 
     @property
     def driveability_cost_pct(self) -> float | None:
-        """What driveability costs, % of the free command's energy (None without a rule)."""
+        """What driveability costs: % over the best command found without the rule (the free
+        search's, or the driveable one itself when the phase search found a cheaper command than
+        the free search: every driveable command is a free one too); None without a rule."""
         if self.free_energy_kwh is None:
             return None
-        return 100.0 * (self.energy_kwh / self.free_energy_kwh - 1.0)
+        return 100.0 * (self.energy_kwh / min(self.free_energy_kwh, self.energy_kwh) - 1.0)
 
 
 def _expand(x: np.ndarray, block: int, n: int) -> np.ndarray:
@@ -193,8 +198,12 @@ def optimize(problem: JourneyProblem, settings: OptimizerSettings, *, executor=N
     cfun = _ConstrainedFitnessAL(lambda x: cache[x.tobytes()][0], lambda x: list(cache[x.tobytes()][1]),
                                  archives=False)
 
+    # with a driveability rule the free phases leave 40 % of a time budget to the phase search
+    free_budget_s = None if settings.time_budget_s is None else \
+        settings.time_budget_s * (0.6 if settings.driveability is not None else 1.0)
+
     def out_of_time() -> bool:
-        return settings.time_budget_s is not None and time.perf_counter() - t_start > settings.time_budget_s
+        return free_budget_s is not None and time.perf_counter() - t_start > free_budget_s
 
     for phase_index, phase in enumerate(settings.phases):
         if out_of_time():
@@ -248,8 +257,12 @@ def optimize(problem: JourneyProblem, settings: OptimizerSettings, *, executor=N
     if settings.driveability is not None:
         left = None if settings.time_budget_s is None else settings.time_budget_s - (time.perf_counter() - t_start)
         if left is None or left > 0.0:
-            found = driveable_command(problem, u_best, settings.driveability, max_iterations=settings.phase_iterations,
-                                      seed=settings.seed, time_budget_s=left)
+            # from the free optimum and from the feasible start (timetable driving: driveable by
+            # construction, and a better start when the schedule is tight), each searched again
+            extra = (start.u,) if start is not None and not np.array_equal(start.u, u_best) else ()
+            found = driveable_command(problem, u_best, settings.driveability, extra_starts=extra,
+                                      restarts=settings.phase_restarts, executor=executor,
+                                      max_iterations=settings.phase_iterations, seed=settings.seed, time_budget_s=left)
             evaluations += found.evaluations
             free_kwh = found.unconstrained_energy_kwh
             if found.feasible:   # else the free command stays the plan (its phases say it is not driveable)

@@ -27,7 +27,6 @@ command's.
 
 from __future__ import annotations
 
-import dataclasses
 import time
 import warnings
 from dataclasses import dataclass
@@ -108,7 +107,9 @@ def _segment_times(problem: JourneyProblem, traj: Trajectory) -> tuple[np.ndarra
 
 
 def kinds_of(u: np.ndarray) -> np.ndarray:
-    return np.array([KINDS.index(phase_of(x)) for x in u], dtype=int)
+    """The kind of each segment's command, as an index into :data:`KINDS` (the bands of :func:`phase_of`)."""
+    u = np.asarray(u, dtype=float)
+    return np.select([u < -COAST_BAND_U, u <= COAST_BAND_U, u >= FULL_POWER_U], [3, 2, 0], default=1)
 
 
 def phases_of(problem: JourneyProblem, u: np.ndarray, traj: Trajectory | None = None) -> list[DrivePhase]:
@@ -267,71 +268,94 @@ class _PhaseSpace:
 
 
 def driveable_command(problem: JourneyProblem, u_free: np.ndarray, rule: DriveabilityRule = DriveabilityRule(), *,
+                      extra_starts: tuple[np.ndarray, ...] = (), restarts: int = 1, executor=None,
                       max_iterations: int = 150, seed: int = 1, time_budget_s: float | None = None,
                       switch_scale: float = 3.0, level_scale: float = 0.1, sigma0: float = 0.5) -> DriveableResult:
-    """The cheapest driveable command found near ``u_free`` (the unconstrained optimum), see the
-    module docstring. ``feasible`` is False when no candidate met both the problem's constraints
-    and the rule (the merged command is returned then)."""
-    from train_advisory.planning.optimizer import constrained_fitness
+    """The cheapest driveable command found from ``u_free`` (the unconstrained optimum) and the
+    ``extra_starts`` (e.g. the feasible start: timetable driving, driveable by construction),
+    each merged, then searched ``restarts`` times (seeds ``seed``, ``seed + 1``, ...); see the
+    module docstring. ``feasible`` is False when no candidate met both the problem's
+    constraints and the rule (the first merged start is returned then)."""
+    from train_advisory.planning.executors import KernelThreads
     t0 = time.perf_counter()
-    n = problem.n_segments
-    bounds = problem.segment_bounds_m()
-    n_windows = len(problem.timing_points)
+    executor = executor or KernelThreads()
     free_traj = problem.simulate(u_free)
     unconstrained_kwh = free_traj.net_energy_j / 3.6e6
-    merged = merge_short_phases(problem, u_free, rule)
-    phases = phases_of(problem, merged)
-    kinds = [p.kind for p in phases]
-    space = _PhaseSpace(kinds, np.array([p.first_segment for p in phases]), np.array([p.u for p in phases]), n)
-    evaluations = 0
-    best_u, best_e = merged, np.inf
+    search = _PhaseSearch(problem, rule, executor, scale=100.0 / max(unconstrained_kwh, 1e-9))
+    merged = [merge_short_phases(problem, u, rule) for u in (u_free, *extra_starts)]
+    search.best_u = merged[0]
+    for start in merged:
+        search.consider(start[None, :])
+    runs = [(start, seed + r) for r in range(max(restarts, 1)) for start in merged]
+    for k, (start, run_seed) in enumerate(runs):
+        left = None if time_budget_s is None else time_budget_s - (time.perf_counter() - t0)
+        if left is not None and left <= 0.0:
+            break
+        # an equal share of what is left for each search still to run
+        search.run(start, run_seed, max_iterations, None if left is None else left / (len(runs) - k),
+                   switch_scale, level_scale, sigma0)
+    traj = problem.simulate(search.best_u)
+    d = assess(phases_of(problem, search.best_u, traj), rule)
+    feasible = bool(np.isfinite(search.best_e)) and d.meets_rule
+    return DriveableResult(search.best_u, traj, d, traj.net_energy_j / 3.6e6, unconstrained_kwh, feasible,
+                           search.evaluations, time.perf_counter() - t0)
 
-    def consider(U: np.ndarray):
-        """Simulate a population with passing times at every segment bound (checkpoints after the
-        timing points'), its energies, constraints and verdicts on the rule; keep the best."""
-        nonlocal evaluations, best_u, best_e
-        res = problem.sim.run_batch(U, segment_start_m=problem.segment_start_m,
-                                    segment_length_m=problem.segment_length_m, start_m=problem.start_m,
-                                    start_speed_mps=problem.start_speed_mps, start_time_s=problem.start_time_s,
-                                    time_limit_s=problem.arrival_time_s, stop_at_m=problem.destination_m,
-                                    adapt_segments=problem.adapt_segments,
-                                    checkpoints_m=[w.position_m for w in problem.timing_points] + list(bounds))
-        t_at = res.checkpoint_time_s[:, n_windows:].copy()
-        t_at[:, 0] = problem.start_time_s
-        t_at[:, -1] = np.where(np.isnan(t_at[:, -1]), res.arrival_time_s, t_at[:, -1])   # the stop itself
-        res = dataclasses.replace(res, checkpoint_time_s=res.checkpoint_time_s[:, :n_windows],
-                                  checkpoint_speed_mps=res.checkpoint_speed_mps[:, :n_windows])
-        evaluations += len(U)
+
+class _PhaseSearch:
+    """CMA-ES over one start's phase space; the best driveable feasible command over all runs."""
+
+    def __init__(self, problem: JourneyProblem, rule: DriveabilityRule, executor, scale: float):
+        self.problem, self.rule, self.executor, self.scale = problem, rule, executor, scale
+        self.best_u: np.ndarray | None = None
+        self.best_e = np.inf
+        self.evaluations = 0
+
+    def consider(self, U: np.ndarray):
+        """Simulate a population (one batch), its energies and constraints; the rule is checked
+        (a recorded run of the candidate: its phases' times) only for a feasible candidate that
+        would become the best — the others pass it unchecked. Keeps the best."""
+        problem = self.problem
+        res = self.executor.evaluate(problem, U)
+        self.evaluations += len(U)
         energy = problem.energy_kwh(res)
         G = problem.constraint_values(res)
-        rule_ok = np.array([meets_rule(c, t, rule) for c, t in zip(res.commands, t_at)])
-        for i in np.flatnonzero(np.all(G <= 0.0, axis=1) & rule_ok):
-            if energy[i] < best_e:
-                best_u, best_e = res.commands[i].copy(), float(energy[i])
-        return res, energy, G, rule_ok
+        rule_ok = np.ones(len(U), dtype=bool)
+        for i in np.argsort(energy):
+            if not np.all(G[i] <= 0.0):
+                continue
+            if energy[i] >= self.best_e:
+                break
+            traj = problem.simulate(res.commands[i])
+            t_at, _ = _segment_times(problem, traj)
+            rule_ok[i] = meets_rule(res.commands[i], t_at, self.rule)
+            if rule_ok[i]:
+                self.best_u, self.best_e = res.commands[i].copy(), float(energy[i])
+                break
+        return energy, G, rule_ok
 
-    consider(merged[None, :])
-    if space.dim >= 2:
+    def run(self, start: np.ndarray, seed: int, max_iterations: int, budget_s: float | None, switch_scale: float,
+            level_scale: float, sigma0: float) -> None:
+        from train_advisory.planning.optimizer import constrained_fitness
+        t0 = time.perf_counter()
+        phases = phases_of(self.problem, start)
+        space = _PhaseSpace([p.kind for p in phases], np.array([p.first_segment for p in phases]),
+                            np.array([p.u for p in phases]), self.problem.n_segments)
+        if space.dim < 2:
+            return
         cache: dict[bytes, tuple[float, np.ndarray]] = {}
         cfun = constrained_fitness(lambda x: cache[x.tobytes()][0], lambda x: list(cache[x.tobytes()][1]))
         es = cma.CMAEvolutionStrategy(np.zeros(space.dim), sigma0,
                                       {"seed": seed, "verbose": -9, "verb_log": 0, "tolx": 0, "tolfun": 0,
                                        "tolflatfitness": 10**9, "tolstagnation": 10**9, "maxiter": max_iterations})
-        scale = 100.0 / max(unconstrained_kwh, 1e-9)
         for _ in range(max_iterations):
             X = np.array(es.ask())
             U = np.array([space.command(x, switch_scale, level_scale) for x in X])
-            _, energy, G, rule_ok = consider(U)
+            energy, G, rule_ok = self.consider(U)
             for x, e, g, ok in zip(X, energy, G, rule_ok):
-                cache[x.tobytes()] = (float(e) * scale, np.append(g, 0.0 if ok else 1.0))
+                cache[x.tobytes()] = (float(e) * self.scale, np.append(g, 0.0 if ok else 1.0))
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 es.tell(list(X), [cfun(x) for x in X])
                 cfun.update(es)
-            if es.sigma < 1e-3 or (time_budget_s is not None and time.perf_counter() - t0 > time_budget_s):
+            if es.sigma < 1e-3 or (budget_s is not None and time.perf_counter() - t0 > budget_s):
                 break
-    traj = problem.simulate(best_u)
-    d = assess(phases_of(problem, best_u, traj), rule)
-    feasible = bool(np.isfinite(best_e)) and d.meets_rule
-    return DriveableResult(best_u, traj, d, traj.net_energy_j / 3.6e6, unconstrained_kwh, feasible, evaluations,
-                           time.perf_counter() - t0)
