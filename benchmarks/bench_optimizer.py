@@ -1,6 +1,8 @@
-"""Optimiser benchmark: CMA-ES plans for the default journey and the whole line, the gap to the DP
-reference, the saving over the baseline driving, replanning latency on the second half of the
-default journey, and the executors compared on one population. Prints one JSON object.
+"""Optimiser benchmark: CMA-ES plans for the default journey and the whole line, the gap to the
+independent DP reference (``planning/gap.py``: its one definition, the reference's error estimate
+by refinement and the engine's run of its command), the saving over the baseline driving,
+replanning latency on the second half of the default journey, and the executors compared on one
+population. Prints one JSON object.
 
     .venv/bin/python benchmarks/bench_optimizer.py [--quick]
 
@@ -22,16 +24,17 @@ from train_advisory.io.config_files import load_line, load_train
 from train_advisory.io.journey_file import load_journey
 from train_advisory.onboard.replan import replan
 from train_advisory.planning.executors import KernelThreads, ProcessPool
+from train_advisory.planning.gap import certify, gap_error_pct, gap_pct
 from train_advisory.planning.minimum_time import minimum_time_run
 from train_advisory.planning.optimizer import OptimizerSettings, optimize
 from train_advisory.planning.plan import Plan
 from train_advisory.planning.problem import JourneyProblem
-from train_advisory.planning.reference import GridSettings, solve_reference
+from train_advisory.planning.reference import GRIDS
 from train_advisory.planning.timetable import timetable_run
 from train_advisory.sim.simulator import Simulator
 from train_advisory.units import J_PER_KWH
 
-REFERENCE_GRID = GridSettings(0.25, 41, 8)
+REFERENCE_GRID = GRIDS["fine"]
 
 
 def plan_case(sim, origin, destination, running_time, settings, reference: bool) -> dict:
@@ -47,10 +50,11 @@ def plan_case(sim, origin, destination, running_time, settings, reference: bool)
     }
     if reference:
         t0 = time.perf_counter()
-        ref = solve_reference(problem, REFERENCE_GRID)
-        out.update(reference_energy_kwh=round(ref.energy_kwh, 2), reference_wall_s=round(time.perf_counter() - t0, 1),
-                   reference_grid=dataclasses.asdict(REFERENCE_GRID),
-                   gap_pct=round(100 * (result.energy_kwh / ref.energy_kwh - 1), 2))
+        cert = certify(problem, REFERENCE_GRID)
+        out.update(cert.as_dict(), reference_wall_s=round(time.perf_counter() - t0, 1),
+                   gap_pct=round(gap_pct(result.trajectory.net_energy_j, cert), 2),
+                   gap_error_pct=round(gap_error_pct(cert), 2),
+                   arrival_time_error_s=round(result.residuals.arrival_time_error_s, 2))
     return out, problem, result
 
 
@@ -108,7 +112,7 @@ def main() -> None:
                                "replan_wall_s_p95": round(float(np.percentile(walls, 95)), 3),
                                "replans": len(walls), "ok": statuses.count("ok"), "budget_s": 1.0},
         "population_24_ms_median": timings,
-        "targets": {"whole_line_optimize_wall_s": 10.0, "replan_wall_s_p95": 1.0, "gap_pct": 1.0},
+        "targets": {"whole_line_optimize_wall_s": 10.0, "replan_wall_s_p95": 1.0, "gap_pct": 0.5},
         "settings": {"phases": [dataclasses.asdict(p) for p in settings.phases], "popsize": settings.popsize},
     }, indent=2))
 

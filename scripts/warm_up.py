@@ -16,6 +16,7 @@ from train_advisory.io import resources
 from train_advisory.planning.feasible_start import feasible_start
 from train_advisory.planning.minimum_time import minimum_time_run
 from train_advisory.planning.problem import JourneyProblem
+from train_advisory.planning.reference import GRIDS, solve_reference
 from train_advisory.sim.simulator import SegmentCommand, Simulator
 
 
@@ -37,6 +38,7 @@ def main() -> None:
                           start_m=origin, stop_at_m=stop, time_limit_s=2 * run.running_time_s)
         state = sim.new_state(origin)
         sim.advance(state, 0.5, 1.0)                                          # drivers outside the kernel
+    solve_reference(problem, GRIDS["coarse"])          # the independent reference's own compiled code
     print(f"[warm-up] engine compiled and cached in {time.perf_counter() - t0:.0f} s", flush=True)
 
 

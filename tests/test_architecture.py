@@ -145,3 +145,43 @@ def test_the_layer_check_sees_a_forbidden_import(tmp_path):
     names = [n for n, _ in imports("model.x", fake)]
     assert "train_advisory.sim.simulator" in names and "rclpy" in names
     assert layer("sim.simulator") not in ALLOWED[layer("model.x")]
+
+
+# The independent reference shares no code with the engine (issue #11): every module it reaches,
+# directly or through the modules it imports (and the packages they sit in), is plain data or the
+# package's base — never the simulator, the force and energy functions or the per-car track table.
+REFERENCE = "planning.reference"
+REFERENCE_MAY_REACH = {"planning.reference", "model.line", "model.train", "model.wind", "errors", "units", "_jit",
+                       "", "model", "planning"}     # the last three: package __init__ files (docstrings)
+ENGINE = ("sim", "model.forces", "model.energy", "model.track_profile")
+
+
+def reached(module: str, edges: dict[str, set[str]] | None = None) -> set[str]:
+    """Every module that importing ``module`` runs: its imports, theirs, and their packages."""
+    edges = internal_edges() if edges is None else edges
+    seen: set[str] = set()
+    stack = [module]
+    while stack:
+        m = stack.pop()
+        if m in seen:
+            continue
+        seen.add(m)
+        stack += sorted(edges.get(m, ()))
+        parts = m.split(".")
+        stack += [".".join(parts[:i]) for i in range(len(parts))]   # its packages, "" the root
+    return seen
+
+
+def test_the_reference_shares_no_code_with_the_engine():
+    reach = reached(REFERENCE)
+    assert reach <= REFERENCE_MAY_REACH, f"{REFERENCE} reaches {sorted(reach - REFERENCE_MAY_REACH)}"
+    assert not [m for m in reach for e in ENGINE if m == e or m.startswith(e + ".")]
+
+
+def test_the_reference_check_sees_an_engine_import():
+    """The walk finds the engine behind an indirect import (the optimiser reaches the kernel through
+    the problem and the simulator), and would find it behind the reference too."""
+    assert "sim.kernel" in reached("planning.optimizer")
+    edges = internal_edges()
+    edges[REFERENCE] = edges[REFERENCE] | {"planning.problem"}
+    assert {"sim.simulator", "sim.kernel", "model.track_profile"} <= reached(REFERENCE, edges)

@@ -1,18 +1,19 @@
-"""The CMA-ES optimiser and the DP reference: constraints, savings, gap, structure, replanning."""
+"""The CMA-ES optimiser: constraints, savings, its gap to the reference, replanning (the reference
+itself: tests/planning/test_reference.py)."""
 
 import numpy as np
 import pytest
-from factories import flat_line, simple_train
 
 from train_advisory.errors import InputError
 from train_advisory.io import resources as bundled
 from train_advisory.io.ttobench import load_ttobench_track, load_ttobench_train
 from train_advisory.onboard.replan import STATUS_OK, replan
+from train_advisory.planning.gap import gap_pct
 from train_advisory.planning.minimum_time import minimum_time_run
 from train_advisory.planning.optimizer import OptimizerSettings, Phase, optimize
 from train_advisory.planning.plan import Plan
 from train_advisory.planning.problem import JourneyProblem
-from train_advisory.planning.reference import GridSettings, solve_reference
+from train_advisory.planning.reference import GRIDS, solve_reference
 from train_advisory.planning.timetable import timetable_run
 from train_advisory.sim.simulator import Simulator
 
@@ -58,37 +59,11 @@ GAP_PCT = 1.0  # stated gap of CMA-ES to the DP reference on the small journey
 
 def test_cma_es_is_within_the_stated_gap_of_the_reference(small_journey):
     result = optimize(small_journey, SETTINGS)
-    ref = solve_reference(small_journey, GridSettings(0.25, 41, 8))
+    ref = solve_reference(small_journey, GRIDS["fine"])
     assert result.residuals.feasible
-    gap = 100 * (result.energy_kwh / ref.energy_kwh - 1)
+    gap = gap_pct(result.trajectory.net_energy_j, ref)
     assert gap <= GAP_PCT, gap
     assert abs(ref.running_time_s - small_journey.running_time_s) < 1.0
-
-
-def test_the_reference_converges_under_grid_refinement(small_journey):
-    grids = [GridSettings(1.0, 11, 2), GridSettings(0.5, 21, 4), GridSettings(0.25, 41, 8)]
-    energies = [solve_reference(small_journey, g).energy_kwh for g in grids]
-    steps = np.abs(np.diff(energies))
-    assert steps[1] < 0.5 * steps[0], energies
-    assert steps[1] < 0.005 * energies[-1]
-
-
-def test_the_reference_reproduces_optimal_control_structure_on_a_flat_track():
-    line = flat_line(20_000.0, limit_kmh=200.0)
-    sim = Simulator(line, simple_train(traction_efficiency=simple_train().traction_efficiency))
-    t_min = minimum_time_run(sim, 0.0, 15_000.0).running_time_s
-    problem = JourneyProblem(sim, 0.0, 15_000.0, 1.15 * t_min, segment_length_m=250.0)
-    ref = solve_reference(problem, GridSettings(0.5, 21, 4))
-    u = ref.u
-    # full power first, braking only at the end, and nothing but hold/coast (no braking) between
-    assert u[0] == 1.0 and u[1] == 1.0
-    braking = np.flatnonzero(u < 0)
-    assert len(braking) >= 1 and braking[0] >= len(u) - 8
-    assert np.all(np.diff(braking) == 1)                 # one braking phase, at the end
-    middle = u[np.argmax(u < 1.0):braking[0]]
-    assert np.all(middle >= 0.0)                          # hold (u > 0) and/or coast (u = 0)
-    assert np.sum(middle == 0.0) >= 2                     # it coasts before braking
-    assert np.all(middle[np.argmax(middle == 0.0):] == 0.0)  # once coasting, it coasts to the brake
 
 
 def test_replan_from_mid_journey_continues_the_plan(default_plan):

@@ -27,7 +27,7 @@ from train_advisory.planning.timetable import resolve_running_time, timetable_ru
 from train_advisory.sim.simulator import Simulator, concatenate
 from train_advisory.units import j_to_kwh, mps_to_kmh
 
-REFERENCE_GRIDS = {"coarse": (0.5, 21, 4), "fine": (0.25, 41, 8)}
+REFERENCE_GRIDS = ("coarse", "medium", "fine")   # planning/reference.py GRIDS
 
 
 def add_parser(sub) -> None:
@@ -37,8 +37,9 @@ def add_parser(sub) -> None:
     p.add_argument("--margin", type=float, help="running time = minimum running time + PCT %%")
     p.add_argument("--segment-length", type=float, default=200.0, help="segment length, m (default 200)")
     p.add_argument("--executor", help="threads (default), processes[:N] or dask://HOST:PORT")
-    p.add_argument("--reference", choices=sorted(REFERENCE_GRIDS), help="also solve the DP reference and report "
-                                                                        "the gap")
+    p.add_argument("--reference", choices=REFERENCE_GRIDS, help="also solve the independent DP reference on "
+                                                                "this grid (and the next coarser one, for its error "
+                                                                "estimate) and report the gap")
     p.add_argument("--settings", help="optimiser settings YAML (default config/optimizer.yaml)")
     p.add_argument("--seed", type=int, help="random seed (overrides the settings)")
     p.add_argument("--progress", action="store_true", help="show the progress bar even when not on a terminal")
@@ -191,11 +192,12 @@ def _run(args) -> int:
     }
     runs = {"optimised": plan.trajectory, "baseline (timetable driving)": baseline.trajectory}
     if args.reference:
-        from train_advisory.planning.reference import GridSettings, solve_reference
-        ref = solve_reference(problem, GridSettings(*REFERENCE_GRIDS[args.reference]))
-        extra["reference_energy_kwh"] = round(ref.energy_kwh, 3)
-        extra["gap_pct"] = round(100 * (plan.energy_j / ref.energy_j - 1), 3)
-        extra["reference_grid"] = dataclasses.asdict(ref.grid)
+        from train_advisory.planning.gap import certify, gap_error_pct, gap_pct
+        from train_advisory.planning.reference import GRIDS
+        cert = certify(problem, GRIDS[args.reference])
+        extra.update(cert.as_dict())
+        extra["gap_pct"] = round(gap_pct(plan.energy_j, cert), 3)
+        extra["gap_error_pct"] = round(gap_error_pct(cert), 3)
     plan.write_json(out / "plan.json", **extra)   # every output atomically (io/atomic.py)
     write_plan_csv(out / "plan.csv", [plan])
     with atomic_path(out / "fig6_population.png") as tmp:
@@ -207,8 +209,8 @@ def _run(args) -> int:
     r = plan.residuals
     print(f"plan: {plan.energy_kwh:.1f} kWh in {plan.running_time_s:.1f} s "
           f"(baseline {extra['baseline_energy_kwh']:.1f} kWh, saving {extra['saving_pct']:.1f} %"
-          + (f", reference {extra['reference_energy_kwh']:.1f} kWh, gap {extra['gap_pct']:.2f} %" if args.reference
-             else "") + ")")
+          + (f", reference {extra['reference_energy_kwh']:.1f} ± {extra['reference_error_kwh']:.1f} kWh, gap "
+             f"{extra['gap_pct']:.2f} ± {extra['gap_error_pct']:.2f} %" if args.reference else "") + ")")
     print(f"residuals: arrival {r.arrival_time_error_s:+.2f} s, position {r.final_position_error_m:+.2f} m, "
           f"final speed {r.final_speed_mps:.2f} m/s, overspeed {mps_to_kmh(r.max_overspeed_mps):.2f} km/h"
           f" -> {'feasible' if r.feasible else 'NOT feasible'}")
