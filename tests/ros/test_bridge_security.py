@@ -409,7 +409,7 @@ def test_the_ros_thread_logs_counts_and_resumes_after_an_exception():
             raise rclpy.executors.ExternalShutdownException()
 
     executor = Executor()
-    thread = threading.Thread(target=bridge_node._spin, args=(executor, node))
+    thread = threading.Thread(target=bridge_node.spin_counting_errors, args=(executor, node))
     thread.start()
     thread.join(timeout=10)
     assert not thread.is_alive() and executor.spins == 3

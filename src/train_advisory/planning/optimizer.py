@@ -25,6 +25,7 @@ import numpy as np
 from train_advisory.io.checker import read_input
 from train_advisory.planning.executors import KernelThreads
 from train_advisory.planning.feasible_start import FeasibleStart, feasible_start
+from train_advisory.planning.lagrangian import constrained_fitness
 from train_advisory.planning.phases import Driveability, DriveabilityRule, driveable_command
 from train_advisory.planning.problem import JourneyProblem, Residuals
 from train_advisory.sim.simulator import Trajectory
@@ -33,32 +34,6 @@ from train_advisory.units import j_to_kwh
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")  # cma warns that matplotlib is missing; plots are ours
     import cma
-
-
-class _QuietAugmentedLagrangian(cma.constraints_handler.AugmentedLagrangian):
-    """pycma's augmented Lagrangian without its file loggers (they write ``outcmaes/`` into the
-    working directory of whoever runs the optimiser)."""
-
-    def _init_(self):
-        self.logging = 0
-        super()._init_()
-
-
-class _ConstrainedFitnessAL(cma.ConstrainedFitnessAL):
-    """``cma.ConstrainedFitnessAL`` with the quiet augmented Lagrangian above."""
-
-    @property
-    def al(self):
-        if not self._al and self.dimension:
-            self._al = _QuietAugmentedLagrangian(self.dimension)
-        return self._al
-
-
-def constrained_fitness(f, g) -> cma.ConstrainedFitnessAL:
-    """pycma's augmented Lagrangian fitness of objective ``f`` and constraints ``g`` (<= 0
-    feasible), quiet (no file loggers), without archives: ``update(es)`` every iteration."""
-    return _ConstrainedFitnessAL(f, g, archives=False)
-
 
 @dataclass(frozen=True)
 class Phase:
@@ -195,8 +170,7 @@ def optimize(problem: JourneyProblem, settings: OptimizerSettings, *, executor=N
     # fresh one starts at lambda = 0 and lets the next phase wander into cheaper, infeasible
     # commands first. Values come from the batch evaluation through this cache.
     cache: dict[bytes, tuple[float, np.ndarray]] = {}
-    cfun = _ConstrainedFitnessAL(lambda x: cache[x.tobytes()][0], lambda x: list(cache[x.tobytes()][1]),
-                                 archives=False)
+    cfun = constrained_fitness(lambda x: cache[x.tobytes()][0], lambda x: list(cache[x.tobytes()][1]))
 
     # with a driveability rule the free phases leave 40 % of a time budget to the phase search
     free_budget_s = None if settings.time_budget_s is None else \

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from train_advisory.planning.lagrangian import constrained_fitness
 from train_advisory.planning.problem import JourneyProblem
 from train_advisory.sim.simulator import Trajectory
 
@@ -335,7 +336,6 @@ class _PhaseSearch:
 
     def run(self, start: np.ndarray, seed: int, max_iterations: int, budget_s: float | None, switch_scale: float,
             level_scale: float, sigma0: float) -> None:
-        from train_advisory.planning.optimizer import constrained_fitness
         t0 = time.perf_counter()
         phases = phases_of(self.problem, start)
         space = _PhaseSpace([p.kind for p in phases], np.array([p.first_segment for p in phases]),

@@ -50,7 +50,6 @@ from __future__ import annotations
 import asyncio
 import collections
 import hmac
-import ipaddress
 import json
 import math
 import mimetypes
@@ -70,8 +69,23 @@ from rclpy.node import Node
 
 from train_advisory.io import topics
 from train_advisory.io.resources import dmi_dir
+from train_advisory.io.web_policy import (
+    LOOPBACK_NAMES,
+    SECURITY_HEADERS,
+    TOPIC_TYPES,
+    WILDCARD_HOSTS,
+    host_list_problem,
+    int_at_least,
+    is_connection_closed,
+    is_ip,
+    normalise_origin,
+    one_header,
+    origin_list_problem,
+    split_host,
+    topic_list_problem,
+)
 from train_advisory.ros import msg_defs, msg_json
-from train_advisory.ros.common import TOPIC_DIAGNOSTICS, ParameterSpec, declare, qos_for
+from train_advisory.ros.common import TOPIC_DIAGNOSTICS, ParameterSpec, declare, qos_for, spin_counting_errors
 from train_advisory.ros.msg_json import (
     MessageFieldError,
     from_json,
@@ -81,117 +95,41 @@ from train_advisory.ros.msg_json import (
     to_json,
 )
 
-TOPIC_TYPES = {t.name: t.type for t in topics.TOPICS}   # the topics the bridge knows: the contract's
 DMI_DIR = dmi_dir()
-LOOPBACK_NAMES = frozenset({"127.0.0.1", "localhost", "::1"})
-WILDCARD_HOSTS = frozenset({"", "0.0.0.0", "::"})
 MAX_THROTTLE_MS = 3_600_000      # an hour: a larger throttle_rate (or Infinity) would never deliver
 MAX_ID_CHARS = 256
 MAX_PATH_CHARS = 256             # longer HTTP paths are 404 (no file of the display is named so)
 MAX_AUTH_FAILURES = 5            # wrong tokens on one connection before it may not try again
-SECURITY_HEADERS = (("X-Content-Type-Options", "nosniff"), ("X-Frame-Options", "DENY"),
-                    ("Referrer-Policy", "no-referrer"), ("Cross-Origin-Resource-Policy", "same-origin"))
 CSP = ("default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self' data:; connect-src 'self'{ws}; "
        "base-uri 'none'; form-action 'none'; frame-ancestors 'none'")
-
-
-def _topic_list(value):
-    if not isinstance(value, list) or not all(isinstance(t, str) for t in value):
-        return "must be a list of topic names"
-    unknown = [t for t in value if t not in TOPIC_TYPES]
-    return f"unknown topics {unknown} (known: {sorted(TOPIC_TYPES)})" if unknown else None
-
-
-def normalise_origin(text: str) -> str | None:
-    """``scheme://host[:port]`` in the form a browser sends it (lower case, no default port, no
-    path), or None for anything else (``null``, ``file://``, a path)."""
-    try:
-        url = urllib.parse.urlsplit(text.strip())
-        port = url.port
-    except ValueError:
-        return None
-    if url.scheme not in ("http", "https") or not url.hostname or url.path not in ("", "/") or url.query \
-            or url.fragment or url.username or url.password:
-        return None
-    host = f"[{url.hostname}]" if ":" in url.hostname else url.hostname
-    default = {"http": 80, "https": 443}[url.scheme]
-    return f"{url.scheme}://{host}" + (f":{port}" if port not in (None, default) else "")
-
-
-def _origin_list(value):
-    if not isinstance(value, list) or not all(isinstance(o, str) for o in value):
-        return "must be a list of origins (http://host:port)"
-    bad = [o for o in value if normalise_origin(o) is None]
-    return (f"not origins {bad}: each must be http(s)://host[:port], no path ('null' and file:// pages cannot "
-            f"be allowed)" if bad else None)
-
-
-def _host_list(value):
-    if not isinstance(value, list) or not all(isinstance(h, str) for h in value):
-        return "must be a list of host names"
-    bad = [h for h in value if not h or any(c in h for c in "/:@ ")]
-    return f"not host names {bad} (a name or an IPv4 address, without a port)" if bad else None
-
-
-def _int_at_least(low: int):
-    def check(value):
-        ok = isinstance(value, int) and not isinstance(value, bool) and value >= low
-        return None if ok else f"must be an integer >= {low}, got {value!r}"
-    return check
-
-
-def split_host(header: str) -> tuple[str, int | None] | None:
-    """A Host header's (lower-case name, port or None); None when it is not host[:port]."""
-    text = header.strip().lower()
-    if text.startswith("["):
-        end = text.find("]")
-        if end < 0:
-            return None
-        name, rest = text[1:end], text[end + 1:]
-    else:
-        name, _, port_text = text.partition(":")
-        rest = f":{port_text}" if _ else ""
-    if rest and not (rest.startswith(":") and rest[1:].isdigit() and len(rest) <= 6):
-        return None
-    if not name or any(c in name for c in "/@ \\"):
-        return None
-    return name, int(rest[1:]) if rest else None
-
-
-def _is_ip(name: str) -> bool:
-    try:
-        ipaddress.ip_address(name)
-        return True
-    except ValueError:
-        return False
 
 
 PARAMS = {
     "host": ParameterSpec("127.0.0.1", "address to bind (127.0.0.1: this machine only)"),
     "port": ParameterSpec(9090, "websocket and display port (rosbridge's default 9090)"),
     "readable_topics": ParameterSpec(list(topics.BRIDGE_READABLE), "topics clients may subscribe to",
-                                     check=_topic_list),
+                                     check=topic_list_problem),
     "writable_topics": ParameterSpec(list(topics.BRIDGE_WRITABLE), "topics clients may publish to (inputs)",
-                                     check=_topic_list),
+                                     check=topic_list_problem),
     "max_frame_bytes": ParameterSpec(65536, "largest request accepted; larger ones get an error reply"),
     "max_messages_per_s": ParameterSpec(50.0, "requests per second per client (burst of as many)", low=0.1),
     "max_clients": ParameterSpec(200, "connections at once; more are refused with HTTP 503",
-                                 check=_int_at_least(1)),
+                                 check=int_at_least(1)),
     "reserved_display_slots": ParameterSpec(4, "connections beyond max_clients that only the driver display "
-                                               "(the bridge's own origin) may use", check=_int_at_least(0)),
+                                               "(the bridge's own origin) may use", check=int_at_least(0)),
     "max_clients_per_origin": ParameterSpec(100, "connections at once from one origin (clients without an Origin "
                                                  "count as one); more are refused with HTTP 503",
-                                            check=_int_at_least(1)),
+                                            check=int_at_least(1)),
     "allowed_origins": ParameterSpec([], "browser origins (http://host:port) allowed besides the bridge's own; "
                                          "pages from any other origin are refused with HTTP 403",
-                                     check=_origin_list),
+                                     check=origin_list_problem),
     "allowed_hosts": ParameterSpec([], "Host names accepted besides 127.0.0.1, localhost, ::1 and the bound "
-                                       "address (a DNS name the display is opened by)", check=_host_list),
+                                       "address (a DNS name the display is opened by)", check=host_list_problem),
     "write_token": ParameterSpec("", "when set, advertising and publishing need {op: auth, mac: TOKEN} first "
                                      "(or ?token=TOKEN on the URL); empty: off"),
     "max_queue_length": ParameterSpec(100, "largest queue_length a subscription may ask for"),
     "handoff_queue": ParameterSpec(1000, "ROS messages waiting for the websocket side; beyond it the oldest "
-                                         "stream messages are dropped and counted", check=_int_at_least(1)),
+                                         "stream messages are dropped and counted", check=int_at_least(1)),
     "diagnostics_period_s": ParameterSpec(2.0, "period of the bridge's status on /diagnostics", low=0.1),
     "dmi_dir": ParameterSpec("", "folder of the driver display served over HTTP (default: the package's)"),
     "roslibjs_file": ParameterSpec("", "roslib.min.js served as /roslib.min.js (default: the one setup.sh "
@@ -501,7 +439,7 @@ class Bridge:
         try:
             await handler(client, req, req_id)
         except Exception as exc:  # noqa: BLE001 - a request the checks missed: answered, the connection stays
-            if _is_connection_closed(exc):
+            if is_connection_closed(exc):
                 raise
             self.node.count("request_errors", f"client {client.cid} op {op}: {type(exc).__name__}: {exc}")
             await self.error(client, f"{op} failed in the bridge: {type(exc).__name__}", req_id)
@@ -641,7 +579,7 @@ class Bridge:
             async for raw in ws:
                 await self.handle(client, raw)
         except Exception as exc:  # noqa: BLE001 - one client's failure must not reach the others
-            if not _is_connection_closed(exc):
+            if not is_connection_closed(exc):
                 self.node.get_logger().warning(f"client {client.cid}: {type(exc).__name__}: {exc}")
         finally:
             sender.cancel()
@@ -660,7 +598,7 @@ class Bridge:
         name, port = parsed
         if (port if port is not None else 80) != self.port:
             return f"Host {header[:80]!r} is not this bridge's port {self.port}"
-        if name in self.host_names or (self.any_interface and _is_ip(name)):
+        if name in self.host_names or (self.any_interface and is_ip(name)):
             return None
         return (f"Host {name[:80]!r} is not a name of this bridge (accepted: {', '.join(sorted(self.host_names))}"
                 f"{', IP addresses' if self.any_interface else ''}; more with allowed_hosts)")
@@ -685,7 +623,7 @@ class Bridge:
         from websockets.datastructures import Headers
         from websockets.http11 import Response
 
-        host = _one_header(request.headers, "Host")
+        host = one_header(request.headers, "Host")
 
         def respond(status: HTTPStatus, body: bytes, ctype: str = "text/plain; charset=utf-8"):
             headers = Headers([("Content-Type", ctype), ("Content-Length", str(len(body))),
@@ -698,7 +636,7 @@ class Bridge:
         if problem:
             self.stats.refused_host += 1
             return respond(HTTPStatus.FORBIDDEN, f"forbidden: {problem}\n".encode())
-        if (_one_header(request.headers, "Upgrade") or "").lower() == "websocket":
+        if (one_header(request.headers, "Upgrade") or "").lower() == "websocket":
             origins = request.headers.get_all("Origin")
             origin, display = "", False
             if len(origins) > 1:
@@ -747,17 +685,6 @@ class Bridge:
         return respond(HTTPStatus.OK, body, ctype)
 
 
-def _is_connection_closed(exc: BaseException) -> bool:
-    from websockets.exceptions import ConnectionClosed
-    return isinstance(exc, ConnectionClosed)
-
-
-def _one_header(headers, name: str) -> str | None:
-    """A header's value; None when absent or given more than once."""
-    values = headers.get_all(name)
-    return values[0] if len(values) == 1 else None
-
-
 async def _serve(node: BridgeNode, stop: asyncio.Event) -> None:
     from websockets.asyncio.server import serve
 
@@ -781,7 +708,7 @@ def main() -> int:
         node = BridgeNode()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        spinner = threading.Thread(target=_spin, args=(executor, node), daemon=True)
+        spinner = threading.Thread(target=spin_counting_errors, args=(executor, node), daemon=True)
         spinner.start()
 
         async def run():
@@ -809,19 +736,3 @@ def main() -> int:
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
-
-
-def _spin(executor, node) -> None:
-    """rclpy's thread: spins until shutdown; an exception out of the executor is logged and counted
-    (``ros_thread_errors`` on /diagnostics) and spinning resumes, instead of the thread ending silently."""
-    while True:
-        try:
-            executor.spin()
-            return
-        except (ExternalShutdownException, KeyboardInterrupt):
-            return
-        except Exception as exc:  # noqa: BLE001 - the bridge outlives it
-            node.count("ros_thread_errors", f"{type(exc).__name__}: {exc}")
-            if not executor.context.ok():
-                return
-            time.sleep(0.05)

@@ -7,6 +7,7 @@ from __future__ import annotations
 import array
 import math
 import sys
+import time
 from collections.abc import Callable
 
 import rclpy
@@ -192,3 +193,20 @@ def spin_node(factory: Callable[[], Node], threads: int = 4) -> int:
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def spin_counting_errors(executor, node) -> None:
+    """rclpy's thread of a node served beside asyncio: spins until shutdown; an exception out of
+    the executor is counted (``node.count("ros_thread_errors", ...)``, on /diagnostics) and
+    spinning resumes, instead of the thread ending silently."""
+    while True:
+        try:
+            executor.spin()
+            return
+        except (ExternalShutdownException, KeyboardInterrupt):
+            return
+        except Exception as exc:  # noqa: BLE001 - the bridge outlives it
+            node.count("ros_thread_errors", f"{type(exc).__name__}: {exc}")
+            if not executor.context.ok():
+                return
+            time.sleep(0.05)

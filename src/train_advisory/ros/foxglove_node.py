@@ -55,24 +55,23 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from train_advisory.io import topics
-from train_advisory.ros import msg_defs, msg_json
-from train_advisory.ros.bridge_node import (
+from train_advisory.io.web_policy import (
     LOOPBACK_NAMES,
     SECURITY_HEADERS,
     TOPIC_TYPES,
     WILDCARD_HOSTS,
-    _host_list,
-    _int_at_least,
-    _is_connection_closed,
-    _is_ip,
-    _one_header,
-    _origin_list,
-    _spin,
-    _topic_list,
+    host_list_problem,
+    int_at_least,
+    is_connection_closed,
+    is_ip,
     normalise_origin,
+    one_header,
+    origin_list_problem,
     split_host,
+    topic_list_problem,
 )
-from train_advisory.ros.common import TOPIC_DIAGNOSTICS, ParameterSpec, declare, qos_for
+from train_advisory.ros import msg_defs, msg_json
+from train_advisory.ros.common import TOPIC_DIAGNOSTICS, ParameterSpec, declare, qos_for, spin_counting_errors
 from train_advisory.ros.msg_json import message_class
 
 SUBPROTOCOL = "foxglove.websocket.v1"
@@ -84,25 +83,26 @@ PARAMS = {
     "host": ParameterSpec("127.0.0.1", "address to bind (127.0.0.1: this machine only)"),
     "port": ParameterSpec(8765, "Foxglove WebSocket port (Foxglove's default 8765)"),
     "topics": ParameterSpec(list(topics.BRIDGE_READABLE), "topics offered as channels (read-only)",
-                            check=_topic_list),
+                            check=topic_list_problem),
     "max_frame_bytes": ParameterSpec(65536, "largest request accepted; larger ones get a status error",
-                                     check=_int_at_least(256)),
+                                     check=int_at_least(256)),
     "max_messages_per_s": ParameterSpec(50.0, "requests per second per client (burst of as many)", low=0.1),
-    "max_clients": ParameterSpec(32, "connections at once; more are refused with HTTP 503", check=_int_at_least(1)),
+    "max_clients": ParameterSpec(32, "connections at once; more are refused with HTTP 503", check=int_at_least(1)),
     "max_clients_per_origin": ParameterSpec(32, "connections at once from one origin (clients without an Origin "
                                                 "count as one); more are refused with HTTP 503",
-                                            check=_int_at_least(1)),
+                                            check=int_at_least(1)),
     "allowed_origins": ParameterSpec([], "browser origins (https://app.foxglove.dev, http://host:port) that may "
-                                         "connect; every other page is refused with HTTP 403", check=_origin_list),
+                                         "connect; every other page is refused with HTTP 403",
+                                    check=origin_list_problem),
     "allowed_hosts": ParameterSpec([], "Host names accepted besides 127.0.0.1, localhost, ::1 and the bound address",
-                                   check=_host_list),
+                                   check=host_list_problem),
     "allow_null_origin": ParameterSpec(False, "also accept 'Origin: null' and 'Origin: file://', what an app whose "
                                               "page is a local file (a desktop build) may send; a sandboxed iframe "
                                               "of any web page sends null too: off unless that app needs it"),
     "queue_length": ParameterSpec(100, "messages queued per client and subscription; a slow client loses its oldest",
-                                  check=_int_at_least(1)),
+                                  check=int_at_least(1)),
     "handoff_queue": ParameterSpec(1000, "ROS messages waiting for the websocket side; beyond it the oldest stream "
-                                         "messages are dropped and counted", check=_int_at_least(1)),
+                                         "messages are dropped and counted", check=int_at_least(1)),
     "diagnostics_period_s": ParameterSpec(2.0, "period of the endpoint's status on /diagnostics", low=0.1),
 }
 
@@ -333,7 +333,7 @@ class FoxgloveServer:
         try:
             await handler(client, req)
         except Exception as exc:  # noqa: BLE001 - a request the checks missed: answered, the connection stays
-            if _is_connection_closed(exc):
+            if is_connection_closed(exc):
                 raise
             self.node.count("request_errors", f"client {client.cid} op {op}: {type(exc).__name__}: {exc}")
             await self.status(client, f"{op} failed in the server: {type(exc).__name__}")
@@ -394,7 +394,7 @@ class FoxgloveServer:
             async for raw in ws:
                 await self.handle(client, raw)
         except Exception as exc:  # noqa: BLE001 - one client's failure must not reach the others
-            if not _is_connection_closed(exc):
+            if not is_connection_closed(exc):
                 self.node.get_logger().warning(f"client {client.cid}: {type(exc).__name__}: {exc}")
         finally:
             sender.cancel()
@@ -409,7 +409,7 @@ class FoxgloveServer:
         name, port = parsed
         if (port if port is not None else 80) != self.port:
             return f"Host {header[:80]!r} is not this endpoint's port {self.port}"
-        if name in self.host_names or (self.any_interface and _is_ip(name)):
+        if name in self.host_names or (self.any_interface and is_ip(name)):
             return None
         return (f"Host {name[:80]!r} is not a name of this endpoint (accepted: {', '.join(sorted(self.host_names))}"
                 f"{', IP addresses' if self.any_interface else ''}; more with allowed_hosts)")
@@ -437,11 +437,11 @@ class FoxgloveServer:
                                ("Content-Security-Policy", "default-src 'none'; frame-ancestors 'none'")])
             return Response(status.value, status.phrase, headers, body)
 
-        problem = self._host_problem(_one_header(request.headers, "Host"))
+        problem = self._host_problem(one_header(request.headers, "Host"))
         if problem:
             self.stats.refused_host += 1
             return respond(HTTPStatus.FORBIDDEN, f"forbidden: {problem}")
-        if (_one_header(request.headers, "Upgrade") or "").lower() != "websocket":
+        if (one_header(request.headers, "Upgrade") or "").lower() != "websocket":
             return respond(HTTPStatus.UPGRADE_REQUIRED, f"the Foxglove WebSocket endpoint of train-advisory: connect "
                                                         f"with the {SUBPROTOCOL} subprotocol")
         origins = request.headers.get_all("Origin")
@@ -495,7 +495,7 @@ def main() -> int:
         node = FoxgloveNode()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        spinner = threading.Thread(target=_spin, args=(executor, node), daemon=True)
+        spinner = threading.Thread(target=spin_counting_errors, args=(executor, node), daemon=True)
         spinner.start()
 
         async def run():

@@ -43,7 +43,7 @@ def foxglove_node(port: int, origins=(), params_file: str = "config/nodes.yaml",
                   ) -> NodeSpec:
     """The Foxglove endpoint as a stack node on 127.0.0.1:``port``; InputError for a bad port or
     origin (the node would refuse them too, but only after the stack had started)."""
-    from train_advisory.ros.bridge_node import normalise_origin
+    from train_advisory.io.web_policy import normalise_origin
 
     if isinstance(port, bool) or not isinstance(port, int) or not 1 <= port <= 65535:
         raise InputError("--foxglove-port", None, f"must be a TCP port in [1, 65535], got {port!r}")
