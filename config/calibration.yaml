@@ -19,3 +19,4 @@ effects:
   min_consistency: 0.75     # ... on at least this share of held-out runs
   max_effects: 3
   explained_error_pct: 0.5  # held-out error above which the residual is reported unexplained
+  determined_sd: 2.0        # a selected effect's parameter lies this many std from its neutral value

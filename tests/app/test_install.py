@@ -70,7 +70,7 @@ def test_pyproject_declares_every_runtime_dependency():
     declared = {d.split("[")[0].split(">")[0].split("=")[0].strip().lower().replace("_", "-")
                 for d in meta["dependencies"] + [x for v in meta["optional-dependencies"].values() for x in v]}
     import_names = {"numpy": "numpy", "numba": "numba", "yaml": "pyyaml", "ruamel": "ruamel.yaml", "cma": "cma",
-                    "matplotlib": "matplotlib",
+                    "matplotlib": "matplotlib", "scipy": "scipy", "threadpoolctl": "threadpoolctl",
                     "rosbags": "rosbags", "mcap": "mcap", "mcap_ros2": "mcap-ros2-support",
                     "websockets": "websockets", "cbor2": "cbor2", "distributed": "distributed",
                     "rclpy": "ros-jazzy-rclpy"}

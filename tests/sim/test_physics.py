@@ -263,5 +263,38 @@ def test_regeneration_cap_limits_the_power_fed_back_not_the_braking():
     capped = _cruise(base.with_effects(regen_max_power_w=1.0e6), start_speed_mps=70.0, u=-0.3, seconds=40.0)
     assert capped.final_speed_mps == pytest.approx(free.final_speed_mps)
     assert capped.regenerated_total_j < free.regenerated_total_j
-    fed_back_w = -(capped.power_w - base.aux_power_w)
-    assert fed_back_w.max() <= 1.0e6 + 1.0
+    to_catenary_w = -capped.power_w          # the cap is on what the catenary gets, after the auxiliaries
+    assert to_catenary_w.max() <= 1.0e6 + 1.0
+    assert to_catenary_w.max() == pytest.approx(1.0e6)
+
+
+@pytest.mark.parametrize("u, cap_w, catenary_w", [
+    # P_B = 0.2 (F_Be,max(60) + F_Bp) 60 = 4.4 MW on the electric brake alone; eta_R = 0.794,
+    # regenerated 3.4936 MW, the auxiliaries take 0.45 MW of it, 3.0436 MW are left for the catenary
+    (-0.2, 2.0e6, 2.0e6),                    # capped: the catenary gets the cap
+    (-0.2, 3.2e6, 3.0436e6),                 # a cap above the surplus does not bite (capping before the
+                                             # auxiliaries would have given 3.2 - 0.45 = 2.75 MW)
+    (-0.2, np.inf, 3.0436e6),
+    # P_B = 0.01 ... = 220 kW, regenerated 165.484 kW < P_aux: the auxiliaries use all of it and draw
+    # 284.516 kW more, even on a line that takes nothing back (cap 0)
+    (-0.01, 0.0, -284.516e3),
+])
+def test_regeneration_cap_acts_on_the_power_sent_to_the_catenary(u, cap_w, catenary_w):
+    """Hand computation: braking at a known power with auxiliaries and a cap, the catenary gets
+    min(cap, eta_R P_B - P_aux) and the auxiliaries are fed first."""
+    from train_advisory.model.energy import electric_power_w
+
+    train = simple_train().with_effects(regen_max_power_w=cap_w)
+    v = 60.0
+    e_cap = min(160e3, 7e6 / v)
+    p_b = -u * (e_cap + 250e3) * v
+    assert p_b == pytest.approx(4.4e6 if u == -0.2 else 0.22e6)
+    eta_r = 1e-8 * p_b + 0.75
+    assert eta_r * p_b - 450e3 == pytest.approx(3.0436e6 if u == -0.2 else -284.516e3)
+    # the energy model, and the engine (which inlines it) on the same state
+    direct = electric_power_w(0.0, p_b, 450e3, 8.6e-9, 0.80, 1.0, 1e-8, 0.75, 1.0, 0.0, cap_w)
+    assert -direct == pytest.approx(catenary_w)
+    sim = Simulator(flat_line(), train)
+    _, out = _derivative(sim, 1000.0, v, u)
+    assert out[kernel.I_W_EBRAKE] == pytest.approx(p_b) and out[kernel.I_W_PBRAKE] == 0.0
+    assert out[kernel.I_E_REGEN] - out[kernel.I_E_CONS] == pytest.approx(catenary_w)

@@ -6,8 +6,14 @@ out cross-validation over the identification runs. A candidate is selected when
 
 - the mean held-out error drops by at least ``min_reduction_pct`` against the model without it,
 - the held-out error drops on at least ``min_consistency`` of the runs (one lucky run is no
-  evidence), and
-- its fitted parameters are not stuck at a bound of their plausible range.
+  evidence),
+- its fitted parameters are not stuck at a bound of their plausible range, and
+- they are determined: each lies at least ``determined_sd`` standard deviations (from the
+  Jacobian at the optimum, with the base parameters it trades with free:
+  :attr:`~train_advisory.calibration.identification.Identification.std`) from the value at which
+  the term is absent (``EffectParameter.neutral``; for a cap that is infinite, from 0: the cap
+  itself must be known to within half its value). A term whose size the data cannot tell from
+  zero is not named, however much it lowers the error.
 
 Selection is greedy: the best candidate is added, then the others are judged again on top of it,
 until none passes (at most ``max_effects``). Held-out runs make a fit of the noise pay: an effect
@@ -49,6 +55,7 @@ class SearchSettings:
     bic_sample_m: float = 2000.0
     explained_error_pct: float = 0.5    # held-out error above which the residual is unexplained
     smooth_window_m: float = 5000.0
+    determined_sd: float = 2.0          # an effect's parameter this many std from its neutral value
 
 
 @dataclass(frozen=True)
@@ -65,6 +72,9 @@ class CandidateEvidence:
     identifiable: bool
     selected: bool = False
     reason: str = ""
+    parameter_std: dict[str, float] = field(default_factory=dict)   # of ``parameters``, same units
+    determined: bool = True          # every parameter >= determined_sd std from its neutral value
+    trades_with: list = field(default_factory=list)   # (its parameter, another, rho) with |rho| >= 0.8
 
     @property
     def score(self) -> float:
@@ -110,6 +120,15 @@ def _scanned_start(models: list[RunModel], current: Identification, cand: Effect
         if cost < best_cost:
             best, best_cost = trial, cost
     return Identification(current.train, current.values, {**current.effect_values, cand.id: best}, current.fit)
+
+
+def _determined(value: float, std: float, neutral: float, z: float) -> bool:
+    """``value`` is at least ``z`` standard deviations from ``neutral`` (from 0 when the neutral
+    value is infinite: a cap); an unknown (NaN) std determines nothing."""
+    if not np.isfinite(std):
+        return False
+    distance = abs(value - neutral) if np.isfinite(neutral) else abs(value)
+    return distance >= z * std
 
 
 def _bic(models: list[RunModel], train: Train, k: int, sample_m: float) -> float:
@@ -176,10 +195,16 @@ def search(models: list[RunModel], nominal: Train, calibrated: Identification,
             values = fit.effect_values[cand.id]
             at_bound = any(abs(values[p.name] - b) <= 1e-3 * p.scale for p in cand.parameters
                            for b in (p.lower, p.upper)) and reduction > 0
+            std = fit.std
+            p_std = {p.name: float(std.get(p.name, np.nan)) for p in cand.parameters}
+            own = {p.name for p in cand.parameters}
+            trades = [t for t in fit.strong_correlations() if t[0] in own or t[1] in own]
+            undetermined = [p for p in cand.parameters if not _determined(values[p.name], p_std[p.name], p.neutral,
+                                                                          settings.determined_sd)]
             bic = _bic(models, fit.train, k_base + sum(len(c.parameters) for c in effects), settings.bic_sample_m)
             fit_err = float(np.mean([m.error(fit.train) for m in models]) * 100)
             ok = (cand.identifiable and reduction >= settings.min_reduction_pct
-                  and improved >= settings.min_consistency and not at_bound)
+                  and improved >= settings.min_consistency and not at_bound and not undetermined)
             if not cand.identifiable:
                 reason = "no energy signature under the inverse method: not identifiable from these data"
             elif reduction < settings.min_reduction_pct:
@@ -188,13 +213,18 @@ def search(models: list[RunModel], nominal: Train, calibrated: Identification,
                 reason = f"improves only {improved:.0%} of held-out runs"
             elif at_bound:
                 reason = "fitted parameter at the bound of its plausible range"
+            elif undetermined:
+                p = undetermined[0]
+                reason = (f"{p.name} = {values[p.name]:.4g} not determined: std {p_std[p.name]:.3g}, "
+                          f"less than {settings.determined_sd:g} std from its neutral value")
             else:
                 reason = "passes"
             evidence.append((ok, fit, cv, CandidateEvidence(
                 id=cand.id, parameters=values, fit_error_pct=fit_err, cv_error_pct=float(cv.mean() * 100),
                 base_cv_error_pct=float(base_cv.mean() * 100), error_reduction_pct=float(reduction),
                 improved_runs=improved, delta_bic=float(bic - bic_base), at_bound=bool(at_bound),
-                identifiable=cand.identifiable, reason=reason)))
+                identifiable=cand.identifiable, reason=reason, parameter_std=p_std,
+                determined=not undetermined, trades_with=trades)))
         passing = [e for e in evidence if e[0]]
         best = max(passing, key=lambda e: e[3].error_reduction_pct) if passing else None
         round_ev = []

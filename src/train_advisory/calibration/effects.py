@@ -15,6 +15,7 @@ the reconstructed traction force, reported for a human to judge.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -28,6 +29,7 @@ class EffectParameter:
     scale: float       # a plausible size of the parameter (the fit's unit step)
     lower: float
     upper: float
+    neutral: float = 0.0   # the value at which the term is absent (inf: a cap that never bites)
 
 
 @dataclass(frozen=True)
@@ -66,17 +68,19 @@ def library(nominal: Train) -> tuple[EffectCandidate, ...]:
         EffectCandidate("aux_power_traction", "auxiliaries draw k P_T more under traction (cooling)",
                         (EffectParameter("aux_per_traction_power", 0.0, 0.01, 0.0, 0.3),), _effects),
         EffectCandidate("regen_limit", "power fed back to the catenary is capped (not receptive)",
-                        (EffectParameter("regen_max_power_w", 0.8 * p_regen, 0.1 * p_regen, 0.0, 2.0 * p_regen),),
+                        (EffectParameter("regen_max_power_w", 0.8 * p_regen, 0.1 * p_regen, 0.0, 2.0 * p_regen,
+                                         math.inf),),
                         _effects),
         EffectCandidate("curve_resistance", "curve resistance coefficient k of m g k / R wrong or missing",
-                        (EffectParameter("curve_resistance_k_m", nominal.curve_resistance_k_m, 0.3, 0.0, 10.0),),
+                        (EffectParameter("curve_resistance_k_m", nominal.curve_resistance_k_m, 0.3, 0.0, 10.0,
+                                         nominal.curve_resistance_k_m),),
                         _curve),
         EffectCandidate("wind_offset", "an along-track wind the forecast does not have (+ tailwind)",
                         (EffectParameter("wind_offset_mps", 0.0, 1.0, -20.0, 20.0),), _effects),
         EffectCandidate("meter_delay", "the energy meter's clock lags the kinematics",
                         (EffectParameter("meter_delay_s", 0.0, 1.0, -30.0, 30.0),), _effects),
         EffectCandidate("adhesion_limit", "traction force capped below the motors' capacity (wet rail)",
-                        (EffectParameter("adhesion_max_force_n", f_max, 0.05 * f_max, 0.2 * f_max, f_max),),
+                        (EffectParameter("adhesion_max_force_n", f_max, 0.05 * f_max, 0.2 * f_max, f_max, f_max),),
                         _effects, identifiable=False),
         EffectCandidate("speed_dependent_efficiency", "traction efficiency eta_T gains e v",
                         (EffectParameter("traction_efficiency_per_mps", 0.0, 2e-4, -3e-3, 3e-3),), _effects),

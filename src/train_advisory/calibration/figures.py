@@ -158,6 +158,9 @@ def write_markdown(report: CalibrationReport, out: Path, files: dict[str, Path])
     def f(x):
         return "–" if x is None else f"{x:.2f}"
 
+    def sd(x):
+        return "–" if x is None or not np.isfinite(x) else f"{x:.2g}"
+
     lines = ["# Calibration report", "",
              f"Identification runs: {', '.join(d['runs']['identification'])}  ",
              f"Validation runs: {', '.join(d['runs']['validation']) or 'none'}", ""]
@@ -183,22 +186,38 @@ def write_markdown(report: CalibrationReport, out: Path, files: dict[str, Path])
         lines.append("- no effect selected")
     lines.append(f"- residual unexplained: **{fx['unexplained']}** "
                  f"(structure ratio {fx['residual_structure_ratio']:.1f}) {' '.join(fx['notes'])}")
-    lines += ["", "| candidate | held-out error reduction % | runs improved | ΔBIC | parameters | verdict |",
-              "|---|---|---|---|---|---|"]
+    lines += ["", "| candidate | held-out error reduction % | runs improved | ΔBIC | parameters (± std) | trades with "
+              "(\\|ρ\\| ≥ 0.8) | verdict |", "|---|---|---|---|---|---|---|"]
     for c in fx["candidates"]:
-        params = ", ".join(f"{k} = {v:.4g}" for k, v in c["parameters"].items())
+        ev = c["evidence"]
+        params = ", ".join(f"{k} = {v:.4g} ± {sd(ev['parameter_std'].get(k))}" for k, v in c["parameters"].items())
+        trades = ", ".join(f"{t['b'] if t['a'] in c['parameters'] else t['a']} {t['rho']:+.2f}"
+                           for t in ev["trades_with"]) or "–"
         verdict = "**selected**" if c["selected"] else c["reason"]
-        lines.append(f"| {c['id']} | {c['error_reduction_pct']:.1f} | {c['evidence']['improved_runs']:.0%} | "
-                     f"{c['evidence']['delta_bic']:.0f} | {params} | {verdict} |")
-    lines += ["", "## Parameters", "", "| parameter | nominal | identified | with effects | sensitivity ±10 % |",
-              "|---|---|---|---|---|"]
-    for n in d["parameters"]["identified"]:
-        lines.append(f"| {DESCRIPTIONS[n]} | {d['parameters']['nominal'][n]:.5g} | "
-                     f"{d['parameters']['identified'][n]:.5g} | {d['parameters']['with_effects'][n]:.5g} | "
+        lines.append(f"| {c['id']} | {c['error_reduction_pct']:.1f} | {ev['improved_runs']:.0%} | "
+                     f"{ev['delta_bic']:.0f} | {params} | {trades} | {verdict} |")
+    par = d["parameters"]
+    lines += ["", "## Parameters", "",
+              "Standard deviations (±) from the Jacobian at the optimum, one independent residual per "
+              "2 km of line; the efficiency lines are fitted within (0, 1] at zero and full power.", "",
+              "| parameter | nominal | identified | ± | with effects | ± | sensitivity ±10 % |",
+              "|---|---|---|---|---|---|---|"]
+    for n in par["identified"]:
+        lines.append(f"| {DESCRIPTIONS[n]} | {par['nominal'][n]:.5g} | {par['identified'][n]:.5g} | "
+                     f"{sd(par['std'][n])} | {par['with_effects'][n]:.5g} | {sd(par['std_with_effects'].get(n))} | "
                      f"{d['sensitivity'][n]:.2f} % |")
     for n in ("curve_resistance_k_m", "traction_efficiency_factor", "recovery_efficiency_factor"):
-        lines.append(f"| {DESCRIPTIONS[n]} | {d['sensitivity_detail'][n]['nominal']:.5g} | (not identified) | | "
+        lines.append(f"| {DESCRIPTIONS[n]} | {d['sensitivity_detail'][n]['nominal']:.5g} | (not identified) | | | | "
                      f"{d['sensitivity'][n]:.2f} % |")
+    for e in sel:
+        for k, v in e["parameters"].items():
+            lines.append(f"| effect {e['id']}: {k} | – | | | {v:.5g} | {sd(e['evidence']['parameter_std'].get(k))} | |")
+    corr = par["correlations"]
+    lines += ["", f"## Parameters that trade (|correlation| ≥ {corr['threshold']:g})", ""]
+    for label in ("identified", "with_effects"):
+        pairs = corr[label]
+        text = ", ".join(f"{p['a']} / {p['b']} {p['rho']:+.2f}" for p in pairs) or "none"
+        lines.append(f"- {label.replace('_', ' ')}: {text}")
     lines += ["", "## Figures", ""]
     for key, path in files.items():
         if path.suffix == ".png":

@@ -8,7 +8,12 @@ identification of the energy model's parameters, regularised toward the nominal 
   moves by ±10 %.
 - Identification: the 8 calibration parameters minimise ``sum_runs err^2 + weight sum_i x_i^2``,
   with ``theta_i = theta_i,nominal (1 + prior_i x_i)``: the second term is the compromise against
-  over-fitting (parameters move from the nominal only as far as the data insist).
+  over-fitting (parameters move from the nominal only as far as the data insist). The fit's own
+  coordinates for each efficiency line are its values at zero and at full power, boxed within
+  ``efficiency_range``: the line stays in (0, 1] over the train's whole power range by
+  construction, and the calibrated train file passes the loader (:class:`_Coordinates`).
+- Uncertainty: the parameters' covariance from the Jacobian at the optimum, in physical units
+  (:attr:`Identification.std`, :meth:`Identification.strong_correlations`).
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from train_advisory.calibration.effects import EffectCandidate
-from train_advisory.calibration.fitting import FitResult, least_squares
+from train_advisory.calibration.fitting import FitResult, correlation, least_squares, standard_deviations
 from train_advisory.calibration.inverse import Kinematics, net_energy_at, smooth_kinematics
 from train_advisory.io.measured_run import MeasuredRun
 from train_advisory.model.train import Davis, LinearEfficiency, Train
@@ -157,17 +162,33 @@ def sensitivity(models: list[RunModel], train: Train, step: float = 0.10) -> lis
 
 
 # -- identification ---------------------------------------------------------------------------------
+# The efficiency lines the fit may reach: within (0, 1] at both ends of the train's power range
+# (a line is then inside over the whole range). The margin under 1 keeps a*P_max + b <= 1 after
+# rounding, so the train loader accepts the calibrated file.
+ETA_RANGE = (0.05, 1.0 - 1e-12)
+EFFICIENCY_PAIRS = (("a_eta", "b_eta", "traction"), ("c_eta", "d_eta", "recovery"))   # slope, intercept
+CORRELATION_REPORTED = 0.8   # |rho| from which a pair of parameters is reported as trading
+
+
 @dataclass(frozen=True)
 class CalibrationSettings:
     """How far each parameter may plausibly move (relative prior spread) and how strongly the fit
     is pulled back to the nominal value (``regularisation``: the cost of one prior spread, in
-    units of squared relative energy error summed over runs)."""
+    units of squared relative energy error summed over runs).
+
+    ``efficiency_range``: each efficiency line stays within it at zero and at the train's full
+    power (traction: ``traction.max_power_w``, recovery: ``electric_brake.max_power_w``).
+    ``independent_sample_m``: one independent residual per this much of line, for the
+    parameters' covariance (the cumulative-energy residual is strongly correlated along a run;
+    the effect search's BIC makes the same assumption)."""
 
     prior: dict = field(default_factory=lambda: {
         "a_n": 0.3, "b_n_per_mps": 0.3, "c_n_per_mps2": 0.2, "a_eta": 0.5, "b_eta": 0.05,
         "c_eta": 0.5, "d_eta": 0.1, "aux_power_w": 0.3})
     regularisation: float = 1e-5
     bound_sd: float = 3.0      # no parameter leaves nominal * (1 +- bound_sd * prior)
+    efficiency_range: tuple[float, float] = ETA_RANGE
+    independent_sample_m: float = 2000.0
 
 
 @dataclass(frozen=True)
@@ -176,6 +197,110 @@ class Identification:
     values: dict[str, float]         # the calibrated parameters
     effect_values: dict[str, dict[str, float]]   # effect id -> its parameters
     fit: FitResult
+    names: tuple[str, ...] = ()      # the fitted parameters: CALIBRATED, then the effects' (their field names)
+    covariance: np.ndarray | None = None   # of ``names``, physical units
+
+    @property
+    def std(self) -> dict[str, float]:
+        """Standard deviation of each fitted parameter, physical units (from the Jacobian at the optimum)."""
+        if self.covariance is None:
+            return {}
+        return dict(zip(self.names, standard_deviations(self.covariance).tolist()))
+
+    @property
+    def correlation(self) -> np.ndarray | None:
+        return None if self.covariance is None else correlation(self.covariance)
+
+    def strong_correlations(self, threshold: float = CORRELATION_REPORTED) -> list[tuple[str, str, float]]:
+        """The pairs of parameters that trade, ``|rho| >= threshold``, strongest first."""
+        rho = self.correlation
+        if rho is None:
+            return []
+        pairs = [(self.names[i], self.names[j], float(rho[i, j])) for i in range(len(self.names))
+                 for j in range(i + 1, len(self.names)) if abs(rho[i, j]) >= threshold]
+        return sorted(pairs, key=lambda p: -abs(p[2]))
+
+
+class _Coordinates:
+    """The fit's variables ``z`` and their affine map to the physical parameters, ``theta = theta_0 + M z``.
+
+    Davis A, B, C and P_aux: ``theta = theta_0 (1 + prior z)`` (z is the relative change in prior
+    spreads). Each efficiency line ``eta(P) = s P + i`` is fitted by its values at both ends of the
+    power range: ``i = eta(0)`` (z = the intercept's change in prior spreads, as for the others) and
+    ``eta(P_max)`` (z = its change in units of ``|s_0| prior_s P_max``), so the box bounds on z keep
+    the line within ``efficiency_range`` over the whole range, exactly, as constraints of the fit.
+    The regularisation still pays for the relative changes of the slope and the intercept
+    (:meth:`prior_x`), a linear function of z: the objective is the paper's."""
+
+    def __init__(self, nominal: Train, settings: CalibrationSettings, eff_params):
+        names = CALIBRATED
+        n = len(names)
+        theta0 = np.array([get_parameter(nominal, k) for k in names])
+        prior = np.array([settings.prior[k] for k in names])
+        sd = settings.bound_sd
+        sigma = theta0 * prior                  # one prior spread, physical (signed)
+        self.theta0 = theta0
+        self.m = np.diag(sigma)
+        self.to_x = np.eye(n)                   # x (relative change in prior spreads) = to_x z
+        self.lo, self.hi = np.full(n, -sd), np.full(n, sd)
+        for j, k in enumerate(names):           # Davis, auxiliaries: never negative (the loader's rule)
+            if k not in ("a_eta", "b_eta", "c_eta", "d_eta") and sigma[j] > 0:
+                self.lo[j] = max(self.lo[j], -theta0[j] / sigma[j])
+        eta_lo, eta_hi = settings.efficiency_range
+        for slope, intercept, label in EFFICIENCY_PAIRS:
+            ja, jb = names.index(slope), names.index(intercept)
+            p_max = (nominal.traction.max_power_w if label == "traction" else nominal.electric_brake.max_power_w)
+            s0, i0 = theta0[ja], theta0[jb]
+            sig_i = abs(sigma[jb]) if sigma[jb] != 0 else 1e-3
+            if p_max <= 0:                      # no power range (no electric brake): the intercept alone
+                self.lo[ja], self.hi[ja] = -sd, sd
+                self.lo[jb] = max(-sd, (eta_lo - i0) / sig_i)
+                self.hi[jb] = min(sd, (eta_hi - i0) / sig_i)
+                self.m[jb, jb] = sig_i
+                continue
+            sig_s = abs(sigma[ja]) if sigma[ja] != 0 else sig_i / p_max
+            sig_end = sig_s * p_max             # the unit of eta(P_max)
+            end0 = s0 * p_max + i0
+            self.m[jb, :] = 0.0
+            self.m[jb, jb] = sig_i
+            self.m[ja, :] = 0.0
+            self.m[ja, ja] = sig_end / p_max
+            self.m[ja, jb] = -sig_i / p_max
+            # x_slope = (s - s0) / sigma_s, signed as theta_0 (1 + prior x)
+            sig_s_signed = sigma[ja] if sigma[ja] != 0 else sig_s
+            self.to_x[ja, :] = self.m[ja, :] / sig_s_signed
+            self.to_x[jb, :] = self.m[jb, :] / (sigma[jb] if sigma[jb] != 0 else sig_i)
+            # bounds: the intercept as before, inside the range; the end value where the old box's
+            # corners could take it, inside the range
+            self.lo[jb] = max(-sd, (eta_lo - i0) / sig_i)
+            self.hi[jb] = min(sd, (eta_hi - i0) / sig_i)
+            reach = sd * (sig_s * p_max + sig_i)
+            self.lo[ja] = (max(end0 - reach, eta_lo) - end0) / sig_end
+            self.hi[ja] = (min(end0 + reach, eta_hi) - end0) / sig_end
+            if not (self.lo[jb] < self.hi[jb] and self.lo[ja] < self.hi[ja]):
+                raise ValueError(f"the nominal {label} efficiency ({i0:.3f} at 0 W, {end0:.3f} at "
+                                 f"{p_max / 1e3:.0f} kW) leaves no room within {eta_lo:g}-{eta_hi:g}")
+        # the effects' parameters: p = start + scale z
+        k = len(eff_params)
+        self.n_base = n
+        self.names = tuple(names) + tuple(p.name for _, p in eff_params)
+        full = np.zeros((n + k, n + k))
+        full[:n, :n] = self.m
+        for i, (_, p) in enumerate(eff_params):
+            full[n + i, n + i] = p.scale
+        self.m_full = full
+        self.offset = np.concatenate([theta0, [p.start for _, p in eff_params]])
+        self.lo = np.concatenate([self.lo, [(p.lower - p.start) / p.scale for _, p in eff_params]])
+        self.hi = np.concatenate([self.hi, [(p.upper - p.start) / p.scale for _, p in eff_params]])
+
+    def physical(self, z: np.ndarray) -> np.ndarray:
+        return self.offset + self.m_full @ z
+
+    def prior_x(self, z: np.ndarray) -> np.ndarray:
+        return self.to_x @ z[:self.n_base]
+
+    def z_of(self, theta: np.ndarray) -> np.ndarray:
+        return np.linalg.lstsq(self.m_full, theta - self.offset, rcond=None)[0]
 
 
 def identify(models: list[RunModel], nominal: Train, settings: CalibrationSettings | None = None,
@@ -184,41 +309,42 @@ def identify(models: list[RunModel], nominal: Train, settings: CalibrationSettin
     """Fit the 8 calibration parameters (and the parameters of ``effects``) on ``models``."""
     settings = settings or CalibrationSettings()
     names = CALIBRATED
-    theta0 = np.array([get_parameter(nominal, n) for n in names])
-    prior = np.array([settings.prior[n] for n in names])
     eff_params = [(c, p) for c in effects for p in c.parameters]
+    coords = _Coordinates(nominal, settings, eff_params)
     n_base = len(names)
     lam = np.sqrt(settings.regularisation)
 
-    def build(x: np.ndarray) -> Train:
-        train = with_parameters(nominal, dict(zip(names, theta0 * (1.0 + prior * x[:n_base]))))
+    def build(z: np.ndarray) -> tuple[Train, np.ndarray]:
+        theta = coords.physical(z)
+        train = with_parameters(nominal, dict(zip(names, theta[:n_base].tolist())))
         for c in effects:
-            vals = {p.name: float(p.start + p.scale * x[n_base + i])
-                    for i, (cc, p) in enumerate(eff_params) if cc is c}
+            vals = {p.name: float(theta[n_base + i]) for i, (cc, p) in enumerate(eff_params) if cc is c}
             train = c.apply(train, vals)
-        return train
+        return train, theta
 
-    def residuals(x: np.ndarray) -> np.ndarray:
-        train = build(x)
-        return np.concatenate([m.residual(train) for m in models] + [lam * x[:n_base]])
+    def residuals(z: np.ndarray) -> np.ndarray:
+        train, _ = build(z)
+        return np.concatenate([m.residual(train) for m in models] + [lam * coords.prior_x(z)])
 
-    lo = np.concatenate([np.full(n_base, -settings.bound_sd), [(p.lower - p.start) / p.scale for _, p in eff_params]])
-    hi = np.concatenate([np.full(n_base, settings.bound_sd), [(p.upper - p.start) / p.scale for _, p in eff_params]])
-    # efficiency intercepts must keep eta <= 1: bound b and d from above
-    for j, n in enumerate(names):
-        if n in ("b_eta", "d_eta") and theta0[j] > 0:
-            hi[j] = min(hi[j], (0.99 / theta0[j] - 1.0) / prior[j])
-    x0 = np.zeros(len(lo))
+    z0 = np.zeros(len(coords.lo))
     if start is not None:
+        theta_start = coords.offset.copy()
         for j, n in enumerate(names):
-            x0[j] = (start.values[n] / theta0[j] - 1.0) / prior[j]
+            theta_start[j] = start.values[n]
         for i, (c, p) in enumerate(eff_params):
             if c.id in start.effect_values:
-                x0[n_base + i] = (start.effect_values[c.id][p.name] - p.start) / p.scale
-    fit = least_squares(residuals, np.clip(x0, lo, hi), lo, hi, max_iter=max_iter)
-    train = build(fit.x)
-    values = dict(zip(names, (theta0 * (1.0 + prior * fit.x[:n_base])).tolist()))
+                theta_start[n_base + i] = start.effect_values[c.id][p.name]
+        z0 = coords.z_of(theta_start)
+    fit = least_squares(residuals, np.clip(z0, coords.lo, coords.hi), coords.lo, coords.hi, max_iter=max_iter)
+    train, theta = build(fit.x)
+    values = dict(zip(names, theta[:n_base].tolist()))
     effect_values: dict[str, dict[str, float]] = {}
     for i, (c, p) in enumerate(eff_params):
-        effect_values.setdefault(c.id, {})[p.name] = float(p.start + p.scale * fit.x[n_base + i])
-    return Identification(train, values, effect_values, fit)
+        effect_values.setdefault(c.id, {})[p.name] = float(theta[n_base + i])
+    # covariance: s^2 (J^T J)^-1 in z, s^2 the data residual per independent sample, then physical
+    data = fit.residual[:-n_base] if n_base else fit.residual
+    n_independent = sum(max((m.sample_position_m[-1] - m.sample_position_m[0]) / settings.independent_sample_m, 1.0)
+                        for m in models)
+    s2 = float(data @ data) / max(n_independent - len(fit.x), 1.0)
+    cov = coords.m_full @ fit.covariance(s2) @ coords.m_full.T
+    return Identification(train, values, effect_values, fit, coords.names, cov)

@@ -23,6 +23,7 @@ from train_advisory.calibration.effect_search import SearchResult, SearchSetting
 from train_advisory.calibration.effects import library
 from train_advisory.calibration.identification import (
     CALIBRATED,
+    CORRELATION_REPORTED,
     DESCRIPTIONS,
     CalibrationSettings,
     Identification,
@@ -99,7 +100,9 @@ class CalibrationReport:
         def evidence(e):
             return {"error_reduction_pct": e.error_reduction_pct, "held_out_error_pct": e.cv_error_pct,
                     "held_out_error_without_pct": e.base_cv_error_pct, "improved_runs": e.improved_runs,
-                    "delta_bic": e.delta_bic, "fit_error_pct": e.fit_error_pct, "at_bound": e.at_bound}
+                    "delta_bic": e.delta_bic, "fit_error_pct": e.fit_error_pct, "at_bound": e.at_bound,
+                    "parameter_std": e.parameter_std, "determined": e.determined,
+                    "trades_with": [{"a": a, "b": b, "rho": rho} for a, b, rho in e.trades_with]}
 
         last = {}
         for rnd in s.rounds:      # the latest round each candidate was judged in
@@ -115,7 +118,18 @@ class CalibrationReport:
                      "rejected": [{"bag": e.source, "field": e.field, "problem": e.problem} for e in self.rejected]},
             "parameters": {"nominal": parameters_of(self.nominal), "identified": dict(self.calibrated.values),
                            "with_effects": dict(s.final.values),
-                           "descriptions": {n: DESCRIPTIONS[n] for n in CALIBRATED}},
+                           "descriptions": {n: DESCRIPTIONS[n] for n in CALIBRATED},
+                           # standard deviations from the Jacobian at the optimum, physical units
+                           "std": {n: self.calibrated.std[n] for n in CALIBRATED},
+                           "std_with_effects": s.final.std,
+                           "correlations": {"threshold": CORRELATION_REPORTED,
+                                            "identified": _pairs(self.calibrated),
+                                            "with_effects": _pairs(s.final)},
+                           "correlation_matrix": {"names": list(s.final.names),
+                                                  "rho": s.final.correlation.tolist()
+                                                  if s.final.correlation is not None else None},
+                           "fit": {"identified": _fit_summary(self.calibrated),
+                                   "with_effects": _fit_summary(s.final)}},
             "sensitivity": {r.parameter: r.magnitude_pct for r in self.sensitivity},
             "sensitivity_detail": {r.parameter: {"nominal": r.nominal, "minus_10_pct": r.minus_pct,
                                                  "plus_10_pct": r.plus_pct} for r in self.sensitivity},
@@ -134,6 +148,22 @@ class CalibrationReport:
             "inverse_method": self.inverse_fit,
             "calibrate_wall_s": self.wall_s,
         }
+
+
+def _pairs(ident: Identification) -> list[dict]:
+    return [{"a": a, "b": b, "rho": rho} for a, b, rho in ident.strong_correlations(CORRELATION_REPORTED)]
+
+
+# the fit's coordinates for the efficiency lines are their values at both ends of the power range
+_COORDINATES = {"a_eta": "eta_T at full power", "b_eta": "eta_T at 0 W", "c_eta": "eta_R at full power",
+                "d_eta": "eta_R at 0 W"}
+
+
+def _fit_summary(ident: Identification) -> dict:
+    f = ident.fit
+    return {"method": "scipy.optimize.least_squares (trf)", "iterations": f.iterations,
+            "evaluations": f.evaluations, "converged": f.converged,
+            "at_bound": [_COORDINATES.get(n, n) for n, a in zip(ident.names, f.active) if a != 0]}
 
 
 def calibrate_runs(identification: list[MeasuredRun], validation: list[MeasuredRun], nominal: Train,
@@ -198,14 +228,15 @@ def load_settings(path: str | Path) -> tuple[CalibrationSettings, SearchSettings
         prior=prior,
         regularisation=ident.number("regularisation", default.regularisation, minimum=0.0),
         bound_sd=ident.number("bound_sd", default.bound_sd, minimum=0.0, exclusive=True))
-    fx = top.section("effects", {"min_reduction_pct", "min_consistency", "max_effects", "explained_error_pct"},
-                     required=False)
+    fx = top.section("effects", {"min_reduction_pct", "min_consistency", "max_effects", "explained_error_pct",
+                                 "determined_sd"}, required=False)
     sd = SearchSettings()
     search_settings = SearchSettings(
         min_reduction_pct=fx.number("min_reduction_pct", sd.min_reduction_pct, minimum=0.0, maximum=100.0),
         min_consistency=fx.number("min_consistency", sd.min_consistency, minimum=0.0, maximum=1.0),
         max_effects=fx.integer("max_effects", sd.max_effects, minimum=0),
-        explained_error_pct=fx.number("explained_error_pct", sd.explained_error_pct, minimum=0.0, exclusive=True))
+        explained_error_pct=fx.number("explained_error_pct", sd.explained_error_pct, minimum=0.0, exclusive=True),
+        determined_sd=fx.number("determined_sd", sd.determined_sd, minimum=0.0))
     return cal, search_settings
 
 

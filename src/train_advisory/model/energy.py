@@ -2,6 +2,15 @@
 
 Traction draws ``P_T / eta_T(P_T) + P_aux``; electric braking returns ``eta_R(P_B) P_B`` and the
 auxiliaries still draw ``P_aux``; coasting draws ``P_aux``. Positive = drawn from the catenary.
+
+A line that is not fully receptive (``ModelEffects.regen_max_power_w``) caps what goes *to the
+catenary*: the train's own auxiliaries are fed first from what the electric brake regenerates, and
+only the surplus ``eta_R P_B - P_aux`` fed back is capped (the rest is burnt in the rheostats).
+
+The efficiency lines of a loaded train lie in (0, 1] over its power range (the train loader checks
+both ends, calibration fits them inside it): the guards below are for the paper's correction
+factors and the speed-dependent term, which can push a product outside; they never act on a
+calibrated line.
 """
 
 from __future__ import annotations
@@ -42,12 +51,16 @@ def electric_power_w(traction_power_w, electric_brake_power_w, aux_power_w,
     """Net electric power at the pantograph (eqs. 9-10): + drawn, - fed back.
 
     Beyond the paper (``ModelEffects``): auxiliaries that draw ``aux_per_traction_power * P_T``
-    on top of ``P_aux``, and a cap ``regen_max_power_w`` on what the catenary takes back."""
+    on top of ``P_aux``, and a cap ``regen_max_power_w`` on the power the catenary takes back,
+    applied after the auxiliaries are netted: braking at ``P_B`` feeds the catenary
+    ``min(regen_max, eta_R P_B - P_aux)`` when the regenerated power exceeds the auxiliaries',
+    and draws ``P_aux - eta_R P_B`` otherwise (no cap is involved)."""
     power = aux_power_w
     if traction_power_w > 0.0:
         power += traction_power_w / traction_efficiency(a_per_w, b, traction_factor, traction_power_w)
         power += aux_per_traction_power * traction_power_w
     if electric_brake_power_w > 0.0:
-        fed_back = recovery_efficiency(c_per_w, d, recovery_factor, electric_brake_power_w) * electric_brake_power_w
-        power -= fed_back if fed_back < regen_max_power_w else regen_max_power_w
+        power -= recovery_efficiency(c_per_w, d, recovery_factor, electric_brake_power_w) * electric_brake_power_w
+        if power < -regen_max_power_w:   # what goes to the catenary, not what the brake regenerates
+            power = -regen_max_power_w
     return power

@@ -64,7 +64,9 @@ class ModelEffects:
     - ``mass_offset_kg``: the actual mass is the declared one plus this offset.
     - ``aux_per_traction_power``: auxiliaries draw ``P_aux + k P_T`` (cooling that follows traction).
     - ``regen_max_power_w``: electric power fed back to the catenary is capped (not receptive);
-      the braking force is unchanged, the surplus is burnt in the rheostats.
+      the cap is on what the catenary gets, after the train's own auxiliaries have taken what they
+      need of the regenerated power; the braking force is unchanged, the surplus is burnt in the
+      rheostats.
     - ``wind_offset_mps``: along-track wind the forecast does not have (+ tailwind).
     - ``meter_delay_s``: the energy meter's clock lags the kinematics by this much. A measurement
       term: calibration shifts the meter by it, the simulator and optimiser do not use it.

@@ -210,7 +210,9 @@ def ebrake_capacity_n(p, v):
 
 @jit_inline
 def pantograph_power_w(p, fx, traction_n, ebrake_n, speed):
-    """Electric power at the pantograph for these forces at this speed (+ drawn)."""
+    """Electric power at the pantograph for these forces at this speed (+ drawn): the one place
+    the engine computes it (``model.energy.electric_power_w``, inlined; a regeneration cap there
+    acts on what is fed to the catenary, after the auxiliaries)."""
     if fx is None:
         return electric_power_w(traction_n * speed, ebrake_n * speed, p.aux_power_w, p.eta_t_a_per_w, p.eta_t_b,
                                 p.eta_t_factor, p.eta_r_c_per_w, p.eta_r_d, p.eta_r_factor)
