@@ -250,8 +250,10 @@ def _accel_power(tp, pieces, p, s, v, u):
     p_b = f_e * v
     if p_b > 0.0:
         eta = min(max((tp[T_REC_C] * p_b + tp[T_REC_D]) * tp[T_REC_F], 0.0), 1.0)
-        fed = eta * p_b
-        power -= fed if fed < tp[T_REGEN_MAX] else tp[T_REGEN_MAX]
+        power -= eta * p_b
+        # the cap is on what the catenary takes back, after the auxiliaries are fed
+        if power < -tp[T_REGEN_MAX]:
+            power = -tp[T_REGEN_MAX]
     return accel, power
 
 
