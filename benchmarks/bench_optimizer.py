@@ -48,6 +48,13 @@ def plan_case(sim, origin, destination, running_time, settings, reference: bool)
         "baseline_energy_kwh": round(base, 2), "saving_pct": round(100 * (1 - result.energy_kwh / base), 2),
         "feasible": result.residuals.feasible,
     }
+    if result.driveability is not None:   # issue #11: driveability and what it costs
+        d = result.driveability
+        out.update(driveable=d.meets_rule, n_phases=len(d.phases), changes_per_min=round(d.changes_per_min, 3),
+                   short_phase_share=round(d.short_share, 3),
+                   free_energy_kwh=None if result.free_energy_kwh is None else round(result.free_energy_kwh, 2),
+                   driveability_cost_pct=None if result.driveability_cost_pct is None
+                   else round(result.driveability_cost_pct, 3))
     if reference:
         t0 = time.perf_counter()
         cert = certify(problem, REFERENCE_GRID)
