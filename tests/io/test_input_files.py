@@ -187,7 +187,8 @@ def test_an_unknown_key_is_an_error_naming_the_file_and_the_key(tmp_path, kind, 
 def test_the_unknown_key_message_lists_the_allowed_keys(tmp_path):
     err = _error("optimiser_settings", _write(tmp_path, "optimiser_settings",
                                               _edited("optimiser_settings", _set("time_budget", 5))))
-    assert err.problem == "unknown key at top level (allowed: phases, popsize, seed, time_budget_s, tol_sigma)"
+    assert err.problem == ("unknown key at top level (allowed: driveability, phases, popsize, seed, time_budget_s, "
+                           "tol_sigma)")
 
 
 def test_documentation_keys_and_ttobench_keys_we_ignore_are_accepted(tmp_path):

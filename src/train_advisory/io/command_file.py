@@ -13,7 +13,7 @@ from train_advisory.model.line import MAX_LINE_LENGTH_M, Chainage, Direction
 COMMAND_KEYS = {"start_m", "segment_length_m", "u"}
 # what `train-advisory optimize` writes to plan.json (one journey or its legs); only the segments are read
 PLAN_KEYS = {"journey_id", "line_id", "train_id", "direction", "origin_m", "destination_m", "start_time_s",
-             "scheduled_arrival_s", "segment_length_m", "totals", "legs", "segments"}
+             "scheduled_arrival_s", "segment_length_m", "totals", "legs", "phases", "segments"}
 PLAN_SEGMENT_KEYS = {"start_m", "end_m", "u", "speed_mps", "passing_time_s", "exit_speed_mps", "exit_time_s", "leg"}
 SEGMENT_HINT = "each segment needs numeric start_m, end_m and u"
 LENGTH_TOLERANCE_M = 2e-3   # plan.json rounds positions to the millimetre

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from train_advisory.errors import InputError
+from train_advisory.io import topics
 from train_advisory.io.measured_run import MeasuredRun
 from train_advisory.sim.simulator import Trajectory
 
@@ -45,13 +46,13 @@ def measured_journey(run: MeasuredRun) -> MeasuredJourney:
     t, s, v = run.state_t_s, run.position_m, run.speed_mps
     moving = np.flatnonzero(v > MOVING_MPS)
     if len(moving) == 0:
-        raise InputError(str(run.bag), "/train/state.speed_mps", "the train never moves: no journey to plan")
+        raise InputError(str(run.bag), f"{topics.STATE.name}.speed_mps", "the train never moves: no journey to plan")
     i0 = max(int(moving[0]) - 1, 0)
     stopped = np.flatnonzero((np.arange(len(t)) > moving[0]) & (v <= MOVING_MPS)
                              & (np.abs(s - run.arrival_m) <= AT_STOP_M))
     if len(stopped) == 0:
         arrival = run.line.chainage.chainage_m(run.arrival_m)
-        raise InputError(str(run.bag), "/train/state.position_m",
+        raise InputError(str(run.bag), f"{topics.STATE.name}.position_m",
                          f"the train never stops within {AT_STOP_M:g} m of its arrival {arrival:g} m (its RunInfo): "
                          "no journey to compare with")
     i1 = int(stopped[0])
