@@ -84,7 +84,7 @@ def _run(args) -> int:
         print(f"  driving        {driving}")
         print(f"  ended          {traj.status} at {chainage.chainage_m(traj.final_position_m) / 1e3:.3f} km "
               f"(error {summary['final_position_error_m']:+.2f} m, speed {traj.final_speed_mps:.2f} m/s)")
-        m, s = divmod(traj.running_time_s, 60)
+        m, s = divmod(round(traj.running_time_s, 1), 60)   # 1139.96 s is 19 min 00.0 s, not 18 min 60.0 s
         print(f"  running time   {traj.running_time_s:.1f} s ({int(m)} min {s:04.1f} s)")
         print(f"  net energy     {summary['net_energy_kwh']:.1f} kWh (consumed {summary['consumed_kwh']:.1f}, "
               f"regenerated {summary['regenerated_kwh']:.1f})")
