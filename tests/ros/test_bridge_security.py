@@ -27,6 +27,7 @@ from websockets.exceptions import InvalidStatus  # noqa: E402
 from websockets.sync.client import connect  # noqa: E402
 
 from train_advisory.ros import bridge_node  # noqa: E402
+from train_advisory.ros import common as ros_common  # noqa: E402
 from train_advisory.ros.common import LATCHED, STREAM  # noqa: E402
 
 DOMAIN = 81
@@ -409,7 +410,7 @@ def test_the_ros_thread_logs_counts_and_resumes_after_an_exception():
             raise rclpy.executors.ExternalShutdownException()
 
     executor = Executor()
-    thread = threading.Thread(target=bridge_node.spin_counting_errors, args=(executor, node))
+    thread = threading.Thread(target=ros_common.spin_counting_errors, args=(executor, node))
     thread.start()
     thread.join(timeout=10)
     assert not thread.is_alive() and executor.spins == 3

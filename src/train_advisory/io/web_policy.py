@@ -97,3 +97,19 @@ def one_header(headers, name: str) -> str | None:
     """A header's value; None when absent or given more than once."""
     values = headers.get_all(name)
     return values[0] if len(values) == 1 else None
+
+
+def host_problem(header: str | None, port: int, host_names, any_interface: bool, what: str) -> str | None:
+    """Why a Host header does not name the endpoint ``what`` listening on ``port`` (DNS rebinding:
+    a page's own name pointed here); None when it does: one of ``host_names``, or any IP address
+    when bound to all interfaces."""
+    parsed = split_host(header) if header else None
+    if parsed is None:
+        return f"Host header {str(header)[:80]!r} is not host:port"
+    name, given_port = parsed
+    if (given_port if given_port is not None else 80) != port:
+        return f"Host {header[:80]!r} is not this {what}'s port {port}"
+    if name in host_names or (any_interface and is_ip(name)):
+        return None
+    return (f"Host {name[:80]!r} is not a name of this {what} (accepted: {', '.join(sorted(host_names))}"
+            f"{', IP addresses' if any_interface else ''}; more with allowed_hosts)")

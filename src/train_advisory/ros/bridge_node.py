@@ -53,7 +53,6 @@ import hmac
 import json
 import math
 import mimetypes
-import signal
 import sys
 import threading
 import time
@@ -63,9 +62,6 @@ from http import HTTPStatus
 from pathlib import Path
 
 import cbor2
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.node import Node
 
 from train_advisory.io import topics
 from train_advisory.io.resources import dmi_dir
@@ -75,17 +71,21 @@ from train_advisory.io.web_policy import (
     TOPIC_TYPES,
     WILDCARD_HOSTS,
     host_list_problem,
+    host_problem,
     int_at_least,
     is_connection_closed,
-    is_ip,
     normalise_origin,
     one_header,
     origin_list_problem,
-    split_host,
     topic_list_problem,
 )
 from train_advisory.ros import msg_defs, msg_json
-from train_advisory.ros.common import TOPIC_DIAGNOSTICS, ParameterSpec, declare, qos_for, spin_counting_errors
+from train_advisory.ros.common import (
+    EndpointNode,
+    ParameterSpec,
+    qos_for,
+    serve_beside_asyncio,
+)
 from train_advisory.ros.msg_json import (
     MessageFieldError,
     from_json,
@@ -157,73 +157,21 @@ class Stats:
         return {k: str(v) for k, v in self.__dict__.items()}
 
 
-class BridgeNode(Node):
+class BridgeNode(EndpointNode):
     """The ROS side: lazily created subscriptions and publishers for the allowed topics, and the
     bridge's own status on /diagnostics."""
 
     def __init__(self, **kwargs):
-        super().__init__("rosbridge", **kwargs)
-        self.p = declare(self, PARAMS)
+        super().__init__("rosbridge", PARAMS, Stats(), "train_advisory/rosbridge", **kwargs)
         self.readable = set(self.p["readable_topics"])
         self.writable = set(self.p["writable_topics"])
-        self.subs = {}
         self.pubs = {}
-        self.lock = threading.Lock()
-        self.stats = Stats()
-        self.stats_lock = threading.Lock()
-        self._reported = (0, 0)
-        from diagnostic_msgs.msg import DiagnosticArray
-        self.pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, qos_for(TOPIC_DIAGNOSTICS))
-        self.create_timer(float(self.p["diagnostics_period_s"]), self.guarded("diagnostics", self.publish_diagnostics))
-
-    def count(self, counter: str, text: str) -> None:
-        """Count a failure and log it (one log line every 5 s at most)."""
-        with self.stats_lock:
-            setattr(self.stats, counter, getattr(self.stats, counter) + 1)
-            self.stats.last_error = text[:300]
-        self.get_logger().error(f"{counter.replace('_', ' ')}: {text}", throttle_duration_sec=5.0)
-
-    def guarded(self, what: str, fn):
-        """``fn`` as a ROS callback that logs and counts an exception instead of raising it into the
-        executor (which would end the ROS thread)."""
-        def run(*args):
-            try:
-                fn(*args)
-            except Exception as exc:  # noqa: BLE001 - the bridge outlives a failing callback
-                self.count("callback_errors", f"{what}: {type(exc).__name__}: {exc}")
-        return run
-
-    def ensure_subscription(self, topic: str, callback) -> None:
-        with self.lock:
-            if topic not in self.subs:
-                self.subs[topic] = self.create_subscription(
-                    message_class(TOPIC_TYPES[topic]), topic,
-                    self.guarded(f"message on {topic}", lambda m, t=topic: callback(t, m)), qos_for(topic))
 
     def publisher(self, topic: str):
         with self.lock:
             if topic not in self.pubs:
                 self.pubs[topic] = self.create_publisher(message_class(TOPIC_TYPES[topic]), topic, qos_for(topic))
             return self.pubs[topic]
-
-    def publish_diagnostics(self) -> None:
-        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-
-        s = self.stats
-        failures, dropped = s.callback_errors + s.ros_thread_errors + s.request_errors, s.handoff_dropped
-        new_failures, new_dropped = failures - self._reported[0], dropped - self._reported[1]
-        self._reported = (failures, dropped)
-        if new_failures or new_dropped:
-            level = DiagnosticStatus.WARN
-            message = (f"{new_failures} errors and {new_dropped} messages dropped since the last report "
-                       f"(last error: {s.last_error or 'none'})")
-        else:
-            level, message = DiagnosticStatus.OK, f"{s.clients} clients"
-        status = DiagnosticStatus(level=level, name="train_advisory/rosbridge", message=message, hardware_id="das",
-                                  values=[KeyValue(key=k, value=v) for k, v in s.values().items()])
-        arr = DiagnosticArray(status=[status])
-        arr.header.stamp = self.get_clock().now().to_msg()
-        self.pub_diag.publish(arr)
 
 
 COMPRESSIONS = ("none", "cbor", "cbor-raw")
@@ -592,16 +540,7 @@ class Bridge:
 
     def _host_problem(self, header: str | None) -> str | None:
         """Why a Host header does not name this bridge (DNS rebinding: a page's own name pointed here)."""
-        parsed = split_host(header) if header else None
-        if parsed is None:
-            return f"Host header {str(header)[:80]!r} is not host:port"
-        name, port = parsed
-        if (port if port is not None else 80) != self.port:
-            return f"Host {header[:80]!r} is not this bridge's port {self.port}"
-        if name in self.host_names or (self.any_interface and is_ip(name)):
-            return None
-        return (f"Host {name[:80]!r} is not a name of this bridge (accepted: {', '.join(sorted(self.host_names))}"
-                f"{', IP addresses' if self.any_interface else ''}; more with allowed_hosts)")
+        return host_problem(header, self.port, self.host_names, self.any_interface, "bridge")
 
     def _admit(self, connection, origin: str, display: bool) -> str | None:
         """Why a websocket may not have a slot now (None: admitted; counted from now)."""
@@ -702,37 +641,4 @@ async def _serve(node: BridgeNode, stop: asyncio.Event) -> None:
 
 
 def main() -> int:
-    rclpy.init(args=sys.argv)
-    node = executor = spinner = None
-    try:
-        node = BridgeNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        spinner = threading.Thread(target=spin_counting_errors, args=(executor, node), daemon=True)
-        spinner.start()
-
-        async def run():
-            stop = asyncio.Event()
-            loop = asyncio.get_running_loop()
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                loop.add_signal_handler(sig, stop.set)
-            await _serve(node, stop)
-
-        asyncio.run(run())
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as exc:  # a bad parameter
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except OSError as exc:    # the port is taken
-        print(f"error: cannot listen: {exc}", file=sys.stderr)
-        return 2
-    finally:
-        if executor is not None:
-            executor.shutdown(timeout_sec=5.0)
-        if spinner is not None:
-            spinner.join(timeout=5.0)
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return serve_beside_asyncio(BridgeNode, _serve)

@@ -7,6 +7,7 @@ from __future__ import annotations
 import array
 import math
 import sys
+import threading
 import time
 from collections.abc import Callable
 
@@ -210,3 +211,116 @@ def spin_counting_errors(executor, node) -> None:
             if not executor.context.ok():
                 return
             time.sleep(0.05)
+
+
+def serve_beside_asyncio(make_node: Callable[[], Node], serve) -> int:
+    """The main of a node that serves a websocket on asyncio (the rosbridge and Foxglove
+    endpoints): rclpy spins in its own thread (:func:`spin_counting_errors`), ``serve(node, stop)``
+    runs in the main thread until SIGINT or SIGTERM sets ``stop``. A bad parameter or a port that
+    is taken: a one-line error, exit 2; everything is shut down on the way out."""
+    import asyncio
+    import signal
+
+    rclpy.init(args=sys.argv)
+    node = executor = spinner = None
+    try:
+        node = make_node()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        spinner = threading.Thread(target=spin_counting_errors, args=(executor, node), daemon=True)
+        spinner.start()
+
+        async def run():
+            stop = asyncio.Event()
+            loop = asyncio.get_running_loop()
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                loop.add_signal_handler(sig, stop.set)
+            await serve(node, stop)
+
+        asyncio.run(run())
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:  # a bad parameter
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:    # the port is taken
+        print(f"error: cannot listen: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=5.0)
+        if spinner is not None:
+            spinner.join(timeout=5.0)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+class EndpointNode(Node):
+    """The ROS side the websocket endpoints share: parameters, subscriptions created on demand
+    (``raw``: the serialised CDR bytes, for the Foxglove endpoint), failures counted and logged
+    instead of raised into the executor, and the counts (``stats``, a dataclass with
+    ``clients``, ``callback_errors``, ``ros_thread_errors``, ``request_errors``,
+    ``handoff_dropped``, ``last_error`` and ``values()``) on /diagnostics as ``diagnostic_name``."""
+
+    def __init__(self, name: str, params: dict, stats, diagnostic_name: str, *, raw: bool = False, **kwargs):
+        super().__init__(name, **kwargs)
+        self.p = declare(self, params)
+        self.subs = {}
+        self.lock = threading.Lock()
+        self.stats = stats
+        self.stats_lock = threading.Lock()
+        self._raw = raw
+        self._diagnostic_name = diagnostic_name
+        self._reported = (0, 0)
+        from diagnostic_msgs.msg import DiagnosticArray
+        self.pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, qos_for(TOPIC_DIAGNOSTICS))
+        self.create_timer(float(self.p["diagnostics_period_s"]), self.guarded("diagnostics", self.publish_diagnostics))
+
+    def count(self, counter: str, text: str) -> None:
+        """Count a failure and log it (one log line every 5 s at most)."""
+        with self.stats_lock:
+            setattr(self.stats, counter, getattr(self.stats, counter) + 1)
+            self.stats.last_error = text[:300]
+        self.get_logger().error(f"{counter.replace('_', ' ')}: {text}", throttle_duration_sec=5.0)
+
+    def guarded(self, what: str, fn):
+        """``fn`` as a ROS callback that logs and counts an exception instead of raising it into the
+        executor (which would end the ROS thread)."""
+        def run(*args):
+            try:
+                fn(*args)
+            except Exception as exc:  # noqa: BLE001 - the endpoint outlives a failing callback
+                self.count("callback_errors", f"{what}: {type(exc).__name__}: {exc}")
+        return run
+
+    def ensure_subscription(self, topic: str, callback) -> None:
+        """Subscribe ``callback(topic, message)`` to ``topic`` once (the contract's type and QoS)."""
+        from train_advisory.io.web_policy import TOPIC_TYPES
+        from train_advisory.ros.msg_json import message_class
+        with self.lock:
+            if topic not in self.subs:
+                self.subs[topic] = self.create_subscription(
+                    message_class(TOPIC_TYPES[topic]), topic,
+                    self.guarded(f"message on {topic}", lambda m, t=topic: callback(t, m)), qos_for(topic),
+                    raw=self._raw)
+
+    def publish_diagnostics(self) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+        s = self.stats
+        failures, dropped = s.callback_errors + s.ros_thread_errors + s.request_errors, s.handoff_dropped
+        new_failures, new_dropped = failures - self._reported[0], dropped - self._reported[1]
+        self._reported = (failures, dropped)
+        if new_failures or new_dropped:
+            level = DiagnosticStatus.WARN
+            message = (f"{new_failures} errors and {new_dropped} messages dropped since the last report "
+                       f"(last error: {s.last_error or 'none'})")
+        else:
+            level, message = DiagnosticStatus.OK, f"{s.clients} clients"
+        status = DiagnosticStatus(level=level, name=self._diagnostic_name, message=message, hardware_id="das",
+                                  values=[KeyValue(key=k, value=v) for k, v in s.values().items()])
+        arr = DiagnosticArray(status=[status])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self.pub_diag.publish(arr)

@@ -42,17 +42,12 @@ from __future__ import annotations
 import asyncio
 import collections
 import json
-import signal
 import struct
 import sys
 import threading
 import time
 from dataclasses import dataclass, field
 from http import HTTPStatus
-
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.node import Node
 
 from train_advisory.io import topics
 from train_advisory.io.web_policy import (
@@ -61,18 +56,20 @@ from train_advisory.io.web_policy import (
     TOPIC_TYPES,
     WILDCARD_HOSTS,
     host_list_problem,
+    host_problem,
     int_at_least,
     is_connection_closed,
-    is_ip,
     normalise_origin,
     one_header,
     origin_list_problem,
-    split_host,
     topic_list_problem,
 )
 from train_advisory.ros import msg_defs, msg_json
-from train_advisory.ros.common import TOPIC_DIAGNOSTICS, ParameterSpec, declare, qos_for, spin_counting_errors
-from train_advisory.ros.msg_json import message_class
+from train_advisory.ros.common import (
+    EndpointNode,
+    ParameterSpec,
+    serve_beside_asyncio,
+)
 
 SUBPROTOCOL = "foxglove.websocket.v1"
 OP_MESSAGE_DATA = 0x01
@@ -137,61 +134,11 @@ class Channel:
                 "schemaEncoding": "ros2msg", "schema": self.schema}
 
 
-class FoxgloveNode(Node):
+class FoxgloveNode(EndpointNode):
     """The ROS side: raw (CDR) subscriptions to the offered topics, created on demand."""
 
     def __init__(self, **kwargs):
-        super().__init__("foxglove", **kwargs)
-        self.p = declare(self, PARAMS)
-        self.subs = {}
-        self.lock = threading.Lock()
-        self.stats = Stats()
-        self.stats_lock = threading.Lock()
-        self._reported = (0, 0)
-        from diagnostic_msgs.msg import DiagnosticArray
-        self.pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, qos_for(TOPIC_DIAGNOSTICS))
-        self.create_timer(float(self.p["diagnostics_period_s"]), self.guarded("diagnostics", self.publish_diagnostics))
-
-    def count(self, counter: str, text: str) -> None:
-        with self.stats_lock:
-            setattr(self.stats, counter, getattr(self.stats, counter) + 1)
-            self.stats.last_error = text[:300]
-        self.get_logger().error(f"{counter.replace('_', ' ')}: {text}", throttle_duration_sec=5.0)
-
-    def guarded(self, what: str, fn):
-        def run(*args):
-            try:
-                fn(*args)
-            except Exception as exc:  # noqa: BLE001 - the endpoint outlives a failing callback
-                self.count("callback_errors", f"{what}: {type(exc).__name__}: {exc}")
-        return run
-
-    def ensure_subscription(self, topic: str, callback) -> None:
-        with self.lock:
-            if topic not in self.subs:
-                self.subs[topic] = self.create_subscription(
-                    message_class(TOPIC_TYPES[topic]), topic,
-                    self.guarded(f"message on {topic}", lambda data, t=topic: callback(t, data)), qos_for(topic),
-                    raw=True)
-
-    def publish_diagnostics(self) -> None:
-        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-
-        s = self.stats
-        failures, dropped = s.callback_errors + s.ros_thread_errors + s.request_errors, s.handoff_dropped
-        new_failures, new_dropped = failures - self._reported[0], dropped - self._reported[1]
-        self._reported = (failures, dropped)
-        if new_failures or new_dropped:
-            level = DiagnosticStatus.WARN
-            message = (f"{new_failures} errors and {new_dropped} messages dropped since the last report "
-                       f"(last error: {s.last_error or 'none'})")
-        else:
-            level, message = DiagnosticStatus.OK, f"{s.clients} clients"
-        status = DiagnosticStatus(level=level, name="train_advisory/foxglove", message=message, hardware_id="das",
-                                  values=[KeyValue(key=k, value=v) for k, v in s.values().items()])
-        arr = DiagnosticArray(status=[status])
-        arr.header.stamp = self.get_clock().now().to_msg()
-        self.pub_diag.publish(arr)
+        super().__init__("foxglove", PARAMS, Stats(), "train_advisory/foxglove", raw=True, **kwargs)
 
 
 @dataclass(eq=False)
@@ -403,16 +350,7 @@ class FoxgloveServer:
             self.stats.clients = len(self.clients)
 
     def _host_problem(self, header: str | None) -> str | None:
-        parsed = split_host(header) if header else None
-        if parsed is None:
-            return f"Host header {str(header)[:80]!r} is not host:port"
-        name, port = parsed
-        if (port if port is not None else 80) != self.port:
-            return f"Host {header[:80]!r} is not this endpoint's port {self.port}"
-        if name in self.host_names or (self.any_interface and is_ip(name)):
-            return None
-        return (f"Host {name[:80]!r} is not a name of this endpoint (accepted: {', '.join(sorted(self.host_names))}"
-                f"{', IP addresses' if self.any_interface else ''}; more with allowed_hosts)")
+        return host_problem(header, self.port, self.host_names, self.any_interface, "endpoint")
 
     def _admit(self, origin: str) -> str | None:
         from websockets.protocol import State
@@ -489,40 +427,7 @@ async def _serve(node: FoxgloveNode, stop: asyncio.Event) -> None:
 
 
 def main() -> int:
-    rclpy.init(args=sys.argv)
-    node = executor = spinner = None
-    try:
-        node = FoxgloveNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        spinner = threading.Thread(target=spin_counting_errors, args=(executor, node), daemon=True)
-        spinner.start()
-
-        async def run():
-            stop = asyncio.Event()
-            loop = asyncio.get_running_loop()
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                loop.add_signal_handler(sig, stop.set)
-            await _serve(node, stop)
-
-        asyncio.run(run())
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as exc:  # a bad parameter
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except OSError as exc:    # the port is taken
-        print(f"error: cannot listen: {exc}", file=sys.stderr)
-        return 2
-    finally:
-        if executor is not None:
-            executor.shutdown(timeout_sec=5.0)
-        if spinner is not None:
-            spinner.join(timeout=5.0)
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return serve_beside_asyncio(FoxgloveNode, _serve)
 
 
 if __name__ == "__main__":
