@@ -151,8 +151,8 @@ def test_the_layer_check_sees_a_forbidden_import(tmp_path):
 # directly or through the modules it imports (and the packages they sit in), is plain data or the
 # package's base — never the simulator, the force and energy functions or the per-car track table.
 REFERENCE = "planning.reference"
-REFERENCE_MAY_REACH = {"planning.reference", "model.line", "model.train", "model.wind", "errors", "units", "_jit",
-                       "", "model", "planning"}     # the last three: package __init__ files (docstrings)
+REFERENCE_MAY_REACH = {"planning.reference", "planning.drive_rule", "model.line", "model.train", "model.wind", "errors",
+                       "units", "_jit", "", "model", "planning"}     # the last three: package __init__ files
 ENGINE = ("sim", "model.forces", "model.energy", "model.track_profile")
 
 

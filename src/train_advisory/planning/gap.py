@@ -10,12 +10,20 @@ early pays for it); ``E_ref(T_s)`` is the reference's own energy corrected to th
 running time with its time price, ``E_ref + lambda (T_ref - T_s)``
 (:attr:`~train_advisory.planning.reference.ReferenceSolution.energy_at_schedule_j`).
 
+**Which reference.** A plan made under a driveability rule is measured against the reference
+under the *same* rule (:func:`solve_reference` with ``rule``: a DP whose state carries the kind of
+the current phase, a price per change of kind): that gap is the search's alone. Against the free
+reference (no rule: it may chatter between power and coasting every segment) the gap mixes the
+search with what driveability costs; :class:`References` carries both and :meth:`References.figures`
+reports ``gap_pct`` (against the reference under the plan's rule, or the free one for a free plan)
+and ``gap_free_pct`` (against the free one).
+
 **The certificate** (:func:`certify`): the reference on a grid and on the next two coarser ones
 (the last refinement step of the schedule-corrected energy, or half the step before if larger, is
 its error estimate: :class:`~train_advisory.planning.reference.ReferenceWithError`), and its
 command re-simulated by the engine on the plan's own problem — a run the plan's problem accepts,
-so its energy is an upper bound of the optimum the plan searches for, whatever the reference's
-integrator does.
+so its energy is an upper bound of the optimum the plan searches for (under the rule: the engine's
+run is judged by the rule too), whatever the reference's integrator does.
 """
 
 from __future__ import annotations
@@ -23,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+from train_advisory.planning.phases import Driveability, DriveabilityRule, assess, phases_of
 from train_advisory.planning.problem import JourneyProblem, Residuals
 from train_advisory.planning.reference import GRIDS, GridSettings, ReferenceSolution, solve_with_error
 from train_advisory.units import J_PER_KWH
@@ -30,9 +39,14 @@ from train_advisory.units import J_PER_KWH
 RESIMULATION_SLACK_S = 60.0   # the engine's re-simulation may run this long past the schedule (to be seen)
 
 
+def _kwh(x: float | None, digits: int = 3) -> float | None:
+    return None if x is None else round(x / J_PER_KWH, digits)
+
+
 @dataclass(frozen=True)
 class Certificate:
-    """The reference, its error estimate, and the engine's run of its command."""
+    """The reference (free, or under ``reference.rule``), its error estimate, and the engine's run
+    of its command (with the rule's verdict on that run, under a rule)."""
 
     reference: ReferenceSolution
     coarser: ReferenceSolution
@@ -41,6 +55,11 @@ class Certificate:
     engine_energy_j: float             # the engine on the reference's command
     engine_running_time_s: float
     engine_residuals: Residuals
+    engine_driveability: Driveability | None = None   # under a rule: the engine's run of the command, judged
+
+    @property
+    def rule(self) -> DriveabilityRule | None:
+        return self.reference.rule
 
     @property
     def energy_at_schedule_j(self) -> float:
@@ -52,23 +71,33 @@ class Certificate:
         lam = self.reference.time_multiplier_j_per_s
         return self.engine_energy_j + lam * (self.engine_running_time_s - self.reference.scheduled_running_time_s)
 
-    def as_dict(self) -> dict:
-        """The ``reference_*`` figures of ``plan.json`` (kWh, s)."""
+    def as_dict(self, prefix: str = "reference") -> dict:
+        """The ``reference_*`` figures of ``plan.json`` (kWh, s); ``prefix`` names them."""
         ref = self.reference
-        return {
-            "reference_energy_kwh": round(ref.energy_at_schedule_j / J_PER_KWH, 3),
-            "reference_error_kwh": round(self.error_j / J_PER_KWH, 3),
-            "reference_run_energy_kwh": round(ref.energy_j / J_PER_KWH, 3),
-            "reference_running_time_s": round(ref.running_time_s, 3),
-            "reference_time_price_kwh_per_s": round(ref.time_multiplier_j_per_s / J_PER_KWH, 4),
-            "reference_coarser_energy_kwh": [round(r.energy_at_schedule_j / J_PER_KWH, 3)
-                                             for r in (self.coarser, self.coarsest) if r is not None],
-            "reference_engine_energy_kwh": round(self.engine_energy_j / J_PER_KWH, 3),
-            "reference_engine_running_time_s": round(self.engine_running_time_s, 3),
-            "reference_engine_feasible": bool(self.engine_residuals.feasible),
-            "reference_grid": dataclasses.asdict(ref.grid),
-            "reference_wall_s": round(sum(r.wall_s for r in (ref, self.coarser, self.coarsest) if r is not None), 1),
+        out = {
+            "energy_kwh": round(ref.energy_at_schedule_j / J_PER_KWH, 3),
+            "error_kwh": round(self.error_j / J_PER_KWH, 3),
+            "run_energy_kwh": round(ref.energy_j / J_PER_KWH, 3),
+            "running_time_s": round(ref.running_time_s, 3),
+            "time_price_kwh_per_s": round(ref.time_multiplier_j_per_s / J_PER_KWH, 4),
+            "coarser_energy_kwh": [round(r.energy_at_schedule_j / J_PER_KWH, 3)
+                                   for r in (self.coarser, self.coarsest) if r is not None],
+            "engine_energy_kwh": round(self.engine_energy_j / J_PER_KWH, 3),
+            "engine_running_time_s": round(self.engine_running_time_s, 3),
+            "engine_feasible": bool(self.engine_residuals.feasible),
+            "grid": dataclasses.asdict(ref.grid),
+            "wall_s": round(sum(r.wall_s for r in (ref, self.coarser, self.coarsest) if r is not None), 1),
         }
+        check = ref.driveability(self.rule)
+        out.update(changes_per_min=round(check.changes_per_min, 3), short_phase_share=round(check.short_share, 3),
+                   n_phases=check.n_changes + 1)
+        if self.rule is not None:
+            out.update(rule=dataclasses.asdict(self.rule), driveable=bool(check.meets_rule),
+                       change_price_kwh=_kwh(ref.change_price_j, 4),
+                       lagrangian_bound_kwh=_kwh(ref.lagrangian_bound_j),
+                       engine_driveable=bool(self.engine_driveability is not None
+                                             and self.engine_driveability.meets_rule))
+        return {f"{prefix}_{k}": v for k, v in out.items()}
 
 
 def gap_pct(plan_energy_j: float, reference: ReferenceSolution | Certificate) -> float:
@@ -82,10 +111,45 @@ def gap_error_pct(reference: Certificate) -> float:
     return 100.0 * reference.error_j / reference.energy_at_schedule_j
 
 
-def certify(problem: JourneyProblem, grid: GridSettings = GRIDS["medium"]) -> Certificate:
-    """Solve the reference on ``grid`` and its two coarser grids, and re-simulate its command with
-    the engine on ``problem``."""
-    solved = solve_with_error(problem, grid)
+def certify(problem: JourneyProblem, grid: GridSettings = GRIDS["medium"],
+            rule: DriveabilityRule | None = None) -> Certificate:
+    """Solve the reference (under ``rule`` if given) on ``grid`` and its two coarser grids, and
+    re-simulate its command with the engine on ``problem``."""
+    solved = solve_with_error(problem, grid, rule)
     traj = problem.simulate(solved.solution.u, time_limit_s=problem.arrival_time_s + RESIMULATION_SLACK_S)
+    judged = assess(phases_of(problem, solved.solution.u, traj), rule) if rule is not None else None
     return Certificate(solved.solution, solved.coarser, solved.coarsest, solved.error_j, traj.net_energy_j,
-                       traj.running_time_s, problem.trajectory_residuals(traj))
+                       traj.running_time_s, problem.trajectory_residuals(traj), judged)
+
+
+@dataclass(frozen=True)
+class References:
+    """The free reference and, for a plan made under a driveability rule, the reference under
+    the same rule: what ``gap_pct`` is taken against (:attr:`for_gap`)."""
+
+    free: Certificate
+    under_rule: Certificate | None = None
+
+    @property
+    def for_gap(self) -> Certificate:
+        """The reference the plan's ``gap_pct`` is taken against: under the plan's rule, if any."""
+        return self.under_rule if self.under_rule is not None else self.free
+
+    def figures(self, plan_energy_j: float) -> dict:
+        """``gap_pct`` ± ``gap_error_pct`` against :attr:`for_gap` (its figures as ``reference_*``),
+        and with a rule ``gap_free_pct`` ± ``gap_free_error_pct`` against the free reference (its
+        figures as ``free_reference_*``)."""
+        main = self.for_gap
+        out = main.as_dict("reference")
+        out.update(gap_pct=round(gap_pct(plan_energy_j, main), 3), gap_error_pct=round(gap_error_pct(main), 3))
+        if self.under_rule is not None:
+            out.update(self.free.as_dict("free_reference"))
+            out.update(gap_free_pct=round(gap_pct(plan_energy_j, self.free), 3),
+                       gap_free_error_pct=round(gap_error_pct(self.free), 3))
+        return out
+
+
+def certify_references(problem: JourneyProblem, grid: GridSettings = GRIDS["medium"],
+                       rule: DriveabilityRule | None = None) -> References:
+    """The free reference's certificate and, with a ``rule`` (the plan's), the one under it."""
+    return References(certify(problem, grid), certify(problem, grid, rule) if rule is not None else None)

@@ -19,7 +19,8 @@ module turns such a command into a driveable one and searches the phase space:
    candidate is checked against the driveability rule on its own simulated times, a candidate that
    breaks it counts as infeasible.
 
-The rule (:class:`DriveabilityRule`): at most ``max_changes_per_min`` changes of kind per minute
+The rule (:class:`DriveabilityRule`, with the kinds and their bands in :mod:`drive_rule`, which the
+independent reference shares): at most ``max_changes_per_min`` changes of kind per minute
 over the run, and at most ``max_short_share`` of the phases shorter than ``min_phase_s`` (the final
 stop exempt). The result says what driveability costs: its energy against the unconstrained
 command's.
@@ -33,6 +34,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from train_advisory.planning.drive_rule import (  # noqa: F401 - the bands and the rule, re-exported
+    COAST_BAND_U,
+    FULL_POWER_U,
+    KINDS,
+    DriveabilityRule,
+    check_rule,
+    kinds_of,
+    phase_of,
+)
 from train_advisory.planning.lagrangian import constrained_fitness
 from train_advisory.planning.problem import JourneyProblem
 from train_advisory.sim.simulator import Trajectory
@@ -40,30 +50,6 @@ from train_advisory.sim.simulator import Trajectory
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")
     import cma
-
-KINDS = ("power", "hold", "coast", "brake")
-FULL_POWER_U = 0.95    # u at or above: full power
-COAST_BAND_U = 0.02    # |u| at or below: coasting (neither traction nor brake)
-
-
-def phase_of(u: float) -> str:
-    """The driving phase of command ``u`` (-1 = full brake ... 1 = full power): ``power``
-    (u >= 0.95), ``hold`` (0.02 < u < 0.95), ``coast`` (|u| <= 0.02) or ``brake`` (u < -0.02)."""
-    u = float(u)
-    if u < -COAST_BAND_U:
-        return "brake"
-    if u <= COAST_BAND_U:
-        return "coast"
-    return "power" if u >= FULL_POWER_U else "hold"
-
-
-
-
-@dataclass(frozen=True)
-class DriveabilityRule:
-    min_phase_s: float = 10.0            # a phase shorter than this is "short"
-    max_short_share: float = 0.10        # at most this share of the phases may be short (final stop exempt)
-    max_changes_per_min: float = 1.0     # changes of kind per minute of running, on average
 
 
 @dataclass(frozen=True)
@@ -107,12 +93,6 @@ def _segment_times(problem: JourneyProblem, traj: Trajectory) -> tuple[np.ndarra
     return np.interp(bounds, pos, traj.t_s[order]), np.interp(bounds, pos, traj.speed_mps[order])
 
 
-def kinds_of(u: np.ndarray) -> np.ndarray:
-    """The kind of each segment's command, as an index into :data:`KINDS` (the bands of :func:`phase_of`)."""
-    u = np.asarray(u, dtype=float)
-    return np.select([u < -COAST_BAND_U, u <= COAST_BAND_U, u >= FULL_POWER_U], [3, 2, 0], default=1)
-
-
 def phases_of(problem: JourneyProblem, u: np.ndarray, traj: Trajectory | None = None) -> list[DrivePhase]:
     """The phases of command ``u`` on ``problem`` (simulated when ``traj`` is not given)."""
     traj = traj if traj is not None else problem.simulate(u)
@@ -151,20 +131,8 @@ def assess(phases: list[DrivePhase], rule: DriveabilityRule) -> Driveability:
 
 def meets_rule(u: np.ndarray, t_at: np.ndarray, rule: DriveabilityRule) -> bool:
     """:func:`assess`'s verdict from a command and its passing times at the segment bounds alone
-    (for a whole population, without building phases)."""
-    if not np.all(np.isfinite(t_at)):
-        return False
-    kinds = kinds_of(u)
-    cut = np.flatnonzero(np.diff(kinds) != 0) + 1                  # first segment of each later phase
-    starts = np.concatenate([[0], cut])
-    ends = np.append(cut, len(u))
-    durations = t_at[ends] - t_at[starts]
-    if len(starts) > 1 and KINDS[kinds[starts[-1]]] == "brake":
-        durations = durations[:-1]                                  # the final stop is exempt
-    running_s = max(t_at[-1] - t_at[0], 1e-9)
-    per_min = (len(starts) - 1) / (running_s / 60.0)
-    share = float(np.mean(durations < rule.min_phase_s)) if len(durations) else 0.0
-    return per_min <= rule.max_changes_per_min + 1e-9 and share <= rule.max_short_share + 1e-9
+    (for a whole population, without building phases): :func:`drive_rule.check_rule`."""
+    return check_rule(u, t_at, rule).meets_rule
 
 
 def command_of(kinds: list[str], starts: np.ndarray, levels: np.ndarray, n: int) -> np.ndarray:

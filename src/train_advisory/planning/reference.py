@@ -69,6 +69,7 @@ from train_advisory._jit import jit
 from train_advisory.model.line import Direction, Line
 from train_advisory.model.train import Train
 from train_advisory.model.wind import WindProfile
+from train_advisory.planning.drive_rule import DriveabilityRule, RuleCheck, check_rule, kind_bands, kinds_of
 from train_advisory.units import J_PER_KWH
 from train_advisory.units import STANDARD_GRAVITY_MPS2 as G
 
@@ -695,6 +696,212 @@ def _simulate(tp, knots, pieces, nodes, node_piece, offsets, u, v0, eta, v_out, 
     return REACHED, n_seg - 1, s, t, e
 
 
+# -- the DP under the driveability rule ---------------------------------------------------------
+# The state at boundary k also carries the kind q (POWER, HOLD, COAST, BRAKE: drive_rule) of the
+# segment before it and how many segments c + 1 of that kind end there (c < n_count - 1; the last
+# index stands for n_count or more). A change of kind costs mu and is allowed only after a phase
+# certainly no shorter than min_phase_s: c + 1 >= cmin[k] (segment_phase_minimum).
+@jit
+def _interp_at(values, i, f):
+    """:func:`_interp` with its cell ``i`` and fraction ``f`` known (``i < 0``: INF)."""
+    if i < 0:
+        return INF
+    a = values[i]
+    b = values[i + 1]
+    if f <= 1e-9:
+        return a
+    if f >= 1.0 - 1e-9:
+        return b
+    if a >= INF or b >= INF:
+        return INF
+    return a + f * (b - a)
+
+
+@jit
+def _cells(grid_v, grid_n, st_l, v_l, ix_out, fr_out):
+    """Each transition's cell and fraction in the next boundary's speed grid (-1: not reached,
+    or above the top): what :func:`_interp` would find, found once for every lambda and mu."""
+    n_seg = grid_n.shape[0] - 1
+    for k in range(n_seg - 1):
+        row = grid_v[k + 1]
+        n = grid_n[k + 1]
+        for j in range(grid_n[k]):
+            for c in range(st_l.shape[2]):
+                ix_out[k, j, c] = -1
+                fr_out[k, j, c] = 0.0
+                if st_l[k, j, c] != REACHED:
+                    continue
+                v = v_l[k, j, c]
+                if v > row[n - 1] + 1e-9:
+                    continue
+                i = np.searchsorted(row[:n], v) - 1
+                if i < 0:
+                    i = 0
+                if i > n - 2:
+                    i = n - 2
+                ix_out[k, j, c] = i
+                fr_out[k, j, c] = (v - row[i]) / (row[i + 1] - row[i])
+
+
+@jit
+def _backward_rule(grid_n, ix_l, fr_l, t_l, e_l, kind_c, ok_f, t_f, e_f, kind_f, cmin, min_phase_s, lam, mu, value):
+    """V_k(q, c, j) = min over the control levels allowed from (q, c) of E + lambda T (+ mu on a
+    change of kind) + V_{k+1}(next state, end speed); V_{n-1} the exact stop's cost (a change into
+    it allowed after a long phase, a last phase of coasting or power only if long itself: the
+    final stop, braking, is exempt). ``value[0, 0, 0, 0]`` is the start's (no phase before it)."""
+    n_seg = grid_n.shape[0] - 1
+    nq = value.shape[1]
+    n_cnt = value.shape[2]
+    nc = kind_c.shape[0]
+    value[:, :, :, :] = INF
+    k = n_seg - 1
+    for j in range(0 if k == 0 else 1, grid_n[k]):
+        if not ok_f[j]:
+            continue
+        base = e_f[j] + lam * t_f[j]
+        qf = kind_f[j]
+        for q in range(nq):
+            for c in range(n_cnt):
+                if qf == q:
+                    if qf == 3 or c + 2 >= cmin[k + 1]:
+                        value[k, q, c, j] = base
+                elif c + 1 >= cmin[k] and (qf == 3 or t_f[j] >= min_phase_s):
+                    value[k, q, c, j] = base + mu
+    best = np.empty((nq, n_cnt))
+    for k in range(n_seg - 2, -1, -1):
+        for j in range(0 if k == 0 else 1, grid_n[k]):
+            best[:, :] = INF
+            start_best = INF
+            for ctl in range(nc):
+                i = ix_l[k, j, ctl]
+                if i < 0:
+                    continue
+                f = fr_l[k, j, ctl]
+                base = e_l[k, j, ctl] + lam * t_l[k, j, ctl]
+                qn = kind_c[ctl]
+                nxt = value[k + 1, qn]
+                enter = _interp_at(nxt[0], i, f)
+                if k == 0:
+                    if enter < INF and base + enter < start_best:
+                        start_best = base + enter
+                    continue
+                for c in range(n_cnt):
+                    cn = c + 1 if c + 1 < n_cnt else n_cnt - 1
+                    stay = _interp_at(nxt[cn], i, f)
+                    if stay < INF and base + stay < best[qn, c]:
+                        best[qn, c] = base + stay
+                if enter < INF:
+                    cost = base + mu + enter
+                    c0 = cmin[k] - 1
+                    if c0 < 0:
+                        c0 = 0
+                    for q in range(nq):
+                        if q == qn:
+                            continue
+                        for c in range(c0, n_cnt):
+                            if cost < best[q, c]:
+                                best[q, c] = cost
+            if k == 0:
+                value[0, 0, 0, 0] = start_best
+            else:
+                for q in range(nq):
+                    for c in range(n_cnt):
+                        value[k, q, c, j] = best[q, c]
+
+
+@jit
+def _forward_rule(tp, knots, pieces, nodes, node_piece, offsets, grid_v, grid_n, controls, kind_c, bands, cmin, eta,
+                  mu, lam_a, value_a, lam_b, value_b, k_switch, v0, u_out, v_out, t_out, e_out):
+    """:func:`_forward` under the rule: the state (kind, count) followed from the start; on each
+    segment the control levels the state allows, the best one, then golden section between its
+    neighbours *inside its kind's band* (``bands``), so the run keeps the kinds the DP chose."""
+    n_seg = offsets.shape[0] - 1
+    nc = controls.shape[0]
+    n_cnt = value_a.shape[2]
+    g = 0.5 * (math.sqrt(5.0) - 1.0)
+    v = v0
+    v_out[0] = v0
+    t_out[0] = 0.0
+    e_out[0] = 0.0
+    q = 0
+    c = 0
+    for k in range(n_seg - 1):
+        i0 = offsets[k]
+        i1 = offsets[k + 1] - 1
+        lam = lam_a if k < k_switch else lam_b
+        value = value_a if k < k_switch else value_b
+        row = grid_v[k + 1]
+        n_next = grid_n[k + 1]
+        best = INF
+        best_c = -1
+        best_cn = 0
+        best_extra = 0.0
+        for ctl in range(nc):
+            qn = kind_c[ctl]
+            if k == 0:
+                cn = 0
+                extra = 0.0
+            elif qn == q:
+                cn = c + 1 if c + 1 < n_cnt else n_cnt - 1
+                extra = 0.0
+            elif c + 1 >= cmin[k]:
+                cn = 0
+                extra = mu
+            else:
+                continue
+            cost, _, _, _ = _cost(tp, knots, pieces, nodes, node_piece, i0, i1, v, controls[ctl], eta, lam,
+                                  value[k + 1, qn, cn], row, n_next)
+            if cost + extra < best:
+                best, best_c, best_cn, best_extra = cost + extra, ctl, cn, extra
+        if best_c < 0:
+            return False
+        qn = kind_c[best_c]
+        nxt = value[k + 1, qn, best_cn]
+        best_u = controls[best_c]
+        lo_band = bands[qn, 0]
+        hi_band = bands[qn, 1]
+        a = controls[best_c - 1] if best_c > 0 else controls[0]
+        b = controls[best_c + 1] if best_c + 1 < nc else controls[nc - 1]
+        a = max(a, lo_band)
+        b = min(b, hi_band)
+        if b > a:
+            x1 = b - g * (b - a)
+            x2 = a + g * (b - a)
+            f1, _, _, _ = _cost(tp, knots, pieces, nodes, node_piece, i0, i1, v, x1, eta, lam, nxt, row, n_next)
+            f2, _, _, _ = _cost(tp, knots, pieces, nodes, node_piece, i0, i1, v, x2, eta, lam, nxt, row, n_next)
+            for _ in range(GOLDEN_ITERATIONS):
+                if f1 < f2:
+                    b, x2, f2 = x2, x1, f1
+                    x1 = b - g * (b - a)
+                    f1, _, _, _ = _cost(tp, knots, pieces, nodes, node_piece, i0, i1, v, x1, eta, lam, nxt, row,
+                                        n_next)
+                else:
+                    a, x1, f1 = x1, x2, f2
+                    x2 = a + g * (b - a)
+                    f2, _, _, _ = _cost(tp, knots, pieces, nodes, node_piece, i0, i1, v, x2, eta, lam, nxt, row,
+                                        n_next)
+            if f1 + best_extra < best:
+                best, best_u = f1 + best_extra, x1
+            if f2 + best_extra < best:
+                best, best_u = f2 + best_extra, x2
+        _, v_end, t, e = _cost(tp, knots, pieces, nodes, node_piece, i0, i1, v, best_u, eta, lam, nxt, row, n_next)
+        u_out[k] = best_u
+        q, c = qn, best_cn
+        v = v_end
+        v_out[k + 1] = v
+        t_out[k + 1] = t_out[k] + t
+        e_out[k + 1] = e_out[k] + e
+    k = n_seg - 1
+    ok, u, t, e = _final_stop(tp, knots, pieces, nodes, node_piece, offsets[k], offsets[k + 1] - 1, v, eta)
+    if not ok:
+        return False
+    u_out[k] = u
+    v_out[k + 1] = 0.0
+    t_out[k + 1] = t_out[k] + t
+    e_out[k + 1] = e_out[k] + e
+    return True
+
+
 # -- the problem, from plain data ---------------------------------------------------------------
 @dataclass(frozen=True)
 class GridSettings:
@@ -817,7 +1024,8 @@ def simulate_command(rp: ReferenceProblem, u: np.ndarray, substeps: int = 4) -> 
 @dataclass(frozen=True)
 class ReferenceSolution:
     """The DP's answer: per-segment command; speed, time and net energy at each boundary, as its
-    own integrator gives them; its time price."""
+    own integrator gives them; its time price. Under a driveability rule (``rule`` not None) also
+    its price per change of kind ``change_price_j`` (mu) and the rule's verdict on its run."""
 
     u: np.ndarray
     bounds_m: np.ndarray
@@ -830,6 +1038,9 @@ class ReferenceSolution:
     iterations: int
     scheduled_running_time_s: float
     wall_s: float = 0.0
+    rule: DriveabilityRule | None = None
+    change_price_j: float = 0.0
+    min_phase_segments: int = 1     # the longest run of segments the rule state had to count
 
     @property
     def energy_at_schedule_j(self) -> float:
@@ -841,6 +1052,23 @@ class ReferenceSolution:
     def energy_kwh(self) -> float:
         """The schedule-corrected energy in kWh (the one the gap divides by)."""
         return self.energy_at_schedule_j / J_PER_KWH
+
+    def driveability(self, rule: DriveabilityRule | None = None) -> RuleCheck:
+        """The rule's verdict on this run (``rule``: its own by default, else the default rule)."""
+        rule = rule or self.rule or DriveabilityRule()
+        return check_rule(self.u, self.time_s, rule)
+
+    @property
+    def lagrangian_bound_j(self) -> float | None:
+        """Under a rule: a lower bound, on this grid and within the DP's class of runs (phases
+        certainly no shorter than ``min_phase_s``), of the least energy of a run meeting the
+        schedule with at most the rule's changes of kind: the run minimises ``E + lambda T + mu N``,
+        so a run with ``N' <= N_max`` changes in ``T_s`` uses at least ``E(T_s) - mu (N_max - N)``
+        (weak duality). None without a rule."""
+        if self.rule is None:
+            return None
+        n_max = self.rule.max_changes_per_min * self.running_time_s / 60.0
+        return self.energy_at_schedule_j - self.change_price_j * max(n_max - self.driveability().n_changes, 0.0)
 
 
 @dataclass(frozen=True)
@@ -892,6 +1120,7 @@ class _Tables:
     levels: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]   # status, end speed, time, energy
     final: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]    # ok, u, time, energy
     start_speed_mps: float
+    cells: tuple[np.ndarray, np.ndarray] | None = None              # each transition's grid cell (the rule DP)
 
     @staticmethod
     def build(rp: ReferenceProblem, grid: GridSettings) -> _Tables:
@@ -926,31 +1155,120 @@ class _Tables:
         return ok, (u, v_at, t_at, e_at)
 
 
-def solve_reference(problem, grid: GridSettings = GRIDS["medium"], *, time_tolerance_s: float = 0.05,
-                    max_iterations: int = 60) -> ReferenceSolution:
-    """The DP optimum of ``problem`` (a :class:`ReferenceProblem`, or a ``JourneyProblem``) meeting
-    its running time from below (within ``time_tolerance_s``, else the closest run not later)."""
-    t_wall = time.perf_counter()
-    rp = problem if isinstance(problem, ReferenceProblem) else ReferenceProblem.of(problem)
-    tables = _Tables.build(rp, grid)
-    target = rp.running_time_s
+class _RuleTables:
+    """The DP under a driveability rule on the transitions of a :class:`_Tables` (they do not
+    depend on the kind): the kind of each control level and of each exact stop, each transition's
+    cell in the next speed grid, and the phase minimum (:func:`phase_minimum_segments`)."""
 
-    def solve(lam):
-        value = tables.values(lam)
-        ok, run = tables.forward(lam, value)
-        return ok and run[2][-1] <= target, ok, run, value
+    def __init__(self, rp: ReferenceProblem, tables: _Tables, rule: DriveabilityRule):
+        self.tables, self.rule = tables, rule
+        st_l, v_l, _, _ = tables.levels
+        ix = np.full(st_l.shape, -1, dtype=np.int32)
+        fr = np.zeros(st_l.shape, dtype=np.float32)
+        _cells(tables.grid_v, tables.grid_n, st_l, v_l, ix, fr)
+        self.ix, self.fr = ix, fr
+        self.kind_c = kinds_of(tables.controls).astype(np.int64)
+        self.kind_f = kinds_of(tables.final[1]).astype(np.int64)
+        self.bands = kind_bands()
+        self.cmin = phase_minimum_segments(rp, tables.d, rule.min_phase_s)
+        finite = self.cmin[self.cmin < UNREACHABLE]
+        self.n_count = int(max(finite.max() if len(finite) else 1, 1))
 
-    # bracket the time price (J per s of running time): raise it until the run is fast enough
-    lo, hi = 0.0, 1e5
-    in_time, ok, run, value = solve(hi)
-    while ok and not in_time and hi < 1e11:
-        lo, hi = hi, hi * 4.0
+    def values(self, lam: float, mu: float) -> np.ndarray:
+        t = self.tables
+        value = np.zeros((t.d.n_segments, 4, self.n_count, t.grid_v.shape[1]))
+        ok_f, _, t_f, e_f = t.final
+        _, _, t_l, e_l = t.levels
+        _backward_rule(t.grid_n, self.ix, self.fr, t_l, e_l, self.kind_c, ok_f, t_f, e_f, self.kind_f, self.cmin,
+                       float(self.rule.min_phase_s), lam, mu, value)
+        return value
+
+    def forward(self, mu: float, lam_a: float, value_a: np.ndarray, lam_b: float = 0.0,
+                value_b: np.ndarray | None = None, k_switch: int | None = None):
+        t, d = self.tables, self.tables.d
+        n = d.n_segments
+        u, v_at, t_at, e_at = np.zeros(n), np.zeros(n + 1), np.zeros(n + 1), np.zeros(n + 1)
+        ok = _forward_rule(d.tp, d.knots, d.pieces, d.nodes, d.node_piece, d.offsets, t.grid_v, t.grid_n, t.controls,
+                           self.kind_c, self.bands, self.cmin, d.eta, mu, lam_a, value_a, lam_b,
+                           value_a if value_b is None else value_b, n if k_switch is None else k_switch,
+                           t.start_speed_mps, u, v_at, t_at, e_at)
+        return ok, (u, v_at, t_at, e_at)
+
+
+UNREACHABLE = 1 << 30     # a phase minimum no count reaches: no change of kind there
+PHASE_SPEED_MARGIN = 1e-3  # the speed bound of a segment raised by this share (a sub-step's speed may peak inside it)
+
+
+def phase_minimum_segments(rp: ReferenceProblem, d: Discretised, min_phase_s: float) -> np.ndarray:
+    """Per boundary ``k``, the fewest segments ``c`` ending there that take at least
+    ``min_phase_s`` on *any* run of the DP: each segment takes at least its length over the highest
+    limit on it (a run is never over the limit at a sub-step end), so a phase of ``c`` segments
+    whose such times add up to ``min_phase_s`` is certainly not short. ``UNREACHABLE`` where even
+    every segment from the start does not add up."""
+    n = d.n_segments
+    v_max = np.zeros(n)
+    for k in range(n):
+        lim = d.pieces[d.node_piece[d.offsets[k]:d.offsets[k + 1] - 1], P_LIMIT]
+        lim = np.where(np.isfinite(lim), lim, NO_LIMIT_MPS)
+        v_max[k] = max(float(lim.max()) if len(lim) else NO_LIMIT_MPS, rp.start_speed_mps if k == 0 else 0.0)
+    t_min = np.diff(rp.bounds_m) / (v_max * (1.0 + PHASE_SPEED_MARGIN))
+    cum = np.concatenate([[0.0], np.cumsum(t_min)])
+    cmin = np.full(n + 1, UNREACHABLE, dtype=np.int64)
+    for k in range(1, n + 1):
+        # the fewest c with cum[k] - cum[k - c] >= min_phase_s
+        need = cum[k] - min_phase_s
+        if need < -1e-12:
+            continue
+        c = k - int(np.searchsorted(cum[:k + 1], need, side="right") - 1)
+        cmin[k] = max(c, 1)
+    return cmin
+
+
+def _lambda_search(solve, target: float, time_tolerance_s: float, max_iterations: int, lam0: float | None):
+    """The time price meeting ``target`` from below: ``solve(lam) -> (in_time, ok, run, value)``.
+    Bracketed from ``lam0`` (a guess: steps of 25 %) or from 1e5 J/s up (steps of 4x), then
+    bisected until the run is within ``time_tolerance_s`` of the target. Returns the fastest run in
+    time (lam, run, value), the slowest late one found (or None) and the iterations."""
+    if lam0 is None:
+        lo, hi = 0.0, 1e5
         in_time, ok, run, value = solve(hi)
+        while ok and not in_time and hi < 1e11:
+            lo, hi = hi, hi * 4.0
+            in_time, ok, run, value = solve(hi)
+        slow = None
+    else:
+        in_time, ok, run, value = solve(lam0)
+        slow = None
+        if in_time:
+            hi, fast = lam0, (lam0, run, value)
+            lo = lam0 / 1.25
+            while True:
+                in_lo, ok_lo, run_lo, value_lo = solve(lo)
+                if not in_lo:
+                    if ok_lo:
+                        slow = (lo, run_lo, value_lo)
+                    break
+                hi, fast = lo, (lo, run_lo, value_lo)
+                if lo < 1.0:
+                    lo = 0.0
+                    break
+                lo /= 1.25
+            in_time, ok, run, value = True, True, fast[1], fast[2]
+        else:
+            lo, hi = lam0, lam0 * 1.25
+            if ok:
+                slow = (lam0, run, value)
+            in_time, ok, run, value = solve(hi)
+            while ok and not in_time and hi < 1e11:
+                lo, hi = hi, hi * 1.25
+                if ok:
+                    slow = (lo, run, value)
+                in_time, ok, run, value = solve(hi)
     if not ok:
         raise ValueError("the reference DP found no feasible run (grid too coarse or the request impossible)")
     if not in_time:
         raise ValueError(f"the reference DP cannot run in {target:.1f} s (fastest on its grid: {run[2][-1]:.1f} s)")
-    fast, slow = (hi, run, value), None
+    fast = (hi, run, value)
     iterations = 0
     while iterations < max_iterations and target - fast[1][2][-1] > time_tolerance_s and hi - lo > 1e-9 * hi:
         iterations += 1
@@ -962,34 +1280,166 @@ def solve_reference(problem, grid: GridSettings = GRIDS["medium"], *, time_toler
             lo = lam
             if ok:
                 slow = (lam, run, value)
+    return fast, slow, iterations
+
+
+def _mixed(forward, fast, slow, target: float, accept=lambda run: True):
+    """Where ``T(lambda)`` jumps (the grid is discrete): the fast policy up to segment k and the
+    slow one after it, k bisected, is another run of the integrator, closer to the schedule."""
+    run = fast[1]
+    k_lo, k_hi = 0, len(run[0])
+    while k_hi - k_lo > 1:
+        k = (k_lo + k_hi) // 2
+        ok, mixed = forward(fast[0], fast[2], slow[0], slow[2], k)
+        if ok and mixed[2][-1] <= target:
+            k_hi = k
+            if mixed[2][-1] > run[2][-1] and accept(mixed):
+                run = mixed
+        else:
+            k_lo = k
+    return run
+
+
+def solve_reference(problem, grid: GridSettings = GRIDS["medium"], *, rule: DriveabilityRule | None = None,
+                    hint: ReferenceSolution | None = None, time_tolerance_s: float = 0.05,
+                    max_iterations: int = 60) -> ReferenceSolution:
+    """The DP optimum of ``problem`` (a :class:`ReferenceProblem`, or a ``JourneyProblem``) meeting
+    its running time from below (within ``time_tolerance_s``, else the closest run not later).
+    With a ``rule``, the optimum under it (:func:`_solve_under_rule`; ``hint``, a solution on a
+    coarser grid, starts its searches)."""
+    t_wall = time.perf_counter()
+    rp = problem if isinstance(problem, ReferenceProblem) else ReferenceProblem.of(problem)
+    tables = _Tables.build(rp, grid)
+    target = rp.running_time_s
+    if rule is not None:
+        return _solve_under_rule(rp, tables, grid, rule, hint, time_tolerance_s, max_iterations, t_wall)
+
+    def solve(lam):
+        value = tables.values(lam)
+        ok, run = tables.forward(lam, value)
+        return ok and run[2][-1] <= target, ok, run, value
+
+    fast, slow, iterations = _lambda_search(solve, target, time_tolerance_s, max_iterations, None)
     lam, run, _ = fast
     if target - run[2][-1] > time_tolerance_s and slow is not None:
-        # T(lambda) jumps here (the grid is discrete): the fast policy up to segment k and the
-        # slow one after it, k bisected, is another run of the integrator, closer to the schedule
-        k_lo, k_hi = 0, tables.d.n_segments
-        while k_hi - k_lo > 1:
-            k = (k_lo + k_hi) // 2
-            ok, mixed = tables.forward(fast[0], fast[2], slow[0], slow[2], k)
-            if ok and mixed[2][-1] <= target:
-                k_hi = k
-                if mixed[2][-1] > run[2][-1]:
-                    run = mixed
-            else:
-                k_lo = k
+        run = _mixed(tables.forward, fast, slow, target)
+    return _solution(rp, run, lam, grid, iterations, t_wall)
+
+
+def _solution(rp: ReferenceProblem, run, lam: float, grid: GridSettings, iterations: int, t_wall: float,
+              **rule_fields) -> ReferenceSolution:
     u, v_at, t_at, e_at = run
     return ReferenceSolution(u=u, bounds_m=rp.bounds_m.copy(), speed_mps=v_at, time_s=rp.start_time_s + t_at,
                              energy_j=float(e_at[-1]), running_time_s=float(t_at[-1]), time_multiplier_j_per_s=lam,
-                             grid=grid, iterations=iterations, scheduled_running_time_s=target,
-                             wall_s=time.perf_counter() - t_wall)
+                             grid=grid, iterations=iterations, scheduled_running_time_s=rp.running_time_s,
+                             wall_s=time.perf_counter() - t_wall, **rule_fields)
 
 
-def solve_with_error(problem, grid: GridSettings = GRIDS["medium"]) -> ReferenceWithError:
-    """:func:`solve_reference` on ``grid`` and on the next two coarser grids: the answer with its
-    error estimate by refinement (:class:`ReferenceWithError`)."""
+MU_START_J = 1e5            # the first price of a change of kind tried above 0 (then 4x steps)
+MU_MAX_J = 1e11
+MU_RATIO = 1.15             # the price is bisected (geometrically) until its bracket is this narrow
+SEARCH_TOLERANCE_S = 0.5    # the time tolerance while the price is searched (the final run: the caller's)
+
+
+def _solve_under_rule(rp: ReferenceProblem, tables: _Tables, grid: GridSettings, rule: DriveabilityRule,
+                      hint: ReferenceSolution | None, time_tolerance_s: float, max_iterations: int,
+                      t_wall: float) -> ReferenceSolution:
+    """The least ``E + lambda T + mu N`` (``N`` changes of kind) over runs whose phases are all
+    certainly no shorter than ``min_phase_s`` (the final stop exempt), ``lambda`` meeting the
+    schedule, ``mu`` the smallest price (bisected) whose run has at most ``max_changes_per_min``
+    changes a minute: the module docstring's *DP under the rule*."""
+    rt = _RuleTables(rp, tables, rule)
+    target = rp.running_time_s
+    iterations = 0
+
+    def meets(run) -> bool:
+        return check_rule(run[0], run[2], rule).meets_rule
+
+    def at_price(mu: float, lam0: float | None, tolerance_s: float):
+        nonlocal iterations
+
+        def solve(lam):
+            value = rt.values(lam, mu)
+            ok, run = rt.forward(mu, lam, value)
+            return ok and run[2][-1] <= target, ok, run, value
+
+        fast, slow, it = _lambda_search(solve, target, tolerance_s, max_iterations, lam0)
+        iterations += it + 1
+        run = fast[1]
+        if target - run[2][-1] > tolerance_s and slow is not None:
+            run = _mixed(lambda la, va, lb, vb, k: rt.forward(mu, la, va, lb, vb, k), fast, slow, target,
+                         accept=meets if meets(run) else (lambda r: True))
+        return fast[0], run
+
+    lam_guess = hint.time_multiplier_j_per_s if hint is not None else None
+    # bracket the price: lo breaks the rule (or is 0), hi meets it
+    if hint is not None and hint.change_price_j > 0.0:
+        mu = hint.change_price_j
+        lam, run = at_price(mu, lam_guess, SEARCH_TOLERANCE_S)
+        if meets(run):
+            hi, best = mu, (lam, run)
+            lo = mu / 2.0
+            while True:
+                lam_lo, run_lo = at_price(lo, lam, SEARCH_TOLERANCE_S)
+                if not meets(run_lo):
+                    break
+                hi, best, lam = lo, (lam_lo, run_lo), lam_lo
+                if lo < MU_START_J:
+                    lo = 0.0
+                    break
+                lo /= 2.0
+        else:
+            lo, hi = mu, 2.0 * mu
+            best = None
+    else:
+        # no price at all first, at the final tolerance: the phase minimum alone may be enough
+        lam, run = at_price(0.0, lam_guess, time_tolerance_s)
+        if meets(run):
+            return _solution(rp, run, lam, grid, iterations, t_wall, rule=rule, change_price_j=0.0,
+                             min_phase_segments=rt.n_count)
+        lo, hi, best = 0.0, MU_START_J, None
+    while best is None:
+        lam, run = at_price(hi, lam, SEARCH_TOLERANCE_S)
+        if meets(run):
+            best = (lam, run)
+        elif hi >= MU_MAX_J:
+            raise ValueError("the reference DP found no run meeting the driveability rule")
+        else:
+            lo, hi = hi, hi * 4.0
+    while hi > 0.0 and (lo == 0.0 or hi / lo > MU_RATIO):
+        mu = math.sqrt(lo * hi) if lo > 0.0 else hi / 4.0
+        if lo == 0.0 and mu < MU_START_J / 4.0:
+            break
+        lam_m, run_m = at_price(mu, best[0], SEARCH_TOLERANCE_S)
+        if meets(run_m):
+            hi, best = mu, (lam_m, run_m)
+        else:
+            lo = mu
+    # the chosen price's run at the caller's tolerance (raised a little where that breaks the rule)
+    mu = hi
+    for _ in range(8):
+        lam, run = at_price(mu, best[0], time_tolerance_s)
+        if meets(run):
+            break
+        mu = max(mu * 1.1, MU_START_J)
+    else:
+        lam, run = best
+        mu = hi
+    return _solution(rp, run, lam, grid, iterations, t_wall, rule=rule, change_price_j=mu,
+                     min_phase_segments=rt.n_count)
+
+
+def solve_with_error(problem, grid: GridSettings = GRIDS["medium"], rule: DriveabilityRule | None = None
+                     ) -> ReferenceWithError:
+    """:func:`solve_reference` on ``grid`` and on the next two coarser grids (under ``rule`` if
+    given: each grid its own prices, the coarser grid's answer starting the finer's searches): the
+    answer with its error estimate by refinement (:class:`ReferenceWithError`)."""
     rp = problem if isinstance(problem, ReferenceProblem) else ReferenceProblem.of(problem)
     coarser = grid.coarser()
     try:
-        coarsest = solve_reference(rp, coarser.coarser())
+        coarsest = solve_reference(rp, coarser.coarser(), rule=rule)
     except ValueError:
         coarsest = None
-    return ReferenceWithError(solve_reference(rp, grid), solve_reference(rp, coarser), coarsest)
+    mid = solve_reference(rp, coarser, rule=rule, hint=coarsest if rule is not None else None)
+    fine = solve_reference(rp, grid, rule=rule, hint=mid if rule is not None else None)
+    return ReferenceWithError(fine, mid, coarsest)

@@ -49,8 +49,10 @@ def add_parser(sub) -> None:
     p.add_argument("--segment-length", type=float, default=200.0, help="segment length, m (default 200)")
     p.add_argument("--executor", help="threads (default), processes[:N] or dask://HOST:PORT")
     p.add_argument("--reference", choices=REFERENCE_GRIDS, help="also solve the independent DP reference on "
-                                                                "this grid (and the next coarser one, for its error "
-                                                                "estimate) and report the gap")
+                                                                "this grid (and the next two coarser ones, for its "
+                                                                "error estimate) and report the gap: to the reference "
+                                                                "under the settings' driveability rule (and to the "
+                                                                "free one) for a driveable plan")
     p.add_argument("--settings", help="optimiser settings YAML (default config/optimizer.yaml)")
     p.add_argument("--seed", type=int, help="random seed (overrides the settings)")
     p.add_argument("--progress", action="store_true", help="show the progress bar even when not on a terminal")
@@ -239,12 +241,11 @@ def _run(args) -> int:
                      saving_vs_measured_pct=round(100 * (1 - plan.energy_j / measured.measured_energy_j), 3))
         runs[f"measured ({measured.run.run_id})"] = measured.trajectory
     if args.reference:
-        from train_advisory.planning.gap import certify, gap_error_pct, gap_pct
+        # a driveable plan against the reference under its own rule (and the free one beside it)
+        from train_advisory.planning.gap import certify_references
         from train_advisory.planning.reference import GRIDS
-        cert = certify(problem, GRIDS[args.reference])
-        extra.update(cert.as_dict())
-        extra["gap_pct"] = round(gap_pct(plan.energy_j, cert), 3)
-        extra["gap_error_pct"] = round(gap_error_pct(cert), 3)
+        refs = certify_references(problem, GRIDS[args.reference], settings.driveability)
+        extra.update(refs.figures(plan.energy_j))
     plan.write_json(out / "plan.json", **extra)   # every output atomically (io/atomic.py)
     write_plan_csv(out / "plan.csv", [plan])
     with atomic_path(out / "fig6_population.png") as tmp:
@@ -259,8 +260,12 @@ def _run(args) -> int:
               f"{measured.running_time_s:.1f} s; the plan saves {extra['saving_vs_measured_pct']:.1f} % of it")
     print(f"plan: {plan.energy_kwh:.1f} kWh in {plan.running_time_s:.1f} s "
           f"(baseline {extra['baseline_energy_kwh']:.1f} kWh, saving {extra['saving_pct']:.1f} %"
-          + (f", reference {extra['reference_energy_kwh']:.1f} ± {extra['reference_error_kwh']:.1f} kWh, gap "
-             f"{extra['gap_pct']:.2f} ± {extra['gap_error_pct']:.2f} %" if args.reference else "") + ")")
+          + (f", reference{' under the rule' if 'gap_free_pct' in extra else ''} "
+             f"{extra['reference_energy_kwh']:.1f} ± {extra['reference_error_kwh']:.1f} kWh, gap "
+             f"{extra['gap_pct']:.2f} ± {extra['gap_error_pct']:.2f} %" if args.reference else "")
+          + (f"; free reference {extra['free_reference_energy_kwh']:.1f} ± {extra['free_reference_error_kwh']:.1f}"
+             f" kWh, gap {extra['gap_free_pct']:.2f} ± {extra['gap_free_error_pct']:.2f} %"
+             if 'gap_free_pct' in extra else "") + ")")
     print(f"residuals: arrival {r.arrival_time_error_s:+.2f} s, position {r.final_position_error_m:+.2f} m, "
           f"final speed {r.final_speed_mps:.2f} m/s, overspeed {mps_to_kmh(r.max_overspeed_mps):.2f} km/h"
           f" -> {'feasible' if r.feasible else 'NOT feasible'}")

@@ -1,0 +1,96 @@
+"""The driveability rule as plain numbers: the kinds of driving, their command bands, the rule and
+its verdict on a command and its passing times.
+
+Shared by the product's phase search (:mod:`train_advisory.planning.phases`) and the independent
+reference (:mod:`train_advisory.planning.reference`), so both judge a run by the same rule; it
+imports nothing but numpy (the reference may reach it: ``tests/test_architecture.py``).
+
+A segment's kind is read from its command alone: ``power`` at ``u >= FULL_POWER_U`` (0.95),
+``coast`` at ``|u| <= COAST_BAND_U`` (0.02), ``brake`` below ``-COAST_BAND_U`` and ``hold`` (part
+power, as when holding a speed) in between. A phase is a run of consecutive segments of one kind.
+The rule (:class:`DriveabilityRule`): at most ``max_changes_per_min`` changes of kind per minute of
+running on average, and at most ``max_short_share`` of the phases shorter than ``min_phase_s``
+(the final stop, a last phase of braking, exempt).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+KINDS = ("power", "hold", "coast", "brake")
+POWER, HOLD, COAST, BRAKE = range(4)
+FULL_POWER_U = 0.95    # u at or above: full power
+COAST_BAND_U = 0.02    # |u| at or below: coasting (neither traction nor brake)
+BAND_MARGIN_U = 1e-6   # how far inside an open band edge a command stays to keep its kind
+
+
+def phase_of(u: float) -> str:
+    """The driving phase of command ``u`` (-1 = full brake ... 1 = full power): ``power``
+    (u >= 0.95), ``hold`` (0.02 < u < 0.95), ``coast`` (|u| <= 0.02) or ``brake`` (u < -0.02)."""
+    u = float(u)
+    if u < -COAST_BAND_U:
+        return "brake"
+    if u <= COAST_BAND_U:
+        return "coast"
+    return "power" if u >= FULL_POWER_U else "hold"
+
+
+def kinds_of(u: np.ndarray) -> np.ndarray:
+    """The kind of each segment's command, as an index into :data:`KINDS` (the bands of :func:`phase_of`)."""
+    u = np.asarray(u, dtype=float)
+    return np.select([u < -COAST_BAND_U, u <= COAST_BAND_U, u >= FULL_POWER_U], [BRAKE, COAST, POWER], default=HOLD)
+
+
+def kind_bands() -> np.ndarray:
+    """Per kind (rows in :data:`KINDS` order) the closed interval of commands ``[lo, hi]`` that
+    keep it (an open edge moved inside by ``BAND_MARGIN_U``)."""
+    return np.array([[FULL_POWER_U, 1.0],
+                     [COAST_BAND_U + BAND_MARGIN_U, FULL_POWER_U - BAND_MARGIN_U],
+                     [-COAST_BAND_U, COAST_BAND_U],
+                     [-1.0, -COAST_BAND_U - BAND_MARGIN_U]])
+
+
+@dataclass(frozen=True)
+class DriveabilityRule:
+    min_phase_s: float = 10.0            # a phase shorter than this is "short"
+    max_short_share: float = 0.10        # at most this share of the phases may be short (final stop exempt)
+    max_changes_per_min: float = 1.0     # changes of kind per minute of running, on average
+
+
+class RuleCheck(NamedTuple):
+    """A command's figures under the rule: changes of kind, per minute of its running time, the
+    short phases (final stop exempt) and their share, and the verdict."""
+
+    n_changes: int
+    changes_per_min: float
+    n_short: int
+    short_share: float
+    shortest_phase_s: float    # the shortest judged phase (inf: none judged)
+    meets_rule: bool
+
+
+def check_rule(u: np.ndarray, t_at: np.ndarray, rule: DriveabilityRule) -> RuleCheck:
+    """The rule's verdict on segment command ``u`` passing the segment bounds at times ``t_at``
+    (``len(u) + 1`` of them): the one definition the phase search and the reference share."""
+    u = np.asarray(u, dtype=float)
+    t_at = np.asarray(t_at, dtype=float)
+    if not np.all(np.isfinite(t_at)) or len(t_at) != len(u) + 1:
+        return RuleCheck(0, float("inf"), 0, 1.0, 0.0, False)
+    kinds = kinds_of(u)
+    cut = np.flatnonzero(np.diff(kinds) != 0) + 1                  # first segment of each later phase
+    starts = np.concatenate([[0], cut])
+    ends = np.append(cut, len(u))
+    durations = t_at[ends] - t_at[starts]
+    if len(starts) > 1 and kinds[starts[-1]] == BRAKE:
+        durations = durations[:-1]                                  # the final stop is exempt
+    running_s = max(t_at[-1] - t_at[0], 1e-9)
+    n_changes = len(starts) - 1
+    per_min = n_changes / (running_s / 60.0)
+    n_short = int(np.sum(durations < rule.min_phase_s))
+    share = n_short / len(durations) if len(durations) else 0.0
+    ok = bool(per_min <= rule.max_changes_per_min + 1e-9 and share <= rule.max_short_share + 1e-9)
+    shortest = float(durations.min()) if len(durations) else float("inf")
+    return RuleCheck(n_changes, float(per_min), n_short, float(share), shortest, ok)
