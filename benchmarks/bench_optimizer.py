@@ -1,12 +1,19 @@
-"""Optimiser benchmark: CMA-ES plans for the default journey and the whole line, the gap to the
-independent DP reference (``planning/gap.py``: its one definition, the reference's error estimate
-by refinement and the engine's run of its command), the saving over the baseline driving,
-replanning latency on the second half of the default journey, and the executors compared on one
-population. Prints one JSON object.
+"""Optimiser benchmark (issue #11): driveable CMA-ES plans on five journeys of three kinds, each
+with three seeds, their gap to the independent DP reference (``planning/gap.py``: its one
+definition, the reference's error estimate by refinement and the engine's run of its command), the
+seed spread (also with the train calibrated on the bundled measured runs), driveability and what
+it costs, the saving over the baseline driving, replanning latency on the second half of the
+default journey, and the executors compared on one population. Prints one JSON object.
 
-    .venv/bin/python benchmarks/bench_optimizer.py [--quick]
+    .venv/bin/python benchmarks/bench_optimizer.py [--quick] [--seeds 1,2,3] [--cases a,b]
 
-``--quick`` skips the whole-line reference and uses fewer replans.
+The journeys (``CASES``): the bundled high-speed line (the default journey, 79 km, and the whole
+line, 137.5 km, at 1.08 x its minimum running time) and three TTOBench journeys (vendored under
+``config/ttobench``): a metro leg (Beijing Subway, Songjiazhuang - Yizhuang, one station to the
+next), a regional run (Stadler FLIRT, St. Gallen - Wil, 29.6 km non-stop) and an urban through
+run (FLIRT, Zurich Stadelhofen - Altstetten, 5.8 km non-stop), each at 1.12 x its minimum
+running time. ``--quick`` skips the whole line and the calibrated train, and uses fewer replans.
+Wall times are single runs on whatever the machine is doing: quote them with its load.
 """
 
 from __future__ import annotations
@@ -14,14 +21,19 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import statistics
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
+from train_advisory.calibration.report import calibrate_runs, calibrated_train
 from train_advisory.io import resources as bundled
 from train_advisory.io.config_files import load_line, load_train
 from train_advisory.io.journey_file import load_journey
+from train_advisory.io.measured_run import read_runs
+from train_advisory.io.ttobench import load_ttobench_track, load_ttobench_train
 from train_advisory.onboard.replan import replan
 from train_advisory.planning.executors import KernelThreads, ProcessPool
 from train_advisory.planning.gap import certify, gap_error_pct, gap_pct
@@ -34,70 +46,143 @@ from train_advisory.planning.timetable import timetable_run
 from train_advisory.sim.simulator import Simulator
 from train_advisory.units import J_PER_KWH
 
-REFERENCE_GRID = GRIDS["fine"]
+TTO = bundled.config_dir() / "ttobench"
+TARGETS = {"gap_pct": 0.5, "seed_spread_pct": 0.3, "whole_line_optimize_wall_s": 5.0, "replan_wall_s_p95": 0.5}
 
 
-def plan_case(sim, origin, destination, running_time, settings, reference: bool) -> dict:
-    problem = JourneyProblem(sim, origin, destination, running_time)
-    result = optimize(problem, settings)
-    base = timetable_run(sim, origin, destination, running_time).trajectory.net_energy_j / J_PER_KWH
-    out = {
-        "optimize_wall_s": round(result.wall_s, 3), "evaluations": result.evaluations,
-        "segments": problem.n_segments, "running_time_s": round(running_time, 1),
-        "energy_kwh": round(result.energy_kwh, 2), "start_energy_kwh": round(result.start_energy_kwh, 2),
-        "baseline_energy_kwh": round(base, 2), "saving_pct": round(100 * (1 - result.energy_kwh / base), 2),
-        "feasible": result.residuals.feasible,
-    }
-    if result.driveability is not None:   # issue #11: driveability and what it costs
-        d = result.driveability
-        out.update(driveable=d.meets_rule, n_phases=len(d.phases), changes_per_min=round(d.changes_per_min, 3),
-                   short_phase_share=round(d.short_share, 3),
-                   free_energy_kwh=None if result.free_energy_kwh is None else round(result.free_energy_kwh, 2),
-                   driveability_cost_pct=None if result.driveability_cost_pct is None
-                   else round(result.driveability_cost_pct, 3))
-    if reference:
-        t0 = time.perf_counter()
-        cert = certify(problem, REFERENCE_GRID)
-        out.update(cert.as_dict(), reference_wall_s=round(time.perf_counter() - t0, 1),
-                   gap_pct=round(gap_pct(result.trajectory.net_energy_j, cert), 2),
-                   gap_error_pct=round(gap_error_pct(cert), 2),
-                   arrival_time_error_s=round(result.residuals.arrival_time_error_s, 2))
-    return out, problem, result
+@dataclass(frozen=True)
+class Case:
+    name: str
+    kind: str            # high-speed, metro, regional, urban
+    sim: Simulator
+    origin_m: float
+    destination_m: float
+    running_time_s: float
+    note: str
+    segment_length_m: float = 200.0   # the plan's segments: shorter on the short journeys
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--quick", action="store_true")
-    args = ap.parse_args()
-    settings = OptimizerSettings.load(bundled.config_dir() / "optimizer.yaml")
+def _tto(track: str, train: str) -> Simulator:
+    return Simulator(load_ttobench_track(TTO / "tracks" / f"{track}.json"),
+                     load_ttobench_train(TTO / "trains" / f"{train}.json"))
+
+
+def _margin(sim: Simulator, a: float, b: float, factor: float) -> float:
+    return round(factor * minimum_time_run(sim, a, b).running_time_s, 1)
+
+
+def cases(names: set[str] | None) -> list[Case]:
     journey = load_journey(bundled.journey_path())
     line = load_line(bundled.line_path(journey.line_id))
     sim = Simulator(line, load_train(bundled.train_path(journey.train_id)))
     route = journey.route(line)
-    origin, destination = route.origin_m, route.destination_m
-    optimize(JourneyProblem(sim, origin, origin + 20_000, 400.0), settings)  # compile / load caches
+    out = [Case("default_journey", "high-speed", sim, route.origin_m, route.destination_m,
+                journey.scheduled_running_time_s, f"{journey.journey_id}, its timetable"),
+           Case("whole_line", "high-speed", sim, 0.0, line.length_m, _margin(sim, 0.0, line.length_m, 1.08),
+                "the bundled line end to end, 1.08 x minimum time")]
+    metro = _tto("CN_Songjiazhuang_Yizhuang", "CN_Beijing_Subway")
+    out.append(Case("ttobench_metro", "metro", metro, 3906.0, 6272.0, _margin(metro, 3906.0, 6272.0, 1.12),
+                    "Beijing Subway, stop 3 to stop 4 (3906-6272 m), 1.12 x minimum time, 50 m segments", 50.0))
+    regional = _tto("CH_StGallen_Wil", "CH_Stadler_FLIRT_TPF")
+    out.append(Case("ttobench_regional", "regional", regional, 0.0, 29556.1,
+                    _margin(regional, 0.0, 29556.1, 1.12), "FLIRT, St. Gallen - Wil non-stop, 1.12 x minimum time"))
+    urban = _tto("CH_Stadelhofen_Altstetten", "CH_Stadler_FLIRT_TPF")
+    out.append(Case("ttobench_urban", "urban", urban, 0.0, 5790.0, _margin(urban, 0.0, 5790.0, 1.12),
+                    "FLIRT, Zurich Stadelhofen - Altstetten non-stop, 1.12 x minimum time, 100 m segments", 100.0))
+    return [c for c in out if names is None or c.name in names]
 
-    default, problem, result = plan_case(sim, origin, destination, journey.scheduled_running_time_s, settings, True)
-    t_whole = 1.08 * minimum_time_run(sim, 0.0, line.length_m).running_time_s
-    whole, _, _ = plan_case(sim, 0.0, line.length_m, t_whole, settings, not args.quick)
 
-    # replanning on the second half: on-plan states, and states 2 % slow and 3 s late
+def one_plan(problem: JourneyProblem, settings: OptimizerSettings) -> tuple[dict, object]:
+    result = optimize(problem, settings)
+    out = {"seed": settings.seed, "energy_kwh": round(result.energy_kwh, 3),
+           "optimize_wall_s": round(result.wall_s, 2), "evaluations": result.evaluations,
+           "feasible": bool(result.residuals.feasible), "stop_reason": result.stop_reason}
+    d = result.driveability
+    if d is not None:   # driveability and what it costs
+        out.update(driveable=bool(d.meets_rule), n_phases=len(d.phases), changes_per_min=round(d.changes_per_min, 3),
+                   short_phase_share=round(d.short_share, 3),
+                   free_energy_kwh=None if result.free_energy_kwh is None else round(result.free_energy_kwh, 3),
+                   driveability_cost_pct=None if result.driveability_cost_pct is None
+                   else round(result.driveability_cost_pct, 3))
+    return out, result
+
+
+def spread_pct(energies: list[float]) -> float:
+    """The seeds' spread: the most expensive plan above the cheapest, in %."""
+    return 100.0 * (max(energies) / min(energies) - 1.0)
+
+
+def plan_case(case: Case, settings: OptimizerSettings, seeds: list[int], reference_grid) -> tuple[dict, list]:
+    problem = JourneyProblem(case.sim, case.origin_m, case.destination_m, case.running_time_s,
+                             segment_length_m=case.segment_length_m)
+    runs, results = [], []
+    for seed in seeds:
+        out, result = one_plan(problem, dataclasses.replace(settings, seed=seed))
+        runs.append(out)
+        results.append(result)
+    base = timetable_run(case.sim, case.origin_m, case.destination_m, case.running_time_s).trajectory
+    base_kwh = base.net_energy_j / J_PER_KWH
+    energies = [r["energy_kwh"] for r in runs]
+    summary = {
+        "kind": case.kind, "journey": case.note, "length_km": round((case.destination_m - case.origin_m) / 1e3, 2),
+        "segments": problem.n_segments, "running_time_s": case.running_time_s,
+        "energy_kwh_median": round(statistics.median(energies), 3),
+        "seed_spread_pct": round(spread_pct(energies), 3),
+        "optimize_wall_s_median": round(statistics.median(r["optimize_wall_s"] for r in runs), 2),
+        "driveable_seeds": sum(bool(r.get("driveable")) for r in runs),
+        "baseline_energy_kwh": round(base_kwh, 3),
+        "saving_pct_median": round(100 * (1 - statistics.median(energies) / base_kwh), 2),
+        "seeds": runs,
+    }
+    costs = [r["driveability_cost_pct"] for r in runs if r.get("driveability_cost_pct") is not None]
+    if costs:
+        summary["driveability_cost_pct_median"] = round(statistics.median(costs), 3)
+    if reference_grid is not None:
+        t0 = time.perf_counter()
+        cert = certify(problem, reference_grid)
+        gaps = [gap_pct(r.trajectory.net_energy_j, cert) for r in results]
+        summary.update(cert.as_dict(), reference_wall_s=round(time.perf_counter() - t0, 1),
+                       gap_pct_median=round(statistics.median(gaps), 3), gap_pct_seeds=[round(g, 3) for g in gaps],
+                       gap_error_pct=round(gap_error_pct(cert), 3))
+    return summary, results
+
+
+def calibrated(quick: bool):
+    """The train calibrated on the bundled identification runs (what ``train-advisory calibrate``
+    writes as calibrated_train.yaml), or None with ``--quick``."""
+    if quick:
+        return None
+    sets = bundled.bundled_runs()
+    report = calibrate_runs(read_runs(sets[0]).runs, read_runs(sets[1]).runs,
+                            load_train(bundled.train_path("tgv_dasye")))
+    return calibrated_train(report)
+
+
+def replan_latency(case: Case, result, quick: bool) -> dict:
+    """Replans on the second half of the journey from on-plan states and from states 2 % slow and 3 s late."""
+    problem = JourneyProblem(case.sim, case.origin_m, case.destination_m, case.running_time_s,
+                             segment_length_m=case.segment_length_m)
     plan = Plan.from_command(problem, result.u, result.trajectory)
     traj = result.trajectory
-    half = 0.5 * (origin + destination)
+    half = 0.5 * (case.origin_m + case.destination_m)
     walls, statuses = [], []
-    positions = np.linspace(half, destination - 3_000.0, 5 if args.quick else 12)
     for speed_factor, delay_s in ((1.0, 0.0), (0.98, 3.0)):
-        for s in positions:
+        for s in np.linspace(half, case.destination_m - 3_000.0, 5 if quick else 12):
             i = int(np.searchsorted(traj.position_m, s))
-            state = JourneyProblem(sim, traj.position_m[i], destination, journey.scheduled_running_time_s,
+            state = JourneyProblem(case.sim, traj.position_m[i], case.destination_m, case.running_time_s,
                                    start_speed_mps=traj.speed_mps[i] * speed_factor, start_time_s=traj.t_s[i] + delay_s,
-                                   segment_origin_m=problem.segment_origin_m)
+                                   segment_length_m=case.segment_length_m, segment_origin_m=problem.segment_origin_m)
             res = replan(state, plan, budget_s=1.0)
             walls.append(res.wall_s)
             statuses.append(res.status)
+    return {"replan_wall_s_p50": round(float(np.percentile(walls, 50)), 3),
+            "replan_wall_s_p95": round(float(np.percentile(walls, 95)), 3),
+            "replans": len(walls), "ok": statuses.count("ok"), "budget_s": 1.0}
 
-    # executors on one population of the default journey
+
+def executors(case: Case, result) -> dict:
+    problem = JourneyProblem(case.sim, case.origin_m, case.destination_m, case.running_time_s,
+                             segment_length_m=case.segment_length_m)
     rng = np.random.default_rng(0)
     pop = np.clip(result.u + rng.normal(0, 0.05, size=(24, len(result.u))), -1, 1)
     timings = {}
@@ -110,18 +195,49 @@ def main() -> None:
             samples.append(time.perf_counter() - t0)
         executor.close()
         timings[name] = round(statistics.median(samples) * 1e3, 2)
+    return timings
 
-    print(json.dumps({
-        "benchmark": "optimizer",
-        "default_journey": default,
-        "whole_line": whole,
-        "replan_second_half": {"replan_wall_s_p50": round(float(np.percentile(walls, 50)), 3),
-                               "replan_wall_s_p95": round(float(np.percentile(walls, 95)), 3),
-                               "replans": len(walls), "ok": statuses.count("ok"), "budget_s": 1.0},
-        "population_24_ms_median": timings,
-        "targets": {"whole_line_optimize_wall_s": 10.0, "replan_wall_s_p95": 1.0, "gap_pct": 0.5},
-        "settings": {"phases": [dataclasses.asdict(p) for p in settings.phases], "popsize": settings.popsize},
-    }, indent=2))
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--seeds", default="1,2,3")
+    ap.add_argument("--cases", default=None, help="comma-separated case names (default: all)")
+    ap.add_argument("--grid", default="fine", choices=sorted(GRIDS), help="the reference's grid")
+    args = ap.parse_args()
+    seeds = [int(s) for s in args.seeds.split(",")]
+    names = set(args.cases.split(",")) if args.cases else None
+    if args.quick and names is None:
+        names = {c.name for c in cases(None)} - {"whole_line"}
+    settings = OptimizerSettings.load(bundled.config_dir() / "optimizer.yaml")
+    chosen = cases(names)
+    first = chosen[0]
+    optimize(JourneyProblem(first.sim, first.origin_m, first.destination_m, first.running_time_s,
+                            segment_length_m=first.segment_length_m),
+             dataclasses.replace(settings, time_budget_s=5.0))   # compile / load the caches
+    grid = GRIDS[args.grid]
+    out: dict = {"benchmark": "optimizer", "cpus": os.cpu_count(), "load_average_start": os.getloadavg()[0]}
+    results = {}
+    for case in chosen:
+        out[case.name], results[case.name] = plan_case(case, settings, seeds, grid)
+    default = next((c for c in chosen if c.name == "default_journey"), None)
+    if default is not None:
+        train = calibrated(args.quick)
+        if train is not None:
+            cal_case = dataclasses.replace(default, name="default_journey_calibrated",
+                                           sim=default.sim.with_train(train),
+                                           note=default.note + ", train calibrated on the bundled runs")
+            out[cal_case.name], _ = plan_case(cal_case, settings, seeds, None)
+        out["replan_second_half"] = replan_latency(default, results["default_journey"][0], args.quick)
+        out["population_24_ms_median"] = executors(default, results["default_journey"][0])
+    out["load_average_end"] = os.getloadavg()[0]
+    out["targets"] = TARGETS
+    out["settings"] = {"phases": [dataclasses.asdict(p) for p in settings.phases], "popsize": settings.popsize,
+                       "driveability": None if settings.driveability is None
+                       else dataclasses.asdict(settings.driveability),
+                       "phase_iterations": settings.phase_iterations, "phase_restarts": settings.phase_restarts,
+                       "reference_grid": dataclasses.asdict(grid), "seeds": seeds}
+    print(json.dumps(out, indent=2))
 
 
 if __name__ == "__main__":
