@@ -39,6 +39,7 @@ from train_advisory.planning.executors import KernelThreads, ProcessPool
 from train_advisory.planning.gap import certify, gap_error_pct, gap_pct
 from train_advisory.planning.minimum_time import minimum_time_run
 from train_advisory.planning.optimizer import OptimizerSettings, optimize
+from train_advisory.planning.phases import DriveabilityRule, assess, phases_of
 from train_advisory.planning.plan import Plan
 from train_advisory.planning.problem import JourneyProblem
 from train_advisory.planning.reference import GRIDS
@@ -134,9 +135,18 @@ def plan_case(case: Case, settings: OptimizerSettings, seeds: list[int], referen
         "saving_pct_median": round(100 * (1 - statistics.median(energies) / base_kwh), 2),
         "seeds": runs,
     }
-    costs = [r["driveability_cost_pct"] for r in runs if r.get("driveability_cost_pct") is not None]
-    if costs:
-        summary["driveability_cost_pct_median"] = round(statistics.median(costs), 3)
+    # the paper's method beside it: CMA-ES on the free segment command (the configured phases, no
+    # driveability rule), one seed; the best unconstrained command found is the cheaper of its
+    # command and the free reference's (re-simulated by the engine, below)
+    free = optimize(problem, dataclasses.replace(settings, driveability=None, seed=seeds[0]))
+    fd = phases_of(problem, free.u, free.trajectory)
+    free_check = assess(fd, settings.driveability or DriveabilityRule())
+    summary["free_cma_es"] = {"energy_kwh": round(free.energy_kwh, 3), "optimize_wall_s": round(free.wall_s, 2),
+                              "feasible": bool(free.residuals.feasible), "n_phases": len(fd),
+                              "changes_per_min": round(free_check.changes_per_min, 3),
+                              "short_phase_share": round(free_check.short_share, 3),
+                              "driveable": bool(free_check.meets_rule)}
+    best_free_kwh = free.energy_kwh if free.residuals.feasible else np.inf
     if reference_grid is not None:
         t0 = time.perf_counter()
         cert = certify(problem, reference_grid)
@@ -144,6 +154,12 @@ def plan_case(case: Case, settings: OptimizerSettings, seeds: list[int], referen
         summary.update(cert.as_dict(), reference_wall_s=round(time.perf_counter() - t0, 1),
                        gap_pct_median=round(statistics.median(gaps), 3), gap_pct_seeds=[round(g, 3) for g in gaps],
                        gap_error_pct=round(gap_error_pct(cert), 3))
+        if cert.engine_residuals.feasible:
+            best_free_kwh = min(best_free_kwh, cert.engine_energy_j / J_PER_KWH)
+    if np.isfinite(best_free_kwh):
+        # what driveability costs: the plan (median seed) above the best unconstrained command found
+        summary["best_free_energy_kwh"] = round(best_free_kwh, 3)
+        summary["driveability_cost_pct"] = round(100 * (statistics.median(energies) / best_free_kwh - 1), 3)
     return summary, results
 
 

@@ -7,7 +7,7 @@ replanner:
     departure_time_s: 0.0
     segment_length_m: 200.0
     initial_budget_s: 20.0    # wall-clock budget of the first plan
-    replan_budget_s: 1.0      # wall-clock budget of each replan
+    replan_budget_s: 0.45     # wall-clock budget of each replan (a warm phase search; p95 <= 0.5 s)
     replan_period_s: 20.0     # clock seconds between periodic replans
     drift_time_s: 5.0
     drift_speed_mps: 3.0

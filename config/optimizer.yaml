@@ -11,9 +11,14 @@ seed: 1
 phases:
   - {block_segments: 10, sigma0: 0.05, diagonal: false, max_iterations: 300}
   - {block_segments: 2, sigma0: 0.03, diagonal: true, max_iterations: 200}
-# Driveable plans (planning/phases.py): after the phases above, CMA-ES over the phase switching
-# points and the hold/brake levels, so that the plan changes kind (power, hold, coast, brake) at
-# most max_changes_per_min times a minute on average and at most max_short_share of its phases
-# last under min_phase_s (the final stop exempt). Remove the section for the free command.
-# The search starts from the free command and from the feasible start, restarts times each.
-driveability: {min_phase_s: 10.0, max_short_share: 0.1, max_changes_per_min: 1.0, max_iterations: 150, restarts: 1}
+# Driveable plans (planning/phases.py): CMA-ES over the phase switching points and the hold/brake
+# levels, so that the plan changes kind (power, hold, coast, brake) at most max_changes_per_min
+# times a minute on average and at most max_short_share of its phases last under min_phase_s (the
+# final stop exempt). Remove the section for the free command (the phases above, as in the paper).
+# reference_start (coarse | medium | fine | null): a fresh plan starts that search from the
+# independent reference DP's run under the same rule on this grid (planning/reference.py; about a
+# second on the coarse grid), and the free phases above run only when that gives no feasible
+# driveable command; null: the free phases first, then the search from their command and from the
+# feasible start. restarts: searches from each start (other seeds).
+driveability: {min_phase_s: 10.0, max_short_share: 0.1, max_changes_per_min: 1.0, max_iterations: 150, restarts: 1,
+               reference_start: coarse}

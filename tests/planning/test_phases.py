@@ -32,26 +32,48 @@ RULE = DriveabilityRule()
 
 @pytest.fixture(scope="module")
 def driveable(bundled):
+    """The default journey planned with the bundled settings: the phase search from the reference
+    DP's run under the rule."""
     problem = JourneyProblem(bundled["sim"], bundled["origin_m"], bundled["destination_m"],
                              bundled["journey"].scheduled_running_time_s)
     return problem, optimize(problem, SETTINGS)
+
+
+@pytest.fixture(scope="module")
+def driveable_free(driveable):
+    """The same journey without the reference start: the free phases, then the phase search from
+    their command and from the feasible start."""
+    problem, _ = driveable
+    return problem, optimize(problem, dataclasses.replace(SETTINGS, reference_start=None))
 
 
 def test_the_bundled_settings_ask_for_driveable_plans():
     assert SETTINGS.driveability == RULE and SETTINGS.phase_iterations >= 50
 
 
-def test_the_default_journey_plan_is_driveable_feasible_and_costs_little(driveable):
-    problem, result = driveable
+def test_the_free_path_plan_is_driveable_and_costs_little(driveable_free):
+    problem, result = driveable_free
     d = result.driveability
-    assert result.residuals.feasible
-    assert d.meets_rule and d.changes_per_min <= 1.0 and d.short_share <= 0.10
-    assert 4 <= len(d.phases) <= 25
+    assert result.residuals.feasible and d.meets_rule
     # driveability costs under 1 % against the best free command found (0 when the phase search
     # beat the free search)
     assert result.free_energy_kwh is not None
     assert 0.0 <= result.driveability_cost_pct <= 1.0, (result.driveability_cost_pct, result.free_energy_kwh)
     assert result.energy_kwh <= 1.01 * result.free_energy_kwh
+
+
+def test_the_default_journey_plan_is_driveable_feasible_and_made_of_phases(driveable, driveable_free):
+    problem, result = driveable
+    d = result.driveability
+    assert result.stop_reason.startswith("phase search from the reference"), result.stop_reason
+    assert result.residuals.feasible
+    assert d.meets_rule and d.changes_per_min <= 1.0 and d.short_share <= 0.10
+    assert 4 <= len(d.phases) <= 25
+    # the reference start gives a cheaper driveable plan than the free path, and one below the free
+    # search's own (chattering) command
+    _, free = driveable_free
+    assert result.energy_kwh < free.energy_kwh and result.energy_kwh < free.free_energy_kwh
+    assert result.free_energy_kwh is None    # no free search ran: its cost is the benchmark's to measure
     # the command is made of the phases: one kind per phase, power at 1, coasting at 0, one level each
     for p in d.phases:
         seg = result.u[p.first_segment:p.first_segment + p.n_segments]
@@ -116,6 +138,7 @@ def test_the_fast_verdict_agrees_with_the_phases(bundled):
     ({"max_changes_per_min": 0}, "driveability.max_changes_per_min", "must be > 0"),
     ({"max_iterations": 0}, "driveability.max_iterations", "must be >= 1"),
     ({"min_phase": 10}, "driveability", "min_phase"),
+    ({"reference_start": "finest"}, "driveability.reference_start", "must be one of coarse, medium, fine or null"),
 ])
 def test_a_bad_driveability_section_is_named(tmp_path, section, field, fragment):
     import yaml

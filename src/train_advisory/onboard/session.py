@@ -135,7 +135,7 @@ class RejectionTally:
 class SessionSettings:
     segment_length_m: float = 200.0
     initial_budget_s: float = 20.0           # wall-clock budget of the first plan (no previous plan)
-    replan_budget_s: float = 1.0
+    replan_budget_s: float = 0.45            # p95 of the replan latency <= 0.5 s (issue #11)
     replan_period_s: float = 30.0            # replan at least this often (clock s)
     drift: advisor.DriftThresholds = advisor.DriftThresholds()
     stale_after_s: float = 3.0               # a train sample older than this (clock s) is stale

@@ -28,6 +28,7 @@ from train_advisory.planning.feasible_start import FeasibleStart, feasible_start
 from train_advisory.planning.lagrangian import constrained_fitness
 from train_advisory.planning.phases import Driveability, DriveabilityRule, driveable_command
 from train_advisory.planning.problem import JourneyProblem, Residuals
+from train_advisory.planning.reference import GRIDS, solve_reference
 from train_advisory.sim.simulator import Trajectory
 from train_advisory.units import j_to_kwh
 
@@ -55,6 +56,9 @@ class OptimizerSettings:
     driveability: DriveabilityRule | None = None
     phase_iterations: int = 150         # CMA-ES iterations of that search
     phase_restarts: int = 1             # searches from each start (other seeds)
+    # a start for that search: the independent reference's DP under the same rule, on this grid
+    # ("coarse", "medium", "fine"; planning/reference.py); None: no such start
+    reference_start: str | None = None
 
     @staticmethod
     def load(path: str | Path) -> OptimizerSettings:
@@ -75,6 +79,7 @@ class OptimizerSettings:
                              max_iterations=p.integer("max_iterations", minimum=1))
                        for p in top.sections("phases", PHASE_KEYS, nonempty=True, what="phases"))
         rule, iterations, restarts = None, default.phase_iterations, default.phase_restarts
+        reference_start = None
         if top.has("driveability"):
             d = top.section("driveability", DRIVEABILITY_KEYS)
             base = DriveabilityRule()
@@ -85,16 +90,21 @@ class OptimizerSettings:
                                              exclusive=True))
             iterations = d.integer("max_iterations", iterations, minimum=1)
             restarts = d.integer("restarts", restarts, minimum=1)
+            reference_start = d.raw("reference_start", None)
+            if reference_start is not None and reference_start not in GRIDS:
+                check.fail(d.key("reference_start"),
+                           f"must be one of {', '.join(GRIDS)} or null, got {reference_start!r}")
         return OptimizerSettings(
             phases=phases, popsize=popsize,
             tol_sigma=top.number("tol_sigma", default.tol_sigma, minimum=0.0, exclusive=True),
             time_budget_s=top.number("time_budget_s", None, minimum=0.0, exclusive=True),
             seed=top.integer("seed", default.seed, minimum=0), driveability=rule, phase_iterations=iterations,
-            phase_restarts=restarts)
+            phase_restarts=restarts, reference_start=reference_start)
 
 
 SETTINGS_KEYS = {"popsize", "tol_sigma", "time_budget_s", "seed", "phases", "driveability"}
-DRIVEABILITY_KEYS = {"min_phase_s", "max_short_share", "max_changes_per_min", "max_iterations", "restarts"}
+DRIVEABILITY_KEYS = {"min_phase_s", "max_short_share", "max_changes_per_min", "max_iterations", "restarts",
+                     "reference_start"}
 PHASE_KEYS = {"block_segments", "sigma0", "diagonal", "max_iterations"}
 
 
@@ -138,6 +148,17 @@ class OptimizationResult:
         return 100.0 * (self.energy_kwh / min(self.free_energy_kwh, self.energy_kwh) - 1.0)
 
 
+def _reference_start(problem: JourneyProblem, settings: OptimizerSettings) -> tuple[np.ndarray, ...]:
+    """The reference DP's command under the rule (a driveable run near the optimum, by another
+    model and integrator: the engine re-simulates it), or nothing when the DP finds no run
+    meeting the rule on this grid."""
+    try:
+        solution = solve_reference(problem, GRIDS[settings.reference_start], rule=settings.driveability)
+    except ValueError:
+        return ()
+    return (np.asarray(solution.u, dtype=float),)
+
+
 def _expand(x: np.ndarray, block: int, n: int) -> np.ndarray:
     return np.repeat(x, block, axis=-1)[..., :n]
 
@@ -179,6 +200,37 @@ def optimize(problem: JourneyProblem, settings: OptimizerSettings, *, executor=N
     def out_of_time() -> bool:
         return free_budget_s is not None and time.perf_counter() - t_start > free_budget_s
 
+    # A fresh plan under a driveability rule first searches the phases of the reference DP's run
+    # under the same rule (planning/reference.py, `reference_start`): a driveable run near the
+    # optimum, which the phase search refines on the engine. Only when the DP finds no such run,
+    # or no feasible driveable command comes of it, do the free phases and their phase search run.
+    search_phase = len(settings.phases)   # the phase search's iterations, numbered after the free phases
+
+    def phase_progress(sigma, energy, G, best_kwh):
+        nonlocal evaluations_seen
+        evaluations_seen += len(energy)
+        rec = IterationRecord(search_phase, len(history), evaluations + evaluations_seen, sigma, energy, G, best_kwh)
+        history.append(rec)
+        if progress:
+            progress(rec)
+
+    evaluations_seen = 0
+    if settings.driveability is not None and settings.reference_start is not None and start_u is None:
+        for u_ref in _reference_start(problem, settings):
+            left = None if settings.time_budget_s is None else settings.time_budget_s - (time.perf_counter() - t_start)
+            evaluations_seen = 0
+            found = driveable_command(problem, u_ref, settings.driveability, restarts=settings.phase_restarts,
+                                      executor=executor, max_iterations=settings.phase_iterations, seed=settings.seed,
+                                      time_budget_s=left, progress=phase_progress)
+            evaluations += found.evaluations
+            if found.feasible:
+                traj = problem.simulate(found.u)
+                return OptimizationResult(
+                    u=found.u, trajectory=traj, residuals=problem.trajectory_residuals(traj),
+                    energy_kwh=j_to_kwh(traj.net_energy_j), start=start, start_energy_kwh=start_energy,
+                    evaluations=evaluations, wall_s=time.perf_counter() - t_start, history=history,
+                    stop_reason=f"phase search from the reference ({settings.reference_start} grid) done",
+                    free_energy_kwh=None, driveability=found.driveability)
     for phase_index, phase in enumerate(settings.phases):
         if out_of_time():
             stop_reason = "time budget"
@@ -234,9 +286,11 @@ def optimize(problem: JourneyProblem, settings: OptimizerSettings, *, executor=N
             # from the free optimum and from the feasible start (timetable driving: driveable by
             # construction, and a better start when the schedule is tight), each searched again
             extra = (start.u,) if start is not None and not np.array_equal(start.u, u_best) else ()
+            evaluations_seen = 0
             found = driveable_command(problem, u_best, settings.driveability, extra_starts=extra,
                                       restarts=settings.phase_restarts, executor=executor,
-                                      max_iterations=settings.phase_iterations, seed=settings.seed, time_budget_s=left)
+                                      max_iterations=settings.phase_iterations, seed=settings.seed, time_budget_s=left,
+                                      progress=phase_progress)
             evaluations += found.evaluations
             free_kwh = found.unconstrained_energy_kwh
             if found.feasible:   # else the free command stays the plan (its phases say it is not driveable)

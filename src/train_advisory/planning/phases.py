@@ -213,10 +213,16 @@ class DriveableResult:
 
 class _PhaseSpace:
     """Decode a search vector into a command: internal switching points (segments, continuous)
-    shifted from the merged command's, and levels of the hold and brake phases."""
+    shifted from the start's, and a level offset of each hold and brake phase. A hold or brake
+    phase keeps the start's command profile over its segments (one level after a merge; a speed
+    hold's notches from the reference), shifted by its offset and kept inside its kind's band; a
+    segment a switching point moves into the phase takes the profile's nearest value."""
 
-    def __init__(self, kinds: list[str], starts: np.ndarray, levels: np.ndarray, n: int):
-        self.kinds, self.starts0, self.levels0, self.n = kinds, starts.astype(float), levels, n
+    def __init__(self, kinds: list[str], starts: np.ndarray, base_u: np.ndarray):
+        self.kinds, self.n = kinds, len(base_u)
+        self.starts0 = starts.astype(float)
+        self.spans0 = list(zip(starts.astype(int), np.append(starts[1:], self.n).astype(int)))
+        self.base = np.asarray(base_u, dtype=float)
         self.free = [k for k, kind in enumerate(kinds) if kind in ("hold", "brake")]
         self.dim = (len(kinds) - 1) + len(self.free)
 
@@ -229,32 +235,50 @@ class _PhaseSpace:
         for k in range(1, len(starts)):            # every phase at least one segment
             starts[k] = max(starts[k], starts[k - 1] + 1)
         starts = np.minimum(starts, self.n - (len(starts) - np.arange(len(starts))))
-        levels = self.levels0.copy()
-        for j, k in enumerate(self.free):
-            lo, hi = _level_bounds(self.kinds[k])
-            levels[k] = np.clip(levels[k] + level_scale * x[m + j], lo, hi)
-        return command_of(self.kinds, starts, levels, self.n)
+        ends = np.append(starts[1:], self.n)
+        offsets = np.zeros(len(self.kinds))
+        offsets[self.free] = level_scale * x[m:m + len(self.free)]
+        u = np.empty(self.n)
+        for k, (kind, a, b) in enumerate(zip(self.kinds, starts, ends)):
+            if kind == "power":
+                u[a:b] = 1.0
+            elif kind == "coast":
+                u[a:b] = 0.0
+            else:
+                a0, b0 = self.spans0[k]
+                lo, hi = _level_bounds(kind)
+                u[a:b] = np.clip(self.base[np.clip(np.arange(a, b), a0, b0 - 1)] + offsets[k], lo, hi)
+        return u
 
 
 def driveable_command(problem: JourneyProblem, u_free: np.ndarray, rule: DriveabilityRule = DriveabilityRule(), *,
                       extra_starts: tuple[np.ndarray, ...] = (), restarts: int = 1, executor=None,
                       max_iterations: int = 150, seed: int = 1, time_budget_s: float | None = None,
-                      switch_scale: float = 3.0, level_scale: float = 0.1, sigma0: float = 0.5) -> DriveableResult:
+                      switch_scale: float = 3.0, level_scale: float = 0.1, sigma0: float = 0.5,
+                      progress=None) -> DriveableResult:
     """The cheapest driveable command found from ``u_free`` (the unconstrained optimum) and the
     ``extra_starts`` (e.g. the feasible start: timetable driving, driveable by construction),
     each merged, then searched ``restarts`` times (seeds ``seed``, ``seed + 1``, ...); see the
     module docstring. ``feasible`` is False when no candidate met both the problem's
-    constraints and the rule (the first merged start is returned then)."""
+    constraints and the rule (the first merged start is returned then). ``progress(sigma, energy_kwh,
+    constraints, best_kwh)`` is called after every CMA-ES iteration (the population's values)."""
     from train_advisory.planning.executors import KernelThreads
     t0 = time.perf_counter()
     executor = executor or KernelThreads()
     free_traj = problem.simulate(u_free)
     unconstrained_kwh = free_traj.net_energy_j / 3.6e6
-    search = _PhaseSearch(problem, rule, executor, scale=100.0 / max(unconstrained_kwh, 1e-9))
-    merged = [merge_short_phases(problem, u, rule) for u in (u_free, *extra_starts)]
+    search = _PhaseSearch(problem, rule, executor, scale=100.0 / max(abs(unconstrained_kwh), 1e-9), progress=progress)
+    # a start that already meets the rule is searched as it is (its phases keep their command
+    # profiles); the others are merged first
+    starts = [np.clip(np.asarray(u, dtype=float), -1.0, 1.0) for u in (u_free, *extra_starts)]
+    merged = []
+    for u in starts:
+        if meets_rule(u, _segment_times(problem, problem.simulate(u))[0], rule):
+            merged.append(u)
+        else:
+            merged.append(merge_short_phases(problem, u, rule))
     search.best_u = merged[0]
-    for start in merged:
-        search.consider(start[None, :])
+    search.consider(np.array(merged))
     runs = [(start, seed + r) for r in range(max(restarts, 1)) for start in merged]
     for k, (start, run_seed) in enumerate(runs):
         left = None if time_budget_s is None else time_budget_s - (time.perf_counter() - t0)
@@ -273,8 +297,9 @@ def driveable_command(problem: JourneyProblem, u_free: np.ndarray, rule: Driveab
 class _PhaseSearch:
     """CMA-ES over one start's phase space; the best driveable feasible command over all runs."""
 
-    def __init__(self, problem: JourneyProblem, rule: DriveabilityRule, executor, scale: float):
+    def __init__(self, problem: JourneyProblem, rule: DriveabilityRule, executor, scale: float, progress=None):
         self.problem, self.rule, self.executor, self.scale = problem, rule, executor, scale
+        self.progress = progress
         self.best_u: np.ndarray | None = None
         self.best_e = np.inf
         self.evaluations = 0
@@ -306,8 +331,7 @@ class _PhaseSearch:
             level_scale: float, sigma0: float) -> None:
         t0 = time.perf_counter()
         phases = phases_of(self.problem, start)
-        space = _PhaseSpace([p.kind for p in phases], np.array([p.first_segment for p in phases]),
-                            np.array([p.u for p in phases]), self.problem.n_segments)
+        space = _PhaseSpace([p.kind for p in phases], np.array([p.first_segment for p in phases]), start)
         if space.dim < 2:
             return
         cache: dict[bytes, tuple[float, np.ndarray]] = {}
@@ -325,5 +349,7 @@ class _PhaseSearch:
                 warnings.simplefilter("ignore")
                 es.tell(list(X), [cfun(x) for x in X])
                 cfun.update(es)
+            if self.progress is not None:
+                self.progress(float(es.sigma), energy, G, self.best_e)
             if es.sigma < 1e-3 or (budget_s is not None and time.perf_counter() - t0 > budget_s):
                 break

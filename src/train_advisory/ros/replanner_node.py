@@ -80,7 +80,7 @@ PARAMS = {
     "departure_time_s": ParameterSpec(0.0, "clock time of the departure from the journey's origin", low=0.0),
     "segment_length_m": ParameterSpec(200.0, "segment length of the command, m", low=20.0, high=5000.0),
     "initial_budget_s": ParameterSpec(20.0, "wall-clock budget of the first plan, s", low=0.1, high=600.0),
-    "replan_budget_s": ParameterSpec(1.0, "wall-clock budget of a replan, s", low=0.01, high=60.0),
+    "replan_budget_s": ParameterSpec(0.45, "wall-clock budget of a replan, s", low=0.01, high=60.0),
     "replan_period_s": ParameterSpec(30.0, "replan at least this often, clock s", low=0.1, high=3600.0),
     "drift_time_s": ParameterSpec(5.0, "replan when ahead/behind the plan by more, s", low=0.1),
     "drift_speed_mps": ParameterSpec(3.0, "replan when off the planned speed by more, m/s", low=0.01),

@@ -201,14 +201,18 @@ def _run(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     executor = make_executor(args.executor)
-    total_iterations = sum(p.max_iterations for p in settings.phases)
+    total_iterations = (0 if settings.driveability is not None and settings.reference_start is not None
+                        else sum(p.max_iterations for p in settings.phases))
+    if settings.driveability is not None:
+        total_iterations += settings.phase_iterations * settings.phase_restarts
     bar = ProgressBar(total_iterations, "optimize", enabled=True if args.progress else None)
     count = {"n": 0}
 
     def progress(rec):
         count["n"] += 1
         best = f"{rec.best_feasible_kwh:.1f} kWh" if np.isfinite(rec.best_feasible_kwh) else "no feasible yet"
-        bar.update(count["n"], f"phase {rec.phase + 1}/{len(settings.phases)} best {best}")
+        where = f"phase {rec.phase + 1}/{len(settings.phases)}" if rec.phase < len(settings.phases) else "phase search"
+        bar.update(min(count["n"], total_iterations), f"{where} best {best}")
 
     try:
         result = optimize(problem, settings, executor=executor, progress=progress)
