@@ -1,6 +1,7 @@
 """Optimiser benchmark: CMA-ES plans for the default journey and the whole line, the gap to the
 independent DP reference (``planning/gap.py``: its one definition, the reference's error estimate
-by refinement and the engine's run of its command), the saving over the baseline driving,
+by refinement and the engine's run of its command) — ``gap_pct`` against the reference under the
+plan's driveability rule, ``gap_free_pct`` against the free one —, the saving over the baseline driving,
 replanning latency on the second half of the default journey, and the executors compared on one
 population. Prints one JSON object.
 
@@ -24,7 +25,7 @@ from train_advisory.io.config_files import load_line, load_train
 from train_advisory.io.journey_file import load_journey
 from train_advisory.onboard.replan import replan
 from train_advisory.planning.executors import KernelThreads, ProcessPool
-from train_advisory.planning.gap import certify, gap_error_pct, gap_pct
+from train_advisory.planning.gap import certify_references
 from train_advisory.planning.minimum_time import minimum_time_run
 from train_advisory.planning.optimizer import OptimizerSettings, optimize
 from train_advisory.planning.plan import Plan
@@ -56,11 +57,11 @@ def plan_case(sim, origin, destination, running_time, settings, reference: bool)
                    driveability_cost_pct=None if result.driveability_cost_pct is None
                    else round(result.driveability_cost_pct, 3))
     if reference:
+        # gap_pct: against the reference under the plan's rule; gap_free_pct: against the free one
         t0 = time.perf_counter()
-        cert = certify(problem, REFERENCE_GRID)
-        out.update(cert.as_dict(), reference_wall_s=round(time.perf_counter() - t0, 1),
-                   gap_pct=round(gap_pct(result.trajectory.net_energy_j, cert), 2),
-                   gap_error_pct=round(gap_error_pct(cert), 2),
+        refs = certify_references(problem, REFERENCE_GRID, settings.driveability)
+        out.update(refs.figures(result.trajectory.net_energy_j),
+                   references_wall_s=round(time.perf_counter() - t0, 1),
                    arrival_time_error_s=round(result.residuals.arrival_time_error_s, 2))
     return out, problem, result
 

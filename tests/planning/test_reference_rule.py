@@ -15,7 +15,7 @@ from train_advisory.app.cli import main
 from train_advisory.io import resources as bundled
 from train_advisory.io.ttobench import load_ttobench_track, load_ttobench_train
 from train_advisory.planning.drive_rule import DriveabilityRule, check_rule
-from train_advisory.planning.gap import References, certify
+from train_advisory.planning.gap import certify, certify_references
 from train_advisory.planning.minimum_time import minimum_time_run
 from train_advisory.planning.problem import JourneyProblem
 from train_advisory.planning.reference import (
@@ -44,8 +44,11 @@ def small_journey():
 
 @pytest.fixture(scope="module")
 def both(small_journey):
-    """The free reference and the one under the default rule, each certified on the fine grid."""
-    return References(certify(small_journey, GRIDS["fine"]), certify(small_journey, GRIDS["fine"], RULE))
+    """The free reference and the one under the default rule, each certified on the fine grid (on
+    the same transition tables)."""
+    refs = certify_references(small_journey, GRIDS["fine"], RULE)
+    assert refs.for_gap is refs.under_rule
+    return refs
 
 
 def test_the_reference_under_the_rule_meets_it_and_the_engine_agrees(small_journey, both):
@@ -65,6 +68,13 @@ def test_the_reference_under_the_rule_meets_it_and_the_engine_agrees(small_journ
     assert abs(cert.engine_running_time_s - ref.running_time_s) < 0.01
     assert cert.engine_driveability is not None and cert.engine_driveability.meets_rule
     assert cert.engine_driveability.changes_per_min == pytest.approx(check.changes_per_min, rel=1e-3)
+
+
+def test_the_shared_tables_give_what_each_reference_gives_alone(small_journey, both):
+    """The free reference solved beside the rule's is the free reference alone, to the bit."""
+    alone = certify(small_journey, GRIDS["fine"])
+    assert alone.reference.energy_j == both.free.reference.energy_j
+    assert np.array_equal(alone.reference.u, both.free.reference.u)
 
 
 def test_the_rule_costs_at_least_the_free_optimum_and_changes_kind_far_less(both):

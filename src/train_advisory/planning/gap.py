@@ -33,7 +33,14 @@ from dataclasses import dataclass
 
 from train_advisory.planning.phases import Driveability, DriveabilityRule, assess, phases_of
 from train_advisory.planning.problem import JourneyProblem, Residuals
-from train_advisory.planning.reference import GRIDS, GridSettings, ReferenceSolution, solve_with_error
+from train_advisory.planning.reference import (
+    GRIDS,
+    GridSettings,
+    ReferenceSolution,
+    ReferenceWithError,
+    solve_references,
+    solve_with_error,
+)
 from train_advisory.units import J_PER_KWH
 
 RESIMULATION_SLACK_S = 60.0   # the engine's re-simulation may run this long past the schedule (to be seen)
@@ -115,7 +122,11 @@ def certify(problem: JourneyProblem, grid: GridSettings = GRIDS["medium"],
             rule: DriveabilityRule | None = None) -> Certificate:
     """Solve the reference (under ``rule`` if given) on ``grid`` and its two coarser grids, and
     re-simulate its command with the engine on ``problem``."""
-    solved = solve_with_error(problem, grid, rule)
+    return _certificate(problem, solve_with_error(problem, grid, rule), rule)
+
+
+def _certificate(problem: JourneyProblem, solved: ReferenceWithError, rule: DriveabilityRule | None) -> Certificate:
+    """The engine's run of a solved reference's command, judged by ``rule`` if given."""
     traj = problem.simulate(solved.solution.u, time_limit_s=problem.arrival_time_s + RESIMULATION_SLACK_S)
     judged = assess(phases_of(problem, solved.solution.u, traj), rule) if rule is not None else None
     return Certificate(solved.solution, solved.coarser, solved.coarsest, solved.error_j, traj.net_energy_j,
@@ -151,5 +162,9 @@ class References:
 
 def certify_references(problem: JourneyProblem, grid: GridSettings = GRIDS["medium"],
                        rule: DriveabilityRule | None = None) -> References:
-    """The free reference's certificate and, with a ``rule`` (the plan's), the one under it."""
-    return References(certify(problem, grid), certify(problem, grid, rule) if rule is not None else None)
+    """The free reference's certificate and, with a ``rule`` (the plan's), the one under it (both
+    on the same transition tables: :func:`~train_advisory.planning.reference.solve_references`)."""
+    if rule is None:
+        return References(certify(problem, grid))
+    free, under_rule = solve_references(problem, grid, rule)
+    return References(_certificate(problem, free, None), _certificate(problem, under_rule, rule))

@@ -48,6 +48,43 @@ decision space (continuous, segment-constant ``u``). ``lambda`` (J per s) is bis
 running time meets the schedule from below; where ``T(lambda)`` jumps, the fast policy up to a
 segment and the slow one after it (the segment bisected) gives a run closer to the schedule.
 
+**The DP under the driveability rule** (``solve_reference(..., rule=DriveabilityRule(...))``,
+:func:`_solve_under_rule`). The free optimum chatters (power and coasting alternating from one
+segment to the next at cruise), which no driver can follow, so a plan made driveable is measured
+against the optimum under the *same* rule (the kinds and the rule: :mod:`drive_rule`, shared with
+the phase search and free of engine code). The state at a boundary also carries the kind of the
+segment before it (power, hold, coast, brake) and how many segments of that kind end there
+(counted up to the most any boundary needs). Two things make the answer meet the rule:
+
+- **no short phase**: a change of kind is allowed only after a phase that is certainly no
+  shorter than ``min_phase_s`` on *any* run, each segment taking at least its length over the
+  highest limit on it (:func:`phase_minimum_segments`); the final stop (a last phase of braking)
+  is exempt, a last phase of another kind must be long too. This is stricter than the rule, which
+  lets ``max_short_share`` of the phases be short, and, below the limit, than the phase's real
+  duration: the answer is optimal over a slightly smaller set (its price is not estimated by
+  refinement; on the journeys measured the answer costs no more than the free optimum to within
+  the grid error, README *Optimiser*);
+- **a price per change of kind** ``mu`` (J; the Lagrangian relaxation of the changes-per-minute
+  constraint, a jerk penalty): the DP minimises ``E + lambda T + mu N``. ``mu`` = 0 first (the
+  phase minimum alone may be enough); else it is raised 4x from 1e5 J until the run meets the
+  rule, then bisected geometrically to within 15 %: the smallest price found whose run meets it.
+
+The transitions are the free DP's (they do not depend on the kind): only the backward pass
+(:func:`_backward_rule`, each transition's cell in the next speed grid found once) and the forward
+pass (:func:`_forward_rule`) carry the state; the forward pass's golden section stays inside the
+band of the kind the DP chose (:func:`drive_rule.kind_bands`), so the run has the DP's phases.
+``lambda`` meets the schedule as in the free DP (searched from the last price's ``lambda``; to
+0.5 s while ``mu`` is searched, to ``time_tolerance_s`` at the chosen ``mu``) and the energy is
+corrected to the exact schedule the same way. **Why it is near the optimum under the rule:** the
+run minimises ``E + lambda T + mu N`` over the DP's runs, so any such run with ``N' <= N``
+changes in the same time uses at least as much energy (``E' >= E + mu (N - N')``), up to the grid
+error — no run as driveable is cheaper; and since ``N`` may lie below the rule's ``N_max``, weak
+duality gives a lower bound ``E(T_s) - mu (N_max - N)`` for any run with at most ``N_max``
+changes (:attr:`ReferenceSolution.lagrangian_bound_j`; equal to the energy where ``mu`` = 0).
+The error estimate is the free DP's: the same problem, under the same rule, on the next two
+coarser grids (each grid its own ``mu`` and ``lambda``, the coarser answer starting the finer's
+searches).
+
 **What its energy is.** A feasible run of the plan's problem (under the limit, stopped at the
 destination, not late), so with an exact integrator its energy is an *upper bound* on the
 optimum the plan searches for; ``energy_at_schedule_j`` corrects it to the exact scheduled time
@@ -1309,7 +1346,13 @@ def solve_reference(problem, grid: GridSettings = GRIDS["medium"], *, rule: Driv
     coarser grid, starts its searches)."""
     t_wall = time.perf_counter()
     rp = problem if isinstance(problem, ReferenceProblem) else ReferenceProblem.of(problem)
-    tables = _Tables.build(rp, grid)
+    return _solve_on(rp, _Tables.build(rp, grid), grid, rule, hint, time_tolerance_s, max_iterations, t_wall)
+
+
+def _solve_on(rp: ReferenceProblem, tables: _Tables, grid: GridSettings, rule: DriveabilityRule | None,
+              hint: ReferenceSolution | None, time_tolerance_s: float, max_iterations: int,
+              t_wall: float) -> ReferenceSolution:
+    """:func:`solve_reference` on tables already built."""
     target = rp.running_time_s
     if rule is not None:
         return _solve_under_rule(rp, tables, grid, rule, hint, time_tolerance_s, max_iterations, t_wall)
@@ -1434,12 +1477,44 @@ def solve_with_error(problem, grid: GridSettings = GRIDS["medium"], rule: Drivea
     """:func:`solve_reference` on ``grid`` and on the next two coarser grids (under ``rule`` if
     given: each grid its own prices, the coarser grid's answer starting the finer's searches): the
     answer with its error estimate by refinement (:class:`ReferenceWithError`)."""
+    free, under_rule = _solve_grids(problem, grid, rule, free=rule is None)
+    return free if rule is None else under_rule
+
+
+def solve_references(problem, grid: GridSettings = GRIDS["medium"], rule: DriveabilityRule = DriveabilityRule()
+                     ) -> tuple[ReferenceWithError, ReferenceWithError]:
+    """The free reference and the one under ``rule``, each with its error estimate
+    (:func:`solve_with_error`), on the same transition tables (built once per grid: they do not
+    depend on the rule). A solution's ``wall_s`` is its own; the free one's includes the tables."""
+    return _solve_grids(problem, grid, rule, free=True)
+
+
+def _solve_grids(problem, grid: GridSettings, rule: DriveabilityRule | None, free: bool):
+    """The free solutions (if ``free``) and those under ``rule`` (if given) on the three grids,
+    coarsest first, one grid's tables at a time."""
     rp = problem if isinstance(problem, ReferenceProblem) else ReferenceProblem.of(problem)
-    coarser = grid.coarser()
-    try:
-        coarsest = solve_reference(rp, coarser.coarser(), rule=rule)
-    except ValueError:
-        coarsest = None
-    mid = solve_reference(rp, coarser, rule=rule, hint=coarsest if rule is not None else None)
-    fine = solve_reference(rp, grid, rule=rule, hint=mid if rule is not None else None)
-    return ReferenceWithError(fine, mid, coarsest)
+    grids = (grid.coarser().coarser(), grid.coarser(), grid)
+    free_runs: list[ReferenceSolution | None] = []
+    rule_runs: list[ReferenceSolution | None] = []
+    hint = None
+    for i, g in enumerate(grids):
+        t_wall = time.perf_counter()
+        tables = _Tables.build(rp, g)
+        for runs, r in ((free_runs, None), (rule_runs, rule)):
+            if (r is None and not free) or (runs is rule_runs and rule is None):
+                continue
+            try:
+                runs.append(_solve_on(rp, tables, g, r, hint if r is not None else None, 0.05, 60, t_wall))
+            except ValueError:
+                if i > 0:          # only the coarsest grid may find no run (None: ReferenceWithError)
+                    raise
+                runs.append(None)
+            t_wall = time.perf_counter()
+        if rule_runs and rule_runs[-1] is not None:
+            hint = rule_runs[-1]
+        del tables
+
+    def with_error(runs):
+        return ReferenceWithError(runs[2], runs[1], runs[0]) if runs else None
+
+    return with_error(free_runs), with_error(rule_runs)
