@@ -36,7 +36,7 @@ from train_advisory.io.measured_run import read_runs
 from train_advisory.io.ttobench import load_ttobench_track, load_ttobench_train
 from train_advisory.onboard.replan import replan
 from train_advisory.planning.executors import KernelThreads, ProcessPool
-from train_advisory.planning.gap import certify, gap_error_pct, gap_pct
+from train_advisory.planning.gap import certify_references, gap_pct
 from train_advisory.planning.minimum_time import minimum_time_run
 from train_advisory.planning.optimizer import OptimizerSettings, optimize
 from train_advisory.planning.phases import DriveabilityRule, assess, phases_of
@@ -45,7 +45,7 @@ from train_advisory.planning.problem import JourneyProblem
 from train_advisory.planning.reference import GRIDS
 from train_advisory.planning.timetable import timetable_run
 from train_advisory.sim.simulator import Simulator
-from train_advisory.units import J_PER_KWH
+from train_advisory.units import J_PER_KWH, kwh_to_j
 
 TTO = bundled.config_dir() / "ttobench"
 TARGETS = {"gap_pct": 0.5, "seed_spread_pct": 0.3, "whole_line_optimize_wall_s": 5.0, "replan_wall_s_p95": 0.5}
@@ -148,14 +148,16 @@ def plan_case(case: Case, settings: OptimizerSettings, seeds: list[int], referen
                               "driveable": bool(free_check.meets_rule)}
     best_free_kwh = free.energy_kwh if free.residuals.feasible else np.inf
     if reference_grid is not None:
+        # gap_pct: against the reference under the plan's rule; gap_free_pct: against the free one
         t0 = time.perf_counter()
-        cert = certify(problem, reference_grid)
-        gaps = [gap_pct(r.trajectory.net_energy_j, cert) for r in results]
-        summary.update(cert.as_dict(), reference_wall_s=round(time.perf_counter() - t0, 1),
-                       gap_pct_median=round(statistics.median(gaps), 3), gap_pct_seeds=[round(g, 3) for g in gaps],
-                       gap_error_pct=round(gap_error_pct(cert), 3))
-        if cert.engine_residuals.feasible:
-            best_free_kwh = min(best_free_kwh, cert.engine_energy_j / J_PER_KWH)
+        refs = certify_references(problem, reference_grid, settings.driveability)
+        median_seed = results[int(np.argsort(energies)[len(energies) // 2])]
+        summary.update(refs.figures(median_seed.trajectory.net_energy_j),
+                       references_wall_s=round(time.perf_counter() - t0, 1),
+                       gap_pct_seeds=[round(gap_pct(r.trajectory.net_energy_j, refs.for_gap), 3) for r in results],
+                       free_cma_es_gap_free_pct=round(gap_pct(kwh_to_j(free.energy_kwh), refs.free), 3))
+        if refs.free.engine_residuals.feasible:
+            best_free_kwh = min(best_free_kwh, refs.free.engine_energy_j / J_PER_KWH)
     if np.isfinite(best_free_kwh):
         # what driveability costs: the plan (median seed) above the best unconstrained command found
         summary["best_free_energy_kwh"] = round(best_free_kwh, 3)
