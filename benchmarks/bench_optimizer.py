@@ -23,6 +23,7 @@ import dataclasses
 import json
 import os
 import statistics
+import sys
 import time
 from dataclasses import dataclass
 
@@ -150,12 +151,19 @@ def plan_case(case: Case, settings: OptimizerSettings, seeds: list[int], referen
     if reference_grid is not None:
         # gap_pct: against the reference under the plan's rule; gap_free_pct: against the free one
         t0 = time.perf_counter()
-        refs = certify_references(problem, reference_grid, settings.driveability)
+        try:
+            refs = certify_references(problem, reference_grid, settings.driveability)
+        except ValueError as exc:    # the DP found no run meeting the rule: the free reference alone
+            summary["reference_under_rule"] = str(exc)
+            refs = certify_references(problem, reference_grid, None)
         median_seed = results[int(np.argsort(energies)[len(energies) // 2])]
         summary.update(refs.figures(median_seed.trajectory.net_energy_j),
                        references_wall_s=round(time.perf_counter() - t0, 1),
                        gap_pct_seeds=[round(gap_pct(r.trajectory.net_energy_j, refs.for_gap), 3) for r in results],
                        free_cma_es_gap_free_pct=round(gap_pct(kwh_to_j(free.energy_kwh), refs.free), 3))
+        if refs.under_rule is None:     # no reference under the rule: the gaps above are the free ones
+            summary["gap_free_pct"], summary["gap_pct"] = summary.pop("gap_pct"), None
+            summary["gap_free_pct_seeds"], summary["gap_pct_seeds"] = summary.pop("gap_pct_seeds"), None
         if refs.free.engine_residuals.feasible:
             best_free_kwh = min(best_free_kwh, refs.free.engine_energy_j / J_PER_KWH)
     if np.isfinite(best_free_kwh):
@@ -238,6 +246,7 @@ def main() -> None:
     results = {}
     for case in chosen:
         out[case.name], results[case.name] = plan_case(case, settings, seeds, grid)
+        print(json.dumps({case.name: out[case.name]}), file=sys.stderr, flush=True)   # progress
     default = next((c for c in chosen if c.name == "default_journey"), None)
     if default is not None:
         train = calibrated(args.quick)

@@ -40,6 +40,7 @@ from train_advisory.planning.drive_rule import (  # noqa: F401 - the bands and t
     KINDS,
     DriveabilityRule,
     check_rule,
+    kind_bands,
     kinds_of,
     phase_of,
 )
@@ -145,6 +146,9 @@ def command_of(kinds: list[str], starts: np.ndarray, levels: np.ndarray, n: int)
     return u
 
 
+KEPT_SIGMA_FACTOR = 0.2   # the initial step of a search from a start that already met the rule, relative
+
+
 def _level_bounds(kind: str) -> tuple[float, float]:
     """The command levels a phase of ``kind`` may take (inside its band, so the kind stays)."""
     return {"power": (1.0, 1.0), "coast": (0.0, 0.0), "hold": (0.03, FULL_POWER_U - 0.005),
@@ -213,10 +217,11 @@ class DriveableResult:
 
 class _PhaseSpace:
     """Decode a search vector into a command: internal switching points (segments, continuous)
-    shifted from the start's, and a level offset of each hold and brake phase. A hold or brake
-    phase keeps the start's command profile over its segments (one level after a merge; a speed
-    hold's notches from the reference), shifted by its offset and kept inside its kind's band; a
-    segment a switching point moves into the phase takes the profile's nearest value."""
+    shifted from the start's, and a level offset of each hold and brake phase. Every phase keeps
+    the start's command profile over its segments (one level after a merge: power 1, coasting 0;
+    a speed hold's notches from the reference), a hold or brake phase shifted by its offset, each
+    kept inside its kind's band; a segment a switching point moves into a phase takes the
+    profile's nearest value."""
 
     def __init__(self, kinds: list[str], starts: np.ndarray, base_u: np.ndarray):
         self.kinds, self.n = kinds, len(base_u)
@@ -239,15 +244,11 @@ class _PhaseSpace:
         offsets = np.zeros(len(self.kinds))
         offsets[self.free] = level_scale * x[m:m + len(self.free)]
         u = np.empty(self.n)
+        bands = kind_bands()
         for k, (kind, a, b) in enumerate(zip(self.kinds, starts, ends)):
-            if kind == "power":
-                u[a:b] = 1.0
-            elif kind == "coast":
-                u[a:b] = 0.0
-            else:
-                a0, b0 = self.spans0[k]
-                lo, hi = _level_bounds(kind)
-                u[a:b] = np.clip(self.base[np.clip(np.arange(a, b), a0, b0 - 1)] + offsets[k], lo, hi)
+            a0, b0 = self.spans0[k]
+            lo, hi = bands[KINDS.index(kind)]
+            u[a:b] = np.clip(self.base[np.clip(np.arange(a, b), a0, b0 - 1)] + offsets[k], lo, hi)
         return u
 
 
@@ -271,22 +272,23 @@ def driveable_command(problem: JourneyProblem, u_free: np.ndarray, rule: Driveab
     # a start that already meets the rule is searched as it is (its phases keep their command
     # profiles); the others are merged first
     starts = [np.clip(np.asarray(u, dtype=float), -1.0, 1.0) for u in (u_free, *extra_starts)]
-    merged = []
+    merged, kept = [], []
     for u in starts:
-        if meets_rule(u, _segment_times(problem, problem.simulate(u))[0], rule):
-            merged.append(u)
-        else:
-            merged.append(merge_short_phases(problem, u, rule))
+        kept.append(meets_rule(u, _segment_times(problem, problem.simulate(u))[0], rule))
+        merged.append(u if kept[-1] else merge_short_phases(problem, u, rule))
     search.best_u = merged[0]
     search.consider(np.array(merged))
-    runs = [(start, seed + r) for r in range(max(restarts, 1)) for start in merged]
-    for k, (start, run_seed) in enumerate(runs):
+    # a start kept as it was (a run near the optimum, e.g. the reference's, tight against the
+    # limits) is searched with a smaller step than a merged one
+    runs = [(start, seed + r, sigma0 * (KEPT_SIGMA_FACTOR if was_kept else 1.0))
+            for r in range(max(restarts, 1)) for start, was_kept in zip(merged, kept)]
+    for k, (start, run_seed, run_sigma0) in enumerate(runs):
         left = None if time_budget_s is None else time_budget_s - (time.perf_counter() - t0)
         if left is not None and left <= 0.0:
             break
         # an equal share of what is left for each search still to run
         search.run(start, run_seed, max_iterations, None if left is None else left / (len(runs) - k),
-                   switch_scale, level_scale, sigma0)
+                   switch_scale, level_scale, run_sigma0)
     traj = problem.simulate(search.best_u)
     d = assess(phases_of(problem, search.best_u, traj), rule)
     feasible = bool(np.isfinite(search.best_e)) and d.meets_rule
