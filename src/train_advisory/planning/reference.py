@@ -66,8 +66,9 @@ segment before it (power, hold, coast, brake) and how many segments of that kind
   the grid error, README *Optimiser*);
 - **a price per change of kind** ``mu`` (J; the Lagrangian relaxation of the changes-per-minute
   constraint, a jerk penalty): the DP minimises ``E + lambda T + mu N``. ``mu`` = 0 first (the
-  phase minimum alone may be enough); else it is raised 4x from 1e5 J until the run meets the
-  rule, then bisected geometrically to within 15 %: the smallest price found whose run meets it.
+  phase minimum alone may be enough); else, from the coarser grid's price (halved or doubled) or
+  from 1e5 J (raised 4x), it is bracketed and bisected geometrically to within 15 % (down to
+  2.5e4 J): the smallest price found whose run meets the rule.
 
 The transitions are the free DP's (they do not depend on the kind): only the backward pass
 (:func:`_backward_rule`, each transition's cell in the next speed grid found once) and the forward
@@ -1415,44 +1416,37 @@ def _solve_under_rule(rp: ReferenceProblem, tables: _Tables, grid: GridSettings,
         return fast[0], run
 
     lam_guess = hint.time_multiplier_j_per_s if hint is not None else None
-    # bracket the price: lo breaks the rule (or is 0), hi meets it
+    # no price at all first, at the final tolerance: the phase minimum alone may be enough
+    lam, run = at_price(0.0, lam_guess, time_tolerance_s)
+    if meets(run):
+        return _solution(rp, run, lam, grid, iterations, t_wall, rule=rule, change_price_j=0.0,
+                         min_phase_segments=rt.n_count)
+    # bracket the price: lo breaks the rule (0 does), hi meets it; from the coarser grid's price
+    lo, hi, best = 0.0, MU_START_J, None
     if hint is not None and hint.change_price_j > 0.0:
-        mu = hint.change_price_j
-        lam, run = at_price(mu, lam_guess, SEARCH_TOLERANCE_S)
-        if meets(run):
-            hi, best = mu, (lam, run)
-            lo = mu / 2.0
-            while True:
-                lam_lo, run_lo = at_price(lo, lam, SEARCH_TOLERANCE_S)
+        hi = hint.change_price_j
+        lam_h, run_h = at_price(hi, lam, SEARCH_TOLERANCE_S)
+        if meets(run_h):
+            best = (lam_h, run_h)
+            while hi / 2.0 >= MU_START_J / 4.0:
+                lam_lo, run_lo = at_price(hi / 2.0, best[0], SEARCH_TOLERANCE_S)
                 if not meets(run_lo):
+                    lo = hi / 2.0
                     break
-                hi, best, lam = lo, (lam_lo, run_lo), lam_lo
-                if lo < MU_START_J:
-                    lo = 0.0
-                    break
-                lo /= 2.0
+                hi, best = hi / 2.0, (lam_lo, run_lo)
         else:
-            lo, hi = mu, 2.0 * mu
-            best = None
-    else:
-        # no price at all first, at the final tolerance: the phase minimum alone may be enough
-        lam, run = at_price(0.0, lam_guess, time_tolerance_s)
-        if meets(run):
-            return _solution(rp, run, lam, grid, iterations, t_wall, rule=rule, change_price_j=0.0,
-                             min_phase_segments=rt.n_count)
-        lo, hi, best = 0.0, MU_START_J, None
+            lo, hi = hi, 2.0 * hi
     while best is None:
-        lam, run = at_price(hi, lam, SEARCH_TOLERANCE_S)
-        if meets(run):
-            best = (lam, run)
+        lam_hi, run_hi = at_price(hi, lam, SEARCH_TOLERANCE_S)
+        if meets(run_hi):
+            best = (lam_hi, run_hi)
         elif hi >= MU_MAX_J:
             raise ValueError("the reference DP found no run meeting the driveability rule")
         else:
-            lo, hi = hi, hi * 4.0
-    while hi > 0.0 and (lo == 0.0 or hi / lo > MU_RATIO):
+            lo, hi, lam = hi, hi * 4.0, lam_hi
+    # bisected geometrically (from 0: down in steps of 4x to MU_START_J / 4)
+    while (lo == 0.0 and hi / 4.0 >= MU_START_J / 4.0) or (lo > 0.0 and hi / lo > MU_RATIO):
         mu = math.sqrt(lo * hi) if lo > 0.0 else hi / 4.0
-        if lo == 0.0 and mu < MU_START_J / 4.0:
-            break
         lam_m, run_m = at_price(mu, best[0], SEARCH_TOLERANCE_S)
         if meets(run_m):
             hi, best = mu, (lam_m, run_m)
@@ -1464,7 +1458,7 @@ def _solve_under_rule(rp: ReferenceProblem, tables: _Tables, grid: GridSettings,
         lam, run = at_price(mu, best[0], time_tolerance_s)
         if meets(run):
             break
-        mu = max(mu * 1.1, MU_START_J)
+        mu *= 1.1
     else:
         lam, run = best
         mu = hi
