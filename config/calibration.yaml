@@ -18,5 +18,7 @@ effects:
   min_reduction_pct: 25.0   # held-out error must drop at least this much
   min_consistency: 0.75     # ... on at least this share of held-out runs
   max_effects: 3
-  explained_error_pct: 0.5  # held-out error above which the residual is reported unexplained
+  noise_floor_factor: 3.0   # unexplained: held-out error above this many times the noise floor estimated from the data
+  # explained_error_pct: 0.5  # uncomment to fix the threshold instead (%)
+  kinematics: true          # use the kinematic evidence (braking, acceleration ceilings, coasting)
   determined_sd: 2.0        # a selected effect's parameter lies this many std from its neutral value

@@ -21,12 +21,21 @@ that only fits noise predicts held-out runs worse. A Bayesian information criter
 whole fit (with one independent sample per ``bic_sample_m`` of line, the residuals being strongly
 correlated along a run) is reported as a second opinion.
 
+Beside the energy, the kinematics (:mod:`train_advisory.calibration.evidence`, issue #12 item 2):
+each round, the braking phases, the acceleration ceilings and the coasting phases of the runs are
+read under the current model; a candidate they name (``mass_offset``, ``regen_limit``,
+``adhesion_limit``) is fitted from their estimate (its bounds narrowed to a few of their standard
+deviations) and passes when the held-out energy error does not get worse beyond
+``kinematic_tolerance``, even if the energy alone could not tell it from the base parameters; its
+determination is the kinematics'. An ``adhesion_limit`` changes no energy under the inverse method:
+the kinematics alone name it.
+
 The residual is *unexplained* when the held-out error of the final model (with whatever was
-selected) stays above ``explained_error_pct``: then no candidate explains it, and the report says
-so instead of naming the least bad candidate. The default, 0.5 %, is a few times what the inverse
-method reaches on synthetic runs whose truth is in the model (0.1-0.2 %: smoothing, quantisation,
-the brake-blending kink); real data with a 3 % calibrated error (the paper's) would be flagged,
-rightly: something is then missing that the library does not hold. The ratio of the smooth to the
+selected) stays above a threshold: then no candidate explains it, and the report says so instead
+of naming the least bad candidate. The threshold is ``noise_floor_factor`` times the noise floor
+estimated from the data (:mod:`train_advisory.calibration.noise_floor`: meter resolution,
+run-to-run repeatability, the inverse method's reproduction error; :func:`judge`), unless
+``explained_error_pct`` fixes it (it was a fixed 0.5 % before). The ratio of the smooth to the
 rough part of the residual along the line is reported as a second, scale-free indicator.
 """
 
@@ -37,7 +46,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from train_advisory.calibration.effects import EffectCandidate
+from train_advisory.calibration.effects import EffectCandidate, EffectParameter
+from train_advisory.calibration.evidence import EvidenceResult, EvidenceSettings, KinematicEvidence, kinematic_evidence
 from train_advisory.calibration.identification import (
     CalibrationSettings,
     Identification,
@@ -53,9 +63,13 @@ class SearchSettings:
     min_consistency: float = 0.75
     max_effects: int = 3
     bic_sample_m: float = 2000.0
-    explained_error_pct: float = 0.5    # held-out error above which the residual is unexplained
+    explained_error_pct: float | None = None   # a fixed threshold; None: from the data (noise_floor)
+    noise_floor_factor: float = 3.0     # unexplained above this many times the noise floor
     smooth_window_m: float = 5000.0
     determined_sd: float = 2.0          # an effect's parameter this many std from its neutral value
+    kinematics: bool = True             # use the kinematic evidence (calibration.evidence)
+    kinematic_tolerance: float = 0.05   # a candidate the kinematics name may raise the held-out error this much
+    kinematic_bound_sd: float = 3.0     # its fit stays within this many of their std of their estimate
 
 
 @dataclass(frozen=True)
@@ -75,6 +89,8 @@ class CandidateEvidence:
     parameter_std: dict[str, float] = field(default_factory=dict)   # of ``parameters``, same units
     determined: bool = True          # every parameter >= determined_sd std from its neutral value
     trades_with: list = field(default_factory=list)   # (its parameter, another, rho) with |rho| >= 0.8
+    kinematics: KinematicEvidence | None = None        # the kinematic evidence of the round, if any
+    selected_by: str = ""            # "energy", "kinematics" (when selected)
 
     @property
     def score(self) -> float:
@@ -91,6 +107,8 @@ class SearchResult:
     structure_ratio: float           # of the final model's residual
     unexplained: bool
     notes: list[str] = field(default_factory=list)
+    kinematics: list[EvidenceResult] = field(default_factory=list)   # per round, under that round's model
+    explained_error_pct: float = 0.5   # the threshold used (from the noise floor when one is given)
 
 
 def held_out_errors(models: list[RunModel], nominal: Train, settings: CalibrationSettings,
@@ -160,11 +178,47 @@ def residual_structure(models: list[RunModel], train: Train, window_m: float) ->
     return float(np.sqrt(smooth2 / rough2)) if rough2 > 0 else float("inf")
 
 
+def _narrowed(cand: EffectCandidate, kin: KinematicEvidence, sd: float) -> EffectCandidate:
+    """``cand`` started at the kinematic estimate, bounded to ``sd`` of its std (at least 1 % of it)."""
+    def one(p: EffectParameter) -> EffectParameter:
+        if p.name != kin.parameter or not np.isfinite(kin.value):
+            return p
+        half = sd * max(kin.std if np.isfinite(kin.std) else 0.0, 0.01 * abs(kin.value), 1e-9 * p.scale)
+        lo, hi = max(p.lower, kin.value - half), min(p.upper, kin.value + half)
+        if not lo < hi:      # the estimate outside the plausible range: the range as it is
+            return dataclasses.replace(p, start=min(max(kin.value, p.lower), p.upper))
+        start = min(max(kin.value, lo), hi)
+        return dataclasses.replace(p, start=start, lower=lo, upper=hi, scale=max(min(p.scale, hi - lo), 1e-9))
+    return dataclasses.replace(cand, parameters=tuple(one(p) for p in cand.parameters))
+
+
+def _kinematic_only(cand: EffectCandidate, kin: KinematicEvidence, current: Identification, base_cv: np.ndarray,
+                    improved: float = 0.0) -> tuple[Identification, CandidateEvidence]:
+    """A candidate without an energy signature (adhesion) named by the kinematics: set, not fitted."""
+    values = {kin.parameter: float(kin.value)}
+    fit = Identification(cand.apply(current.train, values), current.values,
+                         {**current.effect_values, cand.id: values}, current.fit, current.names, current.covariance)
+    ev = CandidateEvidence(
+        id=cand.id, parameters=values, fit_error_pct=float("nan"), cv_error_pct=float(base_cv.mean() * 100),
+        base_cv_error_pct=float(base_cv.mean() * 100), error_reduction_pct=0.0, improved_runs=improved,
+        delta_bic=0.0, at_bound=False, identifiable=False,
+        reason=f"named by the kinematics ({kin.statistic}: {kin.statistic_value:.3g}); no energy signature",
+        parameter_std={kin.parameter: kin.std}, determined=True, kinematics=kin)
+    return fit, ev
+
+
 def search(models: list[RunModel], nominal: Train, calibrated: Identification,
            candidates: tuple[EffectCandidate, ...], calibration: CalibrationSettings | None = None,
-           settings: SearchSettings | None = None, progress=None) -> SearchResult:
+           settings: SearchSettings | None = None, progress=None,
+           evidence_settings: EvidenceSettings | None = None,
+           explained_error_pct: float | None = None) -> SearchResult:
+    """The greedy effect search; ``explained_error_pct`` (from the noise floor,
+    :mod:`train_advisory.calibration.noise_floor`) replaces ``settings.explained_error_pct``."""
     calibration = calibration or CalibrationSettings()
     settings = settings or SearchSettings()
+    threshold = (explained_error_pct if explained_error_pct is not None else
+                 settings.explained_error_pct if settings.explained_error_pct is not None else 0.5)
+    kinematics_rounds: list[EvidenceResult] = []
     chosen: list[EffectCandidate] = []
     current = calibrated
     base_cv = held_out_errors(models, nominal, calibration, (), current)
@@ -177,18 +231,33 @@ def search(models: list[RunModel], nominal: Train, calibrated: Identification,
     while remaining and len(chosen) < settings.max_effects:
         bic_base = _bic(models, current.train, k_base + sum(len(c.parameters) for c in chosen), settings.bic_sample_m)
         evidence = []
+        kin = kinematic_evidence(models, current.train, evidence_settings) if settings.kinematics else None
+        if kin is not None:
+            kinematics_rounds.append(kin)
+        named = kin.named() if kin is not None else {}
         for cand in remaining:
             if progress:
                 progress(cand.id)
+            kin_ev = kin.evidence.get(cand.id) if kin is not None else None
+            if not cand.identifiable and cand.id in named:
+                fit, ev = _kinematic_only(cand, named[cand.id], current, base_cv)
+                evidence.append((True, fit, base_cv, ev))
+                continue
             if not cand.identifiable:   # no energy signature: nothing to fit, nothing to select
                 evidence.append((False, None, None, CandidateEvidence(
                     id=cand.id, parameters=cand.start_values(nominal), fit_error_pct=float("nan"),
                     cv_error_pct=float(base_cv.mean() * 100), base_cv_error_pct=float(base_cv.mean() * 100),
                     error_reduction_pct=0.0, improved_runs=0.0, delta_bic=0.0, at_bound=False, identifiable=False,
-                    reason="no energy signature under the inverse method: not identifiable from these data")))
+                    reason="no energy signature under the inverse method: not identifiable from these data"
+                    + (f"; kinematics: {kin_ev.reason}" if kin_ev is not None else ""), kinematics=kin_ev)))
                 continue
-            effects = tuple(chosen) + (cand,)
-            fit = identify(models, nominal, calibration, effects, start=_scanned_start(models, current, cand))
+            by_kinematics = cand.id in named
+            fitted = _narrowed(cand, named[cand.id], settings.kinematic_bound_sd) if by_kinematics else cand
+            effects = tuple(chosen) + (fitted,)
+            start = (Identification(current.train, current.values, {**current.effect_values,
+                                                                    cand.id: fitted.start_values(nominal)},
+                                    current.fit) if by_kinematics else _scanned_start(models, current, fitted))
+            fit = identify(models, nominal, calibration, effects, start=start)
             cv = held_out_errors(models, nominal, calibration, effects, fit)
             reduction = 100.0 * (1.0 - cv.mean() / base_cv.mean())
             improved = float(np.mean(cv < base_cv))
@@ -205,7 +274,19 @@ def search(models: list[RunModel], nominal: Train, calibrated: Identification,
             fit_err = float(np.mean([m.error(fit.train) for m in models]) * 100)
             ok = (cand.identifiable and reduction >= settings.min_reduction_pct
                   and improved >= settings.min_consistency and not at_bound and not undetermined)
-            if not cand.identifiable:
+            by = "energy" if ok else ""
+            if by_kinematics:
+                k_ev = named[cand.id]
+                p_std = {**p_std, k_ev.parameter: k_ev.std}   # determined by the kinematics
+                undetermined = []
+                at_bound = False
+                kin_ok = reduction >= -100.0 * settings.kinematic_tolerance
+                if kin_ok and not ok:
+                    ok, by = True, "kinematics"
+            if by == "kinematics":
+                reason = (f"named by the kinematics ({k_ev.statistic_value:.3g}: {k_ev.reason}); held-out energy "
+                          f"error drops {reduction:.1f} %")
+            elif not cand.identifiable:
                 reason = "no energy signature under the inverse method: not identifiable from these data"
             elif reduction < settings.min_reduction_pct:
                 reason = f"held-out error drops {reduction:.1f} % < {settings.min_reduction_pct:g} %"
@@ -224,7 +305,7 @@ def search(models: list[RunModel], nominal: Train, calibrated: Identification,
                 base_cv_error_pct=float(base_cv.mean() * 100), error_reduction_pct=float(reduction),
                 improved_runs=improved, delta_bic=float(bic - bic_base), at_bound=bool(at_bound),
                 identifiable=cand.identifiable, reason=reason, parameter_std=p_std,
-                determined=not undetermined, trades_with=trades)))
+                determined=not undetermined, trades_with=trades, kinematics=kin_ev, selected_by=by)))
         passing = [e for e in evidence if e[0]]
         best = max(passing, key=lambda e: e[3].error_reduction_pct) if passing else None
         round_ev = []
@@ -237,18 +318,30 @@ def search(models: list[RunModel], nominal: Train, calibrated: Identification,
             break
         _, fit, cv, ev = best
         selected.append(next(e for e in round_ev if e.selected))
-        chosen.append(next(c for c in remaining if c.id == ev.id))
+        cand = next(c for c in remaining if c.id == ev.id)
+        if ev.kinematics is not None and ev.kinematics.named:   # later fits keep it near the kinematics' value
+            cand = _narrowed(cand, ev.kinematics, settings.kinematic_bound_sd)
+        chosen.append(cand)
         remaining = [c for c in remaining if c.id != ev.id]
         current, base_cv = fit, cv
     structure = residual_structure(models, current.train, settings.smooth_window_m)
     final_cv = float(base_cv.mean() * 100)
-    unexplained = final_cv > settings.explained_error_pct
-    if unexplained and not selected:
-        notes.append(f"held-out error {final_cv:.2f} % > {settings.explained_error_pct:g} % and no candidate "
+    result = SearchResult(rounds=rounds, selected=selected, final=current, base_cv_error_pct=first_base,
+                          final_cv_error_pct=final_cv, structure_ratio=structure, unexplained=False, notes=notes,
+                          kinematics=kinematics_rounds, explained_error_pct=threshold)
+    return judge(result, threshold)
+
+
+def judge(result: SearchResult, threshold_pct: float) -> SearchResult:
+    """``result`` with "unexplained" decided against ``threshold_pct`` (the noise floor's)."""
+    final_cv = result.final_cv_error_pct
+    unexplained = final_cv > threshold_pct
+    notes = [n for n in result.notes if not n.startswith("held-out error ")]
+    if unexplained and not result.selected:
+        notes.append(f"held-out error {final_cv:.2f} % > {threshold_pct:.3g} % and no candidate "
                      f"explains it: an effect outside the library")
     elif unexplained:
-        notes.append(f"held-out error {final_cv:.2f} % > {settings.explained_error_pct:g} % remains after the "
+        notes.append(f"held-out error {final_cv:.2f} % > {threshold_pct:.3g} % remains after the "
                      f"selected effects")
-    return SearchResult(rounds=rounds, selected=selected, final=current, base_cv_error_pct=first_base,
-                        final_cv_error_pct=final_cv, structure_ratio=structure,
-                        unexplained=bool(unexplained), notes=notes)
+    return dataclasses.replace(result, unexplained=bool(unexplained), notes=notes,
+                               explained_error_pct=float(threshold_pct))

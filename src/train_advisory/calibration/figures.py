@@ -196,6 +196,7 @@ def write_markdown(report: CalibrationReport, out: Path, files: dict[str, Path])
         verdict = "**selected**" if c["selected"] else c["reason"]
         lines.append(f"| {c['id']} | {c['error_reduction_pct']:.1f} | {ev['improved_runs']:.0%} | "
                      f"{ev['delta_bic']:.0f} | {params} | {trades} | {verdict} |")
+    lines += _kinematics_markdown(fx)
     par = d["parameters"]
     lines += ["", "## Parameters", "",
               "Standard deviations (±) from the Jacobian at the optimum, one independent residual per "
@@ -226,3 +227,32 @@ def write_markdown(report: CalibrationReport, out: Path, files: dict[str, Path])
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path
+
+
+def _kinematics_markdown(fx: dict) -> list[str]:
+    """The kinematic evidence of the first round (the calibrated model) and the noise floor."""
+    lines = []
+    rounds = fx.get("kinematic_evidence") or []
+    if rounds:
+        lines += ["", "## Kinematic evidence (phases where the forces are known)", "",
+                  "| effect | estimate ± std | statistic | named | runs and phases that carry it |",
+                  "|---|---|---|---|---|"]
+        for key, e in rounds[0]["evidence"].items():
+            per_run: dict[str, list[str]] = {}
+            for p in e["phases"]:
+                per_run.setdefault(p["run"], []).append(f"{p['phase']} {p['duration_s']:.0f} s")
+            where = "; ".join(f"{r}: {', '.join(v)}" for r, v in per_run.items()) or "–"
+            std = "–" if e["std"] is None else f"{e['std']:.2g}"
+            value = "–" if e["value"] is None else f"{e['value']:.4g} ± {std}"
+            verdict = "**yes**" if e["named"] else e["reason"]
+            stat = "–" if e["statistic_value"] is None else f"{e['statistic_value']:.3g}"
+            lines.append(f"| {key} ({e['parameter']}) | {value} | {stat}: {e['statistic']} | {verdict} | {where} |")
+    nf = fx.get("noise_floor") or {}
+    if "components_pct" in nf:
+        lines += ["", "## Noise floor (from the data)", ""]
+        for k, v in nf["components_pct"].items():
+            lines.append(f"- {k.replace('_', ' ')}: {'–' if v is None else f'{v:.3f} %'} — {nf['how'][k]}")
+        lines.append(f"- floor {nf['floor_pct']:.3f} %, threshold {nf['threshold_pct']:.3f} % ({nf['rule']})")
+    elif nf:
+        lines += ["", f"Threshold for unexplained: {nf['threshold_pct']:.3g} % ({nf['rule']})"]
+    return lines

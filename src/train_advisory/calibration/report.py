@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from train_advisory.calibration.effect_search import SearchResult, SearchSettings, search
+from train_advisory.calibration.effect_search import SearchResult, SearchSettings, judge, search
 from train_advisory.calibration.effects import library
 from train_advisory.calibration.identification import (
     CALIBRATED,
@@ -36,6 +36,7 @@ from train_advisory.calibration.identification import (
     prepare,
     sensitivity,
 )
+from train_advisory.calibration.noise_floor import NoiseFloor, estimate_noise_floor
 from train_advisory.io.measured_run import BagError, MeasuredRun
 from train_advisory.model.train import Train
 from train_advisory.units import J_PER_KWH
@@ -57,6 +58,7 @@ class CalibrationReport:
     rejected: list[BagError] = field(default_factory=list)
     wall_s: float = 0.0
     inverse_fit: dict = field(default_factory=dict)   # run id -> how well the reconstructed command fits
+    noise_floor: NoiseFloor | None = None   # None where a fixed threshold was configured
 
     @property
     def with_effects(self) -> Train:
@@ -102,7 +104,12 @@ class CalibrationReport:
                     "held_out_error_without_pct": e.base_cv_error_pct, "improved_runs": e.improved_runs,
                     "delta_bic": e.delta_bic, "fit_error_pct": e.fit_error_pct, "at_bound": e.at_bound,
                     "parameter_std": e.parameter_std, "determined": e.determined,
-                    "trades_with": [{"a": a, "b": b, "rho": rho} for a, b, rho in e.trades_with]}
+                    "trades_with": [{"a": a, "b": b, "rho": rho} for a, b, rho in e.trades_with],
+                    "selected_by": e.selected_by,
+                    # which phases of which runs carry it: the energy fit reads every run whole
+                    "energy_phases": [{"run": m.run_id, "phase": "whole run (cumulative net energy every 100 m)"}
+                                      for m in self.identification] if e.identifiable else [],
+                    "kinematics": e.kinematics.to_dict() if e.kinematics is not None else None}
 
         last = {}
         for rnd in s.rounds:      # the latest round each candidate was judged in
@@ -144,6 +151,11 @@ class CalibrationReport:
                 "held_out_error_pct": {"calibrated": s.base_cv_error_pct, "with_effects": s.final_cv_error_pct},
                 "residual_structure_ratio": s.structure_ratio,
                 "notes": list(s.notes),
+                "explained_error_pct": s.explained_error_pct,
+                "noise_floor": self.noise_floor.to_dict() if self.noise_floor is not None else
+                {"rule": "a fixed threshold (effects.explained_error_pct)", "threshold_pct": s.explained_error_pct},
+                # per round, under that round's model (the first: the calibrated 8 parameters)
+                "kinematic_evidence": [k.to_dict() for k in s.kinematics],
             },
             "inverse_method": self.inverse_fit,
             "calibrate_wall_s": self.wall_s,
@@ -181,12 +193,18 @@ def calibrate_runs(identification: list[MeasuredRun], validation: list[MeasuredR
     sens = sensitivity(ident, nominal)
     step("identification")
     calibrated = identify(ident, nominal, calibration)
+    search_settings = search_settings or SearchSettings()
     result = search(ident, nominal, calibrated, library(nominal), calibration, search_settings,
                     progress=lambda cid: step(f"effect {cid}"))
+    floor = None
+    if search_settings.explained_error_pct is None:
+        step("noise floor")
+        floor = estimate_noise_floor(ident, result.final, nominal, calibration, search_settings.noise_floor_factor)
+        result = judge(result, floor.threshold_pct)
     step("inverse method check")
     fits = {m.run_id: inverse_fit(m, result.final.train) for m in ident + valid}
     return CalibrationReport(ident, valid, nominal, sens, calibrated, result, list(rejected or []),
-                             time.perf_counter() - t0, fits)
+                             time.perf_counter() - t0, fits, floor)
 
 
 def inverse_fit(model: RunModel, train: Train) -> dict:
@@ -229,14 +247,16 @@ def load_settings(path: str | Path) -> tuple[CalibrationSettings, SearchSettings
         regularisation=ident.number("regularisation", default.regularisation, minimum=0.0),
         bound_sd=ident.number("bound_sd", default.bound_sd, minimum=0.0, exclusive=True))
     fx = top.section("effects", {"min_reduction_pct", "min_consistency", "max_effects", "explained_error_pct",
-                                 "determined_sd"}, required=False)
+                                 "determined_sd", "noise_floor_factor", "kinematics"}, required=False)
     sd = SearchSettings()
     search_settings = SearchSettings(
         min_reduction_pct=fx.number("min_reduction_pct", sd.min_reduction_pct, minimum=0.0, maximum=100.0),
         min_consistency=fx.number("min_consistency", sd.min_consistency, minimum=0.0, maximum=1.0),
         max_effects=fx.integer("max_effects", sd.max_effects, minimum=0),
         explained_error_pct=fx.number("explained_error_pct", sd.explained_error_pct, minimum=0.0, exclusive=True),
-        determined_sd=fx.number("determined_sd", sd.determined_sd, minimum=0.0))
+        determined_sd=fx.number("determined_sd", sd.determined_sd, minimum=0.0),
+        noise_floor_factor=fx.number("noise_floor_factor", sd.noise_floor_factor, minimum=0.0, exclusive=True),
+        kinematics=fx.boolean("kinematics", sd.kinematics))
     return cal, search_settings
 
 

@@ -1,0 +1,159 @@
+"""Kinematic evidence (#12 item 2) and the noise floor from the data (#12 item 5).
+
+Runs of one driving style (the generator's ``steady`` driver, three journeys): on such runs the 8
+base parameters absorb a heavier train (the energy's held-out error drops too little to name
+it) and a regeneration cap a little below the electric brake's power; the phases where the
+forces are known (braking, full traction) name them."""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+from train_advisory.calibration import identification as cal
+from train_advisory.calibration.effect_search import SearchSettings, search
+from train_advisory.calibration.effects import library
+from train_advisory.calibration.evidence import kinematic_evidence
+from train_advisory.calibration.noise_floor import estimate_noise_floor, meter_quantum_j
+from train_advisory.calibration.outputs import write_outputs
+from train_advisory.calibration.report import calibrate_runs
+from train_advisory.io.config_files import load_train
+from train_advisory.io.measured_run import read_runs
+
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(PROJECT_ROOT / "bags"))
+import run_generator as gen  # noqa: E402
+
+BASE = gen.load_settings(PROJECT_ROOT / "bags" / "generator.yaml")
+NOMINAL = load_train(PROJECT_ROOT / "config" / "trains" / "tgv_dasye.yaml")
+BES, BEL, VIL = "Besancon Franche-Comte TGV", "Belfort-Montbeliard TGV", "Villers-les-Pots"
+JOURNEYS = [(BES, BEL, 424000, -2.0), (VIL, BES, 430000, 1.0), (VIL, BEL, 418000, 2.0), (BES, BEL, 427000, 0.5),
+            (VIL, BES, 421000, -1.0), (BES, BEL, 433000, 3.0)]   # 4 identification, 2 validation
+MASS_OFFSET_KG = 25_440.0      # +6 % of the declared 424 t
+REGEN_CAP_W = 4.5e6            # the electric brake feeds the catenary up to about 4.9 MW
+
+
+def runs_of(tmp: Path, driver: str, effects: dict, recorder: dict | None = None, seed: int = 7):
+    s = copy.deepcopy(BASE)
+    s["seed"] = seed
+    s["truth"]["effects"] = effects
+    if recorder:
+        s["recorder"] = {**s["recorder"], **recorder}
+    s["runs"] = [{"run_id": f"s{i + 1}", "from": a, "to": b, "driver": driver, "mass_kg": m, "wind_mps": w,
+                  "wind_swing_mps": 1.0} for i, (a, b, m, w) in enumerate(JOURNEYS)]
+    gen.generate(s, tmp)
+    got = read_runs(sorted(tmp.glob("s*")))
+    assert not got.errors
+    return got.runs[:4], got.runs[4:]
+
+
+@pytest.fixture(scope="module")
+def heavier(tmp_path_factory):
+    return runs_of(tmp_path_factory.mktemp("heavier"), "steady", {"mass_offset_kg": MASS_OFFSET_KG})
+
+
+@pytest.fixture(scope="module")
+def capped(tmp_path_factory):
+    return runs_of(tmp_path_factory.mktemp("capped"), "steady", {"regen_max_power_w": REGEN_CAP_W})
+
+
+@pytest.fixture(scope="module")
+def clean(tmp_path_factory):
+    return runs_of(tmp_path_factory.mktemp("clean"), "steady", {})
+
+
+def energy_only(ident):
+    models = cal.prepare(ident)
+    calibrated = cal.identify(models, NOMINAL)
+    return search(models, NOMINAL, calibrated, library(NOMINAL), settings=SearchSettings(kinematics=False))
+
+
+def test_a_heavier_train_is_named_by_the_kinematics_although_the_energy_absorbs_it(heavier, tmp_path):
+    ident, valid = heavier
+    # the energy alone: the base parameters absorb the 6 % (no effect named)
+    alone = energy_only(ident)
+    assert "mass_offset" not in [e.id for e in alone.selected]
+    report = calibrate_runs(ident, valid, NOMINAL)
+    chosen = {e.id: e for e in report.search.selected}
+    assert "mass_offset" in chosen
+    assert chosen["mass_offset"].parameters["mass_offset_kg"] == pytest.approx(MASS_OFFSET_KG, rel=0.5)
+    kin = report.search.kinematics[0].evidence["mass_offset"]
+    assert kin.named and kin.value == pytest.approx(MASS_OFFSET_KG, rel=0.35)
+    assert {"regen_limit", "adhesion_limit"}.isdisjoint(chosen)
+    # report.json and report.md say which phases of which runs carried it, and the statistic
+    write_outputs(report, tmp_path, plots=True)
+    d = json.loads((tmp_path / "report.json").read_text())
+    ev = next(c for c in d["effects"]["candidates"] if c["id"] == "mass_offset")["evidence"]["kinematics"]
+    assert ev["named"] and ev["statistic_value"] >= 4.0
+    phases = ev["phases"]
+    assert {p["run"] for p in phases} <= {m.run_id for m in report.identification} and len(phases) >= 4
+    assert any("electric brake alone" in p["phase"] for p in phases)
+    md = (tmp_path / "report.md").read_text()
+    assert "Kinematic evidence" in md and "electric brake alone" in md
+
+
+def test_a_regeneration_cap_is_named_by_the_plateau_of_regenerated_power(capped):
+    ident, valid = capped
+    alone = energy_only(ident)
+    assert "regen_limit" not in [e.id for e in alone.selected]       # the energy alone misses it
+    report = calibrate_runs(ident, valid, NOMINAL)
+    chosen = {e.id: e for e in report.search.selected}
+    assert "regen_limit" in chosen
+    assert chosen["regen_limit"].parameters["regen_max_power_w"] == pytest.approx(REGEN_CAP_W, rel=0.05)
+    kin = report.search.kinematics[0].evidence["regen_limit"]
+    assert kin.named and kin.value == pytest.approx(REGEN_CAP_W, rel=0.02)
+    assert kin.phases and all("braking" in p.phase for p in kin.phases)
+    assert "mass_offset" not in chosen
+    assert not report.search.unexplained
+
+
+def test_clean_runs_name_neither_from_the_kinematics(clean):
+    ident, valid = clean
+    report = calibrate_runs(ident, valid, NOMINAL)
+    assert report.search.selected == []
+    kin = report.search.kinematics[0].evidence
+    assert not kin["mass_offset"].named and abs(kin["mass_offset"].value) < 0.03 * NOMINAL.mass_kg
+    assert not kin["regen_limit"].named and not kin["adhesion_limit"].named
+    assert kin["resistance_from_coasting"].value == pytest.approx(1.0, abs=0.05)
+    assert not report.search.unexplained
+    d = report.to_dict()["effects"]["noise_floor"]
+    assert set(d["components_pct"]) == {"meter_resolution", "repeatability", "reproduction"}
+    assert d["threshold_pct"] == pytest.approx(d["factor"] * d["floor_pct"])
+    assert d["floor_pct"] == pytest.approx(max(v for v in d["components_pct"].values() if v is not None))
+    assert d["meter_quantum_j"] == pytest.approx(BASE["recorder"]["meter_quantum_j"])
+    assert report.search.explained_error_pct == pytest.approx(d["threshold_pct"])
+
+
+def test_an_adhesion_limit_is_named_from_the_acceleration_ceilings(tmp_path):
+    ident, _ = runs_of(tmp_path, "sporty", {"adhesion_max_force_n": 180_000.0})
+    models = cal.prepare(ident)
+    fit = cal.identify(models, NOMINAL)
+    ev = kinematic_evidence(models, fit.train).evidence
+    assert ev["adhesion_limit"].named
+    assert ev["adhesion_limit"].value == pytest.approx(180_000.0, rel=0.05)
+    assert any("force-limited" in p.phase for p in ev["adhesion_limit"].phases)
+    # a driver who never pulls at full power carries no evidence of it
+    relaxed, _ = runs_of(tmp_path / "relaxed", "relaxed", {"adhesion_max_force_n": 180_000.0})
+    models = cal.prepare(relaxed)
+    ev = kinematic_evidence(models, cal.identify(models, NOMINAL).train).evidence["adhesion_limit"]
+    assert not ev.named and not math.isfinite(ev.value)
+
+
+def test_the_noise_floor_rises_with_the_recorders_noise_and_quantisation(clean, tmp_path):
+    coarse = {"position_noise_m": 1.5, "speed_noise_mps": 0.15, "meter_quantum_j": 36e6}   # a 10 kWh meter
+    noisy, _ = runs_of(tmp_path, "steady", {}, recorder=coarse, seed=11)
+    floors = []
+    for ident in (clean[0], noisy):
+        models = cal.prepare(ident)
+        floors.append(estimate_noise_floor(models, cal.identify(models, NOMINAL), NOMINAL))
+    quiet, loud = floors
+    assert meter_quantum_j(noisy[0]) == pytest.approx(36e6)
+    assert loud.meter_quantum_j == pytest.approx(36e6) and quiet.meter_quantum_j == pytest.approx(3.6e5)
+    assert loud.position_noise_m > 2 * quiet.position_noise_m and loud.speed_noise_mps > 2 * quiet.speed_noise_mps
+    assert loud.meter_resolution_pct > 10 * quiet.meter_resolution_pct
+    assert loud.floor_pct > 1.5 * quiet.floor_pct and loud.threshold_pct > quiet.threshold_pct
