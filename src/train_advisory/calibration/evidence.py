@@ -59,7 +59,7 @@ class EvidenceSettings:
     cap_min_share: float = 0.05          # biting on at least this share of the braking blocks
     cap_min_reduction: float = 0.3       # lowering the braking fit's residual sum of squares this much
     adhesion_full_power: float = 0.95    # a run whose ceiling above the corner speed reaches this: full traction
-    adhesion_max_ratio: float = 0.9      # its ceiling below the corner at most this share of the capacity
+    adhesion_max_ratio: float = 0.85     # its ceiling below the corner at most this share of it (clean: 0.92-0.95)
     min_blocks: int = 20                 # braking blocks needed for the braking fit
 
 
