@@ -157,3 +157,25 @@ def test_the_noise_floor_rises_with_the_recorders_noise_and_quantisation(clean, 
     assert loud.position_noise_m > 2 * quiet.position_noise_m and loud.speed_noise_mps > 2 * quiet.speed_noise_mps
     assert loud.meter_resolution_pct > 10 * quiet.meter_resolution_pct
     assert loud.floor_pct > 1.5 * quiet.floor_pct and loud.threshold_pct > quiet.threshold_pct
+
+
+def test_the_new_calibration_settings_are_checked(tmp_path):
+    from train_advisory.calibration.report import load_settings
+    from train_advisory.errors import InputError
+
+    p = tmp_path / "c.yaml"
+    p.write_text("effects: {noise_floor_factor: 0}\n")
+    with pytest.raises(InputError, match=r"effects\.noise_floor_factor"):
+        load_settings(p)
+    p.write_text("effects: {kinematics: maybe}\n")
+    with pytest.raises(InputError, match=r"effects\.kinematics"):
+        load_settings(p)
+    p.write_text("effects: {noise_floor_factor: 2.5, kinematics: false}\n")
+    _, search_settings = load_settings(p)
+    assert search_settings.noise_floor_factor == 2.5 and search_settings.kinematics is False
+    assert search_settings.explained_error_pct is None          # from the data unless fixed
+    p.write_text("effects: {explained_error_pct: 0.4}\n")
+    assert load_settings(p)[1].explained_error_pct == 0.4
+    # the bundled settings file: the threshold from the data, kinematics on
+    _, bundled = load_settings(PROJECT_ROOT / "config" / "calibration.yaml")
+    assert bundled.explained_error_pct is None and bundled.kinematics and bundled.noise_floor_factor == 3.0
