@@ -162,7 +162,12 @@ def test_calibrate_cli_on_the_bundled_runs_names_the_generators_effect(tmp_path,
         assert (out / name).stat().st_size > 0
     assert len(list(out.glob("run_*.png"))) >= 3
     assert "tunnel_drag" in (out / "report.md").read_text()
-    assert "effect found: tunnel_drag" in capsys.readouterr().out
+    out_text = capsys.readouterr().out
+    assert "effect found: tunnel_drag" in out_text and "x the noise floor" in out_text
+    floor = report["effects"]["noise_floor"]
+    assert report["effects"]["held_out_error_pct"]["with_effects"] < floor["threshold_pct"] < 1.0
+    assert {e["effect"] for e in report["effects"]["kinematic_evidence"][0]["evidence"].values()} >= {
+        "mass_offset", "regen_limit", "adhesion_limit"}
 
     # the effect is a real term of the model from the calibrated train file on
     from train_advisory.io.resources import journey_setup

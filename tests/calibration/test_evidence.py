@@ -124,7 +124,10 @@ def test_clean_runs_name_neither_from_the_kinematics(clean):
     d = report.to_dict()["effects"]["noise_floor"]
     assert set(d["components_pct"]) == {"meter_resolution", "repeatability", "reproduction"}
     assert d["threshold_pct"] == pytest.approx(d["factor"] * d["floor_pct"])
-    assert d["floor_pct"] == pytest.approx(max(v for v in d["components_pct"].values() if v is not None))
+    c = d["components_pct"]
+    assert d["repeatability_counted_pct"] == pytest.approx(min(c["repeatability"], 2 * c["reproduction"]))
+    assert d["floor_pct"] == pytest.approx(max(c["meter_resolution"], c["reproduction"],
+                                               d["repeatability_counted_pct"]))
     assert d["meter_quantum_j"] == pytest.approx(BASE["recorder"]["meter_quantum_j"])
     assert report.search.explained_error_pct == pytest.approx(d["threshold_pct"])
 

@@ -90,7 +90,7 @@ class CandidateEvidence:
     determined: bool = True          # every parameter >= determined_sd std from its neutral value
     trades_with: list = field(default_factory=list)   # (its parameter, another, rho) with |rho| >= 0.8
     kinematics: KinematicEvidence | None = None        # the kinematic evidence of the round, if any
-    selected_by: str = ""            # "energy", "kinematics" (when selected)
+    selected_by: str = ""            # what made it pass: "energy" or "kinematics" ("": it did not)
 
     @property
     def score(self) -> float:
@@ -203,7 +203,7 @@ def _kinematic_only(cand: EffectCandidate, kin: KinematicEvidence, current: Iden
         base_cv_error_pct=float(base_cv.mean() * 100), error_reduction_pct=0.0, improved_runs=improved,
         delta_bic=0.0, at_bound=False, identifiable=False,
         reason=f"named by the kinematics ({kin.statistic}: {kin.statistic_value:.3g}); no energy signature",
-        parameter_std={kin.parameter: kin.std}, determined=True, kinematics=kin)
+        parameter_std={kin.parameter: kin.std}, determined=True, kinematics=kin, selected_by="kinematics")
     return fit, ev
 
 

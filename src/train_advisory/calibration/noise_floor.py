@@ -20,8 +20,13 @@ norm of the cumulative-energy residual, mean over runs, %):
   although the truth is in the model (the larger of that refit's error, in-sample and so a little
   optimistic, and the error under the model that made the runs: what a perfect model leaves).
 
-The floor is the largest of the three; the threshold for "unexplained" is ``factor`` times the
-floor (default 3: a held-out error three times what noise alone leaves is not noise).
+The floor is the largest of the three, the repeatability counted up to ``repeatability_cap``
+(2) times the reproduction error: runs of one journey that differ by more than the recorder's
+noise can make differ either by noise the recorder model lacks or by a model error that depends
+on the driving (an extra power over a stretch of line costs a slow run more than a fast one), and
+calling that noise would hide exactly what "unexplained" is for; the note says so. The
+threshold for "unexplained" is ``factor`` times the floor (default 3: a held-out error three
+times what noise alone leaves is not noise).
 ``report.json`` ``effects.noise_floor`` gives each component, how it was estimated, the floor and
 the threshold.
 """
@@ -58,6 +63,7 @@ class NoiseFloor:
     speed_noise_mps: float
     floor_pct: float
     factor: float
+    repeatability_counted_pct: float | None
     threshold_pct: float
     notes: list[str] = field(default_factory=list)
 
@@ -80,7 +86,9 @@ class NoiseFloor:
             "meter_quantum_j": self.meter_quantum_j,
             "position_noise_m": self.position_noise_m, "speed_noise_mps": self.speed_noise_mps,
             "floor_pct": self.floor_pct, "factor": self.factor, "threshold_pct": self.threshold_pct,
-            "rule": "floor = the largest component; unexplained when the held-out error > factor x floor",
+            "repeatability_counted_pct": self.repeatability_counted_pct,
+            "rule": "floor = the largest component (the repeatability up to twice the reproduction); "
+                    "unexplained when the held-out error > factor x floor",
             "notes": list(self.notes),
         }
 
@@ -161,7 +169,7 @@ def _remeasured(model: RunModel, train: Train, position_noise_m: float, speed_no
 
 def estimate_noise_floor(models: list[RunModel], final: Identification, nominal: Train,
                          calibration: CalibrationSettings | None = None, factor: float = 3.0,
-                         seed: int = 12) -> NoiseFloor:
+                         seed: int = 12, repeatability_cap: float = 2.0) -> NoiseFloor:
     """The noise floor of the calibration of ``models`` whose final model is ``final``."""
     notes: list[str] = []
     quanta = [meter_quantum_j(m.run) for m in models]
@@ -181,9 +189,13 @@ def estimate_noise_floor(models: list[RunModel], final: Identification, nominal:
     # the refit's error is in-sample (it fits some of the noise); the model that made the runs leaves
     # what a perfect model leaves on new runs: the larger of the two
     reproduction = max(mean_error_pct(synthetic, refit.train), at_model)
-    components = [c for c in (meter, repeat, reproduction) if c is not None]
-    floor = max(components)
+    counted = None if repeat is None else min(repeat, repeatability_cap * reproduction)
+    floor = max(c for c in (meter, counted, reproduction) if c is not None)
     if repeat is None:
         notes.append("no journey was run twice: repeatability not estimated")
+    elif repeat > counted:
+        notes.append(f"runs of one journey differ by {repeat:.3f} %, more than {repeatability_cap:g} x the "
+                     f"reproduction error ({reproduction:.3f} %): noise the recorder model lacks, or a model "
+                     f"error that depends on the driving; counted as {counted:.3f} %")
     return NoiseFloor(q, meter, repeat, journeys, reproduction, at_model, pos_noise, speed_noise, floor, factor,
-                      factor * floor, notes)
+                      counted, factor * floor, notes)

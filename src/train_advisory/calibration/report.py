@@ -6,7 +6,9 @@
 
 Steps: the nominal model's error; sensitivity of the energy to the 11 parameters (±10 %); the 8
 parameters identified on the identification runs (regularised toward the nominal); the effect
-search on the calibrated model's residual (:mod:`train_advisory.calibration.effect_search`); the error of the
+search on the calibrated model's residual (:mod:`train_advisory.calibration.effect_search`, with the
+kinematic evidence of :mod:`train_advisory.calibration.evidence`); the noise floor from the data
+(:mod:`train_advisory.calibration.noise_floor`), which decides "unexplained"; the error of the
 three models (nominal, calibrated, calibrated with the selected effects) on identification and
 validation runs. Validation runs are never used to fit.
 """

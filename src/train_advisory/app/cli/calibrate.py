@@ -86,10 +86,15 @@ def run(args) -> int:
     if sel:
         for e in sel:
             params = ", ".join(f"{k}={v:.4g}" for k, v in e["parameters"].items())
+            by = " (named by the kinematics)" if e["evidence"].get("selected_by") == "kinematics" else ""
             print(f"  effect found: {e['id']} ({params}), held-out error "
-                  f"-{e['evidence']['error_reduction_pct']:.0f} %")
+                  f"-{e['evidence']['error_reduction_pct']:.0f} %{by}")
     else:
         print("  effect found: none")
+    nf = d["effects"]["noise_floor"]
+    if "floor_pct" in nf:
+        print(f"  held-out error {d['effects']['held_out_error_pct']['with_effects']:.2f} %, unexplained above "
+              f"{nf['threshold_pct']:.2f} % ({nf['factor']:g} x the noise floor {nf['floor_pct']:.3f} % from the data)")
     if d["effects"]["unexplained"]:
         print(f"  residual unexplained: {' '.join(d['effects']['notes'])}")
     print(f"  wrote {', '.join(str(files[k]) for k in ('report', 'train', 'residuals'))}"
