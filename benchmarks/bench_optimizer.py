@@ -110,8 +110,9 @@ def one_plan(problem: JourneyProblem, settings: OptimizerSettings) -> tuple[dict
 
 
 def spread_pct(energies: list[float]) -> float:
-    """The seeds' spread: the most expensive plan above the cheapest, in %."""
-    return 100.0 * (max(energies) / min(energies) - 1.0)
+    """The seeds' spread: the most expensive plan above the cheapest, in % of the cheapest's
+    magnitude (a net energy can be negative on a descent)."""
+    return 100.0 * (max(energies) - min(energies)) / abs(min(energies))
 
 
 def plan_case(case: Case, settings: OptimizerSettings, seeds: list[int], reference_grid) -> tuple[dict, list]:
@@ -169,7 +170,8 @@ def plan_case(case: Case, settings: OptimizerSettings, seeds: list[int], referen
     if np.isfinite(best_free_kwh):
         # what driveability costs: the plan (median seed) above the best unconstrained command found
         summary["best_free_energy_kwh"] = round(best_free_kwh, 3)
-        summary["driveability_cost_pct"] = round(100 * (statistics.median(energies) / best_free_kwh - 1), 3)
+        summary["driveability_cost_pct"] = round(100 * (statistics.median(energies) - best_free_kwh)
+                                                 / abs(best_free_kwh), 3)
     return summary, results
 
 

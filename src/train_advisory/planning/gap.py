@@ -3,7 +3,7 @@
 **The gap** (:func:`gap_pct`, the only place it is computed: ``optimize --reference``, the tests
 and ``benchmarks/bench_optimizer.py`` call it):
 
-    gap_pct = 100 * (E_plan / E_ref(T_s) - 1)
+    gap_pct = 100 * (E_plan - E_ref(T_s)) / abs(E_ref(T_s))
 
 ``E_plan`` is the plan's net energy as the engine simulates it (as it stands: a plan that arrives
 early pays for it); ``E_ref(T_s)`` is the reference's own energy corrected to the exact scheduled
@@ -110,12 +110,14 @@ class Certificate:
 def gap_pct(plan_energy_j: float, reference: ReferenceSolution | Certificate) -> float:
     """The plan's energy above the reference's schedule-corrected energy, in % (module docstring)."""
     ref = reference.reference if isinstance(reference, Certificate) else reference
-    return 100.0 * (float(plan_energy_j) / ref.energy_at_schedule_j - 1.0)
+    # over the reference's magnitude: a run that regenerates more than it draws (a steep descent)
+    # has a negative net energy, and a plan that regenerates less is still above it
+    return 100.0 * (float(plan_energy_j) - ref.energy_at_schedule_j) / abs(ref.energy_at_schedule_j)
 
 
 def gap_error_pct(reference: Certificate) -> float:
     """The reference's error estimate as a share of its energy, % (the gap's own uncertainty)."""
-    return 100.0 * reference.error_j / reference.energy_at_schedule_j
+    return 100.0 * reference.error_j / abs(reference.energy_at_schedule_j)
 
 
 def certify(problem: JourneyProblem, grid: GridSettings = GRIDS["medium"],
