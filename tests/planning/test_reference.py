@@ -13,7 +13,7 @@ from factories import flat_line, simple_train
 from train_advisory.app.cli import main
 from train_advisory.io import resources as bundled
 from train_advisory.io.ttobench import load_ttobench_track, load_ttobench_train
-from train_advisory.model.line import Tunnel
+from train_advisory.model.line import Direction, Tunnel
 from train_advisory.model.train import TunnelResistance
 from train_advisory.model.wind import WindProfile
 from train_advisory.planning.gap import certify, gap_pct
@@ -27,9 +27,10 @@ ENERGY_PCT = 0.1    # the issue's agreement on the same command: energy within 0
 TIME_S = 0.5        # time within 0.5 s
 
 
-def _hilly(wind: bool = True, effects: bool = False) -> Simulator:
+def _hilly(wind: bool = True, effects: bool = False, back: bool = False) -> Simulator:
     """12 km of 15-20 permil ramps, two curves, a 100 km/h restriction and a tunnel, with a
-    varying wind; optionally every effect beyond the paper."""
+    varying wind; optionally every effect beyond the paper, optionally run back (towards
+    decreasing chainage: the wind and the wind offset, both along the chainage, change sign)."""
     line = flat_line(12_000.0, gradients=((0, 0), (1500, 15), (3500, -20), (6000, 8), (8500, -12), (10_000, 0)),
                      curves=((1000, 2600, 1200), (6200, 7800, 700)), limits=((0, 160), (5000, 100), (6500, 160)))
     line = dataclasses.replace(line, tunnels=(Tunnel(2500.0, 3600.0, 60.0),))
@@ -39,7 +40,7 @@ def _hilly(wind: bool = True, effects: bool = False) -> Simulator:
                                    regen_max_power_w=3e6, wind_offset_mps=-2.0, adhesion_max_force_n=180e3,
                                    traction_efficiency_per_mps=4e-4)
     w = WindProfile.from_arrays([0.0, 4000.0, 12_000.0], [-6.0, 9.0, 3.0]) if wind else None
-    return Simulator(line, train, w)
+    return Simulator(line.in_direction(Direction.DECREASING) if back else line, train, w)
 
 
 def _command(n: int, fractions=(0.3, 0.25, 0.2), levels=(1.0, 0.45, 0.0, -0.35)) -> np.ndarray:
@@ -76,6 +77,9 @@ CASES = {
     "hilly line, every effect": lambda b: (JourneyProblem(_hilly(effects=True), 0.0, 11_000.0, 2000.0,
                                                           segment_length_m=250.0), (0.2, 0.3, 0.2),
                                            (0.9, 0.6, 0.0, -0.6)),
+    "hilly line run back, every effect": lambda b: (JourneyProblem(_hilly(effects=True, back=True), 0.0, 11_000.0,
+                                                                   2000.0, segment_length_m=250.0), (0.2, 0.3, 0.2),
+                                                    (0.9, 0.6, 0.0, -0.6)),
 }
 
 

@@ -257,6 +257,29 @@ def test_model_effects_act_in_the_kernel():
     assert better.net_energy_j < ref.net_energy_j and better.final_speed_mps == pytest.approx(ref.final_speed_mps)
 
 
+@pytest.mark.parametrize("back", [False, True])
+def test_the_wind_offset_is_a_wind_along_the_chainage_like_a_wind_file(back):
+    """``wind_offset_mps`` is a constant wind along increasing chainage (#12 item 6): a tailwind for
+    a train running towards increasing chainage, a headwind for one running back — the same run as
+    with a constant forecast of that wind, in either direction."""
+    from train_advisory.model.line import Direction
+    from train_advisory.model.wind import WindProfile
+
+    line = flat_line(100_000.0)
+    if back:
+        line = line.in_direction(Direction.DECREASING)
+    train = simple_train()
+    cmd = SegmentCommand.constant(0.0, line.length_m, 0.6)
+    offset = Simulator(line, train.with_effects(wind_offset_mps=8.0)).run(cmd, 0.0, time_limit_s=900.0)
+    forecast = Simulator(line, train, WindProfile.from_arrays([0.0], [8.0])).run(cmd, 0.0, time_limit_s=900.0)
+    calm = Simulator(line, train).run(cmd, 0.0, time_limit_s=900.0)
+    assert offset.final_position_m == pytest.approx(forecast.final_position_m, rel=1e-9)
+    assert offset.net_energy_j == pytest.approx(forecast.net_energy_j, rel=1e-9)
+    # + along the chainage: pushes the train running that way, holds back the one running back
+    assert (offset.final_position_m > calm.final_position_m + 50.0) is not back
+    assert (offset.final_position_m < calm.final_position_m - 50.0) is back
+
+
 def test_regeneration_cap_limits_the_power_fed_back_not_the_braking():
     base = simple_train()
     free = _cruise(base, start_speed_mps=70.0, u=-0.3, seconds=40.0)

@@ -108,7 +108,8 @@ class RunModel:
     def simulated_at(self, train: Train) -> np.ndarray:
         run_train = self.train_for(train)
         k = self.kin
-        net_energy_at(model_params(run_train), effect_params(run_train), self.sim.profile.cells, k.position_m,
+        net_energy_at(model_params(run_train), effect_params(run_train, self.sim.line.direction),
+                      self.sim.profile.cells, k.position_m,
                       k.speed_mps, k.accel_mps2, k.dt_s, self._idx, self._frac, self._out)
         return self._out.copy()
 

@@ -67,7 +67,9 @@ class ModelEffects:
       the cap is on what the catenary gets, after the train's own auxiliaries have taken what they
       need of the regenerated power; the braking force is unchanged, the surplus is burnt in the
       rheostats.
-    - ``wind_offset_mps``: along-track wind the forecast does not have (+ tailwind).
+    - ``wind_offset_mps``: a constant wind the forecast does not have, along the line's increasing
+      chainage like a wind file (+ a tailwind for a train running towards increasing chainage,
+      a headwind for one running back).
     - ``meter_delay_s``: the energy meter's clock lags the kinematics by this much. A measurement
       term: calibration shifts the meter by it, the simulator and optimiser do not use it.
     - ``adhesion_max_force_n``: traction force capped (wet rail), below the motors' capacity.

@@ -91,8 +91,9 @@ REACHED, STOPPED, OVERSPEED, STALLED = 0, 1, 2, 3
 
 
 # -- the model, from the plain data -------------------------------------------------------------
-def train_vector(train: Train) -> np.ndarray:
-    """The train's parameters as the compiled code reads them (SI)."""
+def train_vector(train: Train, direction: Direction = Direction.INCREASING) -> np.ndarray:
+    """The train's parameters as the compiled code reads them (SI), for a run towards
+    ``direction``: the wind offset is along increasing chainage, the compiled code's along the run."""
     fx = train.effects
     m = train.mass_kg + fx.mass_offset_kg
     tp = np.zeros(N_TRAIN)
@@ -106,7 +107,8 @@ def train_vector(train: Train) -> np.ndarray:
     tp[T_REC_C], tp[T_REC_D] = train.recovery_efficiency.slope_per_w, train.recovery_efficiency.intercept
     tp[T_REC_F] = train.recovery_efficiency_factor
     tp[T_AUX], tp[T_CURVE_K] = train.aux_power_w, train.curve_resistance_k_m
-    tp[T_TUNNEL_EXTRA], tp[T_WIND_OFFSET] = fx.tunnel_extra_c_n_per_mps2, fx.wind_offset_mps
+    tp[T_TUNNEL_EXTRA] = fx.tunnel_extra_c_n_per_mps2
+    tp[T_WIND_OFFSET] = fx.wind_offset_mps if direction is Direction.INCREASING else -fx.wind_offset_mps
     tp[T_AUX_K], tp[T_REGEN_MAX] = fx.aux_per_traction_power, fx.regen_max_power_w
     tp[T_ADHESION], tp[T_ETA_V] = fx.adhesion_max_force_n, fx.traction_efficiency_per_mps
     return tp
@@ -769,7 +771,8 @@ class Discretised:
         nodes = np.concatenate(all_nodes)
         mids = 0.5 * (nodes[:-1] + nodes[1:])
         node_piece = np.append(np.searchsorted(knots, mids, side="right"), 0).astype(np.int64)
-        return Discretised(train_vector(rp.train), knots, table, nodes, node_piece, np.array(offsets, dtype=np.int64),
+        return Discretised(train_vector(rp.train, rp.line.direction), knots, table, nodes, node_piece,
+                           np.array(offsets, dtype=np.int64),
                            0.5 / substeps)
 
     @property

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from train_advisory.errors import InputError
-from train_advisory.model.line import MAX_LINE_LENGTH_M, Line
+from train_advisory.model.line import MAX_LINE_LENGTH_M, Direction, Line
 from train_advisory.model.track_profile import TrackProfile, build_track_profile
 from train_advisory.model.train import MAX_CARS, MAX_TRAIN_LENGTH_M, Train
 from train_advisory.model.wind import WindProfile
@@ -249,12 +249,15 @@ def model_params(train: Train) -> TrainParams:
     )
 
 
-def effect_params(train: Train) -> EffectParams | None:
+def effect_params(train: Train, direction: Direction = Direction.INCREASING) -> EffectParams | None:
     """The effects beyond the paper in kernel form, or ``None`` when every one is neutral (the
-    kernel then runs its variant without effect terms)."""
+    kernel then runs its variant without effect terms), for a run towards ``direction``: the
+    wind offset is along increasing chainage (as a wind file), the kernel's along the run (+
+    tailwind), so it changes sign for a train running back."""
     fx = train.effects
+    wind_offset = fx.wind_offset_mps if direction is Direction.INCREASING else -fx.wind_offset_mps
     params = EffectParams(
-        tunnel_extra_c_n_per_mps2=fx.tunnel_extra_c_n_per_mps2, wind_offset_mps=fx.wind_offset_mps,
+        tunnel_extra_c_n_per_mps2=fx.tunnel_extra_c_n_per_mps2, wind_offset_mps=wind_offset,
         aux_per_traction_power=fx.aux_per_traction_power, regen_max_power_w=fx.regen_max_power_w,
         adhesion_max_force_n=fx.adhesion_max_force_n, eta_t_per_mps=fx.traction_efficiency_per_mps)
     neutral = EffectParams(0.0, 0.0, 0.0, np.inf, np.inf, 0.0)
@@ -287,7 +290,7 @@ class Simulator:
             profile = build_track_profile(line, train, wind, grid_step_m)
         self.profile = profile
         self.params = model_params(train)
-        self.effects = effect_params(train)
+        self.effects = effect_params(train, line.direction)
 
     @property
     def cells(self):
