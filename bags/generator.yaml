@@ -25,6 +25,10 @@ drivers:               # styles (see DriverStyle)
   steady:   {cruise_fraction: 0.95, traction_level: 0.8, brake_decel_mps2: 0.5, coast_m: 3000.0}
   coaster:  {cruise_fraction: 0.90, traction_level: 0.7, brake_decel_mps2: 0.4, coast_m: 12000.0}
   relaxed:  {cruise_fraction: 0.85, traction_level: 0.6, brake_decel_mps2: 0.45, coast_m: 6000.0}
+  # follows the DAS plan (the project's optimiser, nominal train file, minimum time + 10 %), 2 s late
+  # on each phase change, holding speeds; the limit's braking curves at 0.6 m/s^2 as a ceiling
+  eco:      {follows_plan: true, reaction_s: 2.0, running_time_margin_pct: 10.0, hold_gain_per_mps: 0.25,
+             cruise_fraction: 0.99, traction_level: 1.0, brake_decel_mps2: 0.6}
 runs:                  # mass a few % around 424 t; wind: forecast mean and swing along the line (+ tailwind)
   - {run_id: r01_bes_bel_sporty,  from: Besancon Franche-Comte TGV, to: Belfort-Montbeliard TGV, driver: sporty,  mass_kg: 424000, wind_mps: -3.0, wind_swing_mps: 1.0}
   - {run_id: r02_bes_bel_steady,  from: Besancon Franche-Comte TGV, to: Belfort-Montbeliard TGV, driver: steady,  mass_kg: 431000, wind_mps: 2.0,  wind_swing_mps: 2.0}
@@ -36,3 +40,7 @@ runs:                  # mass a few % around 424 t; wind: forecast mean and swin
   - {run_id: r08_vil_bel_coaster, from: Villers-les-Pots,           to: Belfort-Montbeliard TGV, driver: coaster, mass_kg: 433000, wind_mps: -1.0, wind_swing_mps: 2.0}
   - {run_id: r09_vil_bes_steady,  from: Villers-les-Pots,           to: Besancon Franche-Comte TGV, driver: steady,  mass_kg: 426000, wind_mps: 3.0, wind_swing_mps: 1.0}
   - {run_id: r10_bes_bel_sporty,  from: Besancon Franche-Comte TGV, to: Belfort-Montbeliard TGV, driver: sporty,  mass_kg: 415000, wind_mps: -4.0, wind_swing_mps: 2.0}
+  # appended (the seed's draws for r01-r10 are unchanged): a return run, an eco run, a return sporty run
+  - {run_id: r11_bel_vil_steady,  from: Belfort-Montbeliard TGV, to: Villers-les-Pots,           driver: steady,  mass_kg: 429000, wind_mps: 2.0,  wind_swing_mps: 1.5}
+  - {run_id: r12_bes_bel_eco,     from: Besancon Franche-Comte TGV, to: Belfort-Montbeliard TGV, driver: eco,     mass_kg: 422000, wind_mps: -2.0, wind_swing_mps: 1.0}
+  - {run_id: r13_bel_bes_sporty,  from: Belfort-Montbeliard TGV, to: Besancon Franche-Comte TGV, driver: sporty,  mass_kg: 430000, wind_mps: 3.0,  wind_swing_mps: 1.0}

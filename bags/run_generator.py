@@ -14,11 +14,22 @@ The truth model is the nominal train file with
   (tests use it to check that calibration says "unexplained" instead of picking a wrong effect).
 
 Drivers of several styles (how close to the limit they cruise, how hard they pull and brake, how
-early they coast) drive each run in closed loop against the truth model (RK4, 0.5 s). The recorder
-samples the kinematics at about 4 Hz with jitter and noise and the energy meter at 1 Hz, quantised
-and possibly delayed (``meter_delay_s``). Bags follow the contract of ``bags/README.md``:
-``/run/info`` first, ``/wind/forecast``, ``/train/state``, ``/train/energy``; the driver command
-is not recorded.
+early they coast) drive each run in closed loop against the truth model (RK4, 0.5 s). An
+*eco-driver* (a style with ``follows_plan``) follows the project's own advice instead: the
+driveable plan of ``planning/optimizer.py`` for the journey, computed with the **nominal** train
+file (the run's declared mass, the forecast wind, the bundled optimiser settings) on the minimum
+running time plus the style's margin, as a real DAS would advise — and driven in the truth world
+by a human (:class:`PlanFollower`): he acts on each phase change ``reaction_s`` after passing it,
+goes to full power in a power phase, holds the phase's planned speed with a proportional
+correction around the advised notch (not the exact ``u``), coasts, brakes at the advised level
+down to the phase's planned exit speed, and in the final braking trims the advised level to the
+plan's braking curve (speed against position, as the DAS shows it) to stop at the platform; he
+never runs over the limit (the braking curves of the other drivers, at ``cruise_fraction`` of the
+limit, cap every phase). The truth train is not the nominal one, so the run is not the plan: it
+arrives some 2-3 % late, draws what the truth draws. The recorder samples the kinematics at
+about 4 Hz with jitter and noise and the energy meter at 1 Hz, quantised and possibly delayed
+(``meter_delay_s``). Bags follow the contract of ``bags/README.md``: ``/run/info`` first,
+``/wind/forecast``, ``/train/state``, ``/train/energy``; the driver command is not recorded.
 
     python bags/run_generator.py                 # rewrite the bundled bags from bags/generator.yaml
     python bags/run_generator.py --settings X.yaml --out DIR
@@ -37,12 +48,16 @@ import numpy as np
 import yaml
 
 from train_advisory.io.config_files import load_line, load_train
-from train_advisory.io.resources import line_path, train_path
+from train_advisory.io.resources import config_dir, line_path, train_path
 from train_advisory.io.rosbag import BagWriter, typestore
 from train_advisory.io.topics import ENERGY, RUN_INFO, STATE, WIND, Topic
 from train_advisory.model.journey import route_between
 from train_advisory.model.train import Davis, LinearEfficiency, Train
 from train_advisory.model.wind import WindProfile
+from train_advisory.planning.minimum_time import minimum_time_run
+from train_advisory.planning.optimizer import OptimizerSettings, optimize
+from train_advisory.planning.plan import Plan
+from train_advisory.planning.problem import JourneyProblem
 from train_advisory.sim.simulator import Simulator
 
 HERE = Path(__file__).resolve().parent
@@ -61,6 +76,11 @@ class DriverStyle:
     brake_decel_mps2: float = 0.5
     coast_m: float = 0.0
     gain_per_mps: float = 1.5
+    # an eco-driver (PlanFollower): follows the DAS plan made with the nominal train file
+    follows_plan: bool = False
+    reaction_s: float = 0.0                 # acts on a phase change this long after passing it
+    running_time_margin_pct: float = 10.0   # the plan's running time: the minimum + this margin
+    hold_gain_per_mps: float = 0.25         # notch correction per m/s off the planned speed in a hold
 
 
 @dataclass(frozen=True)
@@ -160,12 +180,83 @@ class Driver:
         return float(np.clip(u, -1.0, st.traction_level))
 
 
-def simulate(line, nominal: Train, truth: Truth, spec: RunSpec):
-    """The truth run of ``spec`` on ``line`` as travelled (run positions; see ``generate``)."""
+@dataclass(frozen=True)
+class EcoPlan:
+    """The DAS advice an eco-driver follows: the plan (run positions) and its running time."""
+
+    plan: Plan
+    scheduled_s: float
+    driveable: bool
+
+
+def eco_plan(line, nominal: Train, spec: RunSpec, wind: WindProfile) -> EcoPlan:
+    """The driveable plan the project's optimiser advises for ``spec``'s journey, made with the
+    nominal train (the run's declared mass) and the forecast wind: what a DAS would show. The
+    running time is the minimum plus the style's margin, rounded up to a whole minute."""
+    sim = Simulator(line, nominal.with_mass(spec.mass_kg), wind)
+    fastest = minimum_time_run(sim, spec.departure_m, spec.arrival_m)
+    scheduled = 60.0 * np.ceil(fastest.running_time_s * (1 + spec.driver.running_time_margin_pct / 100) / 60.0)
+    problem = JourneyProblem(sim, spec.departure_m, spec.arrival_m, scheduled)
+    settings = OptimizerSettings.load(config_dir() / "optimizer.yaml")
+    result = optimize(problem, settings)
+    driveable = result.driveability is not None and result.driveability.meets_rule
+    return EcoPlan(Plan.from_command(problem, result.u, result.trajectory), scheduled, driveable)
+
+
+FINAL_APPROACH_MPS2 = 0.3   # the eco-driver's last metres to the stopping mark
+
+
+class PlanFollower(Driver):
+    """An eco-driver following a plan's phases in the truth world, with a human's imperfection
+    (see the module docstring): reaction delay, speed holding instead of the exact command, his
+    own stop at the platform, and the limit's braking curves of :class:`Driver` as a ceiling."""
+
+    def __init__(self, sim: Simulator, spec: RunSpec, advice: EcoPlan):
+        super().__init__(sim, spec)
+        phases = [p for p in advice.plan.phases if p.end_m > p.start_m]
+        if not phases or phases[-1].kind != "brake":
+            raise ValueError(f"run {spec.run_id}: the plan does not end with a braking phase")
+        self.phases = phases
+        self.starts = np.array([p.start_m for p in phases])
+        traj = advice.plan.trajectory
+        self.plan_position_m, order = np.unique(traj.position_m, return_index=True)
+        self.plan_speed_mps = traj.speed_mps[order]
+
+    def __call__(self, s: float, v: float, t: float) -> float:
+        st = self.style
+        i = min(int((s + v * 0.5) / self.step), len(self.target) - 1)
+        ceiling = self.target[i] - 0.3
+        seen = s - v * st.reaction_s          # the phase change he has reacted to by now
+        k = max(int(np.searchsorted(self.starts, seen, side="right")) - 1, 0)
+        phase = self.phases[k]
+        if k == len(self.phases) - 1:         # the final stop: the advised level, trimmed to the plan's curve
+            vt = float(np.interp(s, self.plan_position_m, self.plan_speed_mps))
+            # the platform's stopping mark, not where the plan happens to stop (within its tolerance)
+            vt = max(vt, float(np.sqrt(2 * FINAL_APPROACH_MPS2 * max(self.arrival_m - s, 0.0))))
+            if self.arrival_m - s < 150.0:
+                vt -= 0.5                     # aim below zero for the last metres, else the stop is only approached
+            u = phase.u + st.gain_per_mps * (vt - v)   # a little power when short of the curve
+        elif phase.kind == "power":
+            u = st.traction_level
+        elif phase.kind == "hold":
+            u = float(np.clip(phase.u + st.hold_gain_per_mps * (phase.target_speed_mps - v), 0.0, st.traction_level))
+        elif phase.kind == "coast":
+            u = 0.0
+        else:                                 # a braking phase on the way: the advised level, to its exit speed
+            u = phase.u if v > phase.target_speed_mps else 0.0
+        if v > ceiling:                       # never over the limit
+            u = min(u, st.gain_per_mps * (ceiling - v))
+        return float(np.clip(u, -1.0, st.traction_level))
+
+
+def simulate(line, nominal: Train, truth: Truth, spec: RunSpec, advice: EcoPlan | None = None):
+    """The truth run of ``spec`` on ``line`` as travelled (run positions; see ``generate``);
+    an eco-driver follows ``advice``."""
     train = truth_train(nominal, truth).with_mass(spec.mass_kg)
     wind = forecast(line.length_m, spec)
     sim = Simulator(line, train, wind)
-    traj = sim.run(Driver(sim, spec), start_m=spec.departure_m, time_limit_s=3 * 3600.0)
+    driver = PlanFollower(sim, spec, advice) if advice is not None else Driver(sim, spec)
+    traj = sim.run(driver, start_m=spec.departure_m, time_limit_s=3 * 3600.0)
     consumed, regenerated = traj.consumed_j.copy(), traj.regenerated_j.copy()
     if truth.section_power is not None:
         s0, s1, p_w = truth.section_power
@@ -238,10 +329,13 @@ class GeneratedRun:
     running_time_s: float
     net_energy_j: float
     stop_error_m: float
+    advice: EcoPlan | None = None     # what an eco-driver followed
 
 
-def generate(settings: dict, out_dir: Path, line=None, nominal: Train | None = None) -> list[GeneratedRun]:
-    """Generate every run of ``settings`` (the structure of bags/generator.yaml) into ``out_dir``."""
+def generate(settings: dict, out_dir: Path, line=None, nominal: Train | None = None,
+             progress=None) -> list[GeneratedRun]:
+    """Generate every run of ``settings`` (the structure of bags/generator.yaml) into ``out_dir``;
+    ``progress(text)`` hears about each eco-driver's plan."""
     line = line or load_line(line_path(settings.get("line_id", "lgv_rhin_rhone_est")))
     nominal = nominal or load_train(train_path(settings.get("train_id", "tgv_dasye")))
     truth_s = settings.get("truth", {})
@@ -262,18 +356,24 @@ def generate(settings: dict, out_dir: Path, line=None, nominal: Train | None = N
                        driver=drivers[r["driver"]],
                        mass_kg=float(r.get("mass_kg", nominal.mass_kg)), wind_mps=float(r.get("wind_mps", 0.0)),
                        wind_swing_mps=float(r.get("wind_swing_mps", 0.0)))
-        traj, cons, regen, wind = simulate(route.line, nominal, truth, spec)
+        advice = None
+        if spec.driver.follows_plan:   # the DAS advice: the nominal train, the forecast, before the run
+            advice = eco_plan(route.line, nominal, spec, forecast(line.length_m, spec))
+            if progress:
+                progress(f"{spec.run_id}: plan {advice.plan.energy_kwh:.0f} kWh in {advice.scheduled_s:.0f} s, "
+                         f"{len(advice.plan.phases)} phases{'' if advice.driveable else ' (NOT driveable)'}")
+        traj, cons, regen, wind = simulate(route.line, nominal, truth, spec, advice)
         if traj.status != "stopped":
             raise RuntimeError(f"run {spec.run_id}: the driver did not stop ({traj.status})")
         samples = measure(traj, cons, regen, recorder, rng, traj.running_time_s)
         chainage = route.line.chainage
         samples = (samples[0], np.asarray(chainage.chainage_m(samples[1]), dtype=float), *samples[2:])
         spec = dataclasses.replace(spec, departure_m=route.origin_chainage_m, arrival_m=route.destination_chainage_m)
-        scheduled = 60.0 * np.ceil(traj.running_time_s * 1.02 / 60.0)
+        scheduled = advice.scheduled_s if advice is not None else 60.0 * np.ceil(traj.running_time_s * 1.02 / 60.0)
         path = out_dir / spec.run_id
         write_bag(path, spec, line, nominal.train_id, scheduled, wind, samples, EPOCH_NS + k * 7200 * 10**9)
         made.append(GeneratedRun(spec.run_id, path, traj.running_time_s, float(cons[-1] - regen[-1]),
-                                 traj.final_position_m - route.destination_m))
+                                 traj.final_position_m - route.destination_m, advice))
     return made
 
 
@@ -286,7 +386,7 @@ def main(argv=None) -> int:
     ap.add_argument("--settings", type=Path, default=DEFAULT_SETTINGS)
     ap.add_argument("--out", type=Path, default=HERE / "runs")
     args = ap.parse_args(argv)
-    for run in generate(load_settings(args.settings), args.out):
+    for run in generate(load_settings(args.settings), args.out, progress=print):
         print(f"{run.run_id}: {run.running_time_s:.0f} s, {run.net_energy_j / 3.6e6:.0f} kWh, "
               f"stopped {run.stop_error_m:+.1f} m from the platform -> {run.path}")
     return 0

@@ -1,7 +1,8 @@
-"""Calibration benchmark: `train-advisory calibrate` on the bundled runs (bags/split.yaml), its wall
-time (target <= 60 s on the 2-core development machine) and the error figures. Prints one JSON
-object; times are medians over ``--repeat`` runs in this process (the numba compile of the first
-run is reported apart as ``first_call_s``).
+"""Calibration benchmark: `train-advisory calibrate` on the bundled runs (bags/split.yaml: 13 runs,
+identification, validation and extrapolation), its wall time (target <= 60 s on the 2-core
+development machine) and the error figures. Prints one JSON object; times are medians over
+``--repeat`` runs in this process (the numba compile of the first run is reported apart as
+``first_call_s``).
 
     .venv/bin/python benchmarks/bench_calibration.py [--repeat 3]
 """
@@ -19,15 +20,16 @@ from train_advisory.calibration.outputs import write_outputs
 from train_advisory.calibration.report import calibrate_runs
 from train_advisory.io.config_files import load_train
 from train_advisory.io.measured_run import read_runs
-from train_advisory.io.resources import bundled_runs, train_path
+from train_advisory.io.resources import bundled_split, train_path
 
 
-def once(ident_paths, valid_paths, nominal, plots: bool) -> dict:
+def once(split, nominal, plots: bool) -> dict:
     t0 = time.perf_counter()
-    ident = read_runs(ident_paths)
-    valid = read_runs(valid_paths)
+    ident = read_runs(split.identification)
+    valid = read_runs(split.validation)
+    extra = read_runs(split.extrapolation)
     t_read = time.perf_counter() - t0
-    report = calibrate_runs(ident.runs, valid.runs, nominal)
+    report = calibrate_runs(ident.runs, valid.runs, nominal, extrapolation=extra.runs)
     t_cal = time.perf_counter() - t0
     with tempfile.TemporaryDirectory() as tmp:
         write_outputs(report, tmp, plots=plots)
@@ -39,12 +41,12 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
-    ident_paths, valid_paths = bundled_runs()
+    split = bundled_split()
     nominal = load_train(train_path("tgv_dasye"))
     t0 = time.perf_counter()
-    first = once(ident_paths, valid_paths, nominal, plots=False)
+    first = once(split, nominal, plots=False)
     first_call = time.perf_counter() - t0
-    runs = [once(ident_paths, valid_paths, nominal, plots=True) for _ in range(args.repeat)]
+    runs = [once(split, nominal, plots=True) for _ in range(args.repeat)]
     report = runs[-1]["report"]
     models = report.identification
     t = time.perf_counter()
@@ -55,7 +57,7 @@ def main() -> None:
     eval_ms = 1e3 * (time.perf_counter() - t) / n_eval
     d = report.to_dict()
     out = {
-        "runs": {"identification": len(d["runs"]["identification"]), "validation": len(d["runs"]["validation"])},
+        "runs": {k: len(d["runs"][k]) for k in ("identification", "validation", "extrapolation")},
         "first_call_s": round(first_call, 2),
         "calibrate_wall_s": round(statistics.median(r["calibrate_wall_s"] for r in runs), 2),
         "read_bags_s": round(statistics.median(r["read_s"] for r in runs), 2),

@@ -18,7 +18,7 @@ from train_advisory.calibration import identification as cal
 from train_advisory.calibration.report import calibrate_runs
 from train_advisory.io.config_files import load_train
 from train_advisory.io.measured_run import read_runs
-from train_advisory.io.resources import bundled_runs
+from train_advisory.io.resources import bundled_runs, bundled_split
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(PROJECT_ROOT / "bags"))
@@ -143,25 +143,35 @@ def test_calibrate_cli_on_the_bundled_runs_names_the_generators_effect(tmp_path,
         raise AssertionError(f"report.json holds {token}: not JSON")
 
     report = json.loads((out / "report.json").read_text(), parse_constant=no_nan)
-    ident, valid = bundled_runs()
+    ident, valid, extra = bundled_split()
     assert report["runs"]["identification"] == [p.name for p in ident]
     assert report["runs"]["validation"] == [p.name for p in valid]
+    assert report["runs"]["extrapolation"] == [p.name for p in extra]
     assert [e["id"] for e in report["effects"]["selected"]] == ["tunnel_drag"]   # bags/generator.yaml's
     assert report["effects"]["unexplained"] is False
     e = report["error_pct"]
-    for split in ("identification", "validation"):
+    for split in ("identification", "validation", "extrapolation"):
         assert e["with_effects"][split] < e["calibrated"][split] < e["nominal"][split]
+    assert report["effects"]["extrapolation_error_pct"]["with_effects"] == pytest.approx(
+        e["with_effects"]["extrapolation"])
+    # the calibrated model predicts the energy of the eco-driver following the project's plan within 1 %
+    eco = next(r for r in report["runs"]["extrapolation"] if "eco" in r)
+    assert abs(report["total_energy_error_pct"]["with_effects"][eco]) < 1.0
+    assert abs(report["total_energy_error_pct"]["nominal"][eco]) > 5.0
+    selected = report["effects"]["selected"][0]["evidence"]["extrapolation"]
+    assert selected["error_pct"] < 0.5 * selected["error_without_pct"]   # the tunnel drag predicts them better
     assert set(report["parameters"]["identified"]) == {"a_n", "b_n_per_mps", "c_n_per_mps2", "a_eta", "b_eta",
                                                        "c_eta", "d_eta", "aux_power_w"}
     assert len(report["sensitivity"]) == 11
     inverse = report["inverse_method"]
-    assert set(inverse) == set(report["runs"]["identification"] + report["runs"]["validation"])
+    assert set(inverse) == set(report["runs"]["identification"] + report["runs"]["validation"]
+                               + report["runs"]["extrapolation"])
     assert all(v["speed_rms_mps"] < 0.3 and v["traction_shortfall_share"] < 0.1 for v in inverse.values()), inverse
     assert report["calibrate_wall_s"] > 0
     for name in ("report.md", "residual.png", "sensitivity.png", "calibrated_train.yaml"):
         assert (out / name).stat().st_size > 0
     assert len(list(out.glob("run_*.png"))) >= 3
-    assert "tunnel_drag" in (out / "report.md").read_text()
+    assert "tunnel_drag" in (out / "report.md").read_text() and eco in (out / "report.md").read_text()
     assert "effect found: tunnel_drag" in capsys.readouterr().out
 
     # the effect is a real term of the model from the calibrated train file on
@@ -178,15 +188,17 @@ def test_calibrate_cli_on_the_bundled_runs_names_the_generators_effect(tmp_path,
 
 
 def test_calibrate_cli_goes_on_past_a_bad_bag(tmp_path, capsys):
-    ident, valid = bundled_runs()
+    ident, valid, extra = bundled_split()
     bad = tmp_path / "not_a_bag"
     bad.mkdir()
     out = tmp_path / "cal"
     code = cli_main(["calibrate", "--runs", *map(str, ident[:3]), str(bad), "--validate", str(valid[0]),
-                     "--no-plots", "--out", str(out)])
+                     "--extrapolate", str(extra[0]), str(tmp_path / "missing"), "--no-plots", "--out", str(out)])
     assert code == 0
     report = json.loads((out / "report.json").read_text())
     assert len(report["runs"]["identification"]) == 3
+    assert report["runs"]["extrapolation"] == [extra[0].name]   # the missing one is rejected, named
+    assert str(tmp_path / "missing") in [r["bag"] for r in report["runs"]["rejected"]]
     assert report["runs"]["rejected"][0]["bag"] == str(bad)
     assert "not a rosbag2 folder" in capsys.readouterr().err
 

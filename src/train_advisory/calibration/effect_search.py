@@ -15,6 +15,13 @@ out cross-validation over the identification runs. A candidate is selected when
   itself must be known to within half its value). A term whose size the data cannot tell from
   zero is not named, however much it lowers the error.
 
+With extrapolation runs (:mod:`train_advisory.calibration.extrapolation`: runs unlike the
+identification runs, by driving style and by direction, never fitted), every candidate is also
+judged on how well the model predicts them: one that makes them worse is rejected, one that the
+cross-validation misses but that predicts them much better is selected, and the passing candidate
+with the lowest extrapolation error is taken. The final model's extrapolation error above
+``explained_error_pct`` makes the residual unexplained too.
+
 Selection is greedy: the best candidate is added, then the others are judged again on top of it,
 until none passes (at most ``max_effects``). Held-out runs make a fit of the noise pay: an effect
 that only fits noise predicts held-out runs worse. A Bayesian information criterion over the
@@ -37,7 +44,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from train_advisory.calibration.effects import EffectCandidate
+from train_advisory.calibration.effects import NO_ENERGY_SIGNATURE, EffectCandidate
+from train_advisory.calibration.extrapolation import Extrapolation, ExtrapolationEvidence
 from train_advisory.calibration.identification import (
     CalibrationSettings,
     Identification,
@@ -75,6 +83,7 @@ class CandidateEvidence:
     parameter_std: dict[str, float] = field(default_factory=dict)   # of ``parameters``, same units
     determined: bool = True          # every parameter >= determined_sd std from its neutral value
     trades_with: list = field(default_factory=list)   # (its parameter, another, rho) with |rho| >= 0.8
+    extrapolation: ExtrapolationEvidence | None = None   # on the extrapolation runs, when there are some
 
     @property
     def score(self) -> float:
@@ -91,6 +100,7 @@ class SearchResult:
     structure_ratio: float           # of the final model's residual
     unexplained: bool
     notes: list[str] = field(default_factory=list)
+    extrapolation_error_pct: dict[str, float] = field(default_factory=dict)   # calibrated, with_effects
 
 
 def held_out_errors(models: list[RunModel], nominal: Train, settings: CalibrationSettings,
@@ -162,7 +172,8 @@ def residual_structure(models: list[RunModel], train: Train, window_m: float) ->
 
 def search(models: list[RunModel], nominal: Train, calibrated: Identification,
            candidates: tuple[EffectCandidate, ...], calibration: CalibrationSettings | None = None,
-           settings: SearchSettings | None = None, progress=None) -> SearchResult:
+           settings: SearchSettings | None = None, progress=None,
+           extrapolation: Extrapolation | None = None) -> SearchResult:
     calibration = calibration or CalibrationSettings()
     settings = settings or SearchSettings()
     chosen: list[EffectCandidate] = []
@@ -185,7 +196,7 @@ def search(models: list[RunModel], nominal: Train, calibrated: Identification,
                     id=cand.id, parameters=cand.start_values(nominal), fit_error_pct=float("nan"),
                     cv_error_pct=float(base_cv.mean() * 100), base_cv_error_pct=float(base_cv.mean() * 100),
                     error_reduction_pct=0.0, improved_runs=0.0, delta_bic=0.0, at_bound=False, identifiable=False,
-                    reason="no energy signature under the inverse method: not identifiable from these data")))
+                    reason=cand.why_not_identifiable or NO_ENERGY_SIGNATURE)))
                 continue
             effects = tuple(chosen) + (cand,)
             fit = identify(models, nominal, calibration, effects, start=_scanned_start(models, current, cand))
@@ -206,7 +217,7 @@ def search(models: list[RunModel], nominal: Train, calibrated: Identification,
             ok = (cand.identifiable and reduction >= settings.min_reduction_pct
                   and improved >= settings.min_consistency and not at_bound and not undetermined)
             if not cand.identifiable:
-                reason = "no energy signature under the inverse method: not identifiable from these data"
+                reason = cand.why_not_identifiable or NO_ENERGY_SIGNATURE
             elif reduction < settings.min_reduction_pct:
                 reason = f"held-out error drops {reduction:.1f} % < {settings.min_reduction_pct:g} %"
             elif improved < settings.min_consistency:
@@ -219,14 +230,21 @@ def search(models: list[RunModel], nominal: Train, calibrated: Identification,
                           f"less than {settings.determined_sd:g} std from its neutral value")
             else:
                 reason = "passes"
+            ext = extrapolation.evidence(fit.train, current.train) if extrapolation else None
+            if ext is not None:
+                ok, reason = extrapolation.verdict(ok, reason, ext, cand.identifiable and not at_bound
+                                                   and not undetermined, settings.explained_error_pct)
             evidence.append((ok, fit, cv, CandidateEvidence(
                 id=cand.id, parameters=values, fit_error_pct=fit_err, cv_error_pct=float(cv.mean() * 100),
                 base_cv_error_pct=float(base_cv.mean() * 100), error_reduction_pct=float(reduction),
                 improved_runs=improved, delta_bic=float(bic - bic_base), at_bound=bool(at_bound),
                 identifiable=cand.identifiable, reason=reason, parameter_std=p_std,
-                determined=not undetermined, trades_with=trades)))
+                determined=not undetermined, trades_with=trades, extrapolation=ext)))
         passing = [e for e in evidence if e[0]]
-        best = max(passing, key=lambda e: e[3].error_reduction_pct) if passing else None
+        if extrapolation:   # the model that predicts the runs unlike the fitted ones best
+            best = min(passing, key=lambda e: e[3].extrapolation.error_pct) if passing else None
+        else:
+            best = max(passing, key=lambda e: e[3].error_reduction_pct) if passing else None
         round_ev = []
         for *_, ev in evidence:
             if best is not None and ev.id == best[3].id:
@@ -249,6 +267,15 @@ def search(models: list[RunModel], nominal: Train, calibrated: Identification,
     elif unexplained:
         notes.append(f"held-out error {final_cv:.2f} % > {settings.explained_error_pct:g} % remains after the "
                      f"selected effects")
+    extrapolation_error = {}
+    if extrapolation:
+        extrapolation_error = {"calibrated": float(extrapolation.errors(calibrated.train).mean() * 100),
+                               "with_effects": float(extrapolation.errors(current.train).mean() * 100)}
+        if extrapolation_error["with_effects"] > settings.explained_error_pct:
+            unexplained = True
+            notes.append(f"the extrapolation runs ({', '.join(extrapolation.run_ids)}) are predicted "
+                         f"{extrapolation_error['with_effects']:.2f} % off > {settings.explained_error_pct:g} %: "
+                         f"the model does not extrapolate to other driving or the other direction")
     return SearchResult(rounds=rounds, selected=selected, final=current, base_cv_error_pct=first_base,
                         final_cv_error_pct=final_cv, structure_ratio=structure,
-                        unexplained=bool(unexplained), notes=notes)
+                        unexplained=bool(unexplained), notes=notes, extrapolation_error_pct=extrapolation_error)

@@ -7,6 +7,12 @@ top of the calibrated model and keeps the ones that predict held-out runs better
 (:mod:`train_advisory.calibration.effect_search`); the chosen ones are written into the calibrated train file,
 so the simulator and the optimiser use them from then on.
 
+``wind_offset`` is a constant wind along the line's chainage (like a wind file): on runs that all go
+the same way it is exactly a change of Davis A and B (``C (v - w)^2 = C v^2 - 2 C w v + C w^2``),
+so it is identifiable only from runs in both directions, where its sign relative to the train
+changes; :func:`library` marks it not identifiable, with that reason, when the identification
+runs all go one way.
+
 ``adhesion_limit`` caps the traction force. Under the inverse method the measured kinematics are
 imposed, so a cap the real train already obeyed changes no energy: it has no energy signature and
 cannot be identified from these data (``identifiable = False``); its evidence is the envelope of
@@ -39,6 +45,7 @@ class EffectCandidate:
     parameters: tuple[EffectParameter, ...]
     setter: Callable[[Train, dict[str, float]], Train]
     identifiable: bool = True
+    why_not_identifiable: str = ""     # the reason given when ``identifiable`` is False
 
     def apply(self, train: Train, values: dict[str, float]) -> Train:
         return self.setter(train, values)
@@ -55,8 +62,20 @@ def _curve(train: Train, values: dict[str, float]) -> Train:
     return train.replace(curve_resistance_k_m=values["curve_resistance_k_m"])
 
 
-def library(nominal: Train) -> tuple[EffectCandidate, ...]:
-    """The candidates, with start values and bounds scaled to the train."""
+NO_ENERGY_SIGNATURE = "no energy signature under the inverse method: not identifiable from these data"
+
+
+def one_way_wind_reason(direction_label: str) -> str:
+    return (f"every identification run goes {direction_label}: a constant wind is then a change of Davis A "
+            f"and B (A + C w^2, B - 2 C w), confounded with them; runs in both directions identify it")
+
+
+def library(nominal: Train, directions: set | None = None) -> tuple[EffectCandidate, ...]:
+    """The candidates, with start values and bounds scaled to the train; ``directions``: those of
+    the identification runs (``model.line.Direction``; None: not known, every candidate is tried)
+    — with one only, ``wind_offset`` is not identifiable (see the module docstring)."""
+    one_way = directions is not None and len(directions) == 1
+    wind_reason = one_way_wind_reason(f"towards {next(iter(directions)).label} chainage") if one_way else ""
     m = nominal.mass_kg
     p_regen = max(nominal.electric_brake.max_power_w * nominal.recovery_efficiency.intercept, 1.0)
     f_max = nominal.traction.max_force_n
@@ -75,13 +94,14 @@ def library(nominal: Train) -> tuple[EffectCandidate, ...]:
                         (EffectParameter("curve_resistance_k_m", nominal.curve_resistance_k_m, 0.3, 0.0, 10.0,
                                          nominal.curve_resistance_k_m),),
                         _curve),
-        EffectCandidate("wind_offset", "an along-track wind the forecast does not have (+ tailwind)",
-                        (EffectParameter("wind_offset_mps", 0.0, 1.0, -20.0, 20.0),), _effects),
+        EffectCandidate("wind_offset", "a constant wind the forecast does not have, along increasing chainage",
+                        (EffectParameter("wind_offset_mps", 0.0, 1.0, -20.0, 20.0),), _effects,
+                        identifiable=not one_way, why_not_identifiable=wind_reason),
         EffectCandidate("meter_delay", "the energy meter's clock lags the kinematics",
                         (EffectParameter("meter_delay_s", 0.0, 1.0, -30.0, 30.0),), _effects),
         EffectCandidate("adhesion_limit", "traction force capped below the motors' capacity (wet rail)",
                         (EffectParameter("adhesion_max_force_n", f_max, 0.05 * f_max, 0.2 * f_max, f_max, f_max),),
-                        _effects, identifiable=False),
+                        _effects, identifiable=False, why_not_identifiable=NO_ENERGY_SIGNATURE),
         EffectCandidate("speed_dependent_efficiency", "traction efficiency eta_T gains e v",
                         (EffectParameter("traction_efficiency_per_mps", 0.0, 2e-4, -3e-3, 3e-3),), _effects),
     )

@@ -22,6 +22,7 @@ import numpy as np  # noqa: E402
 from train_advisory.calibration.identification import DESCRIPTIONS, RunModel  # noqa: E402
 from train_advisory.calibration.inverse import check_forward, invert  # noqa: E402
 from train_advisory.calibration.report import CalibrationReport  # noqa: E402
+from train_advisory.model.line import Direction  # noqa: E402
 from train_advisory.units import J_PER_KWH, KMH_PER_MPS  # noqa: E402
 
 COLORS = {"measured": "k", "nominal": "tab:red", "calibrated": "tab:blue", "with_effects": "tab:green"}
@@ -51,7 +52,7 @@ def run_figure(report: CalibrationReport, model: RunModel, path: Path) -> None:
     ax_v.set_ylabel("speed (km/h)")
     ax_e.set_ylabel("cumulative net energy (kWh)")
     ax_e.set_xlabel("position (km)")
-    role = "validation" if model in report.validation else "identification"
+    role = next(split for split, runs in report.sets().items() if model in runs)
     ax_v.set_title(f"run {model.run_id} ({role}): measured vs simulated")
     ax_v.legend(fontsize=8, loc="lower center")
     ax_e.legend(fontsize=8, loc="upper left")
@@ -80,8 +81,8 @@ def _residual_force(model: RunModel, train, window_m: float = 1000.0) -> tuple[n
 
 
 def residual_figure(report: CalibrationReport, path: Path) -> None:
-    models = report.identification + report.validation
-    line = models[0].run.line
+    models = report.identification + report.validation + report.extrapolation
+    line = models[0].run.line.in_direction(Direction.INCREASING)   # plotted along the line's chainage
     grid = np.arange(0.0, line.length_m, 250.0)
     fig, axes = plt.subplots(3, 1, figsize=(11, 10))
     for ax, (name, train) in zip(axes[:2], (("calibrated", report.calibrated.train),
@@ -89,6 +90,9 @@ def residual_figure(report: CalibrationReport, path: Path) -> None:
         stack = []
         for m in models:
             pos, f = _residual_force(m, train)
+            pos = np.asarray(m.run.line.chainage.chainage_m(pos), dtype=float)
+            if len(pos) > 1 and pos[-1] < pos[0]:
+                pos, f = pos[::-1], f[::-1]
             ax.plot(pos / 1e3, f / 1e3, lw=0.6, alpha=0.5)
             stack.append(np.where((grid >= pos[0]) & (grid <= pos[-1]), np.interp(grid, pos, f), np.nan))
         arr = np.array(stack)
@@ -103,7 +107,7 @@ def residual_figure(report: CalibrationReport, path: Path) -> None:
                  else f"residual with the selected effects: {sel}")
         ax.set_title(title)
         ax.set_ylabel("missing force at the\npantograph (kN)")
-        ax.set_xlabel("position (km)")
+        ax.set_xlabel("chainage (km)")
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
     ax = axes[2]
@@ -144,7 +148,7 @@ def write_figures(report: CalibrationReport, out: Path) -> dict[str, Path]:
     files = {"residual_plot": out / "residual.png", "sensitivity_plot": out / "sensitivity.png"}
     residual_figure(report, files["residual_plot"])
     sensitivity_figure(report, files["sensitivity_plot"])
-    chosen = (report.validation + report.identification)[:MAX_RUN_FIGURES]
+    chosen = (report.extrapolation + report.validation + report.identification)[:MAX_RUN_FIGURES]
     for m in chosen:
         files[f"run_{m.run_id}"] = out / f"run_{m.run_id}.png"
         run_figure(report, m, files[f"run_{m.run_id}"])
@@ -163,14 +167,24 @@ def write_markdown(report: CalibrationReport, out: Path, files: dict[str, Path])
 
     lines = ["# Calibration report", "",
              f"Identification runs: {', '.join(d['runs']['identification'])}  ",
-             f"Validation runs: {', '.join(d['runs']['validation']) or 'none'}", ""]
+             f"Validation runs: {', '.join(d['runs']['validation']) or 'none'}  ",
+             f"Extrapolation runs (never fitted; they help choose the effects): "
+             f"{', '.join(d['runs']['extrapolation']) or 'none'}", ""]
     if d["runs"]["rejected"]:
         lines += ["Rejected bags:", ""] + [f"- `{r['bag']}`: {r['field'] or ''} {r['problem']}"
                                           for r in d["runs"]["rejected"]] + [""]
     lines += ["## Energy error (mean over runs, % — the paper's relative L2 norm)", "",
-              "| model | identification | validation |", "|---|---|---|"]
+              "| model | identification | validation | extrapolation |", "|---|---|---|---|"]
     for name in ("nominal", "calibrated", "with_effects"):
-        lines.append(f"| {name} | {f(err[name]['identification'])} | {f(err[name]['validation'])} |")
+        lines.append(f"| {name} | {f(err[name]['identification'])} | {f(err[name]['validation'])} | "
+                     f"{f(err[name]['extrapolation'])} |")
+    total = d["total_energy_error_pct"]
+    lines += ["", "## Error on each run's total energy (%, + the model draws more)", "",
+              "| run | set | nominal | calibrated | with effects |", "|---|---|---|---|---|"]
+    for split in ("identification", "validation", "extrapolation"):
+        for run_id in d["runs"][split]:
+            lines.append(f"| {run_id} | {split} | " + " | ".join(f"{total[name][run_id]:+.2f}" for name in
+                                                               ("nominal", "calibrated", "with_effects")) + " |")
     fx = d["effects"]
     sel = fx["selected"]
     lines += ["", "## Effects", ""]
@@ -186,15 +200,17 @@ def write_markdown(report: CalibrationReport, out: Path, files: dict[str, Path])
         lines.append("- no effect selected")
     lines.append(f"- residual unexplained: **{fx['unexplained']}** "
                  f"(structure ratio {fx['residual_structure_ratio']:.1f}) {' '.join(fx['notes'])}")
-    lines += ["", "| candidate | held-out error reduction % | runs improved | ΔBIC | parameters (± std) | trades with "
-              "(\\|ρ\\| ≥ 0.8) | verdict |", "|---|---|---|---|---|---|---|"]
+    lines += ["", "| candidate | held-out error reduction % | runs improved | extrapolation error % | ΔBIC | "
+              "parameters (± std) | trades with (\\|ρ\\| ≥ 0.8) | verdict |", "|---|---|---|---|---|---|---|---|"]
     for c in fx["candidates"]:
         ev = c["evidence"]
         params = ", ".join(f"{k} = {v:.4g} ± {sd(ev['parameter_std'].get(k))}" for k, v in c["parameters"].items())
         trades = ", ".join(f"{t['b'] if t['a'] in c['parameters'] else t['a']} {t['rho']:+.2f}"
                            for t in ev["trades_with"]) or "–"
         verdict = "**selected**" if c["selected"] else c["reason"]
-        lines.append(f"| {c['id']} | {c['error_reduction_pct']:.1f} | {ev['improved_runs']:.0%} | "
+        ext = ev.get("extrapolation")
+        ext_text = f"{ext['error_without_pct']:.3f} → {ext['error_pct']:.3f}" if ext else "–"
+        lines.append(f"| {c['id']} | {c['error_reduction_pct']:.1f} | {ev['improved_runs']:.0%} | {ext_text} | "
                      f"{ev['delta_bic']:.0f} | {params} | {trades} | {verdict} |")
     par = d["parameters"]
     lines += ["", "## Parameters", "",

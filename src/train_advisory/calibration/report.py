@@ -7,8 +7,10 @@
 Steps: the nominal model's error; sensitivity of the energy to the 11 parameters (±10 %); the 8
 parameters identified on the identification runs (regularised toward the nominal); the effect
 search on the calibrated model's residual (:mod:`train_advisory.calibration.effect_search`); the error of the
-three models (nominal, calibrated, calibrated with the selected effects) on identification and
-validation runs. Validation runs are never used to fit.
+three models (nominal, calibrated, calibrated with the selected effects) on identification,
+validation and extrapolation runs. Validation and extrapolation runs are never used to fit;
+extrapolation runs (unlike the identification runs: another driving style, the other direction)
+help choose the effects (:mod:`train_advisory.calibration.extrapolation`).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import numpy as np
 
 from train_advisory.calibration.effect_search import SearchResult, SearchSettings, search
 from train_advisory.calibration.effects import library
+from train_advisory.calibration.extrapolation import Extrapolation, total_energy_error_pct
 from train_advisory.calibration.identification import (
     CALIBRATED,
     CORRELATION_REPORTED,
@@ -42,6 +45,7 @@ from train_advisory.units import J_PER_KWH
 
 MODELS = ("nominal", "calibrated", "with_effects")
 # residuals.csv, one row per run (see README "Using it")
+SETS = ("identification", "validation", "extrapolation")
 RESIDUALS_CSV_COLUMNS = ("run_id", "set", "measured_energy_kwh", *(f"{m}_energy_kwh" for m in MODELS),
                          *(f"{m}_error_pct" for m in MODELS))
 
@@ -57,6 +61,7 @@ class CalibrationReport:
     rejected: list[BagError] = field(default_factory=list)
     wall_s: float = 0.0
     inverse_fit: dict = field(default_factory=dict)   # run id -> how well the reconstructed command fits
+    extrapolation: list[RunModel] = field(default_factory=list)   # never fitted; judge the effects
 
     @property
     def with_effects(self) -> Train:
@@ -65,16 +70,25 @@ class CalibrationReport:
     def models(self) -> dict[str, Train]:
         return {"nominal": self.nominal, "calibrated": self.calibrated.train, "with_effects": self.with_effects}
 
+    def sets(self) -> dict[str, list[RunModel]]:
+        return {"identification": self.identification, "validation": self.validation,
+                "extrapolation": self.extrapolation}
+
     def error_pct(self) -> dict[str, dict[str, float | None]]:
         out = {}
         for name, train in self.models().items():
-            out[name] = {"identification": mean_error_pct(self.identification, train),
-                         "validation": mean_error_pct(self.validation, train) if self.validation else None}
+            out[name] = {split: mean_error_pct(runs, train) if runs else None for split, runs in self.sets().items()}
         return out
 
     def per_run_error_pct(self) -> dict[str, dict[str, float]]:
-        runs = self.identification + self.validation
+        runs = self.identification + self.validation + self.extrapolation
         return {name: errors_pct(runs, train) for name, train in self.models().items()}
+
+    def total_energy_error_pct(self) -> dict[str, dict[str, float]]:
+        """Per model and run, the error on the run's total net energy, % (signed)."""
+        runs = self.identification + self.validation + self.extrapolation
+        return {name: {m.run_id: total_energy_error_pct(m, train) for m in runs}
+                for name, train in self.models().items()}
 
     def residual_rows(self) -> list[tuple]:
         """The rows of ``residuals.csv`` (:data:`RESIDUALS_CSV_COLUMNS`): per run, its set
@@ -86,7 +100,7 @@ class CalibrationReport:
         errors = self.per_run_error_pct()
         models = self.models()
         rows = []
-        for split, runs in (("identification", self.identification), ("validation", self.validation)):
+        for split, runs in self.sets().items():
             for m in runs:
                 energies = [float(m.simulated_at(models[name])[-1]) / J_PER_KWH for name in MODELS]
                 rows.append((m.run_id, split, float(m.measured_at(0.0)[-1]) / J_PER_KWH, *energies,
@@ -102,7 +116,8 @@ class CalibrationReport:
                     "held_out_error_without_pct": e.base_cv_error_pct, "improved_runs": e.improved_runs,
                     "delta_bic": e.delta_bic, "fit_error_pct": e.fit_error_pct, "at_bound": e.at_bound,
                     "parameter_std": e.parameter_std, "determined": e.determined,
-                    "trades_with": [{"a": a, "b": b, "rho": rho} for a, b, rho in e.trades_with]}
+                    "trades_with": [{"a": a, "b": b, "rho": rho} for a, b, rho in e.trades_with],
+                    "extrapolation": e.extrapolation.to_dict() if e.extrapolation is not None else None}
 
         last = {}
         for rnd in s.rounds:      # the latest round each candidate was judged in
@@ -115,6 +130,7 @@ class CalibrationReport:
         return {
             "runs": {"identification": [m.run_id for m in self.identification],
                      "validation": [m.run_id for m in self.validation],
+                     "extrapolation": [m.run_id for m in self.extrapolation],
                      "rejected": [{"bag": e.source, "field": e.field, "problem": e.problem} for e in self.rejected]},
             "parameters": {"nominal": parameters_of(self.nominal), "identified": dict(self.calibrated.values),
                            "with_effects": dict(s.final.values),
@@ -135,6 +151,7 @@ class CalibrationReport:
                                                  "plus_10_pct": r.plus_pct} for r in self.sensitivity},
             "error_pct": self.error_pct(),
             "per_run_error_pct": self.per_run_error_pct(),
+            "total_energy_error_pct": self.total_energy_error_pct(),
             "effects": {
                 "selected": [{"id": e.id, "parameters": e.parameters, "evidence": evidence(e)} for e in s.selected],
                 "candidates": candidates,
@@ -142,6 +159,7 @@ class CalibrationReport:
                             for e in rnd] for rnd in s.rounds],
                 "unexplained": s.unexplained,
                 "held_out_error_pct": {"calibrated": s.base_cv_error_pct, "with_effects": s.final_cv_error_pct},
+                "extrapolation_error_pct": dict(s.extrapolation_error_pct) or None,
                 "residual_structure_ratio": s.structure_ratio,
                 "notes": list(s.notes),
             },
@@ -168,8 +186,10 @@ def _fit_summary(ident: Identification) -> dict:
 
 def calibrate_runs(identification: list[MeasuredRun], validation: list[MeasuredRun], nominal: Train,
                    calibration: CalibrationSettings | None = None, search_settings: SearchSettings | None = None,
-                   rejected: list[BagError] | None = None, progress=None) -> CalibrationReport:
-    """Calibrate ``nominal`` on ``identification`` runs; judge on ``validation`` runs."""
+                   rejected: list[BagError] | None = None, progress=None,
+                   extrapolation: list[MeasuredRun] | None = None) -> CalibrationReport:
+    """Calibrate ``nominal`` on ``identification`` runs; choose the effects on them and on
+    ``extrapolation`` runs (never fitted); judge on ``validation`` runs."""
     t0 = time.perf_counter()
     if not identification:
         raise ValueError("calibration needs at least one identification run")
@@ -177,16 +197,18 @@ def calibrate_runs(identification: list[MeasuredRun], validation: list[MeasuredR
     step("preparing runs")
     ident = prepare(identification)
     valid = prepare(validation)
+    extra = prepare(list(extrapolation or []))
     step("sensitivity")
     sens = sensitivity(ident, nominal)
     step("identification")
     calibrated = identify(ident, nominal, calibration)
-    result = search(ident, nominal, calibrated, library(nominal), calibration, search_settings,
-                    progress=lambda cid: step(f"effect {cid}"))
+    directions = {r.line.direction for r in identification}
+    result = search(ident, nominal, calibrated, library(nominal, directions), calibration, search_settings,
+                    progress=lambda cid: step(f"effect {cid}"), extrapolation=Extrapolation(extra) if extra else None)
     step("inverse method check")
-    fits = {m.run_id: inverse_fit(m, result.final.train) for m in ident + valid}
+    fits = {m.run_id: inverse_fit(m, result.final.train) for m in ident + valid + extra}
     return CalibrationReport(ident, valid, nominal, sens, calibrated, result, list(rejected or []),
-                             time.perf_counter() - t0, fits)
+                             time.perf_counter() - t0, fits, extra)
 
 
 def inverse_fit(model: RunModel, train: Train) -> dict:
@@ -247,11 +269,14 @@ class RunSelection:
     identification: list[MeasuredRun]
     validation: list[MeasuredRun]
     skipped: list[str]
+    extrapolation: list[MeasuredRun] = field(default_factory=list)
 
 
-def select_runs(identification: list[MeasuredRun], validation: list[MeasuredRun], train_id: str) -> RunSelection:
+def select_runs(identification: list[MeasuredRun], validation: list[MeasuredRun], train_id: str,
+                extrapolation: list[MeasuredRun] = ()) -> RunSelection:
     """Keep the runs of train ``train_id``: one calibration calibrates one train."""
     skipped = [f"run {r.run_id}: train {r.train.train_id}, not {train_id}"
-               for r in identification + validation if r.train.train_id != train_id]
+               for r in [*identification, *validation, *extrapolation] if r.train.train_id != train_id]
     return RunSelection([r for r in identification if r.train.train_id == train_id],
-                        [r for r in validation if r.train.train_id == train_id], skipped)
+                        [r for r in validation if r.train.train_id == train_id], skipped,
+                        [r for r in extrapolation if r.train.train_id == train_id])

@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 from importlib.resources import files
 from pathlib import Path
+from typing import NamedTuple
 
 from train_advisory.errors import InputError
 
@@ -81,12 +82,29 @@ def journey_setup(journey_file=None, line_file=None, train_file=None):
     return journey, line, train
 
 
-def bundled_runs() -> tuple[list[Path], list[Path]]:
-    """The bundled measured runs split into (identification, validation), per ``bags/split.yaml``."""
+class RunSplit(NamedTuple):
+    """Bags of measured runs by their role in a calibration: fitted on (identification), only
+    checked (validation), unlike the fitted ones and judging the effects (extrapolation)."""
+
+    identification: list[Path]
+    validation: list[Path]
+    extrapolation: list[Path]
+
+
+def bundled_split() -> RunSplit:
+    """The bundled measured runs by role, per ``bags/split.yaml`` (``extrapolation`` optional)."""
     from train_advisory.io.checker import read_input
 
     data, check = read_input(bags_dir() / "split.yaml", "yaml")
-    top = check.section(data, "", {"identification", "validation"})
+    top = check.section(data, "", {"identification", "validation", "extrapolation"})
     runs = bags_dir() / "runs"
-    return ([runs / r for r in top.strings("identification", nonempty=True)],
-            [runs / r for r in top.strings("validation", nonempty=True)])
+    return RunSplit([runs / r for r in top.strings("identification", nonempty=True)],
+                    [runs / r for r in top.strings("validation", nonempty=True)],
+                    [runs / r for r in top.strings("extrapolation", [])])
+
+
+def bundled_runs() -> tuple[list[Path], list[Path]]:
+    """The bundled measured runs split into (identification, validation), per ``bags/split.yaml``
+    (the extrapolation runs: :func:`bundled_split`)."""
+    split = bundled_split()
+    return split.identification, split.validation
