@@ -50,9 +50,9 @@ def test_simulate_runs_from_another_folder(installed, tmp_path):
 
 def test_the_installed_package_reads_its_own_data(installed, tmp_path):
     code = ("import train_advisory, json; from train_advisory.io import resources, rosbag; "
-            "i, v = resources.bundled_runs(); "
+            "i, v, x = resources.bundled_split(); "
             "print(json.dumps({'pkg': train_advisory.__file__, 'config': str(resources.config_dir()), "
-            "'runs': len(i) + len(v), 'runs_exist': all(p.is_dir() for p in i + v), "
+            "'runs': len(i) + len(v) + len(x), 'runs_exist': all(p.is_dir() for p in i + v + x), "
             "'dmi': (resources.dmi_dir() / 'index.html').is_file(), "
             "'msgs': len(list(resources.msg_dir().glob('*.msg'))), "
             "'typestore': 'train_advisory_msgs/msg/TrainState' in rosbag.typestore().fielddefs}))")
@@ -61,7 +61,7 @@ def test_the_installed_package_reads_its_own_data(installed, tmp_path):
     out = json.loads(proc.stdout)
     assert out["pkg"].startswith(str(installed)), out["pkg"]      # not the checkout's src/
     assert out["config"].startswith(str(installed))
-    assert out["runs"] == 10 and out["runs_exist"] and out["dmi"] and out["msgs"] >= 7 and out["typestore"]
+    assert out["runs"] == 13 and out["runs_exist"] and out["dmi"] and out["msgs"] >= 7 and out["typestore"]
 
 
 def test_pyproject_declares_every_runtime_dependency():
