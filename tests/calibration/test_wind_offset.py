@@ -56,7 +56,7 @@ def test_a_constant_wind_is_named_from_runs_in_both_directions(runs, nominal):
     report = calibrate_runs(ident, valid, nominal)
     assert [e.id for e in report.search.selected] == ["wind_offset"]
     found = report.search.selected[0].parameters["wind_offset_mps"]
-    assert found == pytest.approx(WIND_MPS, abs=0.6)    # + along the chainage, as the truth's
+    assert found == pytest.approx(WIND_MPS, abs=0.3)    # + along the chainage, as the truth's (measured: 2.96)
     assert report.search.selected[0].determined
     err = report.error_pct()
     assert err["with_effects"]["validation"] < 0.5 * err["calibrated"]["validation"]
