@@ -200,12 +200,14 @@ def test_calibrate_writes_the_residuals_per_run(tmp_path):
     rows = as_dicts(out / "residuals.csv")
     runs = report["runs"]
     assert [(r["run_id"], r["set"]) for r in rows] == (
-        [(i, "identification") for i in runs["identification"]] + [(v, "validation") for v in runs["validation"]])
+        [(i, "identification") for i in runs["identification"]] + [(v, "validation") for v in runs["validation"]]
+        + [(x, "extrapolation") for x in runs["extrapolation"]])
+    assert runs["extrapolation"]
     for model in ("nominal", "calibrated", "with_effects"):
         per_run = report["per_run_error_pct"][model]
         for r in rows:   # the report's numbers, every digit
             assert float(r[f"{model}_error_pct"]) == per_run[r["run_id"]]
-        for split in ("identification", "validation"):
+        for split in ("identification", "validation", "extrapolation"):
             mean = np.mean([float(r[f"{model}_error_pct"]) for r in rows if r["set"] == split])
             assert mean == pytest.approx(report["error_pct"][model][split], rel=1e-12)
     for r in rows:
