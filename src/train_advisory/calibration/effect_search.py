@@ -15,6 +15,13 @@ out cross-validation over the identification runs. A candidate is selected when
   itself must be known to within half its value). A term whose size the data cannot tell from
   zero is not named, however much it lowers the error.
 
+With extrapolation runs (:mod:`train_advisory.calibration.extrapolation`: runs unlike the
+identification runs, by driving style and by direction, never fitted), every candidate is also
+judged on how well the model predicts them: one that makes them worse is rejected, one that the
+cross-validation misses but that predicts them much better is selected, and the passing candidate
+with the lowest extrapolation error is taken. The final model's extrapolation error above
+``explained_error_pct`` makes the residual unexplained too.
+
 Selection is greedy: the best candidate is added, then the others are judged again on top of it,
 until none passes (at most ``max_effects``). Held-out runs make a fit of the noise pay: an effect
 that only fits noise predicts held-out runs worse. A Bayesian information criterion over the
@@ -46,8 +53,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from train_advisory.calibration.effects import EffectCandidate, EffectParameter
+from train_advisory.calibration.effects import NO_ENERGY_SIGNATURE, EffectCandidate, EffectParameter
 from train_advisory.calibration.evidence import EvidenceResult, EvidenceSettings, KinematicEvidence, kinematic_evidence
+from train_advisory.calibration.extrapolation import Extrapolation, ExtrapolationEvidence
 from train_advisory.calibration.identification import (
     CalibrationSettings,
     Identification,
@@ -91,6 +99,7 @@ class CandidateEvidence:
     trades_with: list = field(default_factory=list)   # (its parameter, another, rho) with |rho| >= 0.8
     kinematics: KinematicEvidence | None = None        # the kinematic evidence of the round, if any
     selected_by: str = ""            # what made it pass: "energy" or "kinematics" ("": it did not)
+    extrapolation: ExtrapolationEvidence | None = None   # on the extrapolation runs, when there are some
 
     @property
     def score(self) -> float:
@@ -109,6 +118,8 @@ class SearchResult:
     notes: list[str] = field(default_factory=list)
     kinematics: list[EvidenceResult] = field(default_factory=list)   # per round, under that round's model
     explained_error_pct: float = 0.5   # the threshold used (from the noise floor when one is given)
+    extrapolation_error_pct: dict[str, float] = field(default_factory=dict)   # calibrated, with_effects
+    extrapolation_run_ids: tuple[str, ...] = ()
 
 
 def held_out_errors(models: list[RunModel], nominal: Train, settings: CalibrationSettings,
@@ -211,9 +222,11 @@ def search(models: list[RunModel], nominal: Train, calibrated: Identification,
            candidates: tuple[EffectCandidate, ...], calibration: CalibrationSettings | None = None,
            settings: SearchSettings | None = None, progress=None,
            evidence_settings: EvidenceSettings | None = None,
-           explained_error_pct: float | None = None) -> SearchResult:
+           explained_error_pct: float | None = None, extrapolation: Extrapolation | None = None) -> SearchResult:
     """The greedy effect search; ``explained_error_pct`` (from the noise floor,
-    :mod:`train_advisory.calibration.noise_floor`) replaces ``settings.explained_error_pct``."""
+    :mod:`train_advisory.calibration.noise_floor`) replaces ``settings.explained_error_pct``;
+    ``extrapolation``: runs never fitted, unlike the fitted ones, that judge the candidates too
+    (:mod:`train_advisory.calibration.extrapolation`)."""
     calibration = calibration or CalibrationSettings()
     settings = settings or SearchSettings()
     threshold = (explained_error_pct if explained_error_pct is not None else
@@ -248,7 +261,7 @@ def search(models: list[RunModel], nominal: Train, calibrated: Identification,
                     id=cand.id, parameters=cand.start_values(nominal), fit_error_pct=float("nan"),
                     cv_error_pct=float(base_cv.mean() * 100), base_cv_error_pct=float(base_cv.mean() * 100),
                     error_reduction_pct=0.0, improved_runs=0.0, delta_bic=0.0, at_bound=False, identifiable=False,
-                    reason="no energy signature under the inverse method: not identifiable from these data"
+                    reason=(cand.why_not_identifiable or NO_ENERGY_SIGNATURE)
                     + (f"; kinematics: {kin_ev.reason}" if kin_ev is not None else ""), kinematics=kin_ev)))
                 continue
             by_kinematics = cand.id in named
@@ -287,7 +300,7 @@ def search(models: list[RunModel], nominal: Train, calibrated: Identification,
                 reason = (f"named by the kinematics ({k_ev.statistic_value:.3g}: {k_ev.reason}); held-out energy "
                           f"error drops {reduction:.1f} %")
             elif not cand.identifiable:
-                reason = "no energy signature under the inverse method: not identifiable from these data"
+                reason = cand.why_not_identifiable or NO_ENERGY_SIGNATURE
             elif reduction < settings.min_reduction_pct:
                 reason = f"held-out error drops {reduction:.1f} % < {settings.min_reduction_pct:g} %"
             elif improved < settings.min_consistency:
@@ -300,14 +313,24 @@ def search(models: list[RunModel], nominal: Train, calibrated: Identification,
                           f"less than {settings.determined_sd:g} std from its neutral value")
             else:
                 reason = "passes"
+            ext = extrapolation.evidence(fit.train, current.train) if extrapolation else None
+            if ext is not None:
+                was_ok = ok
+                ok, reason = extrapolation.verdict(ok, reason, ext, cand.identifiable and not at_bound
+                                                   and not undetermined, threshold)
+                by = by if ok == was_ok else ("extrapolation" if ok else "")
             evidence.append((ok, fit, cv, CandidateEvidence(
                 id=cand.id, parameters=values, fit_error_pct=fit_err, cv_error_pct=float(cv.mean() * 100),
                 base_cv_error_pct=float(base_cv.mean() * 100), error_reduction_pct=float(reduction),
                 improved_runs=improved, delta_bic=float(bic - bic_base), at_bound=bool(at_bound),
                 identifiable=cand.identifiable, reason=reason, parameter_std=p_std,
-                determined=not undetermined, trades_with=trades, kinematics=kin_ev, selected_by=by)))
+                determined=not undetermined, trades_with=trades, kinematics=kin_ev, selected_by=by,
+                extrapolation=ext)))
         passing = [e for e in evidence if e[0]]
-        best = max(passing, key=lambda e: e[3].error_reduction_pct) if passing else None
+        if extrapolation:   # the model that predicts the runs unlike the fitted ones best
+            best = min(passing, key=lambda e: e[3].extrapolation.error_pct) if passing else None
+        else:
+            best = max(passing, key=lambda e: e[3].error_reduction_pct) if passing else None
         round_ev = []
         for *_, ev in evidence:
             if best is not None and ev.id == best[3].id:
@@ -326,10 +349,19 @@ def search(models: list[RunModel], nominal: Train, calibrated: Identification,
         current, base_cv = fit, cv
     structure = residual_structure(models, current.train, settings.smooth_window_m)
     final_cv = float(base_cv.mean() * 100)
+    extrapolation_error = {}
+    if extrapolation:
+        extrapolation_error = {"calibrated": float(extrapolation.errors(calibrated.train).mean() * 100),
+                               "with_effects": float(extrapolation.errors(current.train).mean() * 100)}
     result = SearchResult(rounds=rounds, selected=selected, final=current, base_cv_error_pct=first_base,
                           final_cv_error_pct=final_cv, structure_ratio=structure, unexplained=False, notes=notes,
-                          kinematics=kinematics_rounds, explained_error_pct=threshold)
+                          kinematics=kinematics_rounds, explained_error_pct=threshold,
+                          extrapolation_error_pct=extrapolation_error,
+                          extrapolation_run_ids=tuple(extrapolation.run_ids) if extrapolation else ())
     return judge(result, threshold)
+
+
+EXTRAPOLATION_MIN_PCT = 0.5   # the least error threshold of the extrapolation runs
 
 
 def judge(result: SearchResult, threshold_pct: float) -> SearchResult:
@@ -343,5 +375,15 @@ def judge(result: SearchResult, threshold_pct: float) -> SearchResult:
     elif unexplained:
         notes.append(f"held-out error {final_cv:.2f} % > {threshold_pct:.3g} % remains after the "
                      f"selected effects")
+    # the runs unlike the fitted ones (other driving, the other direction) are held to the noise
+    # floor's threshold or EXTRAPOLATION_MIN_PCT, whichever is larger: the floor is measured on
+    # runs like the fitted ones
+    extrapolation_threshold = max(threshold_pct, EXTRAPOLATION_MIN_PCT)
+    if result.extrapolation_error_pct.get("with_effects", 0.0) > extrapolation_threshold:
+        unexplained = True
+        notes = [n for n in notes if not n.startswith("the extrapolation runs ")]
+        notes.append(f"the extrapolation runs ({', '.join(result.extrapolation_run_ids)}) are predicted "
+                     f"{result.extrapolation_error_pct['with_effects']:.2f} % off > {extrapolation_threshold:.3g} %: "
+                     f"the model does not extrapolate to other driving or the other direction")
     return dataclasses.replace(result, unexplained=bool(unexplained), notes=notes,
                                explained_error_pct=float(threshold_pct))
