@@ -406,9 +406,11 @@ def _speed_breakpoint(p, fx, u, v0, v_pred):
     return best
 
 
-@jit_inline
+@jit
 def _next_cell(cells, i, s):
-    """The cell after crossing to ``s`` from cell ``i`` (forward only)."""
+    """The cell after crossing to ``s`` from cell ``i`` (forward only). A called function, not
+    inlined: an array handed to an inlined function with a loop costs numba reference counts (two
+    runtime calls) at every step, even when it is not used."""
     n = n_cells(cells)
     while i + 1 < n and cell_end_m(cells, i) <= s + 1e-9:
         i += 1
@@ -416,13 +418,15 @@ def _next_cell(cells, i, s):
 
 
 @jit_inline
-def step(p, fx, cells, i, cell, u, x, h, s_event, works):
-    """One event-aware step from the state tuple ``x`` (in cell ``i``, whose :class:`Cell` is
+def step(p, fx, cell, u, x, h, s_event, works):
+    """One event-aware step from the state tuple ``x`` (in the cell whose :class:`Cell` is
     ``cell``) with command ``u`` held: a time step of ``h``, or shorter when the train reaches
-    ``s_event``, the end of cell ``i`` or a stand first.
+    ``s_event``, the end of the cell or a stand first.
 
-    Returns (kind, cell after the step, acceleration at the start, acceleration at the end, state
-    after the step, time derivative at the start: its power, for records)."""
+    Returns (kind, position that decides the cell after the step, acceleration at the start,
+    acceleration at the end, state after the step, time derivative at the start: its power, for
+    records). The position is -inf when the step stays in its cell; else the caller finds the cell
+    with :func:`_next_cell` (the step takes no array: see there)."""
     s0 = x[I_S]
     v0 = x[I_V]
     a0, d0 = _rhs(p, fx, cell, s0, v0, u, True, works)
@@ -431,7 +435,7 @@ def step(p, fx, cells, i, cell, u, x, h, s_event, works):
     kind_at_target = STEP_EVENT if s_event <= knot else STEP_KNOT
     if v0 <= 0.0 and a0 <= 0.0:          # standing, and nothing pulls it away: time passes
         y = _set(_set(_axpy(x, h, d0), I_S, s0), I_V, 0.0)
-        return STEP_STOPPED, i, 0.0, 0.0, y, d0
+        return STEP_STOPPED, -np.inf, 0.0, 0.0, y, d0
     gap = target - s0
     # where the step would end, from the acceleration at its start
     if a0 < 0.0 and v0 + a0 * h <= 0.0:
@@ -481,15 +485,15 @@ def step(p, fx, cells, i, cell, u, x, h, s_event, works):
             if (x[I_T] < y[I_T] <= x[I_T] + 1.5 * h and s0 <= y[I_S] < target
                     and a_end * delta > 0.0 and a0 * delta > 0.0):
                 if x[I_V] + delta <= 0.0:       # to the stand
-                    return STEP_STOPPED, _next_cell(cells, i, y[I_S]), a0, a_end, _set(y, I_V, 0.0), d0
-                return STEP_TIME, i, a0, a_end, y, d0          # on a speed breakpoint of the forces
+                    return STEP_STOPPED, y[I_S], a0, a_end, _set(y, I_V, 0.0), d0
+                return STEP_TIME, -np.inf, a0, a_end, y, d0     # on a speed breakpoint of the forces
             c = I_T          # not where predicted: a time step decides
             delta = h
             tried_speed = True
             continue
         if c == I_S:
             if y[I_V] > 0.0 and x[I_T] < y[I_T] <= x[I_T] + 2.0 * h:
-                return kind_at_target, _next_cell(cells, i, target), a0, a_end, _set(y, I_S, target), d0
+                return kind_at_target, target, a0, a_end, _set(y, I_S, target), d0
             c = I_T
             delta = h
             continue
@@ -502,16 +506,16 @@ def step(p, fx, cells, i, cell, u, x, h, s_event, works):
                 continue
             theta = v0 / (v0 - y[I_V]) if v0 - y[I_V] > 0.0 else 0.0   # last resort: interpolate
             y = _set(_axpy(x, theta, _axpy(y, -1.0, x)), I_V, 0.0)
-            return STEP_STOPPED, _next_cell(cells, i, y[I_S]), a0, a_end, y, d0
+            return STEP_STOPPED, y[I_S], a0, a_end, y, d0
         if y[I_S] > target + EVENT_SNAP_M and v0 >= V_POSITION_MIN_MPS and not tried_position:
             tried_position = True       # crossed it after all (the prediction was short)
             c = I_S
             delta = gap
             continue
         if y[I_S] >= target - snap:
-            return kind_at_target, _next_cell(cells, i, y[I_S] if y[I_S] > target else target), a0, a_end, y, d0
-        return STEP_TIME, i, a0, a_end, y, d0
-    return STEP_TIME, _next_cell(cells, i, y[I_S]), a0, a_end, y, d0
+            return kind_at_target, y[I_S] if y[I_S] > target else target, a0, a_end, y, d0
+        return STEP_TIME, -np.inf, a0, a_end, y, d0
+    return STEP_TIME, y[I_S], a0, a_end, y, d0
 
 
 @jit_inline
@@ -573,7 +577,7 @@ def _segment_index(drive, s):
     return k
 
 
-@jit_inline
+@jit
 def _next_change(drive, k):
     """(index, position) of the next segment after ``k`` whose command differs (n, inf: none)."""
     n = drive.u_seg.shape[0]
@@ -610,6 +614,7 @@ def run(p, fx, cells, drive, x_init, dt, t_limit, s_end, s_pause, rec, cp_pos, c
             cp_out[jcp, 1] = x[I_V]
         jcp += 1
     segments = drive.mode == DRIVE_SEGMENTS
+    u_seg = drive.u_seg
     k = _segment_index(drive, x[I_S]) if segments else 0
     k_change, s_change = _next_change(drive, k) if segments else (0, np.inf)
     s_stop_line = s_end + END_OF_LINE_OVERRUN_M
@@ -626,7 +631,7 @@ def run(p, fx, cells, drive, x_init, dt, t_limit, s_end, s_pause, rec, cp_pos, c
             break
         h = dt if t + dt <= t_limit else t_limit - t
         if segments:
-            u = drive.u_seg[k]
+            u = u_seg[k]
         else:
             u = _target_u(p, fx, cell, drive, x[I_S], x[I_V], h)
         ev = s_pause if s_pause < s_stop_line else s_stop_line
@@ -637,9 +642,11 @@ def run(p, fx, cells, drive, x_init, dt, t_limit, s_end, s_pause, rec, cp_pos, c
         limit = cell.speed_limit_mps
         i_old = i
         if rec is None:
-            kind, i, a0, a1, y, d0 = step(p, fx, cells, i, cell, u, x, h, ev, None)
+            kind, s_cell, a0, a1, y, d0 = step(p, fx, cell, u, x, h, ev, None)
         else:
-            kind, i, a0, a1, y, d0 = step(p, fx, cells, i, cell, u, x, h, ev, True)
+            kind, s_cell, a0, a1, y, d0 = step(p, fx, cell, u, x, h, ev, True)
+        if s_cell + 1e-9 >= cell.end_m:     # the step left its cell
+            i = _next_cell(cells, i, s_cell)
         if i != i_old:
             cell = load_cell(cells, i)
         steps += 1
@@ -714,7 +721,10 @@ def advance(p, fx, cells, u, x_state, period, s_end, out):
     while x[I_T] < t_end - 1e-9:
         h = t_end - x[I_T]
         limit = cell_limit_mps(cells, i)
-        kind, i, a0, a1, y, d0 = step(p, fx, cells, i, load_cell(cells, i), u, x, h, s_end, True)
+        cell = load_cell(cells, i)
+        kind, s_cell, a0, a1, y, d0 = step(p, fx, cell, u, x, h, s_end, True)
+        if s_cell + 1e-9 >= cell.end_m:     # the step left its cell
+            i = _next_cell(cells, i, s_cell)
         steps += 1
         if first:
             out[0] = a0
