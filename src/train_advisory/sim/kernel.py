@@ -480,7 +480,14 @@ def step(p, fx, cell, u, x, h, s_event, works):
     y = x
     a_end = 0.0
     for _ in range(4):
-        y, a_end = rk4(p, fx, cell, u, x, c, delta, d0, works)
+        # one inlined copy per kind of step, the independent component a constant in each: a time
+        # step then has no division and no selection between the stage formulas
+        if c == I_T:
+            y, a_end = rk4(p, fx, cell, u, x, I_T, delta, d0, works)
+        elif c == I_S:
+            y, a_end = rk4(p, fx, cell, u, x, I_S, delta, d0, works)
+        else:
+            y, a_end = rk4(p, fx, cell, u, x, I_V, delta, d0, works)
         if c == I_V:
             if (x[I_T] < y[I_T] <= x[I_T] + 1.5 * h and s0 <= y[I_S] < target
                     and a_end * delta > 0.0 and a0 * delta > 0.0):
