@@ -294,7 +294,11 @@ def _scaled(d, f):
 
 
 @jit_inline
-def _rk4_sum(x, w, k1, k2, k3, k4):
+def _rk4_sum(x, w, k1, k2, k3, k4, works):
+    if works is None:   # the work integrals are not integrated (their derivatives are 0)
+        return (x[0] + w * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]), x[1] + w * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
+                x[2] + w * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]), x[3] + w * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),
+                x[4] + w * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]), x[5], x[6], x[7], x[8], x[9])
     return (x[0] + w * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]), x[1] + w * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
             x[2] + w * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]), x[3] + w * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),
             x[4] + w * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]), x[5] + w * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5]),
@@ -334,7 +338,7 @@ def rk4(p, fx, cell, u, x, c, delta, d0, works):
     k3 = _stage(d, c)
     a_end, d = _rhs(p, fx, cell, x[I_S] + delta * k3[I_S], x[I_V] + delta * k3[I_V], u, clamp, works)
     k4 = _stage(d, c)
-    y = _rk4_sum(x, delta / 6.0, k1, k2, k3, k4)
+    y = _rk4_sum(x, delta / 6.0, k1, k2, k3, k4, works)
     # the independent component lands exactly (x[c] by a static index: a tuple indexed at run
     # time goes through memory)
     x_c = x[I_S] if c == I_S else (x[I_V] if c == I_V else x[I_T])
