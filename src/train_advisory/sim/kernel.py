@@ -83,6 +83,7 @@ STOP_TOLERANCE_M = 0.1         # stop adaptation: accept a stop this close to th
 V_POSITION_MIN_MPS = 1.0       # below this, position steps give way to cut time steps
 EVENT_SNAP_M = 1e-3            # a cut time step this close to an event counts as on it
 END_OF_LINE_OVERRUN_M = 5.0    # a stop this far past the last metre is still a stop on the line
+FUSED_MULTIPLY_ADD = {"contract"}   # the fast-math flag of the stepping loops (see run)
 
 
 class TrainParams(NamedTuple):
@@ -266,7 +267,10 @@ def derivatives(p, fx, cells, i, s, v, u, out):
 # Inside a step the state and the RK4 stages are plain tuples of floats (registers to the
 # compiler): numba counts references on every array passed to an inlined function, at every
 # stage, which cost the engine more than its physics (299 ns per step with arrays, 80 ns without,
-# in a micro-benchmark).
+# in a micro-benchmark). For the same reason the step takes no array at all: the track table
+# handed to the inlined step left two atomic reference-count calls in every step of the compiled
+# loop (seen in its assembly), so the step returns the position that decides its cell and the
+# loop calls the cell search (:func:`_next_cell`, a called function, not inlined).
 @jit_inline
 def load_state(x):
     """The state array ``x`` (``N_STATE`` or ``N_STATE_ENERGY`` long) as a state tuple."""
@@ -600,7 +604,10 @@ def _next_change(drive, k):
     return j, drive.seg_origin_m + j * drive.seg_length_m
 
 
-@jit
+# ``contract``: the compiler may fuse a product and a sum into one fused multiply-add (one rounding
+# instead of two; nothing else of fast-math: no reassociation, infinities and NaN kept). RK4's
+# stages are a chain of such operations, and the fused form shortens it.
+@jit(fastmath=FUSED_MULTIPLY_ADD)
 def run(p, fx, cells, drive, x_init, dt, t_limit, s_end, s_pause, rec, cp_pos, cp_out):
     """Integrate from state ``x_init`` until the train stops, passes ``s_end`` (plus
     ``END_OF_LINE_OVERRUN_M``) or reaches ``t_limit`` — or reaches ``s_pause``: then the state
@@ -712,7 +719,7 @@ def run(p, fx, cells, drive, x_init, dt, t_limit, s_end, s_pause, rec, cp_pos, c
     return status, n_rec, max_over, over_int, steps, x_final
 
 
-@jit
+@jit(fastmath=FUSED_MULTIPLY_ADD)
 def advance(p, fx, cells, u, x_state, period, s_end, out):
     """Hold ``u`` for ``period`` seconds from the state array ``x_state`` (updated in place),
     through as many event-aware steps as the track needs, or until the train stands or passes
