@@ -83,6 +83,7 @@ STOP_TOLERANCE_M = 0.1         # stop adaptation: accept a stop this close to th
 V_POSITION_MIN_MPS = 1.0       # below this, position steps give way to cut time steps
 EVENT_SNAP_M = 1e-3            # a cut time step this close to an event counts as on it
 END_OF_LINE_OVERRUN_M = 5.0    # a stop this far past the last metre is still a stop on the line
+FUSED_MULTIPLY_ADD = {"contract"}   # the fast-math flag of the stepping loops (see run)
 
 
 class TrainParams(NamedTuple):
@@ -266,7 +267,10 @@ def derivatives(p, fx, cells, i, s, v, u, out):
 # Inside a step the state and the RK4 stages are plain tuples of floats (registers to the
 # compiler): numba counts references on every array passed to an inlined function, at every
 # stage, which cost the engine more than its physics (299 ns per step with arrays, 80 ns without,
-# in a micro-benchmark).
+# in a micro-benchmark). For the same reason the step takes no array at all: the track table
+# handed to the inlined step left two atomic reference-count calls in every step of the compiled
+# loop (seen in its assembly), so the step returns the position that decides its cell and the
+# loop calls the cell search (:func:`_next_cell`, a called function, not inlined).
 @jit_inline
 def load_state(x):
     """The state array ``x`` (``N_STATE`` or ``N_STATE_ENERGY`` long) as a state tuple."""
@@ -294,7 +298,11 @@ def _scaled(d, f):
 
 
 @jit_inline
-def _rk4_sum(x, w, k1, k2, k3, k4):
+def _rk4_sum(x, w, k1, k2, k3, k4, works):
+    if works is None:   # the work integrals are not integrated (their derivatives are 0)
+        return (x[0] + w * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]), x[1] + w * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
+                x[2] + w * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]), x[3] + w * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),
+                x[4] + w * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]), x[5], x[6], x[7], x[8], x[9])
     return (x[0] + w * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]), x[1] + w * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
             x[2] + w * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]), x[3] + w * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),
             x[4] + w * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]), x[5] + w * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5]),
@@ -334,7 +342,7 @@ def rk4(p, fx, cell, u, x, c, delta, d0, works):
     k3 = _stage(d, c)
     a_end, d = _rhs(p, fx, cell, x[I_S] + delta * k3[I_S], x[I_V] + delta * k3[I_V], u, clamp, works)
     k4 = _stage(d, c)
-    y = _rk4_sum(x, delta / 6.0, k1, k2, k3, k4)
+    y = _rk4_sum(x, delta / 6.0, k1, k2, k3, k4, works)
     # the independent component lands exactly (x[c] by a static index: a tuple indexed at run
     # time goes through memory)
     x_c = x[I_S] if c == I_S else (x[I_V] if c == I_V else x[I_T])
@@ -406,9 +414,11 @@ def _speed_breakpoint(p, fx, u, v0, v_pred):
     return best
 
 
-@jit_inline
+@jit
 def _next_cell(cells, i, s):
-    """The cell after crossing to ``s`` from cell ``i`` (forward only)."""
+    """The cell after crossing to ``s`` from cell ``i`` (forward only). A called function, not
+    inlined: an array handed to an inlined function with a loop costs numba reference counts (two
+    runtime calls) at every step, even when it is not used."""
     n = n_cells(cells)
     while i + 1 < n and cell_end_m(cells, i) <= s + 1e-9:
         i += 1
@@ -416,13 +426,15 @@ def _next_cell(cells, i, s):
 
 
 @jit_inline
-def step(p, fx, cells, i, cell, u, x, h, s_event, works):
-    """One event-aware step from the state tuple ``x`` (in cell ``i``, whose :class:`Cell` is
+def step(p, fx, cell, u, x, h, s_event, works):
+    """One event-aware step from the state tuple ``x`` (in the cell whose :class:`Cell` is
     ``cell``) with command ``u`` held: a time step of ``h``, or shorter when the train reaches
-    ``s_event``, the end of cell ``i`` or a stand first.
+    ``s_event``, the end of the cell or a stand first.
 
-    Returns (kind, cell after the step, acceleration at the start, acceleration at the end, state
-    after the step, time derivative at the start: its power, for records)."""
+    Returns (kind, position that decides the cell after the step, acceleration at the start,
+    acceleration at the end, state after the step, time derivative at the start: its power, for
+    records). The position is -inf when the step stays in its cell; else the caller finds the cell
+    with :func:`_next_cell` (the step takes no array: see there)."""
     s0 = x[I_S]
     v0 = x[I_V]
     a0, d0 = _rhs(p, fx, cell, s0, v0, u, True, works)
@@ -431,7 +443,7 @@ def step(p, fx, cells, i, cell, u, x, h, s_event, works):
     kind_at_target = STEP_EVENT if s_event <= knot else STEP_KNOT
     if v0 <= 0.0 and a0 <= 0.0:          # standing, and nothing pulls it away: time passes
         y = _set(_set(_axpy(x, h, d0), I_S, s0), I_V, 0.0)
-        return STEP_STOPPED, i, 0.0, 0.0, y, d0
+        return STEP_STOPPED, -np.inf, 0.0, 0.0, y, d0
     gap = target - s0
     # where the step would end, from the acceleration at its start
     if a0 < 0.0 and v0 + a0 * h <= 0.0:
@@ -476,20 +488,27 @@ def step(p, fx, cells, i, cell, u, x, h, s_event, works):
     y = x
     a_end = 0.0
     for _ in range(4):
-        y, a_end = rk4(p, fx, cell, u, x, c, delta, d0, works)
+        # one inlined copy per kind of step, the independent component a constant in each: a time
+        # step then has no division and no selection between the stage formulas
+        if c == I_T:
+            y, a_end = rk4(p, fx, cell, u, x, I_T, delta, d0, works)
+        elif c == I_S:
+            y, a_end = rk4(p, fx, cell, u, x, I_S, delta, d0, works)
+        else:
+            y, a_end = rk4(p, fx, cell, u, x, I_V, delta, d0, works)
         if c == I_V:
             if (x[I_T] < y[I_T] <= x[I_T] + 1.5 * h and s0 <= y[I_S] < target
                     and a_end * delta > 0.0 and a0 * delta > 0.0):
                 if x[I_V] + delta <= 0.0:       # to the stand
-                    return STEP_STOPPED, _next_cell(cells, i, y[I_S]), a0, a_end, _set(y, I_V, 0.0), d0
-                return STEP_TIME, i, a0, a_end, y, d0          # on a speed breakpoint of the forces
+                    return STEP_STOPPED, y[I_S], a0, a_end, _set(y, I_V, 0.0), d0
+                return STEP_TIME, -np.inf, a0, a_end, y, d0     # on a speed breakpoint of the forces
             c = I_T          # not where predicted: a time step decides
             delta = h
             tried_speed = True
             continue
         if c == I_S:
             if y[I_V] > 0.0 and x[I_T] < y[I_T] <= x[I_T] + 2.0 * h:
-                return kind_at_target, _next_cell(cells, i, target), a0, a_end, _set(y, I_S, target), d0
+                return kind_at_target, target, a0, a_end, _set(y, I_S, target), d0
             c = I_T
             delta = h
             continue
@@ -502,16 +521,16 @@ def step(p, fx, cells, i, cell, u, x, h, s_event, works):
                 continue
             theta = v0 / (v0 - y[I_V]) if v0 - y[I_V] > 0.0 else 0.0   # last resort: interpolate
             y = _set(_axpy(x, theta, _axpy(y, -1.0, x)), I_V, 0.0)
-            return STEP_STOPPED, _next_cell(cells, i, y[I_S]), a0, a_end, y, d0
+            return STEP_STOPPED, y[I_S], a0, a_end, y, d0
         if y[I_S] > target + EVENT_SNAP_M and v0 >= V_POSITION_MIN_MPS and not tried_position:
             tried_position = True       # crossed it after all (the prediction was short)
             c = I_S
             delta = gap
             continue
         if y[I_S] >= target - snap:
-            return kind_at_target, _next_cell(cells, i, y[I_S] if y[I_S] > target else target), a0, a_end, y, d0
-        return STEP_TIME, i, a0, a_end, y, d0
-    return STEP_TIME, _next_cell(cells, i, y[I_S]), a0, a_end, y, d0
+            return kind_at_target, y[I_S] if y[I_S] > target else target, a0, a_end, y, d0
+        return STEP_TIME, -np.inf, a0, a_end, y, d0
+    return STEP_TIME, y[I_S], a0, a_end, y, d0
 
 
 @jit_inline
@@ -573,7 +592,7 @@ def _segment_index(drive, s):
     return k
 
 
-@jit_inline
+@jit
 def _next_change(drive, k):
     """(index, position) of the next segment after ``k`` whose command differs (n, inf: none)."""
     n = drive.u_seg.shape[0]
@@ -585,7 +604,10 @@ def _next_change(drive, k):
     return j, drive.seg_origin_m + j * drive.seg_length_m
 
 
-@jit
+# ``contract``: the compiler may fuse a product and a sum into one fused multiply-add (one rounding
+# instead of two; nothing else of fast-math: no reassociation, infinities and NaN kept). RK4's
+# stages are a chain of such operations, and the fused form shortens it.
+@jit(fastmath=FUSED_MULTIPLY_ADD)
 def run(p, fx, cells, drive, x_init, dt, t_limit, s_end, s_pause, rec, cp_pos, cp_out):
     """Integrate from state ``x_init`` until the train stops, passes ``s_end`` (plus
     ``END_OF_LINE_OVERRUN_M``) or reaches ``t_limit`` — or reaches ``s_pause``: then the state
@@ -610,6 +632,7 @@ def run(p, fx, cells, drive, x_init, dt, t_limit, s_end, s_pause, rec, cp_pos, c
             cp_out[jcp, 1] = x[I_V]
         jcp += 1
     segments = drive.mode == DRIVE_SEGMENTS
+    u_seg = drive.u_seg
     k = _segment_index(drive, x[I_S]) if segments else 0
     k_change, s_change = _next_change(drive, k) if segments else (0, np.inf)
     s_stop_line = s_end + END_OF_LINE_OVERRUN_M
@@ -626,7 +649,7 @@ def run(p, fx, cells, drive, x_init, dt, t_limit, s_end, s_pause, rec, cp_pos, c
             break
         h = dt if t + dt <= t_limit else t_limit - t
         if segments:
-            u = drive.u_seg[k]
+            u = u_seg[k]
         else:
             u = _target_u(p, fx, cell, drive, x[I_S], x[I_V], h)
         ev = s_pause if s_pause < s_stop_line else s_stop_line
@@ -637,9 +660,11 @@ def run(p, fx, cells, drive, x_init, dt, t_limit, s_end, s_pause, rec, cp_pos, c
         limit = cell.speed_limit_mps
         i_old = i
         if rec is None:
-            kind, i, a0, a1, y, d0 = step(p, fx, cells, i, cell, u, x, h, ev, None)
+            kind, s_cell, a0, a1, y, d0 = step(p, fx, cell, u, x, h, ev, None)
         else:
-            kind, i, a0, a1, y, d0 = step(p, fx, cells, i, cell, u, x, h, ev, True)
+            kind, s_cell, a0, a1, y, d0 = step(p, fx, cell, u, x, h, ev, True)
+        if s_cell + 1e-9 >= cell.end_m:     # the step left its cell
+            i = _next_cell(cells, i, s_cell)
         if i != i_old:
             cell = load_cell(cells, i)
         steps += 1
@@ -694,7 +719,7 @@ def run(p, fx, cells, drive, x_init, dt, t_limit, s_end, s_pause, rec, cp_pos, c
     return status, n_rec, max_over, over_int, steps, x_final
 
 
-@jit
+@jit(fastmath=FUSED_MULTIPLY_ADD)
 def advance(p, fx, cells, u, x_state, period, s_end, out):
     """Hold ``u`` for ``period`` seconds from the state array ``x_state`` (updated in place),
     through as many event-aware steps as the track needs, or until the train stands or passes
@@ -714,7 +739,10 @@ def advance(p, fx, cells, u, x_state, period, s_end, out):
     while x[I_T] < t_end - 1e-9:
         h = t_end - x[I_T]
         limit = cell_limit_mps(cells, i)
-        kind, i, a0, a1, y, d0 = step(p, fx, cells, i, load_cell(cells, i), u, x, h, s_end, True)
+        cell = load_cell(cells, i)
+        kind, s_cell, a0, a1, y, d0 = step(p, fx, cell, u, x, h, s_end, True)
+        if s_cell + 1e-9 >= cell.end_m:     # the step left its cell
+            i = _next_cell(cells, i, s_cell)
         steps += 1
         if first:
             out[0] = a0
