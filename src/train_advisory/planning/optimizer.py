@@ -148,15 +148,20 @@ class OptimizationResult:
         return 100.0 * (self.energy_kwh / min(self.free_energy_kwh, self.energy_kwh) - 1.0)
 
 
-def _reference_start(problem: JourneyProblem, settings: OptimizerSettings) -> tuple[np.ndarray, ...]:
+def _reference_start(problem: JourneyProblem, settings: OptimizerSettings) -> tuple[tuple[str, np.ndarray], ...]:
     """The reference DP's command under the rule (a driveable run near the optimum, by another
-    model and integrator: the engine re-simulates it), or nothing when the DP finds no run
-    meeting the rule on this grid."""
-    try:
-        solution = solve_reference(problem, GRIDS[settings.reference_start], rule=settings.driveability)
-    except ValueError:
-        return ()
-    return (np.asarray(solution.u, dtype=float),)
+    model and integrator: the engine re-simulates it) on the configured grid, or on the next finer
+    one when that finds no run meeting the rule (a coarse speed grid can miss the narrow way
+    between close limits); nothing when neither does."""
+    names = list(GRIDS)
+    first = names.index(settings.reference_start)
+    for name in names[first:first + 2]:
+        try:
+            solution = solve_reference(problem, GRIDS[name], rule=settings.driveability)
+        except ValueError:
+            continue
+        return ((name, np.asarray(solution.u, dtype=float)),)
+    return ()
 
 
 def _expand(x: np.ndarray, block: int, n: int) -> np.ndarray:
@@ -216,7 +221,7 @@ def optimize(problem: JourneyProblem, settings: OptimizerSettings, *, executor=N
 
     evaluations_seen = 0
     if settings.driveability is not None and settings.reference_start is not None and start_u is None:
-        for u_ref in _reference_start(problem, settings):
+        for grid_name, u_ref in _reference_start(problem, settings):
             left = None if settings.time_budget_s is None else settings.time_budget_s - (time.perf_counter() - t_start)
             evaluations_seen = 0
             found = driveable_command(problem, u_ref, settings.driveability, restarts=settings.phase_restarts,
@@ -229,7 +234,7 @@ def optimize(problem: JourneyProblem, settings: OptimizerSettings, *, executor=N
                     u=found.u, trajectory=traj, residuals=problem.trajectory_residuals(traj),
                     energy_kwh=j_to_kwh(traj.net_energy_j), start=start, start_energy_kwh=start_energy,
                     evaluations=evaluations, wall_s=time.perf_counter() - t_start, history=history,
-                    stop_reason=f"phase search from the reference ({settings.reference_start} grid) done",
+                    stop_reason=f"phase search from the reference ({grid_name} grid) done",
                     free_energy_kwh=None, driveability=found.driveability)
     for phase_index, phase in enumerate(settings.phases):
         if out_of_time():
