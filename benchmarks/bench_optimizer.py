@@ -36,6 +36,7 @@ from train_advisory.io.journey_file import load_journey
 from train_advisory.io.measured_run import read_runs
 from train_advisory.io.ttobench import load_ttobench_track, load_ttobench_train
 from train_advisory.onboard.replan import replan
+from train_advisory.onboard.session import SessionSettings
 from train_advisory.planning.executors import KernelThreads, ProcessPool
 from train_advisory.planning.gap import certify_references, gap_pct
 from train_advisory.planning.minimum_time import minimum_time_run
@@ -49,6 +50,7 @@ from train_advisory.sim.simulator import Simulator
 from train_advisory.units import J_PER_KWH, kwh_to_j
 
 TTO = bundled.config_dir() / "ttobench"
+REPLAN_BUDGET_S = SessionSettings().replan_budget_s   # the replanner node's default budget
 TARGETS = {"gap_pct": 0.5, "seed_spread_pct": 0.3, "whole_line_optimize_wall_s": 5.0, "replan_wall_s_p95": 0.5}
 
 
@@ -200,12 +202,12 @@ def replan_latency(case: Case, result, quick: bool) -> dict:
             state = JourneyProblem(case.sim, traj.position_m[i], case.destination_m, case.running_time_s,
                                    start_speed_mps=traj.speed_mps[i] * speed_factor, start_time_s=traj.t_s[i] + delay_s,
                                    segment_length_m=case.segment_length_m, segment_origin_m=problem.segment_origin_m)
-            res = replan(state, plan, budget_s=1.0)
+            res = replan(state, plan, budget_s=REPLAN_BUDGET_S)
             walls.append(res.wall_s)
             statuses.append(res.status)
     return {"replan_wall_s_p50": round(float(np.percentile(walls, 50)), 3),
             "replan_wall_s_p95": round(float(np.percentile(walls, 95)), 3),
-            "replans": len(walls), "ok": statuses.count("ok"), "budget_s": 1.0}
+            "replans": len(walls), "ok": statuses.count("ok"), "budget_s": REPLAN_BUDGET_S}
 
 
 def executors(case: Case, result) -> dict:
