@@ -18,7 +18,7 @@ import numpy as np
 
 from train_advisory._jit import jit
 from train_advisory.errors import InputError
-from train_advisory.model.track_profile import cell_at, load_cell
+from train_advisory.model.track_profile import cell_at, cell_end_m, load_cell, n_cells
 from train_advisory.planning.minimum_time import speed_ceiling
 from train_advisory.planning.problem import JourneyProblem, Residuals
 from train_advisory.sim.kernel import (
@@ -72,7 +72,11 @@ def _run_segment(p, fx, cells, target, step_m, u_k, seg_end, is_last, x0, dt, t_
             store_state(x, anchor)
             return excess
         h = dt if x[I_T] + dt <= t_max else t_max - x[I_T]
-        kind, i, _, _, x, _ = step(p, fx, cells, i, load_cell(cells, i), u_k, x, h, s_event, None)
+        cell = load_cell(cells, i)
+        kind, s_cell, _, _, x, _ = step(p, fx, cell, u_k, x, h, s_event, None)
+        if s_cell + 1e-9 >= cell.end_m:     # the step left its cell: find the next (forward only)
+            while i + 1 < n_cells(cells) and cell_end_m(cells, i) <= s_cell + 1e-9:
+                i += 1
         if kind == STEP_STOPPED:
             if is_last:
                 return x[I_S] - seg_end
