@@ -13,10 +13,12 @@ import time
 import numpy as np
 
 from train_advisory.io import resources
+from train_advisory.planning.drive_rule import DriveabilityRule
 from train_advisory.planning.feasible_start import feasible_start
 from train_advisory.planning.minimum_time import minimum_time_run
 from train_advisory.planning.problem import JourneyProblem
 from train_advisory.planning.reference import GRIDS, solve_reference
+from train_advisory.sim import kernel
 from train_advisory.sim.simulator import SegmentCommand, Simulator
 
 
@@ -38,7 +40,12 @@ def main() -> None:
                           start_m=origin, stop_at_m=stop, time_limit_s=2 * run.running_time_s)
         state = sim.new_state(origin)
         sim.advance(state, 0.5, 1.0)                                          # drivers outside the kernel
+        kernel.traction_capacity_n(sim.params, sim.effects, 10.0)            # the simulated driver's stop
+        kernel.ebrake_capacity_n(sim.params, 10.0)
     solve_reference(problem, GRIDS["coarse"])          # the independent reference's own compiled code
+    # and under the driveability rule: every fresh plan starts from it (config/optimizer.yaml
+    # reference_start), the demo's first plan included, whose budget must not go to compiling
+    solve_reference(problem, GRIDS["coarse"], rule=DriveabilityRule())
     print(f"[warm-up] engine compiled and cached in {time.perf_counter() - t0:.0f} s", flush=True)
 
 

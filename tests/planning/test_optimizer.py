@@ -9,10 +9,13 @@ import pytest
 from train_advisory.errors import InputError
 from train_advisory.io import resources as bundled
 from train_advisory.io.ttobench import load_ttobench_track, load_ttobench_train
-from train_advisory.onboard.replan import STATUS_OK, replan
+from train_advisory.onboard.replan import STATUS_OK, catch_up_start, ongoing_phase, replan
+from train_advisory.planning.drive_rule import DriveabilityRule, check_rule
+from train_advisory.planning.feasible_start import feasible_start
 from train_advisory.planning.gap import gap_pct
 from train_advisory.planning.minimum_time import minimum_time_run
 from train_advisory.planning.optimizer import OptimizerSettings, Phase, optimize
+from train_advisory.planning.phases import DrivePhase, assess, phases_of
 from train_advisory.planning.plan import Plan
 from train_advisory.planning.problem import JourneyProblem
 from train_advisory.planning.reference import GRIDS, solve_reference
@@ -87,6 +90,65 @@ def test_replan_from_mid_journey_continues_the_plan(default_plan):
     assert np.all(np.isin(np.round(new.start_m[1:], 6), np.round(plan.start_m, 6)))
     previous_u = np.array([plan.u_at(m) for m in 0.5 * (new.start_m + new.end_m)])
     assert np.mean(np.abs(new.u - previous_u)) < 0.2
+
+
+def _state_on(problem, result, fraction, late_s, speed_change_mps):
+    """The rest of the default journey from ``fraction`` of the way along the plan, ``late_s``
+    behind it and ``speed_change_mps`` off its speed."""
+    traj = result.trajectory
+    i = int(np.searchsorted(traj.position_m, problem.start_m + fraction * (problem.destination_m - problem.start_m)))
+    return JourneyProblem(problem.sim, traj.position_m[i], problem.destination_m, problem.arrival_time_s,
+                          start_speed_mps=traj.speed_mps[i] + speed_change_mps, start_time_s=traj.t_s[i] + late_s,
+                          segment_origin_m=problem.segment_origin_m)
+
+
+def test_the_phase_in_progress_is_the_previous_plans_and_began_before(default_plan):
+    problem, result = default_plan
+    plan = Plan.from_command(problem, result.u, result.trajectory)
+    p = plan.phases[3]
+    at_m = 0.5 * (p.start_m + p.end_m)
+    ongoing = ongoing_phase(plan, at_m)
+    assert ongoing.kind == p.kind
+    assert ongoing.elapsed_s == pytest.approx(plan.time_at(at_m) - p.start_s) and 0.0 < ongoing.elapsed_s < p.duration_s
+
+
+def test_a_replan_judges_the_phase_the_driver_is_in_whole():
+    # 4 s left of a coasting phase, a minute of power, the final stop: a short phase in two
+    u = np.array([0.0, 1.0, 1.0, 1.0, -0.5])
+    t_at = np.array([0.0, 4.0, 24.0, 44.0, 64.0, 90.0])
+    rule = DriveabilityRule()
+    assert not check_rule(u, t_at, rule).meets_rule
+    whole = check_rule(u, t_at, rule.continuing("coast", 30.0))      # coasting for 30 s already
+    assert whole.meets_rule and whole.shortest_phase_s == pytest.approx(34.0)
+    assert whole.changes_per_min == pytest.approx(2 / (120.0 / 60.0))   # over the running time with it
+    other = check_rule(u, t_at, rule.continuing("power", 30.0))      # a new phase now: a change more, short
+    assert not other.meets_rule and other.n_changes == 3
+    phases = [DrivePhase(k, 0.0, 0.0, a, b, 0.0, 0.0, 0, 1) for k, a, b in
+              (("coast", 0.0, 4.0), ("power", 4.0, 64.0), ("brake", 64.0, 90.0))]
+    assert assess(phases, rule.continuing("coast", 30.0)).meets_rule and not assess(phases, rule).meets_rule
+    with pytest.raises(ValueError, match="ongoing_kind"):
+        DriveabilityRule(ongoing_kind="cruise")
+
+
+def test_a_late_train_catches_up_by_a_power_phase_and_costs_less_than_timetable_driving(default_plan):
+    problem, result = default_plan
+    plan = Plan.from_command(problem, result.u, result.trajectory)
+    late = _state_on(problem, result, 0.4, 0.0, -3.5)    # 3.5 m/s slow: the plan's rest arrives late
+    continuation = np.array([plan.u_at(m) for m in 0.5 * (late.segment_bounds_m()[:-1] + late.segment_bounds_m()[1:])])
+    assert not late.trajectory_residuals(late.simulate(continuation)).feasible
+    rule = DriveabilityRule().continuing(*ongoing_phase(plan, late.start_m))
+    u = catch_up_start(late, continuation, rule)
+    assert u is not None and u[0] == 1.0
+    traj = late.simulate(u)
+    assert late.trajectory_residuals(traj).feasible and assess(phases_of(late, u, traj), rule).meets_rule
+    res = replan(late, plan, budget_s=0.45)
+    assert res.plan.residuals.feasible
+    assert res.plan.energy_j < feasible_start(late).trajectory.net_energy_j
+    # a train on time needs no catch-up
+    on_time = _state_on(problem, result, 0.4, 0.0, 0.0)
+    assert catch_up_start(on_time, np.array([plan.u_at(m) for m in 0.5 * (on_time.segment_bounds_m()[:-1]
+                                                                           + on_time.segment_bounds_m()[1:])]),
+                          rule) is None
 
 
 def test_replan_says_when_the_schedule_cannot_be_met(default_plan):

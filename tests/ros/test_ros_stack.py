@@ -96,7 +96,9 @@ def test_demo_closed_loop_arrives_on_time_with_less_energy_and_the_display_follo
     assert abs(summary["arrival_time_error_s"]) <= 10.0, summary
     assert abs(summary["final_position_error_m"]) <= 10.0, summary
     assert summary["max_overspeed_mps"] <= 0.5 / 3.6
-    assert summary["net_energy_kwh"] < summary["baseline_energy_kwh"]
+    # on failure, the replanner's line per installed plan says where the energy went
+    plans = [line for line in err.splitlines() if "[replanner]" in line][-40:]
+    assert summary["net_energy_kwh"] < summary["baseline_energy_kwh"], (summary, plans)
 
 
 def start_replanner_stack(tmp_path, domain: int):

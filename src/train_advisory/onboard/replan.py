@@ -14,6 +14,7 @@ import dataclasses
 import time
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import NamedTuple
 
 import numpy as np
 
@@ -66,13 +67,36 @@ def _warm_start(problem: JourneyProblem, previous: Plan) -> np.ndarray:
     return np.array([previous.u_at(m) for m in mids])
 
 
+class OngoingPhase(NamedTuple):
+    kind: str           # the phase's kind (planning/drive_rule.py KINDS)
+    elapsed_s: float    # how long it has been driven
+
+
+def ongoing_phase(previous: Plan, position_m: float) -> OngoingPhase | None:
+    """The previous plan's phase at ``position_m`` and how long it has been driven there (its
+    planned time at the position less its planned start): the phase the driver is in when a
+    replan starts. None when the plan has no phases there."""
+    for p in previous.phases:
+        if p.start_m - 1e-6 <= position_m < p.end_m:
+            return OngoingPhase(p.kind, max(previous.time_at(position_m) - p.start_s, 0.0))
+    return None
+
+
 def replan(problem: JourneyProblem, previous: Plan | None = None, *, budget_s: float = 1.0,
            settings: OptimizerSettings = REPLAN_SETTINGS, executor=None) -> ReplanResult:
-    """Optimise ``problem`` (built from the current state) within ``budget_s`` seconds."""
+    """Optimise ``problem`` (built from the current state) within ``budget_s`` seconds.
+
+    With a previous plan, the driveability rule judges the rest of the journey with the phase the
+    driver is in counted whole (:meth:`DriveabilityRule.continuing`): without that, the phase in
+    progress looks short and the changes per minute many over the few minutes left, the previous
+    plan's own continuation fails the rule, and the search merges it into a worse plan."""
     t0 = time.perf_counter()
     tol = problem.tolerances
     evaluations = 0
     u_best, warm = None, False
+    ongoing = ongoing_phase(previous, problem.start_m) if previous is not None else None
+    if ongoing is not None and settings.driveability is not None:
+        settings = dataclasses.replace(settings, driveability=settings.driveability.continuing(*ongoing))
 
     def budgeted(seconds):
         phases = settings.phases if settings.phases or settings.driveability is not None else FREE_REPLAN_PHASES
@@ -86,6 +110,10 @@ def replan(problem: JourneyProblem, previous: Plan | None = None, *, budget_s: f
         if result.residuals.feasible:
             u_best, warm = result.u, True
     if u_best is None:
+        # the fallback: timetable driving from here (feasible by construction), and for a train
+        # late (early) on the previous plan, that plan with a power (coasting) phase first
+        # (:func:`catch_up_start`: the phase search keeps a plan's kinds, so it cannot add the
+        # phase a catch-up needs); the cheaper of the two is searched with what is left
         try:
             start = feasible_start(problem)
         except InputError as exc:
@@ -97,9 +125,13 @@ def replan(problem: JourneyProblem, previous: Plan | None = None, *, budget_s: f
                                 else None, f"cannot arrive on time: {exc.problem}", time.perf_counter() - t0,
                                 evaluations, False)
         u_best = start.u
+        if previous is not None and settings.driveability is not None:
+            catch_up = catch_up_start(problem, _warm_start(problem, previous), settings.driveability, executor)
+            if catch_up is not None and problem.simulate(catch_up).net_energy_j < start.trajectory.net_energy_j:
+                u_best = catch_up
         remaining = budget_s - (time.perf_counter() - t0)
         if remaining > 0.05:
-            result = optimize(problem, budgeted(remaining), executor=executor, start_u=start.u)
+            result = optimize(problem, budgeted(remaining), executor=executor, start_u=u_best)
             evaluations += result.evaluations
             if result.residuals.feasible:
                 u_best = result.u
@@ -115,6 +147,43 @@ def replan(problem: JourneyProblem, previous: Plan | None = None, *, budget_s: f
         return ReplanResult(PlanStatus.DEGRADED, plan, f"replan took {wall:.2f} s, over its {budget_s:.2f} s budget",
                             wall, evaluations, warm)
     return ReplanResult(PlanStatus.OK, plan, "", wall, evaluations, warm)
+
+
+CATCH_UP_SEGMENTS = (1, 2, 3, 4, 6, 8, 11, 16, 22, 32, 45, 64)   # the lengths of first phase tried
+
+
+def catch_up_start(problem: JourneyProblem, u: np.ndarray, rule: DriveabilityRule,
+                   executor=None) -> np.ndarray | None:
+    """Command ``u`` (a previous plan's continuation, which misses the arrival) with its first
+    ``k`` segments at full power when it arrives late, or coasting when early: of the lengths in
+    :data:`CATCH_UP_SEGMENTS`, the run of least energy that meets the problem's constraints and the
+    driveability ``rule``. One batch of runs, then one recorded run per candidate checked against
+    the rule, cheapest first. None when none does (or ``u`` is not late or early)."""
+    from train_advisory.planning.executors import KernelThreads
+    from train_advisory.planning.phases import assess, phases_of
+    executor = executor or KernelThreads()
+    u = np.asarray(u, dtype=float)
+    r, tol = problem.trajectory_residuals(problem.simulate(u)), problem.tolerances
+    # late: arrives after the tolerance, or is still short of the stop when the run's time is up
+    late = r.arrival_time_error_s > tol.arrival_time_s or r.final_position_error_m < -tol.final_position_m
+    if not late and r.arrival_time_error_s >= -tol.arrival_time_s:
+        return None
+    level = 1.0 if late else 0.0
+    ks = [k for k in CATCH_UP_SEGMENTS if k < len(u)]
+    if not ks:
+        return None
+    U = np.repeat(u[None, :], len(ks), axis=0)
+    for row, k in zip(U, ks):
+        row[:k] = level
+    res = executor.evaluate(problem, U)
+    feasible = np.all(problem.constraint_values(res) <= 0.0, axis=1)
+    energy = problem.energy_kwh(res)
+    for i in np.argsort(np.where(feasible, energy, np.inf)):
+        if not feasible[i]:
+            break
+        if assess(phases_of(problem, res.commands[i]), rule).meets_rule:
+            return res.commands[i].copy()
+    return None
 
 
 def _as_target(fastest):

@@ -15,7 +15,7 @@ running on average, and at most ``max_short_share`` of the phases shorter than `
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -55,9 +55,55 @@ def kind_bands() -> np.ndarray:
 
 @dataclass(frozen=True)
 class DriveabilityRule:
+    """The rule (see the module docstring). A replan judges the rest of a journey under way
+    (:meth:`continuing`): the phase in progress where it starts, of kind ``ongoing_kind`` and begun
+    ``ongoing_elapsed_s`` earlier, counts with its whole length (a phase the driver is in is not
+    short because little of it is left), and the running time with it; a first phase of another
+    kind is one more change. ``ongoing_kind`` None: a plan from the start of the journey."""
+
     min_phase_s: float = 10.0            # a phase shorter than this is "short"
     max_short_share: float = 0.10        # at most this share of the phases may be short (final stop exempt)
     max_changes_per_min: float = 1.0     # changes of kind per minute of running, on average
+    ongoing_kind: str | None = None      # the kind of the phase in progress at the start (a replan)
+    ongoing_elapsed_s: float = 0.0       # how long that phase has been driven already
+
+    def __post_init__(self):
+        if self.ongoing_kind is not None and self.ongoing_kind not in KINDS:
+            raise ValueError(f"ongoing_kind {self.ongoing_kind!r} is not one of {', '.join(KINDS)}")
+
+    def as_dict(self) -> dict:
+        """The rule's settings (as in ``config/optimizer.yaml``), and the phase in progress when set."""
+        out = {"min_phase_s": self.min_phase_s, "max_short_share": self.max_short_share,
+               "max_changes_per_min": self.max_changes_per_min}
+        if self.ongoing_kind is not None:
+            out.update(ongoing_kind=self.ongoing_kind, ongoing_elapsed_s=self.ongoing_elapsed_s)
+        return out
+
+    def continuing(self, kind: str, elapsed_s: float) -> DriveabilityRule:
+        """This rule for a plan that starts inside a phase of ``kind`` driven for ``elapsed_s``."""
+        return replace(self, ongoing_kind=kind, ongoing_elapsed_s=max(float(elapsed_s), 0.0))
+
+    def judged(self, first_kind: str, durations: np.ndarray, running_s: float, n_changes: int) -> JudgedRun:
+        """Phase durations, running time and changes of a plan whose first phase is of
+        ``first_kind``, with the phase in progress (if any) counted as :meth:`continuing` says."""
+        if self.ongoing_kind is None:
+            return JudgedRun(np.asarray(durations, dtype=float), running_s, n_changes)
+        durations = np.array(durations, dtype=float)
+        if first_kind == self.ongoing_kind:
+            if len(durations):
+                durations[0] += self.ongoing_elapsed_s
+        else:
+            n_changes += 1
+        return JudgedRun(durations, running_s + self.ongoing_elapsed_s, n_changes)
+
+
+class JudgedRun(NamedTuple):
+    """What the rule judges of a run: its phases' durations (the final stop still in), its
+    running time and its changes of kind, with the phase in progress counted."""
+
+    durations_s: np.ndarray
+    running_s: float
+    n_changes: int
 
 
 class RuleCheck(NamedTuple):
@@ -83,11 +129,11 @@ def check_rule(u: np.ndarray, t_at: np.ndarray, rule: DriveabilityRule) -> RuleC
     cut = np.flatnonzero(np.diff(kinds) != 0) + 1                  # first segment of each later phase
     starts = np.concatenate([[0], cut])
     ends = np.append(cut, len(u))
-    durations = t_at[ends] - t_at[starts]
+    durations, running_s, n_changes = rule.judged(KINDS[kinds[0]], t_at[ends] - t_at[starts],
+                                                  float(t_at[-1] - t_at[0]), len(starts) - 1)
     if len(starts) > 1 and kinds[starts[-1]] == BRAKE:
         durations = durations[:-1]                                  # the final stop is exempt
-    running_s = max(t_at[-1] - t_at[0], 1e-9)
-    n_changes = len(starts) - 1
+    running_s = max(running_s, 1e-9)
     per_min = n_changes / (running_s / 60.0)
     n_short = int(np.sum(durations < rule.min_phase_s))
     share = n_short / len(durations) if len(durations) else 0.0

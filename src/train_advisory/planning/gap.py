@@ -99,7 +99,7 @@ class Certificate:
         out.update(changes_per_min=round(check.changes_per_min, 3), short_phase_share=round(check.short_share, 3),
                    n_phases=check.n_changes + 1)
         if self.rule is not None:
-            out.update(rule=dataclasses.asdict(self.rule), driveable=bool(check.meets_rule),
+            out.update(rule=self.rule.as_dict(), driveable=bool(check.meets_rule),
                        change_price_kwh=_kwh(ref.change_price_j, 4),
                        lagrangian_bound_kwh=_kwh(ref.lagrangian_bound_j),
                        engine_driveable=bool(self.engine_driveability is not None

@@ -120,12 +120,12 @@ def phases_of(problem: JourneyProblem, u: np.ndarray, traj: Trajectory | None = 
 
 def assess(phases: list[DrivePhase], rule: DriveabilityRule) -> Driveability:
     """The driveability of ``phases`` under ``rule``."""
-    running_s = max(phases[-1].end_s - phases[0].start_s, 1e-9)
-    changes = len(phases) - 1
-    judged = phases[:-1] if len(phases) > 1 and phases[-1].kind == "brake" else phases   # the final stop
-    n_short = sum(p.duration_s < rule.min_phase_s for p in judged)
-    share = n_short / max(len(judged), 1)
-    per_min = changes / (running_s / 60.0)
+    run = rule.judged(phases[0].kind, np.array([p.duration_s for p in phases]), phases[-1].end_s - phases[0].start_s,
+                      len(phases) - 1)
+    durations = run.durations_s[:-1] if len(phases) > 1 and phases[-1].kind == "brake" else run.durations_s
+    n_short = int(np.sum(durations < rule.min_phase_s))   # the final stop exempt
+    share = n_short / max(len(durations), 1)
+    per_min = run.n_changes / (max(run.running_s, 1e-9) / 60.0)
     ok = per_min <= rule.max_changes_per_min + 1e-9 and share <= rule.max_short_share + 1e-9
     return Driveability(tuple(phases), per_min, share, n_short, ok)
 
@@ -169,12 +169,14 @@ def merge_short_phases(problem: JourneyProblem, u: np.ndarray, rule: Driveabilit
             break
         # the levels of each phase made uniform (a hold is one notch, a brake one step)
         judged = phases[:-1] if phases[-1].kind == "brake" else phases
+        # durations as the rule judges them (the phase in progress of a replan with its whole length)
+        length = rule.judged(phases[0].kind, np.array([p.duration_s for p in phases]), 0.0, 0).durations_s
         too_many = d.changes_per_min > rule.max_changes_per_min
-        short = [k for k, p in enumerate(judged) if p.duration_s < rule.min_phase_s]
+        short = [k for k in range(len(judged)) if length[k] < rule.min_phase_s]
         if not short and not too_many:
             break
         pool = short if short else list(range(len(judged)))
-        k = min(pool, key=lambda i: phases[i].duration_s)
+        k = min(pool, key=lambda i: length[i])
         before = phases[k - 1] if k > 0 else None
         after = phases[k + 1] if k + 1 < len(phases) else None
         if before is not None and after is not None and before.kind == after.kind:

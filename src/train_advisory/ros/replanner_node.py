@@ -59,6 +59,7 @@ from train_advisory.ros.common import (
     to_stamp,
 )
 from train_advisory.sim.simulator import Simulator
+from train_advisory.units import j_to_kwh
 
 PLAN_STATUS = {PlanStatus.OK: AdvisoryPlan.STATUS_OK, PlanStatus.DEGRADED: AdvisoryPlan.STATUS_DEGRADED,
                PlanStatus.STALE: AdvisoryPlan.STATUS_STALE, PlanStatus.INFEASIBLE: AdvisoryPlan.STATUS_INFEASIBLE,
@@ -204,6 +205,13 @@ class ReplannerNode(Node):
     def replan_job(self, request: ReplanRequest):
         outcome = self.session.run_replan(request)
         if outcome.kind is ReplanOutcomeKind.INSTALLED:
+            plan = self.session.plan
+            if plan is not None:   # one line per installed plan: why, from where, what it predicts
+                why = f": {outcome.reason}" if outcome.reason else ""
+                self.get_logger().info(
+                    f"plan {outcome.plan_id} ({request.reason}, {outcome.status}{why}): from "
+                    f"{self.chainage.chainage_m(plan.origin_m):.0f} m at {plan.start_time_s:.1f} s, "
+                    f"{j_to_kwh(plan.energy_j):.1f} kWh to the stop")
             self.publish_plan()
             self.publish_advice(self.now_s())
         elif outcome.kind is ReplanOutcomeKind.DEGRADED:
