@@ -9,7 +9,7 @@ import pytest
 from train_advisory.errors import InputError
 from train_advisory.io import resources as bundled
 from train_advisory.io.ttobench import load_ttobench_track, load_ttobench_train
-from train_advisory.onboard.replan import STATUS_OK, catch_up_start, ongoing_phase, replan
+from train_advisory.onboard.replan import STATUS_OK, _warm_start, catch_up_start, ongoing_phase, replan
 from train_advisory.planning.drive_rule import DriveabilityRule, check_rule
 from train_advisory.planning.feasible_start import feasible_start
 from train_advisory.planning.gap import gap_pct
@@ -128,13 +128,16 @@ def test_a_replan_judges_the_phase_the_driver_is_in_whole():
     assert assess(phases, rule.continuing("coast", 30.0)).meets_rule and not assess(phases, rule).meets_rule
     with pytest.raises(ValueError, match="ongoing_kind"):
         DriveabilityRule(ongoing_kind="cruise")
+    for elapsed in (float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="ongoing_elapsed_s"):
+            rule.continuing("coast", elapsed)
 
 
 def test_a_late_train_catches_up_by_a_power_phase_and_costs_less_than_timetable_driving(default_plan):
     problem, result = default_plan
     plan = Plan.from_command(problem, result.u, result.trajectory)
     late = _state_on(problem, result, 0.4, 0.0, -3.5)    # 3.5 m/s slow: the plan's rest arrives late
-    continuation = np.array([plan.u_at(m) for m in 0.5 * (late.segment_bounds_m()[:-1] + late.segment_bounds_m()[1:])])
+    continuation = _warm_start(late, plan)
     assert not late.trajectory_residuals(late.simulate(continuation)).feasible
     rule = DriveabilityRule().continuing(*ongoing_phase(plan, late.start_m))
     u = catch_up_start(late, continuation, rule)
@@ -146,9 +149,7 @@ def test_a_late_train_catches_up_by_a_power_phase_and_costs_less_than_timetable_
     assert res.plan.energy_j < feasible_start(late).trajectory.net_energy_j
     # a train on time needs no catch-up
     on_time = _state_on(problem, result, 0.4, 0.0, 0.0)
-    assert catch_up_start(on_time, np.array([plan.u_at(m) for m in 0.5 * (on_time.segment_bounds_m()[:-1]
-                                                                           + on_time.segment_bounds_m()[1:])]),
-                          rule) is None
+    assert catch_up_start(on_time, _warm_start(on_time, plan), rule) is None
 
 
 def test_replan_says_when_the_schedule_cannot_be_met(default_plan):

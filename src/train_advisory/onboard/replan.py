@@ -102,10 +102,10 @@ def replan(problem: JourneyProblem, previous: Plan | None = None, *, budget_s: f
         phases = settings.phases if settings.phases or settings.driveability is not None else FREE_REPLAN_PHASES
         return dataclasses.replace(settings, phases=phases, time_budget_s=max(seconds, 0.0))
 
-    if previous is not None:
+    continuation = _warm_start(problem, previous) if previous is not None else None
+    if continuation is not None:
         # the previous plan from here; if the train drifted, the augmented Lagrangian pulls it back
-        result = optimize(problem, budgeted(0.7 * budget_s), executor=executor,
-                          start_u=_warm_start(problem, previous))
+        result = optimize(problem, budgeted(0.7 * budget_s), executor=executor, start_u=continuation)
         evaluations += result.evaluations
         if result.residuals.feasible:
             u_best, warm = result.u, True
@@ -125,8 +125,8 @@ def replan(problem: JourneyProblem, previous: Plan | None = None, *, budget_s: f
                                 else None, f"cannot arrive on time: {exc.problem}", time.perf_counter() - t0,
                                 evaluations, False)
         u_best = start.u
-        if previous is not None and settings.driveability is not None:
-            catch_up = catch_up_start(problem, _warm_start(problem, previous), settings.driveability, executor)
+        if continuation is not None and settings.driveability is not None:
+            catch_up = catch_up_start(problem, continuation, settings.driveability, executor)
             if catch_up is not None and problem.simulate(catch_up).net_energy_j < start.trajectory.net_energy_j:
                 u_best = catch_up
         remaining = budget_s - (time.perf_counter() - t0)

@@ -70,6 +70,8 @@ class DriveabilityRule:
     def __post_init__(self):
         if self.ongoing_kind is not None and self.ongoing_kind not in KINDS:
             raise ValueError(f"ongoing_kind {self.ongoing_kind!r} is not one of {', '.join(KINDS)}")
+        if not (np.isfinite(self.ongoing_elapsed_s) and self.ongoing_elapsed_s >= 0.0):
+            raise ValueError(f"ongoing_elapsed_s {self.ongoing_elapsed_s!r} is not a finite time >= 0")
 
     def as_dict(self) -> dict:
         """The rule's settings (as in ``config/optimizer.yaml``), and the phase in progress when set."""
