@@ -11,7 +11,12 @@ traction and the electric energy, nothing else. ``floor_ratio`` = trajectory / f
 the same run, for the nominal train and for the same train with every effect beyond the paper
 active (``*_all_effects``).
 
-    .venv/bin/python benchmarks/bench_simulator.py [--repeats 15]
+``compile`` is the compilation of every variant the project uses from an empty cache
+(``scripts/warm_up.py`` in a fresh process with ``NUMBA_CACHE_DIR`` an empty folder): seconds and
+functions compiled per variant, the total against the 3-minute target, and the peak resident
+memory of that process (``--no-compile`` skips it).
+
+    .venv/bin/python benchmarks/bench_simulator.py [--repeats 15] [--no-compile]
 """
 
 from __future__ import annotations
@@ -21,7 +26,11 @@ import json
 import platform
 import resource
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numba
 import numpy as np
@@ -34,6 +43,8 @@ from train_advisory.planning.timetable import timetable_run
 from train_advisory.sim.simulator import SegmentCommand, Simulator
 
 SEGMENT_M = 200.0
+WARM_UP = Path(__file__).resolve().parents[1] / "scripts" / "warm_up.py"
+COMPILE_TARGET_S = 180.0
 
 
 @njit(cache=True, error_model="numpy", nogil=True, inline="always")
@@ -90,6 +101,22 @@ def per_segment_command(traj, start_m, end_m) -> np.ndarray:
     return sums / counts
 
 
+def compile_from_nothing() -> dict:
+    """Every variant compiled in a fresh process on an empty cache (the set-up's compile step)."""
+    import os
+
+    with tempfile.TemporaryDirectory(prefix="numba-cache-") as cache:
+        t0 = time.perf_counter()
+        done = subprocess.run([sys.executable, str(WARM_UP), "--json"], env={**os.environ, "NUMBA_CACHE_DIR": cache},
+                              capture_output=True, text=True, check=True)
+        wall_s = time.perf_counter() - t0
+    peak_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    report = json.loads(done.stdout)
+    return {"wall_s": round(wall_s, 1), "target_s": COMPILE_TARGET_S, "meets_target": wall_s <= COMPILE_TARGET_S,
+            "compiled_functions": report["compiled_functions"], "peak_rss_mb": round(peak_kb / 1024, 1),
+            "variants": report["variants"]}
+
+
 def median_ms(fn, repeats: int) -> float:
     times = []
     for _ in range(repeats):
@@ -103,7 +130,9 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--no-compile", action="store_true", help="skip the compilation from an empty cache")
     args = ap.parse_args()
+    compiled = None if args.no_compile else compile_from_nothing()   # first: the machine is quiet
 
     line = load_line(bundled.line_path("lgv_rhin_rhone_est"))
     train = load_train(bundled.train_path("tgv_dasye"))
@@ -189,6 +218,7 @@ def main() -> None:
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
         "python": platform.python_version(),
         "numba": numba.__version__,
+        "compile": compiled,
     }, indent=2))
 
 

@@ -16,10 +16,8 @@ RUN apt-get update \
 WORKDIR /opt/train-advisory
 COPY . .
 RUN bash scripts/setup.sh
-# compile the engine into the image (numba's cache beside the sources): a replanner started from
-# it plans at once instead of compiling for minutes first (the same step as scripts/test.sh)
-RUN .venv/bin/python scripts/warm_up.py
-
+# (its last step compiles the engine into numba's cache beside the sources, in the image: a
+# replanner started from it loads machine code instead of compiling first)
 ENV ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
     PATH=/opt/train-advisory/.venv/bin:$PATH
 CMD ["train-advisory", "demo"]

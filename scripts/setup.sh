@@ -9,9 +9,13 @@
 #   4. this package is installed into .venv in editable mode (console script train-advisory)
 #   5. roslibjs (npm package roslib, pinned) into .venv/share/train-advisory for the driver
 #      display; the bridge serves it with the page (npm comes from Debian when missing and root)
+#   6. the engine compiled into numba's on-disk cache (scripts/warm_up.py: every variant, about
+#      1.5 minutes on 2 cores from nothing, a few seconds to check when up to date), so the first
+#      run of the stack loads machine code instead of compiling it
 #
-# Every step is skipped when its inputs have not changed since it last ran (stamp files under
-# .venv/.stamps hold a hash of the inputs), so a re-run takes about a second.
+# Steps 1-5 are skipped when their inputs have not changed since they last ran (stamp files under
+# .venv/.stamps hold a hash of the inputs); step 6 checks numba's cache itself (it recompiles what
+# a source change made stale), so a re-run takes a few seconds.
 # Environment: PYTHON (interpreter, default python3.11 or python3), TRAIN_ADVISORY_VENV (venv dir).
 set -euo pipefail
 
@@ -89,4 +93,9 @@ if ! up_to_date roslibjs "$ROSLIBJS" || [[ ! -f $VENV/share/train-advisory/node_
   npm install --prefix "$VENV/share/train-advisory" --no-audit --no-fund --no-save --loglevel=error "$ROSLIBJS" >/dev/null
   mark roslibjs "$ROSLIBJS"
 fi
+log "stage install: $SECONDS s"
+compile_start=$SECONDS
+log "compiling the engine into numba's cache (loads in seconds once compiled)"
+"$VPY" "$ROOT/scripts/warm_up.py"
+log "stage compile: $((SECONDS - compile_start)) s"
 log "ready: $VENV/bin/train-advisory"

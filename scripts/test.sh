@@ -1,9 +1,13 @@
 #!/usr/bin/env bash
-# The whole test suite: set-up (idempotent, fast when up to date), lint, then pytest.
+# The whole test suite: set-up (idempotent, fast when up to date; its last step compiles the engine
+# into numba's cache), lint, then pytest with its 15 slowest tests. Each stage prints its time.
 # Extra arguments go to pytest, e.g. `bash scripts/test.sh -k physics -x`.
 set -euo pipefail
 ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+stage_start=$SECONDS
+stage() { echo "[test] stage $1: $((SECONDS - stage_start)) s" >&2; stage_start=$SECONDS; }
 bash "$ROOT/scripts/setup.sh"
+stage "set-up and compile"
 # The driver-display tests drive Debian's headless Chromium; installed when missing and root.
 if ! command -v chromium >/dev/null && [[ $(id -u) == 0 ]] && command -v apt-get >/dev/null; then
   echo "[test] installing chromium from Debian (driver display tests)" >&2
@@ -12,8 +16,10 @@ fi
 # DDS discovery stays on this machine, in tests and CI alike; tests pick their own ROS_DOMAIN_IDs.
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 cd "$ROOT"
+stage "browser"
 .venv/bin/ruff check src tests benchmarks scripts bags
-# numba compiles the engine's variants on first use (several minutes on 2 cores) and caches them
-# next to the sources: once here, so no test pays it inside its own timeout
-.venv/bin/python scripts/warm_up.py
-exec .venv/bin/python -m pytest "$@"
+stage "lint"
+status=0
+.venv/bin/python -m pytest --durations=15 "$@" || status=$?
+stage "tests"
+exit $status

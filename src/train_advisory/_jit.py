@@ -3,12 +3,104 @@
 ``nogil`` lets ROS callbacks run while a replan integrates in a worker thread.
 ``error_model="numpy"`` drops the Python-semantics checks on every division (the kernel never
 divides by zero: capacities are guarded, masses are validated), which the RK4 hot loop pays for
-at every stage otherwise. Compiled code is cached on disk next to the sources.
+at every stage otherwise. Compiled code is cached on disk next to the sources, safely for several
+processes at once (:func:`_locked_save`, below).
+
+**Inlining is LLVM's, not numba's.** The small functions of the model (forces, energy, the RK4
+stage, the event-aware step) are decorated :data:`jit_inline`: numba types and lowers each once
+per signature and marks it ``alwaysinline`` (numba's ``forceinline``), and LLVM inlines it into
+every caller when the caller's module is optimised. numba's own ``inline="always"`` inlines at
+numba's IR level and types the caller again with every copy: the engine's driver loops took
+6 minutes each to compile that way (40 minutes for all variants, 6.6 GB resident), for the same
+machine code (README, "Compile time").
+
+**Every flag is explicit.** A numba function compiled for a caller inherits the caller's unset
+flags (fast-math, inlining) and keeps them for every later caller of the same signature, in the
+process and in the on-disk cache: which caller came first would decide the code. So both
+decorators set them: the inlined model functions allow fused multiply-adds (``contract``: one
+rounding for ``a * b + c``, nothing else of fast-math; RK4's stages are chains of them), the
+called functions do not unless they say so (the stepping loops do).
 """
 
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import itertools
+import os
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass, field
 from functools import partial
 
 from numba import njit
+from numba.core import caching, event
 
-jit = partial(njit, cache=True, error_model="numpy", nogil=True)
-jit_inline = partial(njit, cache=True, error_model="numpy", nogil=True, inline="always")
+FUSED_MULTIPLY_ADD = {"contract"}   # the fast-math flags of the model and the stepping loops
+
+_COMMON = {"cache": True, "error_model": "numpy", "nogil": True}
+jit = partial(njit, **_COMMON, fastmath=False, forceinline=False)
+jit_inline = partial(njit, **_COMMON, fastmath=FUSED_MULTIPLY_ADD, forceinline=True)
+
+
+# -- the on-disk cache, safe with several processes ------------------------------------------------
+# numba keeps one index file per function (signature -> data file) and adds an entry by reading the
+# index, picking the first free data-file number and writing both back, with no lock. The stack's
+# nodes start together and compile or load the same functions at once: two processes that add
+# entries together both pick number 1, the index keeps one of the two entries (the other process's
+# work is compiled again next time) and its data file can hold the other signature's code. Here the
+# read-pick-write runs under an exclusive lock on a file beside the index, and the data is written
+# before the index names it, so a reader never meets an entry without its code.
+def _locked_save(self, key, data):
+    os.makedirs(self._cache_path, exist_ok=True)
+    lock = os.open(self._index_path + ".lock", os.O_RDWR | os.O_CREAT, 0o644)   # nothing is written to it
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        overloads = self._load_index()
+        data_name = overloads.get(key)
+        if data_name is None:
+            taken = set(overloads.values())
+            data_name = next(name for name in map(self._data_name, itertools.count(1)) if name not in taken)
+        self._save_data(data_name, data)
+        if overloads.get(key) != data_name:
+            overloads[key] = data_name
+            self._save_index(overloads)
+    finally:
+        os.close(lock)   # releases the lock
+
+
+caching.IndexDataCacheFile.save = _locked_save
+
+
+# -- what was compiled ------------------------------------------------------------------------------
+@dataclass
+class Compilations:
+    """The numba compilations seen while a :func:`counting_compilations` block ran (any thread)."""
+
+    functions: list[str] = field(default_factory=list)   # qualified names, in the order they finished
+
+    @property
+    def count(self) -> int:
+        return len(self.functions)
+
+
+class _CompileListener(event.Listener):
+    def __init__(self, sink: Compilations):
+        self.sink = sink
+        self.lock = threading.Lock()
+
+    def on_start(self, ev):
+        pass
+
+    def on_end(self, ev):
+        fn = ev.data["dispatcher"].py_func
+        with self.lock:
+            self.sink.functions.append(f"{fn.__module__}.{fn.__qualname__}")
+
+
+@contextlib.contextmanager
+def counting_compilations() -> Iterator[Compilations]:
+    """Count the functions numba compiles (not those it loads from the cache) inside the block."""
+    seen = Compilations()
+    with event.install_listener("numba:compile", _CompileListener(seen)):
+        yield seen

@@ -61,8 +61,9 @@ def test_demo_exits_1_and_says_why_when_the_train_stopped_short(monkeypatch, cap
     assert re.search(r"demo: failed: the train did not arrive within the tolerances: arrived 600.0 s late .*; "
                      r"stopped 72000.0 m short of the stop", err), err
     if as_json:
-        summary = json.loads(out[out.index("{"):])
+        summary = json.loads(out)      # stdout is the one JSON document, every other line on stderr
         assert summary["arrived_within_tolerances"] is False and len(summary["problems"]) == 2
+        assert "demo: driver display at" in err
     else:
         assert "saved" not in out      # no saving claimed for a run that did not arrive
 
@@ -74,3 +75,22 @@ def test_demo_exits_0_with_the_saving_when_the_train_arrived(monkeypatch, capsys
     assert demo.run(args) == 0
     out, err = capsys.readouterr()
     assert "% saved" in out and "failed" not in err
+
+
+def test_the_summary_sets_the_first_plans_promise_beside_what_the_run_achieved(monkeypatch, capsys):
+    """planned_* from the first plan's prediction (recorded by the simulated train), against the same
+    baseline as the achieved saving; the execution loss is the difference in points."""
+    FakeStack.summary = {**HEALTHY, "planned_energy_j": 2.8e9}
+    monkeypatch.setattr(demo, "Stack", FakeStack)
+    args = argparse.Namespace(rate=10.0, keep_serving=False, port=9999, json=True)
+    assert demo.run(args) == 0
+    out, _ = capsys.readouterr()
+    summary = json.loads(out)
+    base = summary["baseline_energy_kwh"]
+    assert summary["planned_energy_kwh"] == pytest.approx(2.8e9 / 3.6e6)
+    assert summary["planned_saving_pct"] == pytest.approx(100 * (1 - summary["planned_energy_kwh"] / base))
+    assert summary["execution_loss_pct"] == pytest.approx(100 * (2.9e9 - 2.8e9) / 3.6e6 / base)
+    FakeStack.summary = dict(HEALTHY)            # no prediction recorded: said so, not invented
+    assert demo.run(args) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["planned_energy_kwh"] is None and summary["execution_loss_pct"] is None

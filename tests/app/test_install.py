@@ -37,8 +37,8 @@ def installed(tmp_path_factory):
 
 def run_in(env: Path, cwd: Path, *args: str) -> subprocess.CompletedProcess:
     clean = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "TRAIN_ADVISORY_CONFIG")}
-    # a fresh install compiles the engine variants it runs on first use (several minutes on 2 cores)
-    return subprocess.run([str(a) for a in args], cwd=cwd, env=clean, capture_output=True, text=True, timeout=1500)
+    # a fresh install compiles the engine variants it runs on first use (half a minute on 2 cores)
+    return subprocess.run([str(a) for a in args], cwd=cwd, env=clean, capture_output=True, text=True, timeout=600)
 
 
 def test_simulate_runs_from_another_folder(installed, tmp_path):

@@ -43,7 +43,9 @@ SETTINGS = SessionSettings(initial_budget_s=1.0, replan_budget_s=0.5, replan_per
 
 
 def session_on(sim, journey=JOURNEY, settings=SETTINGS) -> ReplanSession:
-    return ReplanSession(sim, journey, settings)
+    session = ReplanSession(sim, journey, settings)
+    session.prepare()
+    return session
 
 
 def problem_from(sim, start_m=JOURNEY.origin_m, speed_mps=0.0, time_s=JOURNEY.departure_s) -> JourneyProblem:
@@ -351,6 +353,29 @@ def test_a_wind_forecast_rebuilds_the_simulator_and_makes_a_replan_due():
 
 
 # -- when to replan -------------------------------------------------------------------------------
+def test_no_replan_is_decided_while_the_engine_is_prepared_and_the_diagnostics_say_so():
+    """A session starts preparing: with a train sample and no plan, nothing is decided until
+    prepare() has driven every compiled variant; the diagnostics warn "preparing" and report,
+    once ready, how long it took and how many functions were compiled (none: already loaded)."""
+    sim = Simulator(flat_line(10_000.0), simple_train())
+    session = ReplanSession(sim, JourneyTarget("flat", 0.0, 8_000.0, 0.0, 400.0), SETTINGS)
+    assert session.receive_state(0.0, 0.0, 0.0).accepted
+    assert not session.ready and session.next_replan(0.0).reason is ReplanReason.PREPARING
+    assert not session.next_replan(0.0).due
+    d = session.diagnostics(0.0)
+    assert d.level is DiagnosticLevel.WARN and d.message.startswith("preparing") and d.values["ready"] == "false"
+    assert session.advice(0.0).status is PlanStatus.NONE and "preparing" in session.reason
+    report = session.prepare()
+    assert session.ready and session.prepare() is report          # idempotent: prepared once
+    assert {v.name for v in report.variants} >= {"speed_target_run", "batch_runs", "advance", "reference_dp_rule"}
+    d = session.diagnostics(0.0)
+    assert d.values["ready"] == "true" and not d.message.startswith("preparing")
+    assert float(d.values["warm_up_s"]) > 0.0 and int(d.values["compiled_at_start"]) == report.compiled
+    assert session.reason == "no plan yet"
+    decision = session.next_replan(0.0)
+    assert decision.reason is ReplanReason.NO_PLAN and decision.due
+
+
 def test_no_sample_no_replan_and_a_first_plan_is_due_at_once(bundled):
     session = session_on(bundled["sim"])
     assert session.next_replan(0.0).reason is ReplanReason.NO_STATE and not session.next_replan(0.0).due

@@ -1,5 +1,5 @@
-"""The driver display shows a journey the replanner rejected (from /diagnostics), in Chromium
-through the rosbridge endpoint (ROS_DOMAIN_ID 64)."""
+"""The driver display shows a journey the replanner rejected, and that the replanner is still
+preparing (both from /diagnostics), in Chromium through the rosbridge endpoint (ROS_DOMAIN_ID 64)."""
 
 import time
 
@@ -17,13 +17,14 @@ DOMAIN = 64
 NOTICE = "journey 'nan_journey' rejected: origin_m is not finite; journey 'besancon_belfort' kept"
 
 
-def diagnostics(notice: str) -> DiagnosticArray:
+def diagnostics(notice: str, ready: bool = True) -> DiagnosticArray:
     other = DiagnosticStatus(level=DiagnosticStatus.OK, name="train_advisory/recorder", message="recording",
                              values=[KeyValue(key="journey_notice", value="not the replanner's")])
     replanner = DiagnosticStatus(level=DiagnosticStatus.WARN if notice else DiagnosticStatus.OK,
                                  name="train_advisory/replanner", message="plan ok",
                                  values=[KeyValue(key="plan_status", value="ok"),
-                                         KeyValue(key="journey_notice", value=notice)])
+                                         KeyValue(key="journey_notice", value=notice),
+                                         KeyValue(key="ready", value="true" if ready else "false")])
     return DiagnosticArray(status=[other, replanner])
 
 
@@ -54,6 +55,25 @@ def test_the_display_shows_a_rejected_journey_and_hides_it_once_one_is_taken(tmp
         assert view["text"] == "Journey not taken — " + NOTICE[0].upper() + NOTICE[1:]
         view = shown("")
         assert "hidden" in view["cls"] and view["text"] == "", view
+
+        def badge(ready: bool, timeout_s: float = 30.0) -> dict:
+            deadline = time.monotonic() + timeout_s
+            view = {}
+            while time.monotonic() < deadline:
+                pub.publish(diagnostics("", ready=ready))
+                probe.executor.spin_once(timeout_sec=0.3)
+                view = {"badge": browser.evaluate("document.getElementById('plan-status').textContent"),
+                        "banner": browser.evaluate("document.getElementById('banner').textContent"),
+                        "cls": browser.evaluate("document.getElementById('banner').className")}
+                if (view["badge"] == "PREPARING") != ready:
+                    return view
+            return view
+
+        view = badge(ready=False)      # no plan yet and the replanner preparing its engine
+        assert view["badge"] == "PREPARING" and "preparing" in view["cls"], view
+        assert view["banner"] == "Preparing the advisory — no advice yet", view
+        view = badge(ready=True)
+        assert view["badge"] == "NO PLAN" and "hidden" in view["cls"], view
     finally:
         if browser is not None:
             browser.close()

@@ -92,13 +92,16 @@ def test_demo_closed_loop_arrives_on_time_with_less_energy_and_the_display_follo
         speeds = [float(v["speed"]) for v in shown if v.get("speed") not in (None, "–")]
         assert len(set(speeds)) >= 4 and max(speeds) > 0, shown   # the display follows the simulated train
         assert any(v["action"] in ("ACCELERATE", "HOLD", "COAST", "BRAKE") for v in shown)
-    summary = json.loads(out[out.index("{"):])
+    summary = json.loads(out)     # stdout is the summary alone: the nodes' and the stack's lines are on stderr
     assert abs(summary["arrival_time_error_s"]) <= 10.0, summary
     assert abs(summary["final_position_error_m"]) <= 10.0, summary
     assert summary["max_overspeed_mps"] <= 0.5 / 3.6
     # on failure, the replanner's line per installed plan says where the energy went
     plans = [line for line in err.splitlines() if "[replanner]" in line][-40:]
     assert summary["net_energy_kwh"] < summary["baseline_energy_kwh"], (summary, plans)
+    # what the first plan promised, against the same baseline, and what the execution lost of it
+    assert 0.0 < summary["planned_energy_kwh"] < summary["baseline_energy_kwh"], summary
+    assert summary["execution_loss_pct"] == pytest.approx(summary["planned_saving_pct"] - summary["saving_pct"])
 
 
 def start_replanner_stack(tmp_path, domain: int):

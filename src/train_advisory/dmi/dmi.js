@@ -1,7 +1,8 @@
 // Driver display: connects to the stack's rosbridge endpoint (same host and port as this page)
 // with roslibjs, and shows the advice, the plan ahead and the plan status, and from the
-// replanner's diagnostics a journey it rejected (the current journey and plan are kept). SI on
-// the wire; km/h and kWh on the screen only.
+// replanner's diagnostics a journey it rejected (the current journey and plan are kept) and
+// whether it is still preparing (loading or compiling its engine: no advice until it is ready).
+// SI on the wire; km/h and kWh on the screen only.
 "use strict";
 
 const KMH_PER_MPS = 3.6;
@@ -12,7 +13,7 @@ const $ = (id) => document.getElementById(id);
 
 const REPLANNER = "train_advisory/replanner";   // its status in /diagnostics
 
-const state = { plan: null, advice: null, lastAdvice: 0, notice: "" };
+const state = { plan: null, advice: null, lastAdvice: 0, notice: "", preparing: false };
 window.dmi = state;  // for tests and curious integrators
 
 function fmt(x, digits) {
@@ -21,12 +22,16 @@ function fmt(x, digits) {
 
 function setStatus(code, reason) {
   const name = STATUS[code] || "none";
+  const preparing = name === "none" && state.preparing;
   const badge = $("plan-status");
   badge.className = "badge " + name;
-  badge.textContent = name === "none" ? "NO PLAN" : "PLAN " + name.toUpperCase();
+  badge.textContent = preparing ? "PREPARING" : name === "none" ? "NO PLAN" : "PLAN " + name.toUpperCase();
   badge.title = reason || "";
   const banner = $("banner");
-  if (name === "degraded" || name === "stale" || name === "infeasible") {
+  if (preparing) {
+    banner.className = "banner preparing";
+    banner.textContent = "Preparing the advisory — no advice yet";
+  } else if (name === "degraded" || name === "stale" || name === "infeasible") {
     banner.className = "banner " + name;
     banner.textContent = {
       degraded: "Plan degraded — last valid plan kept",
@@ -121,6 +126,13 @@ function onDiagnostics(d) {
   if (!status) return;
   const kv = Object.fromEntries((status.values || []).map((x) => [x.key, x.value]));
   state.notice = kv.journey_notice || "";
+  const preparing = kv.ready === "false";
+  if (preparing !== state.preparing) {
+    state.preparing = preparing;
+    const a = state.advice, p = state.plan;
+    setStatus(a ? a.status : p ? p.status : STATUS.indexOf("none"), p ? p.status_reason : "");
+    draw();
+  }
   const notice = $("notice");
   if (state.notice) {
     notice.className = "banner notice";
@@ -139,7 +151,7 @@ function draw() {
   const p = state.plan, a = state.advice;
   if (!p || !p.segment_start_m || p.segment_start_m.length === 0) {
     ctx.fillStyle = "#777";
-    ctx.fillText("no plan yet", w / 2 - 30, h / 2);
+    ctx.fillText(state.preparing ? "preparing…" : "no plan yet", w / 2 - 30, h / 2);
     return;
   }
   // positions are the line's chainage; a train running towards decreasing chainage reads the

@@ -17,6 +17,12 @@ nothing but the count of rejections and the journey notice of the diagnostics. A
 is installed only for the journey it was made for. The replanner node only moves messages in and
 out; it calls the session from several threads (input callbacks, timers, the replan worker), so
 every method takes the session's lock, except the optimisation itself, which runs unlocked.
+
+A session starts *preparing*: no replan is decided until :meth:`ReplanSession.prepare` has driven
+every compiled variant a plan needs (:func:`~train_advisory.planning.warm_up.warm_up`, loaded from
+numba's cache after the set-up, compiled otherwise), so no plan the schedule depends on is made
+while code compiles. The diagnostics say "preparing" meanwhile, and the advice has no plan: the
+simulated train waits at the origin, its clock stopped, until the first plan's advice.
 """
 
 from __future__ import annotations
@@ -41,6 +47,7 @@ from train_advisory.planning.minimum_time import minimum_time_run
 from train_advisory.planning.optimizer import OptimizerSettings
 from train_advisory.planning.plan import Plan
 from train_advisory.planning.problem import JourneyProblem, Tolerances
+from train_advisory.planning.warm_up import WarmUpReport, warm_up
 from train_advisory.sim.simulator import Simulator
 
 __all__ = [
@@ -151,6 +158,7 @@ class ReplanReason(StrEnum):
     NO_PLAN = "no plan"        # due: there is no plan (first plan, or a new journey)
     PERIOD = "period"          # due: the replan period has passed (or the wind forecast changed)
     DRIFT = "drift"            # due: the train is off the plan's time or speed
+    PREPARING = "preparing"    # not due: the engine's compiled code is still being prepared
     NO_STATE = "no state"      # not due: no train sample yet
     ARRIVING = "arriving"      # not due: the plan's last segment brings the train to the stop
     BUSY = "busy"              # due, but a replan is still running
@@ -307,11 +315,34 @@ class ReplanSession:
         self._energy_j = 0.0
         self._plan: Plan | None = None
         self._plan_id = ""
-        self._status, self._reason = PlanStatus.NONE, "no plan yet"
+        self._status, self._reason = PlanStatus.NONE, "preparing: loading or compiling the engine"
+        self._ready: WarmUpReport | None = None   # set by prepare(): then replans may be decided
         self._last_replan_clock_s = -math.inf
         self._last_replan_wall_s = 0.0
         self._replans = {PlanStatus.OK: 0, PlanStatus.DEGRADED: 0, PlanStatus.INFEASIBLE: 0}
         self._rejections = {kind: RejectionTally() for kind in InputKind}
+
+    # -- start-up -------------------------------------------------------------------------------
+    def prepare(self) -> WarmUpReport:
+        """Load (or compile) every variant of the engine a plan of this session needs, then take
+        replans (blocking, without the lock held; call it before the first :meth:`next_replan`
+        can matter, e.g. as the replan worker's first job). Idempotent."""
+        with self._lock:
+            if self._ready is not None:
+                return self._ready
+            sim, origin = self._sim, self._journey.origin_m
+        report = warm_up(sim, origin)
+        with self._lock:
+            self._ready = report
+            if self._plan is None and self._status is PlanStatus.NONE:
+                self._reason = "no plan yet"
+        return report
+
+    @property
+    def ready(self) -> bool:
+        """Whether :meth:`prepare` has finished (replans are decided only then)."""
+        with self._lock:
+            return self._ready is not None
 
     # -- read-only views ------------------------------------------------------------------------
     @property
@@ -601,6 +632,8 @@ class ReplanSession:
         as started: the period counts from ``now_s``."""
         with self._lock:
             sample, plan, pending = self._sample, self._plan, self._pending
+            if self._ready is None:
+                return ReplanDecision(ReplanReason.PREPARING)
             if sample is None:
                 return ReplanDecision(ReplanReason.NO_STATE)
             if pending is not None:
@@ -748,10 +781,13 @@ class ReplanSession:
             sample, status, reason = self._sample, self._status, self._reason
             wall_s, replans, rejections = self._last_replan_wall_s, dict(self._replans), dict(self._rejections)
             journey, pending, notice = self._journey, self._pending, self._journey_notice
+            ready = self._ready
         age = (now_s - sample.time_s) if sample is not None else math.inf
         level, message = DiagnosticLevel.OK, f"plan {status}"
         if status in (PlanStatus.DEGRADED, PlanStatus.INFEASIBLE, PlanStatus.NONE):
             level = DiagnosticLevel.WARN
+        if ready is None:
+            level, message = DiagnosticLevel.WARN, "preparing: loading or compiling the engine"
         if age > self.settings.stale_after_s:
             level, message = DiagnosticLevel.WARN, f"train state stale ({age:.1f} s old); plan {status}"
         if notice:
@@ -770,5 +806,8 @@ class ReplanSession:
             "pending_journey": pending.journey.journey_id if pending is not None else "",
             "last_journey_rejection": rejections[InputKind.JOURNEY].last_reason,
             "journey_notice": notice,
+            "ready": "true" if ready is not None else "false",
+            "warm_up_s": f"{ready.seconds:.2f}" if ready is not None else "",
+            "compiled_at_start": str(ready.compiled) if ready is not None else "",
         }
         return DiagnosticsSnapshot(level, message, values)

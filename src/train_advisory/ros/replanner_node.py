@@ -122,7 +122,8 @@ class ReplannerNode(Node):
                                        initializer=numba.set_num_threads,
                                        initargs=(max(1, min(int(self.p["worker_threads"]),
                                                             numba.config.NUMBA_NUM_THREADS)),))
-        self.job: Future | None = None   # the replan in flight (only the timers' group touches it)
+        # the worker's first job: load (or compile) the engine before any plan is decided
+        self.job: Future | None = self.pool.submit(self.prepare)   # the job in flight (timers' group only)
         self.publishing = threading.Lock()   # a plan is taken and published in one go: the latched
         # topic's last message is the session's latest plan, never an older snapshot
 
@@ -186,6 +187,17 @@ class ReplannerNode(Node):
         self.publish_plan()
 
     # -- replanning -------------------------------------------------------------------------------
+    def prepare(self):
+        self.get_logger().info("preparing: loading or compiling the engine (no plan until ready)")
+        try:
+            report = self.session.prepare()
+        except Exception as exc:  # noqa: BLE001 - reported, and the replanner stays up (not ready)
+            self.get_logger().error(f"preparing the engine failed: {exc}")
+            return
+        how = "all loaded from the cache" if report.compiled == 0 else f"{report.compiled} functions compiled"
+        self.get_logger().info(f"ready in {report.seconds:.1f} s ({how})")
+        self.publish_diagnostics()
+
     def now_s(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 

@@ -70,6 +70,11 @@ class SimulatedTrainNode(Node):
         self.chainage = route.line.chainage   # messages and the summary carry the line's chainage
         self.origin_m, self.destination_m = route.origin_m, route.destination_m
         self.scheduled_s = journey.scheduled_running_time_s
+        # the engine's stepper and the stopping driver's capacities, loaded (or compiled) before the
+        # clock can start: a compilation must never hold up a step of a running train
+        self.sim.advance(self.sim.new_state(self.origin_m), 0.0, self.sim.dt_s)
+        kernel.traction_capacity_n(self.sim.params, self.sim.effects, 10.0)
+        kernel.ebrake_capacity_n(self.sim.params, 10.0)
         self.x = self.sim.new_state(self.origin_m)
         self.t = 0.0
         self.u = 0.0
@@ -81,6 +86,7 @@ class SimulatedTrainNode(Node):
         self.next_energy_t = 0.0
         self.max_over = 0.0
         self.done = False
+        self.planned_energy_j = math.nan
         self.pub_clock = self.create_publisher(ClockMsg, "/clock", 10)
         self.pub_state = self.create_publisher(TrainState, TOPIC_STATE, STREAM)
         self.pub_energy = self.create_publisher(EnergyMeter, TOPIC_ENERGY, STREAM)
@@ -96,6 +102,8 @@ class SimulatedTrainNode(Node):
         if not self.started:
             self.get_logger().info("first advice received: departing")
             self.start_wall = time.monotonic()
+            # what the first plan promised to the stop, against which the run is judged
+            self.planned_energy_j = float(msg.predicted_energy_j)
         self.u = float(np.clip(msg.u, -1.0, 1.0))
         self.target_mps = float(msg.target_speed_mps) if math.isfinite(msg.target_speed_mps) else 0.0
         self.advice_t = self.t
@@ -176,6 +184,7 @@ class SimulatedTrainNode(Node):
             "max_overspeed_mps": max(self.max_over, 0.0),
             "consumed_j": float(self.x[kernel.I_E_CONS]), "regenerated_j": float(self.x[kernel.I_E_REGEN]),
             "net_energy_j": float(self.x[kernel.I_E_CONS] - self.x[kernel.I_E_REGEN]),
+            "planned_energy_j": self.planned_energy_j if math.isfinite(self.planned_energy_j) else None,
         }
         wall = time.monotonic() - self.start_wall
         summary["wall_s"] = wall

@@ -48,7 +48,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import prange
 
-from train_advisory._jit import jit, jit_inline
+from train_advisory._jit import FUSED_MULTIPLY_ADD, jit, jit_inline
 from train_advisory.model.energy import electric_power_w
 from train_advisory.model.forces import (
     brake_split_n,
@@ -83,7 +83,6 @@ STOP_TOLERANCE_M = 0.1         # stop adaptation: accept a stop this close to th
 V_POSITION_MIN_MPS = 1.0       # below this, position steps give way to cut time steps
 EVENT_SNAP_M = 1e-3            # a cut time step this close to an event counts as on it
 END_OF_LINE_OVERRUN_M = 5.0    # a stop this far past the last metre is still a stop on the line
-FUSED_MULTIPLY_ADD = {"contract"}   # the fast-math flag of the stepping loops (see run)
 
 
 class TrainParams(NamedTuple):

@@ -10,11 +10,18 @@ The command line only adds parameters to it (:func:`demo_stack`).
 The demo succeeds only when the simulated train arrived within the tolerances
 (:func:`arrival_problems`): the planning tolerances plus a closed-loop margin. Otherwise it says
 why on stderr and exits 1, without claiming an energy saving.
+
+The summary sets what the first plan promised (``planned_energy_kwh``, ``planned_saving_pct``:
+its prediction to the stop, as the first advice carried it) beside what the closed loop achieved
+(``net_energy_kwh``, ``saving_pct``), both against timetable driving on the same running time,
+and the difference in points (``execution_loss_pct``). With ``--json`` stdout is that one JSON
+document; every other line goes to stderr.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -91,6 +98,36 @@ def arrival_problems(summary: dict, tolerances: Tolerances = Tolerances(),
     return problems
 
 
+def promised(summary: dict) -> dict:
+    """The first plan's promise against the same baseline, and what the execution lost (points);
+    None where the simulated train did not record the first plan's prediction."""
+    planned_j = summary.get("planned_energy_j")
+    if not isinstance(planned_j, (int, float)) or not math.isfinite(planned_j):
+        return {"planned_energy_kwh": None, "planned_saving_pct": None, "execution_loss_pct": None}
+    planned_kwh = j_to_kwh(planned_j)
+    planned_pct = 100 * (1 - planned_kwh / summary["baseline_energy_kwh"])
+    return {"planned_energy_kwh": planned_kwh, "planned_saving_pct": planned_pct,
+            "execution_loss_pct": planned_pct - summary["saving_pct"]}
+
+
+@contextlib.contextmanager
+def _stdout_to_stderr(active: bool):
+    """File descriptor 1 pointed at stderr inside the block (for this process and the processes it
+    starts), when ``active``."""
+    if not active:
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(1)
+    os.dup2(2, 1)
+    try:
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 def demo_stack_file() -> Path:
     path = resources.bundled_path(DEMO_STACK)
     if path is None:
@@ -153,13 +190,16 @@ def run(args) -> int:
                             exit_on_arrival=not args.keep_serving, domain=domain, journey_file=journey_file,
                             foxglove_port=foxglove_port, foxglove_origins=getattr(args, "foxglove_origin", []),
                             foxglove_allow_null_origin=getattr(args, "foxglove_allow_null_origin", False))
+        say = sys.stderr if args.json else sys.stdout     # with --json, stdout is the summary alone
         print(f"demo: {journey.journey_id} on {line.name}, x{args.rate:g} simulated time, ROS_DOMAIN_ID={domain}",
-              flush=True)
+              file=say, flush=True)
         print(f"demo: driver display at http://127.0.0.1:{args.port}/ (rosbridge ws://127.0.0.1:{args.port})",
-              flush=True)
+              file=say, flush=True)
         if foxglove_port is not None:
-            print(f"demo: Foxglove WebSocket at ws://127.0.0.1:{foxglove_port} (Foxglove, Lichtblick)", flush=True)
-        code = Stack(config).run()
+            print(f"demo: Foxglove WebSocket at ws://127.0.0.1:{foxglove_port} (Foxglove, Lichtblick)", file=say,
+                  flush=True)
+        with _stdout_to_stderr(args.json):   # the nodes inherit it: nothing of theirs reaches stdout either
+            code = Stack(config).run()
         if not os.path.exists(summary_file):
             print("demo: the simulated train did not arrive", file=sys.stderr)
             return code or 1
@@ -173,6 +213,7 @@ def run(args) -> int:
     summary["baseline_energy_kwh"] = j_to_kwh(base.trajectory.net_energy_j)
     summary["net_energy_kwh"] = j_to_kwh(summary["net_energy_j"])
     summary["saving_pct"] = 100 * (1 - summary["net_energy_kwh"] / summary["baseline_energy_kwh"])
+    summary.update(promised(summary))
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
@@ -183,6 +224,10 @@ def run(args) -> int:
             print(f"demo: {summary['net_energy_kwh']:.1f} kWh following the advice, against "
                   f"{summary['baseline_energy_kwh']:.1f} kWh for timetable driving on the same running time "
                   f"({summary['saving_pct']:.1f} % saved)")
+            if summary["planned_saving_pct"] is not None:
+                print(f"demo: the first plan promised {summary['planned_energy_kwh']:.1f} kWh "
+                      f"({summary['planned_saving_pct']:.1f} % saved): {summary['execution_loss_pct']:.2f} points "
+                      f"lost in the execution")
     if problems:
         print(f"demo: failed: the train did not arrive within the tolerances: {'; '.join(problems)}",
               file=sys.stderr)
