@@ -8,7 +8,8 @@ divided by 64, on one core (numba threads = 1); ``trajectory_ms_median_all_cores
 The floor (``floor_ms_median``) is a bare numba RK4 of the same number of steps as the engine took
 per trajectory (events included): Davis resistance, a gradient lookup on a 1 m grid, capped
 traction and the electric energy, nothing else. ``floor_ratio`` = trajectory / floor, measured in
-the same run, for the nominal train and for the same train with every effect beyond the paper
+the same run (the engine and the floor take turns, repeat by repeat; the ratio is the median of
+the per-repeat ratios), for the nominal train and for the same train with every effect beyond the paper
 active (``*_all_effects``).
 
 ``compile`` is the compilation of every variant the project uses from an empty cache
@@ -117,6 +118,17 @@ def compile_from_nothing() -> dict:
             "variants": report["variants"]}
 
 
+def interleaved(fns: dict, repeats: int) -> dict[str, list[float]]:
+    """Each function timed ``repeats`` times (ms), the functions taking turns."""
+    times = {name: [] for name in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            times[name].append((time.perf_counter() - t0) * 1e3)
+    return times
+
+
 def median_ms(fn, repeats: int) -> float:
     times = []
     for _ in range(repeats):
@@ -155,8 +167,6 @@ def main() -> None:
 
     all_threads = numba.get_num_threads()
     numba.set_num_threads(1)
-    batch()
-    one_core_ms = median_ms(batch, args.repeats)
     res = batch()
     steps = int(np.median(res.steps))
 
@@ -168,7 +178,6 @@ def main() -> None:
                   p.davis_b_n_per_mps, p.davis_c_n_per_mps2, p.traction_max_force_n, p.traction_max_power_w,
                   p.aux_power_w)
     floor_run(*floor_args)
-    floor_ms = median_ms(lambda: [floor_run(*floor_args) for _ in range(args.batch)], args.repeats) / args.batch
 
     fx_sim = sim.with_train(all_effects(train))
     assert fx_sim.effects is not None
@@ -176,12 +185,22 @@ def main() -> None:
     def batch_fx():
         return fx_sim.run_batch(u, segment_start_m=s0, segment_length_m=SEGMENT_M, start_m=s0, time_limit_s=t_limit)
 
-    batch_fx()
-    fx_ms = median_ms(batch_fx, args.repeats)
     res_fx = batch_fx()
     steps_fx = int(np.median(res_fx.steps))
     floor_args_fx = (steps_fx, *floor_args[1:])
-    floor_fx_ms = median_ms(lambda: [floor_run(*floor_args_fx) for _ in range(args.batch)], args.repeats) / args.batch
+    # engine and floor alternately, repeat by repeat: a change of the machine's speed (it varies by
+    # 30 % from run to run here) falls on both sides of each ratio
+    times = interleaved({
+        "engine": batch,
+        "floor": lambda: [floor_run(*floor_args) for _ in range(args.batch)],
+        "engine_fx": batch_fx,
+        "floor_fx": lambda: [floor_run(*floor_args_fx) for _ in range(args.batch)],
+    }, args.repeats)
+    one_core_ms, fx_ms = statistics.median(times["engine"]), statistics.median(times["engine_fx"])
+    floor_ms = statistics.median(times["floor"]) / args.batch
+    floor_fx_ms = statistics.median(times["floor_fx"]) / args.batch
+    ratio = statistics.median(e / f for e, f in zip(times["engine"], times["floor"]))
+    ratio_fx = statistics.median(e / f for e, f in zip(times["engine_fx"], times["floor_fx"]))
 
     numba.set_num_threads(all_threads)
     batch()
@@ -202,16 +221,16 @@ def main() -> None:
         "trajectory_ms_median": round(traj_ms, 4),
         "trajectory_ms_median_all_cores": round(all_cores_ms / args.batch, 4),
         "floor_ms_median": round(floor_ms, 4),
-        "floor_ratio": round(traj_ms / floor_ms, 3),
+        "floor_ratio": round(ratio, 3),
         "ns_per_step": round(1e6 * traj_ms / steps, 1),
         "floor_ns_per_step": round(1e6 * floor_ms / steps, 1),
         "trajectory_ms_median_all_effects": round(fx_traj_ms, 4),
         "floor_ms_median_all_effects": round(floor_fx_ms, 4),
-        "floor_ratio_all_effects": round(fx_traj_ms / floor_fx_ms, 3),
+        "floor_ratio_all_effects": round(ratio_fx, 3),
         "ns_per_step_all_effects": round(1e6 * fx_traj_ms / steps_fx, 1),
         "target_floor_ratio": 1.5,
         "target_floor_ratio_all_effects": 2.0,
-        "meets_targets": traj_ms / floor_ms <= 1.5 and fx_traj_ms / floor_fx_ms <= 2.0,
+        "meets_targets": ratio <= 1.5 and ratio_fx <= 2.0,
         "cores": all_threads,
         "stopped_runs": int(np.sum(res.status == 0)),
         "single_run_status": traj.status,
