@@ -29,7 +29,7 @@ import fcntl
 import itertools
 import os
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from functools import partial
 
@@ -85,22 +85,34 @@ class Compilations:
 
 
 class _CompileListener(event.Listener):
-    def __init__(self, sink: Compilations):
-        self.sink = sink
-        self.lock = threading.Lock()
+    def __init__(self, callback: Callable[[str], None]):
+        self.callback = callback
 
     def on_start(self, ev):
         pass
 
     def on_end(self, ev):
         fn = ev.data["dispatcher"].py_func
-        with self.lock:
-            self.sink.functions.append(f"{fn.__module__}.{fn.__qualname__}")
+        self.callback(f"{fn.__module__}.{fn.__qualname__}")
 
 
 @contextlib.contextmanager
 def counting_compilations() -> Iterator[Compilations]:
     """Count the functions numba compiles (not those it loads from the cache) inside the block."""
     seen = Compilations()
-    with event.install_listener("numba:compile", _CompileListener(seen)):
+    lock = threading.Lock()
+
+    def add(name: str) -> None:
+        with lock:
+            seen.functions.append(name)
+
+    with event.install_listener("numba:compile", _CompileListener(add)):
         yield seen
+
+
+def on_every_compilation(callback: Callable[[str], None]) -> Callable[[], None]:
+    """Call ``callback(qualified name)`` after each function numba compiles from now on (in any
+    thread; not for those loaded from the cache). Returns the function that stops it."""
+    listener = _CompileListener(callback)
+    event.register("numba:compile", listener)
+    return lambda: event.unregister("numba:compile", listener)

@@ -99,6 +99,9 @@ def test_demo_closed_loop_arrives_on_time_with_less_energy_and_the_display_follo
     # on failure, the replanner's line per installed plan says where the energy went
     plans = [line for line in err.splitlines() if "[replanner]" in line][-40:]
     assert summary["net_energy_kwh"] < summary["baseline_energy_kwh"], (summary, plans)
+    # the set-up compiled every variant: the replanner only loaded them, and compiled nothing later
+    assert "[replanner]: ready in" in err and "(all loaded from the cache)" in err, err[-3000:]
+    assert "after ready" not in err, [line for line in err.splitlines() if "after ready" in line]
     # what the first plan promised, against the same baseline, and what the execution lost of it
     assert 0.0 < summary["planned_energy_kwh"] < summary["baseline_energy_kwh"], summary
     assert summary["execution_loss_pct"] == pytest.approx(summary["planned_saving_pct"] - summary["saving_pct"])

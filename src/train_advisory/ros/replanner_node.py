@@ -27,6 +27,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from train_advisory_msgs.msg import Advice, AdvisoryPlan, EnergyMeter, Journey, TrainState, WindProfile
 
+from train_advisory._jit import on_every_compilation
 from train_advisory.errors import InputError
 from train_advisory.io import resources as bundled
 from train_advisory.model.line import Chainage, Direction, SpeedRestriction
@@ -124,6 +125,8 @@ class ReplannerNode(Node):
                                                             numba.config.NUMBA_NUM_THREADS)),))
         # the worker's first job: load (or compile) the engine before any plan is decided
         self.job: Future | None = self.pool.submit(self.prepare)   # the job in flight (timers' group only)
+        self.late_compilations = 0      # functions numba compiled after prepare() (0: the warm-up covers all)
+        self.stop_watching = lambda: None
         self.publishing = threading.Lock()   # a plan is taken and published in one go: the latched
         # topic's last message is the session's latest plan, never an older snapshot
 
@@ -196,7 +199,13 @@ class ReplannerNode(Node):
             return
         how = "all loaded from the cache" if report.compiled == 0 else f"{report.compiled} functions compiled"
         self.get_logger().info(f"ready in {report.seconds:.1f} s ({how})")
+        # from now on a compilation is a variant the warm-up missed: a replan that paid for it
+        self.stop_watching = on_every_compilation(self.compiled_after_ready)
         self.publish_diagnostics()
+
+    def compiled_after_ready(self, name: str):
+        self.late_compilations += 1
+        self.get_logger().warning(f"compiled {name} after ready: planning/warm_up.py misses this variant")
 
     def now_s(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
@@ -294,12 +303,14 @@ class ReplannerNode(Node):
         d = DiagnosticStatus(level=DIAGNOSTIC_LEVEL[snap.level], name="train_advisory/replanner",
                              message=snap.message, hardware_id="das")
         d.values = [KeyValue(key=k, value=v) for k, v in snap.values.items()]
+        d.values.append(KeyValue(key="compiled_after_ready", value=str(self.late_compilations)))
         arr = DiagnosticArray()
         arr.header.stamp = to_stamp(now)
         arr.status = [d]
         self.pub_diag.publish(arr)
 
     def destroy_node(self):
+        self.stop_watching()
         self.pool.shutdown(wait=False, cancel_futures=True)
         return super().destroy_node()
 
