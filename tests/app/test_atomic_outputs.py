@@ -5,6 +5,7 @@ temporary file; every output writer of the package goes through io/atomic.py."""
 from __future__ import annotations
 
 import ast
+import re
 import subprocess
 import sys
 import textwrap
@@ -109,6 +110,10 @@ def test_a_write_that_fails_half_way_leaves_the_previous_file(tmp_path, case):
     proc = subprocess.run([sys.executable, str(script), case, str(out), str(limit)], capture_output=True, text=True,
                           timeout=300)
     assert proc.returncode != 0 and "File too large" in proc.stderr, proc.stderr[-3000:]
+    # the error names the file meant (in ``out``), not the temporary one, and the cause
+    last = proc.stderr.strip().splitlines()[-1]
+    m = re.fullmatch(r"train_advisory\.errors\.OutputError: cannot write (\S+): File too large", last)
+    assert m and Path(m.group(1)).parent == out and not Path(m.group(1)).name.startswith("."), last
     names = sorted(p.name for p in out.iterdir())
     expected = sorted(set(before) | ({"report.json"} if case == "report.json+calibrated_train.yaml" else set()))
     assert names == expected, names   # no temporary file, no staging folder, nothing half-written

@@ -13,7 +13,8 @@ The new content goes to a temporary file in the target's folder (``.<stem>.<rand
 hidden, same file system, the suffix kept so that savefig picks the format), is flushed and
 fsynced, gets the permissions a plain ``open`` would give it, and is renamed over the target with
 ``os.replace``; then the folder is fsynced. On any error the temporary file is removed, the target
-left as it was, and the error raised.
+left as it was, and the error raised: an ``OSError`` of the writing (full disk, file-size limit,
+permission, I/O error) as an :class:`~train_advisory.errors.OutputError` naming the target.
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
+
+from train_advisory.errors import OutputError
 
 
 def _umask() -> int:
@@ -91,7 +94,10 @@ def atomic_open(path: str | Path, mode: str = "w", encoding: str | None = "utf-8
         raise ValueError(f"atomic_open writes whole files: mode 'w' or 'wb', not {mode!r}")
     target = Path(path)
     tmp = temp_name(target)
-    fh = open(tmp, "xb" if mode == "wb" else "x", encoding=None if mode == "wb" else encoding)
+    try:
+        fh = open(tmp, "xb" if mode == "wb" else "x", encoding=None if mode == "wb" else encoding)
+    except OSError as exc:
+        raise OutputError(target, exc) from exc
     try:
         with fh:
             yield fh
@@ -99,6 +105,12 @@ def atomic_open(path: str | Path, mode: str = "w", encoding: str | None = "utf-8
             os.fsync(fh.fileno())
         os.chmod(tmp, _FILE_MODE)
         os.replace(tmp, target)
+    except OutputError:
+        _remove(tmp)
+        raise
+    except OSError as exc:
+        _remove(tmp)
+        raise OutputError(target, exc) from exc
     except BaseException:
         _remove(tmp)
         raise
@@ -125,9 +137,24 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         yield tmp
         if tmp.exists():
             _commit(tmp, target)
+    except OutputError:
+        _remove(tmp)
+        raise
+    except OSError as exc:
+        _remove(tmp)
+        raise OutputError(target, exc) from exc
     except BaseException:
         _remove(tmp)
         raise
+
+
+def _failed_name(stage: Path, exc: OSError) -> str:
+    """The staged file a write error was about: the error's own file name, else (a failed write()
+    names none) the staged file written last."""
+    if isinstance(exc.filename, (str, os.PathLike)) and Path(exc.filename).parent == stage:
+        return Path(exc.filename).name
+    files = [p for p in stage.iterdir() if p.is_file()]
+    return max(files, key=lambda p: p.stat().st_mtime_ns).name if files else ""
 
 
 @contextlib.contextmanager
@@ -136,7 +163,10 @@ def atomic_files(folder: str | Path) -> Iterator[Path]:
     written into it replaces the file of the same name in ``folder`` (each one atomically); on an
     error none does. The staging folder is removed either way."""
     out = Path(folder)
-    stage = Path(tempfile.mkdtemp(prefix=".staging-", dir=out))
+    try:
+        stage = Path(tempfile.mkdtemp(prefix=".staging-", dir=out))
+    except OSError as exc:
+        raise OutputError(out, exc) from exc
     try:
         yield stage
         for item in sorted(stage.iterdir()):
@@ -147,5 +177,9 @@ def atomic_files(folder: str | Path) -> Iterator[Path]:
             if item.is_file():
                 os.replace(item, out / item.name)
         _fsync_dir(out)
+    except OutputError:
+        raise
+    except OSError as exc:   # the file meant: the staged one's name in ``out``
+        raise OutputError(out / _failed_name(stage, exc) if stage.is_dir() else out, exc) from exc
     finally:
         shutil.rmtree(stage, ignore_errors=True)

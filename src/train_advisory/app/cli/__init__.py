@@ -1,7 +1,9 @@
 """Command line: ``train-advisory <command>``, one module per command; each only translates
 arguments and files to core calls and results to files and text.
 
-Bad input (an :class:`~train_advisory.errors.InputError`) is one line on stderr and exit status 2.
+Bad input (an :class:`~train_advisory.errors.InputError`) and an output that could not be written
+(an :class:`~train_advisory.errors.OutputError`: full disk, file-size limit, permission, I/O
+error; the previous file is left as it was) are one line on stderr and exit status 2.
 """
 
 from __future__ import annotations
@@ -10,7 +12,7 @@ import argparse
 import sys
 
 from train_advisory.app.cli import bag_reindex, calibrate, demo, optimize, simulate, stack
-from train_advisory.errors import InputError
+from train_advisory.errors import InputError, OutputError
 
 COMMANDS = (simulate, optimize, stack, calibrate, demo, bag_reindex)
 
@@ -27,7 +29,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except InputError as exc:
+    except (InputError, OutputError) as exc:
         print(f"train-advisory: error: {exc}", file=sys.stderr)
         return 2
 

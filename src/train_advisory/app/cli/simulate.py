@@ -102,7 +102,6 @@ def write_trajectory_csv(path: str, traj: Trajectory, sim: Simulator) -> None:
     chainage_m = np.asarray(sim.line.chainage.chainage_m(traj.position_m), dtype=float)
     columns = (traj.t_s, chainage_m, traj.speed_mps, traj.accel_mps2, traj.u, traj.power_w, traj.consumed_j,
                traj.regenerated_j, limit)
-    try:
-        write_csv(path, TRAJECTORY_CSV_COLUMNS, zip(*(c.tolist() for c in columns)))
-    except OSError as exc:   # e.g. no permission, a full disk: the file is left as it was
-        raise InputError("--csv", None, f"cannot write {path}: {exc.strerror or exc}") from exc
+    # a write error (no permission, a full disk) is an OutputError naming the file: one line, exit 2,
+    # the file left as it was
+    write_csv(path, TRAJECTORY_CSV_COLUMNS, zip(*(c.tolist() for c in columns)))
