@@ -1,4 +1,4 @@
-"""The README and the pages under docs/: every relative link resolves, to a file that exists and, for
+"""The README, the changelog and the pages under docs/: every relative link resolves, to a file that exists and, for
 a ``#fragment``, to a heading of that file (GitHub's anchors)."""
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), ROOT / "config" / "README.md",
-         ROOT / "bags" / "README.md"]
+PAGES = [ROOT / "README.md", ROOT / "CHANGELOG.md", *sorted((ROOT / "docs").glob("*.md")),
+         ROOT / "config" / "README.md", ROOT / "bags" / "README.md"]
 LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)\)")
 FENCE = re.compile(r"^```.*?^```", re.S | re.M)
 
