@@ -123,8 +123,7 @@ class ReplannerNode(Node):
                                        initializer=numba.set_num_threads,
                                        initargs=(max(1, min(int(self.p["worker_threads"]),
                                                             numba.config.NUMBA_NUM_THREADS)),))
-        # the worker's first job: load (or compile) the engine before any plan is decided
-        self.job: Future | None = self.pool.submit(self.prepare)   # the job in flight (timers' group only)
+        self.job: Future | None = None   # the job in flight (only the timers' group touches it)
         self.late_compilations = 0      # functions numba compiled after prepare() (0: the warm-up covers all)
         self.stop_watching = lambda: None
         self.publishing = threading.Lock()   # a plan is taken and published in one go: the latched
@@ -147,6 +146,9 @@ class ReplannerNode(Node):
         self.create_timer(1.0, self.publish_diagnostics, callback_group=timers, clock=wall)
         self.get_logger().info(f"replanning {journey.journey_id}: {route.origin_chainage_m:g} -> "
                                f"{route.destination_chainage_m:g} m, arrival at {target.arrival_s:g} s")
+        # the worker's first job, once the node is whole: load (or compile) the engine; until it is
+        # done the session decides no replan (the timers find it busy, then not ready)
+        self.job = self.pool.submit(self.prepare)
 
     # -- inputs -----------------------------------------------------------------------------------
     def on_state(self, msg: TrainState):
