@@ -12,7 +12,7 @@ per signature and marks it ``alwaysinline`` (numba's ``forceinline``), and LLVM 
 every caller when the caller's module is optimised. numba's own ``inline="always"`` inlines at
 numba's IR level and types the caller again with every copy: the engine's driver loops took
 6 minutes each to compile that way (40 minutes for all variants, 6.6 GB resident), for the same
-machine code (README, "Compile time").
+machine code (docs/performance.md, "Compile time").
 
 **Every flag is explicit.** A numba function compiled for a caller inherits the caller's unset
 flags (fast-math, inlining) and keeps them for every later caller of the same signature, in the

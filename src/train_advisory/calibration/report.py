@@ -47,7 +47,7 @@ from train_advisory.model.train import Train
 from train_advisory.units import J_PER_KWH
 
 MODELS = ("nominal", "calibrated", "with_effects")
-# residuals.csv, one row per run (see README "Using it")
+# residuals.csv, one row per run (see docs/usage.md)
 SETS = ("identification", "validation", "extrapolation")
 RESIDUALS_CSV_COLUMNS = ("run_id", "set", "measured_energy_kwh", *(f"{m}_energy_kwh" for m in MODELS),
                          *(f"{m}_error_pct" for m in MODELS))

@@ -28,7 +28,7 @@ from train_advisory.planning.problem import JourneyProblem, Residuals
 from train_advisory.sim.simulator import Trajectory
 from train_advisory.units import J_PER_KWH
 
-# plan.csv, one row per segment (see README "Using it")
+# plan.csv, one row per segment (see docs/usage.md)
 PLAN_CSV_COLUMNS = ("leg", "start_m", "end_m", "u", "phase", "entry_speed_mps", "exit_speed_mps",
                     "entry_time_s", "exit_time_s", "net_energy_j")
 

@@ -2,7 +2,7 @@
 
 CMA-ES gives no certificate, so its plan is checked against this solver. It shares **no code
 with the engine**: the model is written here again from the paper's equations (Nespoulous et
-al. 2021, eqs. 1-11) and the project's choices (README *The model*), from the plain data of the
+al. 2021, eqs. 1-11) and the project's choices (docs/model.md), from the plain data of the
 line, the train and the wind — no import of ``sim/``, ``model/forces.py``, ``model/energy.py``,
 ``model/track_profile.py`` or of any module that reaches them (``tests/test_architecture.py``
 walks the import graph). What it re-implements:
@@ -63,7 +63,7 @@ segment before it (power, hold, coast, brake) and how many segments of that kind
   lets ``max_short_share`` of the phases be short, and, below the limit, than the phase's real
   duration: the answer is optimal over a slightly smaller set (its price is not estimated by
   refinement; on the journeys measured the answer costs no more than the free optimum to within
-  the grid error, README *Optimiser*);
+  the grid error, docs/optimiser.md);
 - **a price per change of kind** ``mu`` (J; the Lagrangian relaxation of the changes-per-minute
   constraint, a jerk penalty): the DP minimises ``E + lambda T + mu N``. ``mu`` = 0 first (the
   phase minimum alone may be enough); else, from the coarser grid's price (halved or doubled) or

@@ -20,7 +20,7 @@ arrays, byte arrays as byte strings: :func:`msg_json.to_cbor_values`); ``"cbor-r
 player subscribes with) sends ``{"secs", "nsecs", "bytes"}`` with the serialised CDR message as
 ``msg``; ``"none"`` (the default) is JSON text; any other value is a status error.
 
-Who may connect (the threat model is in the README): a browser sends an ``Origin``; only the
+Who may connect (the threat model: docs/faults.md): a browser sends an ``Origin``; only the
 bridge's own origin (``http://`` + the Host it was reached by: the driver display) and the
 ``allowed_origins`` are accepted, any other page (``http://evil.example``, ``null``, ``file://``)
 gets HTTP 403. The ``Host`` must name this machine (127.0.0.1, localhost, ::1, the bound address,

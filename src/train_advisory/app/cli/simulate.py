@@ -24,7 +24,7 @@ from train_advisory.sim import simulator
 from train_advisory.sim.simulator import Simulator, Trajectory
 from train_advisory.units import mps_to_kmh
 
-# --csv FILE, one row per recorded step (see README "Using it")
+# --csv FILE, one row per recorded step (see docs/usage.md)
 TRAJECTORY_CSV_COLUMNS = ("t_s", "position_m", "speed_mps", "accel_mps2", "u", "power_w", "consumed_j",
                           "regenerated_j", "speed_limit_mps")
 
