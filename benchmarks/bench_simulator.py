@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import resource
 import statistics
@@ -104,8 +105,6 @@ def per_segment_command(traj, start_m, end_m) -> np.ndarray:
 
 def compile_from_nothing() -> dict:
     """Every variant compiled in a fresh process on an empty cache (the set-up's compile step)."""
-    import os
-
     with tempfile.TemporaryDirectory(prefix="numba-cache-") as cache:
         t0 = time.perf_counter()
         done = subprocess.run([sys.executable, str(WARM_UP), "--json"], env={**os.environ, "NUMBA_CACHE_DIR": cache},

@@ -26,7 +26,7 @@ import numpy as np
 from train_advisory._jit import counting_compilations
 from train_advisory.calibration.inverse import N_OUT, net_energy_at, reconstruct
 from train_advisory.io import resources
-from train_advisory.planning.warm_up import VariantTime, warm_up
+from train_advisory.planning.warm_up import VariantTime, WarmUpReport, warm_up
 from train_advisory.sim.simulator import Simulator
 
 
@@ -54,8 +54,7 @@ def one_variant(label: str) -> dict:
     sim = Simulator(route.line, each)
     # the reference's compiled code does not depend on the train's effects: once is enough
     result = warm_up(sim, route.origin_m, reference=label == "nominal")
-    return {v.name: {"seconds": round(v.seconds, 2), "compiled_functions": v.compiled}
-            for v in (*result.variants, calibration_variants(sim))}
+    return WarmUpReport((*result.variants, calibration_variants(sim))).as_dict()["variants"]
 
 
 def main() -> int:

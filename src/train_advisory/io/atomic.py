@@ -24,7 +24,7 @@ import os
 import secrets
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO
 
@@ -87,6 +87,18 @@ def _commit(tmp: Path, target: Path) -> None:
 
 
 @contextlib.contextmanager
+def _writing(target: Path | Callable[[OSError], Path]) -> Iterator[None]:
+    """An ``OSError`` of the writing inside the block, raised as an :class:`OutputError` naming
+    ``target`` (or the path ``target(error)`` gives)."""
+    try:
+        yield
+    except OutputError:
+        raise
+    except OSError as exc:
+        raise OutputError(target(exc) if callable(target) else target, exc) from exc
+
+
+@contextlib.contextmanager
 def atomic_open(path: str | Path, mode: str = "w", encoding: str | None = "utf-8") -> Iterator[IO]:
     """A new file object whose content replaces ``path`` when the block ends without an error
     (``mode``: ``"w"`` or ``"wb"``)."""
@@ -94,23 +106,16 @@ def atomic_open(path: str | Path, mode: str = "w", encoding: str | None = "utf-8
         raise ValueError(f"atomic_open writes whole files: mode 'w' or 'wb', not {mode!r}")
     target = Path(path)
     tmp = temp_name(target)
-    try:
+    with _writing(target):
         fh = open(tmp, "xb" if mode == "wb" else "x", encoding=None if mode == "wb" else encoding)
-    except OSError as exc:
-        raise OutputError(target, exc) from exc
     try:
-        with fh:
-            yield fh
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, _FILE_MODE)
-        os.replace(tmp, target)
-    except OutputError:
-        _remove(tmp)
-        raise
-    except OSError as exc:
-        _remove(tmp)
-        raise OutputError(target, exc) from exc
+        with _writing(target):
+            with fh:
+                yield fh
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.chmod(tmp, _FILE_MODE)
+            os.replace(tmp, target)
     except BaseException:
         _remove(tmp)
         raise
@@ -134,15 +139,10 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     target = Path(path)
     tmp = temp_name(target)
     try:
-        yield tmp
-        if tmp.exists():
-            _commit(tmp, target)
-    except OutputError:
-        _remove(tmp)
-        raise
-    except OSError as exc:
-        _remove(tmp)
-        raise OutputError(target, exc) from exc
+        with _writing(target):
+            yield tmp
+            if tmp.exists():
+                _commit(tmp, target)
     except BaseException:
         _remove(tmp)
         raise
@@ -163,23 +163,18 @@ def atomic_files(folder: str | Path) -> Iterator[Path]:
     written into it replaces the file of the same name in ``folder`` (each one atomically); on an
     error none does. The staging folder is removed either way."""
     out = Path(folder)
-    try:
+    with _writing(out):
         stage = Path(tempfile.mkdtemp(prefix=".staging-", dir=out))
-    except OSError as exc:
-        raise OutputError(out, exc) from exc
-    try:
-        yield stage
-        for item in sorted(stage.iterdir()):
-            if item.is_file():
-                _fsync_file(item)
-                os.chmod(item, _FILE_MODE)
-        for item in sorted(stage.iterdir()):
-            if item.is_file():
-                os.replace(item, out / item.name)
-        _fsync_dir(out)
-    except OutputError:
-        raise
-    except OSError as exc:   # the file meant: the staged one's name in ``out``
-        raise OutputError(out / _failed_name(stage, exc) if stage.is_dir() else out, exc) from exc
+    try:   # the file meant by an error: the staged one's name in ``out``
+        with _writing(lambda exc: (out / _failed_name(stage, exc)) if stage.is_dir() else out):
+            yield stage
+            for item in sorted(stage.iterdir()):
+                if item.is_file():
+                    _fsync_file(item)
+                    os.chmod(item, _FILE_MODE)
+            for item in sorted(stage.iterdir()):
+                if item.is_file():
+                    os.replace(item, out / item.name)
+            _fsync_dir(out)
     finally:
         shutil.rmtree(stage, ignore_errors=True)
