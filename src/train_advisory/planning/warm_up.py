@@ -62,6 +62,14 @@ class WarmUpReport:
                              for v in self.variants}}
 
 
+def warm_up_stepper(sim: Simulator, origin_m: float) -> None:
+    """The stepper of Python-side drivers (:meth:`Simulator.advance`) and the capacity functions a
+    simulated driver's stop uses: what the simulated train needs before its clock starts."""
+    sim.advance(sim.new_state(origin_m), 0.5, 1.0)
+    kernel.traction_capacity_n(sim.params, sim.effects, 10.0)
+    kernel.ebrake_capacity_n(sim.params, 10.0)
+
+
 def warm_up(sim: Simulator, origin_m: float | None = None, *, reference: bool = True,
             progress: Callable[[VariantTime], None] | None = None) -> WarmUpReport:
     """Drive every compiled variant a plan on ``sim``'s train uses: the speed-target tracker and
@@ -103,16 +111,11 @@ def warm_up(sim: Simulator, origin_m: float | None = None, *, reference: bool = 
             sim.run_batch(u, segment_start_m=problem.segment_origin_m, segment_length_m=problem.segment_length_m,
                           start_m=origin, stop_at_m=stop, time_limit_s=2.0 * state["run"].running_time_s)
 
-    def stepper():
-        sim.advance(sim.new_state(origin), 0.5, 1.0)
-        kernel.traction_capacity_n(sim.params, sim.effects, 10.0)
-        kernel.ebrake_capacity_n(sim.params, 10.0)
-
     variant("speed_target_run", tracker)
     variant("feasible_start", start)
     variant("segment_run", segments)
     variant("batch_runs", batches)
-    variant("advance", stepper)
+    variant("advance", lambda: warm_up_stepper(sim, origin))
     if reference:
         variant("reference_dp", lambda: solve_reference(state["problem"], GRIDS["coarse"]))
         variant("reference_dp_rule", lambda: solve_reference(state["problem"], GRIDS["coarse"],

@@ -21,6 +21,7 @@ from train_advisory_msgs.msg import Advice, EnergyMeter, TrainState
 
 from train_advisory.io import resources as bundled
 from train_advisory.io.wind_file import load_wind
+from train_advisory.planning.warm_up import warm_up_stepper
 from train_advisory.ros.common import (
     STREAM,
     TOPIC_ADVICE,
@@ -72,9 +73,7 @@ class SimulatedTrainNode(Node):
         self.scheduled_s = journey.scheduled_running_time_s
         # the engine's stepper and the stopping driver's capacities, loaded (or compiled) before the
         # clock can start: a compilation must never hold up a step of a running train
-        self.sim.advance(self.sim.new_state(self.origin_m), 0.0, self.sim.dt_s)
-        kernel.traction_capacity_n(self.sim.params, self.sim.effects, 10.0)
-        kernel.ebrake_capacity_n(self.sim.params, 10.0)
+        warm_up_stepper(self.sim, self.origin_m)
         self.x = self.sim.new_state(self.origin_m)
         self.t = 0.0
         self.u = 0.0
