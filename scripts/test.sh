@@ -8,10 +8,15 @@ stage_start=$SECONDS
 stage() { echo "[test] stage $1: $((SECONDS - stage_start)) s" >&2; stage_start=$SECONDS; }
 bash "$ROOT/scripts/setup.sh"
 stage "set-up and compile"
-# The driver-display tests drive Debian's headless Chromium; installed when missing and root.
-if ! command -v chromium >/dev/null && [[ $(id -u) == 0 ]] && command -v apt-get >/dev/null; then
-  echo "[test] installing chromium from Debian (driver display tests)" >&2
-  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium >/dev/null
+# The driver-display tests drive Debian's headless Chromium, the system-clock fault test steps a
+# node's clock with libfaketime; installed when missing and root.
+missing=()
+command -v chromium >/dev/null || missing+=(chromium)
+compgen -G "/usr/lib/*/faketime/libfaketime.so.1" >/dev/null || missing+=(libfaketime)
+if (( ${#missing[@]} )) && [[ $(id -u) == 0 ]] && command -v apt-get >/dev/null; then
+  echo "[test] installing ${missing[*]} from Debian (driver display and clock fault tests)" >&2
+  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+    "${missing[@]}" >/dev/null
 fi
 # DDS discovery stays on this machine, in tests and CI alike; tests pick their own ROS_DOMAIN_IDs.
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST

@@ -14,6 +14,7 @@ from train_advisory.onboard import replan as replan_module
 from train_advisory.onboard.advice import DriftThresholds
 from train_advisory.onboard.replan import ReplanResult
 from train_advisory.onboard.session import (
+    ClockJump,
     DiagnosticLevel,
     InputKind,
     JourneyTarget,
@@ -682,3 +683,57 @@ def test_a_restriction_is_taken_even_when_the_schedule_can_no_longer_be_kept(bun
     other = dataclasses.replace(slow, journey_id="other")
     verdict = session.receive_journey(other)
     assert not verdict.accepted and "under the minimum running time" in verdict.reason
+
+
+# -- clock faults ---------------------------------------------------------------------------------
+def test_a_clock_jump_drops_the_sample_and_the_replan_in_flight_and_a_replan_on_the_new_clock_is_due(bundled, plans):
+    session = with_plan(bundled, plans)
+    on_plan(session, plans["good"], 55_000.0)
+    in_flight = session.next_replan(1e6).request          # the period has passed: a warm replan
+    assert in_flight is not None and in_flight.previous is plans["good"]
+    session.clock_jumped(ClockJump(-3600.0, 12.0, "/clock"))
+    assert session.sample is None and session.status is PlanStatus.DEGRADED
+    assert session.reason.startswith("/clock jumped back by 3600.0 s (to 12.0 s): replanning on the new clock")
+    snap = session.diagnostics(12.0)
+    assert snap.level is DiagnosticLevel.WARN and snap.values["clock_jumps"] == "1"
+    assert "jumped back by 3600.0 s" in snap.message and "jumped back" in snap.values["last_clock_jump"]
+    # the replan decided before the jump is made from a state on the old clock: never installed
+    outcome = session.install(in_flight, result(PlanStatus.OK, plans["longer"]))
+    assert outcome.kind is ReplanOutcomeKind.DROPPED and "clock jumped" in outcome.reason
+    assert session.plan is plans["good"]
+    assert session.next_replan(12.0).reason is ReplanReason.NO_STATE
+    # the first state on the new clock is taken, although it is stamped before the last one
+    assert session.receive_state(55_000.0, 50.0, 12.0, clock_s=12.0).accepted
+    fresh = session.next_replan(12.5).request
+    assert fresh is not None and fresh.reason is ReplanReason.CLOCK and fresh.previous is plans["good"]
+    assert fresh.sample.time_s == 12.0 and fresh.clock_epoch == 1
+    assert session.install(fresh, result(PlanStatus.OK, plans["longer"])).installed
+    assert session.status is PlanStatus.OK and session.next_replan(13.0).reason is not ReplanReason.CLOCK
+    snap = session.diagnostics(13.0)
+    assert "jumped" not in snap.message and snap.values["clock_jumps"] == "1"
+
+
+def test_a_failed_replan_from_before_a_clock_jump_changes_nothing(bundled, plans):
+    session = with_plan(bundled, plans)
+    on_plan(session, plans["good"], 55_000.0)
+    in_flight = session.next_replan(1e6).request
+    session.clock_jumped(ClockJump(3600.0, 5000.0, "the system clock"))
+    outcome = session.fail(in_flight, "replan failed: boom")
+    assert outcome.kind is ReplanOutcomeKind.DROPPED and session.plan is plans["good"]
+    assert "forward by 3600.0 s" in session.reason
+
+
+def test_a_state_stamped_ahead_of_the_clock_is_rejected(bundled):
+    session = session_on(bundled["sim"])
+    assert session.receive_state(JOURNEY.origin_m, 0.0, 102.9, clock_s=100.0).accepted   # within stale_after_s
+    verdict = session.receive_state(JOURNEY.origin_m, 0.0, 3700.0, clock_s=100.0)
+    assert not verdict.accepted and "3600.0 s ahead of the clock" in verdict.reason
+    assert session.sample.time_s == 102.9 and session.rejections(InputKind.STATE).count == 1
+
+
+def test_a_train_past_its_scheduled_arrival_gets_the_fastest_plan_not_a_failure(bundled):
+    session = session_on(bundled["sim"])
+    session.receive_state(55_000.0, 40.0, JOURNEY.arrival_s + 600.0)   # held (or its clock jumped) past arrival
+    outcome = session.run_replan(first_request(session, JOURNEY.arrival_s + 600.0))
+    assert outcome.installed and session.status is PlanStatus.INFEASIBLE, outcome
+    assert session.plan.start_time_s == JOURNEY.arrival_s + 600.0 and "cannot arrive" in session.reason

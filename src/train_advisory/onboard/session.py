@@ -51,7 +51,7 @@ from train_advisory.planning.warm_up import WarmUpReport, warm_up
 from train_advisory.sim.simulator import Simulator
 
 __all__ = [
-    "AdviceOutput", "DiagnosticLevel", "DiagnosticsSnapshot", "InputKind", "InputVerdict", "JourneyTarget",
+    "AdviceOutput", "ClockJump", "DiagnosticLevel", "DiagnosticsSnapshot", "InputKind", "InputVerdict", "JourneyTarget",
     "PlanOutput", "PlanStatus", "RejectionTally", "ReplanDecision", "ReplanOutcome", "ReplanOutcomeKind",
     "ReplanReason", "ReplanRequest", "ReplanSession", "SessionSettings", "TrainSample", "first_plan_valid",
     "plan_acceptable", "replan_start_time_s",
@@ -158,6 +158,7 @@ class ReplanReason(StrEnum):
     NO_PLAN = "no plan"        # due: there is no plan (first plan, or a new journey)
     PERIOD = "period"          # due: the replan period has passed (or the wind forecast changed)
     DRIFT = "drift"            # due: the train is off the plan's time or speed
+    CLOCK = "clock jump"       # due: the clock jumped; a plan from the first state on the new clock
     PREPARING = "preparing"    # not due: the engine's compiled code is still being prepared
     NO_STATE = "no state"      # not due: no train sample yet
     ARRIVING = "arriving"      # not due: the plan's last segment brings the train to the stop
@@ -175,6 +176,7 @@ class ReplanRequest:
     journey: JourneyTarget
     sim: Simulator = field(repr=False)
     journey_generation: int = 0
+    clock_epoch: int = 0       # the session's clock epoch when decided (a clock jump starts a new one)
 
 
 @dataclass(frozen=True)
@@ -187,10 +189,25 @@ class ReplanDecision:
         return self.request is not None
 
 
+@dataclass(frozen=True)
+class ClockJump:
+    """The clock the journey's times are on moved by ``delta_s`` (+ forward, - back) in one step,
+    to ``now_s``: a bag replayed in a loop, a simulation restarted, an NTP step of the system
+    clock. ``clock`` names which clock."""
+
+    delta_s: float
+    now_s: float
+    clock: str = "the clock"
+
+    def describe(self) -> str:
+        way = "forward" if self.delta_s > 0 else "back"
+        return f"{self.clock} jumped {way} by {abs(self.delta_s):.1f} s (to {self.now_s:.1f} s)"
+
+
 class ReplanOutcomeKind(StrEnum):
     INSTALLED = "installed"    # the result's plan is the session's plan now (with its journey)
     DEGRADED = "degraded"      # no plan installed; the last valid plan (if any) is kept, marked degraded
-    DROPPED = "dropped"        # the journey changed while the replan ran; its result was discarded
+    DROPPED = "dropped"        # the journey or the clock changed while the replan ran; result discarded
     JOURNEY_REJECTED = "journey rejected"   # a pending journey's first plan failed: journey and plan kept
 
 
@@ -321,6 +338,10 @@ class ReplanSession:
         self._last_replan_wall_s = 0.0
         self._replans = {PlanStatus.OK: 0, PlanStatus.DEGRADED: 0, PlanStatus.INFEASIBLE: 0}
         self._rejections = {kind: RejectionTally() for kind in InputKind}
+        self._clock_epoch = 0            # +1 at each clock jump: a replan decided before one is dropped
+        self._clock_jumps = 0
+        self._last_clock_jump: ClockJump | None = None
+        self._fresh_plan_due = False     # after a clock jump until a plan on the new clock is installed
 
     # -- start-up -------------------------------------------------------------------------------
     def prepare(self) -> WarmUpReport:
@@ -442,9 +463,11 @@ class ReplanSession:
         return InputVerdict(False, why)
 
     def receive_state(self, position_m: float, speed_mps: float, time_s: float,
-                      received_monotonic_s: float | None = None) -> InputVerdict:
+                      received_monotonic_s: float | None = None, *, clock_s: float | None = None) -> InputVerdict:
         """A train state: finite, not moving backwards, on the line, not back in time, not jumping
-        back by more than ``max_position_jump_back_m``."""
+        back by more than ``max_position_jump_back_m``; with ``clock_s`` (the clock now), not stamped
+        more than ``stale_after_s`` ahead of it (a state from before a clock jump back, or from a
+        source whose clock runs ahead, would otherwise hold off every later state)."""
         s, v, t = float(position_m), float(speed_mps), float(time_s)
         with self._lock:
             length = self._sim.line.length_m
@@ -452,6 +475,9 @@ class ReplanSession:
                 return self._reject(InputKind.STATE, "position_m or speed_mps is not finite")
             if not math.isfinite(t):
                 return self._reject(InputKind.STATE, "the time stamp is not finite")
+            if clock_s is not None and t > clock_s + self.settings.stale_after_s:
+                return self._reject(InputKind.STATE, f"header.stamp {t:.3f} s is {t - clock_s:.1f} s ahead of the "
+                                                     f"clock ({clock_s:.3f} s)")
             if v < 0.0:
                 return self._reject(InputKind.STATE, f"speed_mps {v:g} is negative")
             if not 0.0 <= s <= length:
@@ -467,6 +493,23 @@ class ReplanSession:
             received = self._monotonic() if received_monotonic_s is None else float(received_monotonic_s)
             self._sample = TrainSample(s, v, t, received)
         return InputVerdict(True)
+
+    def clock_jumped(self, jump: ClockJump) -> None:
+        """The clock jumped (:class:`ClockJump`): what was stamped on the old clock no longer
+        counts. The train sample is dropped (the next state on the new clock is taken), a replan
+        decided before the jump is dropped when it ends, the plan is kept but marked degraded, and
+        a replan is due with the first state on the new clock (warm-started from the plan's command,
+        which is by position; its times are the old clock's). Counted and said in the diagnostics."""
+        with self._lock:
+            self._clock_epoch += 1
+            self._clock_jumps += 1
+            self._last_clock_jump = jump
+            self._sample = None
+            self._last_replan_clock_s = -math.inf
+            self._fresh_plan_due = True
+            if self._plan is not None:
+                self._set_plan_status(PlanStatus.DEGRADED, f"{jump.describe()}: replanning on the new clock; "
+                                                           "the plan shown was made before")
 
     def receive_energy(self, consumed_j: float, regenerated_j: float) -> InputVerdict:
         with self._lock:
@@ -646,11 +689,15 @@ class ReplanSession:
                     self._last_replan_clock_s = now_s
                     return ReplanDecision(ReplanReason.NO_PLAN, ReplanRequest(
                         ReplanReason.NO_PLAN, sample, None, pending.journey,
-                        self._sim_for_locked(pending.journey.restrictions), pending.token))
+                        self._sim_for_locked(pending.journey.restrictions), pending.token, self._clock_epoch))
             if sample.position_m >= self._journey.destination_m - self.settings.arriving_within_m:
                 return ReplanDecision(ReplanReason.ARRIVING)
             if plan is None:
                 reason = ReplanReason.NO_PLAN
+            elif self._fresh_plan_due:
+                # the plan's command by position still holds; its times are on the old clock: a
+                # warm replan from the state on the new clock (in the replan budget: the clock runs)
+                reason = ReplanReason.CLOCK
             elif now_s - self._last_replan_clock_s >= self.settings.replan_period_s:
                 reason = ReplanReason.PERIOD
             elif advisor.drifted(plan, sample.position_m, sample.speed_mps, sample.time_s, self.settings.drift):
@@ -662,14 +709,17 @@ class ReplanSession:
             self._last_replan_clock_s = now_s
             return ReplanDecision(reason, ReplanRequest(reason, sample, plan, self._journey,
                                                         self._sim_for_locked(self._journey.restrictions),
-                                                        self._journey_generation))
+                                                        self._journey_generation, self._clock_epoch))
 
     def problem_for(self, request: ReplanRequest) -> JourneyProblem:
-        """The rest of the journey from the request's sample, on the journey's segment grid."""
+        """The rest of the journey from the request's sample, on the journey's segment grid. A
+        train already past its scheduled arrival (held, or its clock jumped) is planned to arrive as
+        soon as it can: the schedule is then infeasible and the replan gives the fastest plan."""
         j, sample = request.journey, request.sample
-        return JourneyProblem(request.sim, sample.position_m, j.destination_m, j.arrival_s,
+        start_s = replan_start_time_s(sample, j, self.settings.at_origin_within_m)
+        return JourneyProblem(request.sim, sample.position_m, j.destination_m, max(j.arrival_s, start_s + 1.0),
                               start_speed_mps=sample.speed_mps,
-                              start_time_s=replan_start_time_s(sample, j, self.settings.at_origin_within_m),
+                              start_time_s=start_s,
                               segment_length_m=self.settings.segment_length_m, segment_origin_m=j.origin_m,
                               tolerances=self.settings.tolerances)
 
@@ -698,6 +748,8 @@ class ReplanSession:
         with self._lock:
             self._last_replan_wall_s = result.wall_s
             self._replans[result.status] = self._replans.get(result.status, 0) + 1
+            if request.clock_epoch != self._clock_epoch:
+                return self._dropped(request)   # made from a state on the clock before a jump
             pending = self._pending
             if pending is not None and request.journey_generation == pending.token:
                 if first_plan_valid(result, self.settings.tolerances):
@@ -716,14 +768,15 @@ class ReplanSession:
 
     def _install_locked(self, result: ReplanResult) -> ReplanOutcome:
         self._plan, self._plan_id = result.plan, uuid.uuid4().hex[:12]
+        self._fresh_plan_due = False
         status = result.status if result.status in (PlanStatus.OK, PlanStatus.INFEASIBLE) else PlanStatus.DEGRADED
         self._set_plan_status(status, result.reason)
         return ReplanOutcome(ReplanOutcomeKind.INSTALLED, status, result.reason, self._plan_id)
 
     def _dropped(self, request: ReplanRequest) -> ReplanOutcome:
+        what = "the clock jumped" if request.clock_epoch != self._clock_epoch else "the journey changed"
         return ReplanOutcome(ReplanOutcomeKind.DROPPED, self._status,
-                             f"the journey changed during the replan for {request.journey.journey_id}",
-                             self._plan_id)
+                             f"{what} during the replan for {request.journey.journey_id}", self._plan_id)
 
     def _degrade_locked(self, why: str) -> ReplanOutcome:
         if self._plan is not None:
@@ -734,6 +787,8 @@ class ReplanSession:
         """A replan for ``request`` failed (raised): the pending journey it was for is rejected;
         for the current journey, the last plan is kept, degraded; for another one, nothing."""
         with self._lock:
+            if request.clock_epoch != self._clock_epoch:
+                return self._dropped(request)
             pending = self._pending
             if pending is not None and request.journey_generation == pending.token:
                 self._reject_pending(f"its first plan failed ({why})")
@@ -782,6 +837,7 @@ class ReplanSession:
             wall_s, replans, rejections = self._last_replan_wall_s, dict(self._replans), dict(self._rejections)
             journey, pending, notice = self._journey, self._pending, self._journey_notice
             ready = self._ready
+            jumps, jump, fresh_due = self._clock_jumps, self._last_clock_jump, self._fresh_plan_due
         age = (now_s - sample.time_s) if sample is not None else math.inf
         level, message = DiagnosticLevel.OK, f"plan {status}"
         if status in (PlanStatus.DEGRADED, PlanStatus.INFEASIBLE, PlanStatus.NONE):
@@ -790,6 +846,8 @@ class ReplanSession:
             level, message = DiagnosticLevel.WARN, "preparing: loading or compiling the engine"
         if age > self.settings.stale_after_s:
             level, message = DiagnosticLevel.WARN, f"train state stale ({age:.1f} s old); plan {status}"
+        if fresh_due and jump is not None:
+            level, message = DiagnosticLevel.WARN, f"{jump.describe()}: replanning on the new clock; {message}"
         if notice:
             level, message = DiagnosticLevel.WARN, f"{message}; {notice}"
         values = {
@@ -809,5 +867,7 @@ class ReplanSession:
             "ready": "true" if ready is not None else "false",
             "warm_up_s": f"{ready.seconds:.2f}" if ready is not None else "",
             "compiled_at_start": str(ready.compiled) if ready is not None else "",
+            "clock_jumps": str(jumps),
+            "last_clock_jump": jump.describe() if jump is not None else "",
         }
         return DiagnosticsSnapshot(level, message, values)

@@ -10,6 +10,15 @@ published; stale inputs are flagged. A journey on ``/journey`` is checked by the
 one is logged, counted in ``/diagnostics`` (``rejected_journeys``, ``journey_notice``, which the
 driver display shows) and changes nothing else; a good one keeps the current journey's plan
 (published degraded, "new journey ... pending") until its own first plan is valid.
+
+Clock faults: a jump of the ROS clock back by more than ``clock_jump_back_s`` or forward by more
+than ``clock_jump_forward_s`` (``/clock`` from a bag replayed in a loop, a restarted simulation)
+and, without simulated time, a step of the system clock (NTP; measured against the steady clock)
+are given to the session
+(:meth:`~train_advisory.onboard.session.ReplanSession.clock_jumped`): nothing stamped on the old
+clock is used, a replan follows the first state on the new one, and ``/diagnostics`` says
+what happened (``clock_jumps``, ``last_clock_jump``). Without simulated time the advice timer runs
+on the steady clock, so a step of the system clock never stops it.
 """
 
 from __future__ import annotations
@@ -18,12 +27,14 @@ import math
 import os
 import threading
 import time
+from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 
 import numba
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.clock import Clock, ClockType
+from rclpy.clock import Clock, ClockType, JumpThreshold, TimeJump
+from rclpy.duration import Duration
 from rclpy.node import Node
 from train_advisory_msgs.msg import Advice, AdvisoryPlan, EnergyMeter, Journey, TrainState, WindProfile
 
@@ -33,6 +44,7 @@ from train_advisory.io import resources as bundled
 from train_advisory.model.line import Chainage, Direction, SpeedRestriction
 from train_advisory.onboard.advice import DriftThresholds
 from train_advisory.onboard.session import (
+    ClockJump,
     DiagnosticLevel,
     InputKind,
     JourneyTarget,
@@ -90,6 +102,11 @@ PARAMS = {
     "advice_period_s": ParameterSpec(0.5, "advice publication period, clock s", low=0.01, high=60.0),
     "settings_file": ParameterSpec("", "optimiser settings of the first plan (default config/optimizer.yaml)",
                                    check=_file_exists),
+    "clock_jump_back_s": ParameterSpec(1.0, "the clock stepping back by more is a clock fault, s", low=0.01,
+                                       high=3600.0),
+    "clock_jump_forward_s": ParameterSpec(300.0, "the clock stepping forward by more is a clock fault, s (a "
+                                                 "busy node skips /clock messages: steps of seconds are normal)",
+                                          low=1.0, high=86400.0),
     "worker_threads": ParameterSpec(1, "numba threads for replans (leave cores to the rest of the stack)"),
 }
 
@@ -138,7 +155,17 @@ class ReplannerNode(Node):
         self.pub_plan = self.create_publisher(AdvisoryPlan, TOPIC_PLAN, LATCHED)
         self.pub_advice = self.create_publisher(Advice, TOPIC_ADVICE, STREAM)
         self.pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, STREAM)
-        self.create_timer(self.p["advice_period_s"], self.tick, callback_group=timers)
+        # simulated time: the advice follows it; else the steady clock, which no step of the system
+        # clock can stop (a timer on a system clock stepped back by an hour would wait that hour)
+        sim_time = self.get_parameter("use_sim_time").value
+        self.create_timer(self.p["advice_period_s"], self.tick, callback_group=timers,
+                          clock=None if sim_time else Clock(clock_type=ClockType.STEADY_TIME))
+        self.jumps_to_report: deque[ClockJump] = deque()
+        self.clock_watch = self.get_clock().create_jump_callback(
+            JumpThreshold(min_forward=Duration(seconds=self.p["clock_jump_forward_s"]),
+                          min_backward=Duration(seconds=-self.p["clock_jump_back_s"]), on_clock_change=False),
+            post_callback=self.on_clock_jump)
+        self.system_offset_s = time.time() - time.monotonic()   # the system clock's step detector
         # wall-clock timers: the first plan must be made while simulated time still stands (the
         # simulated train waits for it), and diagnostics must flow even when the clock stops
         wall = Clock(clock_type=ClockType.STEADY_TIME)
@@ -153,7 +180,8 @@ class ReplannerNode(Node):
     # -- inputs -----------------------------------------------------------------------------------
     def on_state(self, msg: TrainState):
         position_m = float(self.chainage.position_m(float(msg.position_m)))   # chainage -> run position
-        verdict = self.session.receive_state(position_m, msg.speed_mps, stamp_s(msg.header.stamp), time.monotonic())
+        verdict = self.session.receive_state(position_m, msg.speed_mps, stamp_s(msg.header.stamp), time.monotonic(),
+                                             clock_s=self.now_s())
         if not verdict.accepted:
             self.get_logger().warning(f"rejected {TOPIC_STATE}: {verdict.reason}", throttle_duration_sec=2.0)
 
@@ -191,6 +219,35 @@ class ReplannerNode(Node):
                                f"and its plan kept until its first plan is valid")
         self.publish_plan()
 
+    def on_clock_jump(self, jump: TimeJump):
+        """rcl's jump callback (inside the clock's update: quick, no logging or publishing here)."""
+        delta_s = jump.delta.nanoseconds * 1e-9
+        now = self.now_s()
+        if now - delta_s == 0.0:
+            return   # the first /clock: simulated time starts, nothing was stamped before it
+        self.clock_jumped(ClockJump(delta_s, now, "/clock"))
+
+    def check_system_clock(self):
+        """Without simulated time, a step of the system clock against the steady one is a jump."""
+        offset = time.time() - time.monotonic()
+        step = offset - self.system_offset_s
+        self.system_offset_s = offset
+        if abs(step) > self.p["clock_jump_back_s"] and not self.get_clock().ros_time_is_active:
+            if step < 0 or step > self.p["clock_jump_forward_s"]:
+                self.clock_jumped(ClockJump(step, self.now_s(), "the system clock"))
+
+    def clock_jumped(self, jump: ClockJump):
+        self.session.clock_jumped(jump)
+        self.jumps_to_report.append(jump)   # logged and published by the next tick
+
+    def report_clock_jumps(self):
+        while self.jumps_to_report:
+            jump = self.jumps_to_report.popleft()
+            self.get_logger().warning(f"{jump.describe()}: states and replans from before it are dropped; "
+                                      "replanning from the first state on the new clock")
+            self.publish_plan()
+            self.publish_diagnostics()
+
     # -- replanning -------------------------------------------------------------------------------
     def prepare(self):
         self.get_logger().info("preparing: loading or compiling the engine (no plan until ready)")
@@ -213,6 +270,8 @@ class ReplannerNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def tick(self):
+        self.check_system_clock()
+        self.report_clock_jumps()
         now = self.now_s()
         decision = self.session.next_replan(now, busy=self.job is not None and not self.job.done())
         if decision.request is not None:
