@@ -43,6 +43,9 @@ class FakeStack:
     def __init__(self, config):
         self.config = config
 
+    def node_pids(self):
+        return {}
+
     def run(self):
         node = next(n for n in self.config.nodes if n.name == "simulated_train")
         path = next(a.split(":=", 1)[1] for a in node.command if a.startswith("summary_file:="))

@@ -723,12 +723,19 @@ def test_a_failed_replan_from_before_a_clock_jump_changes_nothing(bundled, plans
     assert "forward by 3600.0 s" in session.reason
 
 
-def test_a_state_stamped_ahead_of_the_clock_is_rejected(bundled):
+def test_a_state_stamped_ahead_of_the_clock_is_rejected_and_an_odd_one_does_not_hold_off_the_next(bundled):
     session = session_on(bundled["sim"])
-    assert session.receive_state(JOURNEY.origin_m, 0.0, 102.9, clock_s=100.0).accepted   # within stale_after_s
+    # a busy node's clock lags the stamps by seconds: taken
+    assert session.receive_state(JOURNEY.origin_m, 0.0, 108.5, clock_s=100.0).accepted
     verdict = session.receive_state(JOURNEY.origin_m, 0.0, 3700.0, clock_s=100.0)
     assert not verdict.accepted and "3600.0 s ahead of the clock" in verdict.reason
-    assert session.sample.time_s == 102.9 and session.rejections(InputKind.STATE).count == 1
+    assert session.sample.time_s == 108.5 and session.rejections(InputKind.STATE).count == 1
+    # a sample from before a clock jump back (stamped 60 s ahead): the next state on the clock replaces it
+    assert session.receive_state(JOURNEY.origin_m, 0.0, 160.0, clock_s=100.0).accepted
+    assert session.receive_state(JOURNEY.origin_m, 0.0, 101.0, clock_s=101.0).accepted
+    assert session.sample.time_s == 101.0
+    # but a state going back while the last one is on the clock is still refused
+    assert not session.receive_state(JOURNEY.origin_m, 0.0, 100.5, clock_s=101.0).accepted
 
 
 def test_a_train_past_its_scheduled_arrival_gets_the_fastest_plan_not_a_failure(bundled):

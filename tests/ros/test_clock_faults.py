@@ -71,15 +71,15 @@ def stop(proc: subprocess.Popen) -> str:
 def test_the_ros_clock_jumping_back_and_forward_never_wedges_the_replanner_nor_installs_an_old_plan():
     proc = start_replanner(70, "use_sim_time:=true", "departure_time_s:=0.0", "stale_after_s:=3.0")
     probe = Probe(70)
-    clock = {"t": 0.0}
+    clock = {"t": 0.0, "step": 1.0}   # clock s per 0.05 s of wall time (x20)
     try:
         watch = Watch(probe)
         pub_clock = probe.node.create_publisher(ClockMsg, "/clock", 10)
         pub_state = probe.node.create_publisher(TrainState, "/train/state", STREAM)
 
-        def world():   # simulated time at x4 once planned: the clock and a train standing at the platform
+        def world():   # simulated time once planned: the clock and a train standing at the platform
             if watch.plans:
-                clock["t"] += 0.2
+                clock["t"] += clock["step"]
             stamp = to_stamp(clock["t"])
             pub_clock.publish(ClockMsg(clock=stamp))
             msg = TrainState(position_m=ORIGIN_M, speed_mps=0.0)
@@ -90,23 +90,23 @@ def test_the_ros_clock_jumping_back_and_forward_never_wedges_the_replanner_nor_i
         ok = (AdvisoryPlan.STATUS_OK,)
         assert probe.spin_until(lambda: watch.plan_from(0.0, 1e9, ok) is not None, 120), watch.diag[-1:]
         first = watch.plan_from(0.0, 1e9, ok)
-        assert probe.spin_until(lambda: clock["t"] > 40.0, 30)
+        assert probe.spin_until(lambda: clock["t"] > 300.0, 60)
 
-        # a bag replayed in a loop: the clock goes back to 5 s; the next plan is made on the new clock
-        # (the train stands at the platform past its departure: on time or, on a slow machine, not)
-        clock["t"] = 5.0
+        # a bag replayed in a loop: the clock goes back to 5 s (and runs at x2 now); the next plan is
+        # made on the new clock (the train stands at the platform past its departure: late by now)
+        clock["t"], clock["step"] = 5.0, 0.1
         back_at = len(watch.plans)
         planned = (AdvisoryPlan.STATUS_OK, AdvisoryPlan.STATUS_INFEASIBLE)
-        assert probe.spin_until(lambda: watch.plan_from(5.0, 38.0, planned, after=back_at) is not None, 60), \
+        assert probe.spin_until(lambda: watch.plan_from(5.0, 250.0, planned, after=back_at) is not None, 100), \
             ([(p.status, p.planned_from_time_s, p.status_reason) for p in watch.plans[-3:]], watch.diag[-1:])
-        assert watch.plan_from(5.0, 38.0, planned, after=back_at).plan_id != first.plan_id
+        assert watch.plan_from(5.0, 250.0, planned, after=back_at).plan_id != first.plan_id
         assert probe.spin_until(lambda: watch.jumps() == 1, 10), watch.diag[-1:]
         assert "/clock jumped back" in watch.diag[-1]["last_clock_jump"], watch.diag[-1]
         # the states on the new clock are taken (not refused as going back in time)
         assert probe.spin_until(lambda: float(watch.diag[-1]["state_age_s"]) < 3.0, 10), watch.diag[-1]
         # no plan made on the old clock went out after the jump, and the display was told why
         after, before = watch.plans[back_at:], {p.plan_id for p in watch.plans[:back_at]}
-        assert all(p.planned_from_time_s < 38.0 or p.plan_id in before for p in after), \
+        assert all(p.planned_from_time_s < 250.0 or p.plan_id in before for p in after), \
             [(p.plan_id, p.planned_from_time_s) for p in after]
         assert any("jumped back" in p.status_reason for p in after), [p.status_reason for p in after]
         n = len(watch.advice)

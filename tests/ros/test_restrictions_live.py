@@ -87,14 +87,15 @@ def test_a_return_run_replans_for_a_restriction_and_rejects_a_journey_the_other_
             assert plan.speed_limit_mps[i] <= TSR[2] + 1e-9
             assert plan.planned_speed_mps[i] <= TSR[2] + 0.05, (i, plan.planned_speed_mps[i])
         assert plan.max_overspeed_mps <= 0.05
-        # the same journey the other way: rejected, with the reason
+        # the same journey the other way before the train has arrived: rejected, with the reason
         journey.publish(Journey(journey_id="wrong_way", line_id="lgv_rhin_rhone_est", train_id="tgv_dasye",
                                 origin_m=51_900.0, destination_m=131_000.0, departure_time_s=0.0,
                                 scheduled_arrival_time_s=1140.0))
         assert probe.spin_until(lambda: "wrong_way" in _replanner_values(diags).get("journey_notice", ""), 20), \
             _replanner_values(diags)
         notice = _replanner_values(diags)["journey_notice"]
-        assert "runs towards increasing chainage" in notice and "this replanner towards decreasing" in notice
+        assert "runs towards increasing chainage" in notice and "the train towards decreasing" in notice
+        assert "taken once the train has arrived" in notice     # (the train is still on its way)
         assert _replanner_values(diags)["journey_id"] == "belfort_besancon"
         # a restriction array of the wrong length is named
         journey.publish(Journey(journey_id="ragged", line_id="lgv_rhin_rhone_est", train_id="tgv_dasye",

@@ -209,6 +209,11 @@ class Stack:
         self.reaper: subprocess.Popen | None = None
         self.selector: selectors.BaseSelector | None = None
 
+    def node_pids(self) -> dict[str, int]:
+        """The process id of each node running now, by name (safe to call from another thread)."""
+        return {r.spec.name: proc.pid for r in list(self.running)
+                if (proc := r.proc) is not None and proc.returncode is None}
+
     # -- starting -------------------------------------------------------------------------------
     def check_executables(self) -> None:
         """Every node's executable exists (InputError naming the stack file and the node)."""

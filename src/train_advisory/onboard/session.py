@@ -150,6 +150,7 @@ class SessionSettings:
     tolerances: Tolerances = Tolerances()    # of the problems, and of the acceptance of their plans
     arriving_within_m: float = 50.0          # this close to the destination, nothing is left to replan
     max_position_jump_back_m: float = 5.0    # odometry may step back this much, not more
+    max_stamp_lead_s: float = 300.0          # a state stamped further ahead of the clock is refused
     at_origin_within_m: float = 1.0          # standing this close to the origin = waiting to depart
 
 
@@ -311,7 +312,10 @@ class ReplanSession:
     """The replanner's state and rules (see the module docstring). Thread-safe."""
 
     def __init__(self, sim: Simulator, journey: JourneyTarget, settings: SessionSettings = SessionSettings(), *,
-                 source: str = "journey", monotonic: Callable[[], float] = time.monotonic):
+                 source: str = "journey", monotonic: Callable[[], float] = time.monotonic,
+                 prepared: WarmUpReport | None = None):
+        """``prepared``: the warm-up another session of this process has done already (the same
+        compiled variants serve every line and direction): this session is ready at once."""
         self.settings = settings
         self._monotonic = monotonic
         self._lock = threading.Lock()
@@ -332,8 +336,9 @@ class ReplanSession:
         self._energy_j = 0.0
         self._plan: Plan | None = None
         self._plan_id = ""
-        self._status, self._reason = PlanStatus.NONE, "preparing: loading or compiling the engine"
-        self._ready: WarmUpReport | None = None   # set by prepare(): then replans may be decided
+        self._status, self._reason = PlanStatus.NONE, ("no plan yet" if prepared is not None
+                                                       else "preparing: loading or compiling the engine")
+        self._ready: WarmUpReport | None = prepared   # set by prepare(): then replans may be decided
         self._last_replan_clock_s = -math.inf
         self._last_replan_wall_s = 0.0
         self._replans = {PlanStatus.OK: 0, PlanStatus.DEGRADED: 0, PlanStatus.INFEASIBLE: 0}
@@ -358,6 +363,19 @@ class ReplanSession:
             if self._plan is None and self._status is PlanStatus.NONE:
                 self._reason = "no plan yet"
         return report
+
+    @property
+    def warm_up(self) -> WarmUpReport | None:
+        """What :meth:`prepare` did (None until it is done)."""
+        with self._lock:
+            return self._ready
+
+    def arrived(self) -> bool:
+        """Whether the train stands (speed 0) within ``arriving_within_m`` of the destination."""
+        with self._lock:
+            sample = self._sample
+            return (sample is not None and sample.speed_mps == 0.0
+                    and abs(sample.position_m - self._journey.destination_m) <= self.settings.arriving_within_m)
 
     @property
     def ready(self) -> bool:
@@ -465,9 +483,11 @@ class ReplanSession:
     def receive_state(self, position_m: float, speed_mps: float, time_s: float,
                       received_monotonic_s: float | None = None, *, clock_s: float | None = None) -> InputVerdict:
         """A train state: finite, not moving backwards, on the line, not back in time, not jumping
-        back by more than ``max_position_jump_back_m``; with ``clock_s`` (the clock now), not stamped
-        more than ``stale_after_s`` ahead of it (a state from before a clock jump back, or from a
-        source whose clock runs ahead, would otherwise hold off every later state)."""
+        back by more than ``max_position_jump_back_m``. With ``clock_s`` (the clock now): not stamped
+        more than ``max_stamp_lead_s`` ahead of it (a busy node's clock lags the states' stamps by
+        seconds, so the margin is wide); and when the last sample is ahead of the clock by more than
+        ``stale_after_s`` (stamped before a jump back of the clock, or bogus), a state on the clock
+        replaces it even though it goes back: one odd sample must not hold off every later one."""
         s, v, t = float(position_m), float(speed_mps), float(time_s)
         with self._lock:
             length = self._sim.line.length_m
@@ -475,7 +495,7 @@ class ReplanSession:
                 return self._reject(InputKind.STATE, "position_m or speed_mps is not finite")
             if not math.isfinite(t):
                 return self._reject(InputKind.STATE, "the time stamp is not finite")
-            if clock_s is not None and t > clock_s + self.settings.stale_after_s:
+            if clock_s is not None and t > clock_s + self.settings.max_stamp_lead_s:
                 return self._reject(InputKind.STATE, f"header.stamp {t:.3f} s is {t - clock_s:.1f} s ahead of the "
                                                      f"clock ({clock_s:.3f} s)")
             if v < 0.0:
@@ -483,6 +503,9 @@ class ReplanSession:
             if not 0.0 <= s <= length:
                 return self._reject(InputKind.STATE, f"position_m {s:g} is outside the line (0 to {length:g})")
             last = self._sample
+            lead = self.settings.stale_after_s
+            if last is not None and clock_s is not None and last.time_s > clock_s + lead >= t:
+                last = None   # the last sample is the odd one: from before a clock jump back
             if last is not None:
                 if t < last.time_s:
                     return self._reject(InputKind.STATE,

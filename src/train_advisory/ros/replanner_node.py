@@ -11,6 +11,12 @@ one is logged, counted in ``/diagnostics`` (``rejected_journeys``, ``journey_not
 driver display shows) and changes nothing else; a good one keeps the current journey's plan
 (published degraded, "new journey ... pending") until its own first plan is valid.
 
+A day of service: a journey the other way along the line is taken once the train has arrived
+(standing within ``arriving_within_m`` of its destination): the node turns to a new
+:class:`~train_advisory.onboard.session.ReplanSession` on the line as travelled that way (a
+:class:`Leg`), ready at once (the compiled engine serves both directions); before the arrival such
+a journey is rejected like any other bad journey.
+
 Clock faults: a jump of the ROS clock back by more than ``clock_jump_back_s`` or forward by more
 than ``clock_jump_forward_s`` (``/clock`` from a bag replayed in a loop, a restarted simulation)
 and, without simulated time, a step of the system clock (NTP; measured against the steady clock)
@@ -29,6 +35,7 @@ import threading
 import time
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
 
 import numba
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -111,6 +118,16 @@ PARAMS = {
 }
 
 
+@dataclass(frozen=True)
+class Leg:
+    """The session of one direction of travel and its conversion to the line's chainage: swapped
+    in one assignment when the train turns, so that a callback never pairs one leg's session with
+    the other's chainage."""
+
+    session: ReplanSession
+    chainage: Chainage
+
+
 class ReplannerNode(Node):
     def __init__(self):
         super().__init__("replanner")
@@ -118,7 +135,8 @@ class ReplannerNode(Node):
         journey, line, train = bundled.journey_setup(self.p["journey_file"], self.p["line_file"],
                                                      self.p["train_file"])
         route = journey.route(line)   # the session runs on the line as travelled, in run positions;
-        self.chainage = route.line.chainage   # messages carry the line's chainage (converted here)
+        chainage = route.line.chainage   # messages carry the line's chainage (converted here)
+        self.line, self.train = line, train   # as given: a turn builds the line the other way from it
         # the session applies each journey's own restrictions: its line has none
         line, origin, destination = line.in_direction(route.direction), route.origin_m, route.destination_m
         if journey.scheduled_running_time_s is None:
@@ -128,14 +146,16 @@ class ReplannerNode(Node):
                                departure_s=departure_s, arrival_s=departure_s + journey.scheduled_running_time_s,
                                line_id=line.line_id, train_id=train.train_id,
                                restrictions=tuple(self.chainage.restriction(r) for r in journey.restrictions))
-        settings = SessionSettings(
+        self.settings = settings = SessionSettings(
             segment_length_m=self.p["segment_length_m"], initial_budget_s=self.p["initial_budget_s"],
             replan_budget_s=self.p["replan_budget_s"], replan_period_s=self.p["replan_period_s"],
             drift=DriftThresholds(self.p["drift_time_s"], self.p["drift_speed_mps"]),
-            stale_after_s=self.p["stale_after_s"],
+            stale_after_s=self.p["stale_after_s"], max_stamp_lead_s=self.p["clock_jump_forward_s"],
             first_plan_settings=OptimizerSettings.load(self.p["settings_file"]
                                                        or bundled.config_dir() / "optimizer.yaml"))
-        self.session = ReplanSession(Simulator(line, train), target, settings, source=journey.source)
+        sim = Simulator(line, train)
+        self.simulators = {route.direction: sim}   # per direction of travel (the other one built when ready)
+        self.leg = Leg(ReplanSession(sim, target, settings, source=journey.source), chainage)
         self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="replan",
                                        initializer=numba.set_num_threads,
                                        initargs=(max(1, min(int(self.p["worker_threads"]),
@@ -171,16 +191,27 @@ class ReplannerNode(Node):
         wall = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.5, self.tick_until_planned, callback_group=timers, clock=wall)
         self.create_timer(1.0, self.publish_diagnostics, callback_group=timers, clock=wall)
+        self.turns = 0
+        self.last_wind: WindProfile | None = None
         self.get_logger().info(f"replanning {journey.journey_id}: {route.origin_chainage_m:g} -> "
                                f"{route.destination_chainage_m:g} m, arrival at {target.arrival_s:g} s")
         # the worker's first job, once the node is whole: load (or compile) the engine; until it is
         # done the session decides no replan (the timers find it busy, then not ready)
         self.job = self.pool.submit(self.prepare)
 
+    @property
+    def session(self) -> ReplanSession:
+        return self.leg.session
+
+    @property
+    def chainage(self) -> Chainage:
+        return self.leg.chainage
+
     # -- inputs -----------------------------------------------------------------------------------
     def on_state(self, msg: TrainState):
-        position_m = float(self.chainage.position_m(float(msg.position_m)))   # chainage -> run position
-        verdict = self.session.receive_state(position_m, msg.speed_mps, stamp_s(msg.header.stamp), time.monotonic(),
+        leg = self.leg
+        position_m = float(leg.chainage.position_m(float(msg.position_m)))   # chainage -> run position
+        verdict = leg.session.receive_state(position_m, msg.speed_mps, stamp_s(msg.header.stamp), time.monotonic(),
                                              clock_s=self.now_s())
         if not verdict.accepted:
             self.get_logger().warning(f"rejected {TOPIC_STATE}: {verdict.reason}", throttle_duration_sec=2.0)
@@ -193,9 +224,13 @@ class ReplannerNode(Node):
         if not verdict.accepted:
             self.get_logger().warning(f"rejected {verdict.reason}")
             return
+        self.last_wind = msg   # given again to the session of the next leg when the train turns
         self.get_logger().info(f"wind forecast received ({len(msg.position_m)} points)")
 
     def on_journey(self, msg: Journey):
+        if wrong_direction(msg, self.chainage) and self.session.arrived():
+            self.turn(msg)
+            return
         before = self.session.pending_journey
         why = wrong_direction(msg, self.chainage)
         try:
@@ -248,6 +283,36 @@ class ReplannerNode(Node):
             self.publish_plan()
             self.publish_diagnostics()
 
+    def turn(self, msg: Journey):
+        """The train has arrived and a journey the other way comes: a new leg, on the line as
+        travelled that way (its first plan as any first plan). A journey the new session refuses
+        is rejected on the current leg, which is kept."""
+        direction = Direction.of(float(msg.origin_m), float(msg.destination_m))
+        line = self.line.in_direction(direction)
+        old = self.leg
+        try:
+            target = journey_target(msg, line.chainage)
+            sim = self.simulators.get(direction) or self.simulators.setdefault(direction, Simulator(line, self.train))
+            session = ReplanSession(sim, target, self.settings, source=TOPIC_JOURNEY, prepared=old.session.warm_up)
+        except InputError as exc:
+            why = f"{exc.field}: {exc.problem}" if exc.field else exc.problem
+            old.session.reject(InputKind.JOURNEY, f"journey {msg.journey_id!r} rejected: {why}; journey "
+                                                  f"{old.session.journey.journey_id!r} kept")
+            self.get_logger().warning(f"rejected {TOPIC_JOURNEY} {msg.journey_id!r}: {why}")
+            self.publish_diagnostics()
+            return
+        if self.last_wind is not None:   # the forecast along the line holds for either direction
+            session.receive_wind(list(self.last_wind.position_m), list(self.last_wind.along_track_mps), TOPIC_WIND)
+        if session.warm_up is None:   # the first leg is still preparing: this one prepares too
+            self.pool.submit(session.prepare)
+        self.leg = Leg(session, line.chainage)
+        self.turns += 1
+        self.get_logger().info(f"turned: journey {msg.journey_id} {msg.origin_m:g} -> {msg.destination_m:g} m "
+                               f"({direction.label} chainage) by {msg.scheduled_arrival_time_s:g} s; journey "
+                               f"{old.session.journey.journey_id} ended")
+        self.publish_plan()
+        self.publish_diagnostics()
+
     # -- replanning -------------------------------------------------------------------------------
     def prepare(self):
         self.get_logger().info("preparing: loading or compiling the engine (no plan until ready)")
@@ -258,6 +323,9 @@ class ReplannerNode(Node):
             return
         how = "all loaded from the cache" if report.compiled == 0 else f"{report.compiled} functions compiled"
         self.get_logger().info(f"ready in {report.seconds:.1f} s ({how})")
+        for direction in Direction:   # the line the other way, for the train's turn at the terminus
+            if direction not in self.simulators:
+                self.simulators[direction] = Simulator(self.line.in_direction(direction), self.train)
         # from now on a compilation is a variant the warm-up missed: a replan that paid for it
         self.stop_watching = on_every_compilation(self.compiled_after_ready)
         self.publish_diagnostics()
@@ -273,9 +341,10 @@ class ReplannerNode(Node):
         self.check_system_clock()
         self.report_clock_jumps()
         now = self.now_s()
-        decision = self.session.next_replan(now, busy=self.job is not None and not self.job.done())
+        leg = self.leg
+        decision = leg.session.next_replan(now, busy=self.job is not None and not self.job.done())
         if decision.request is not None:
-            self.job = self.pool.submit(self.replan_job, decision.request)
+            self.job = self.pool.submit(self.replan_job, leg, decision.request)
         self.publish_advice(now)
 
     def tick_until_planned(self):
@@ -284,15 +353,17 @@ class ReplannerNode(Node):
         if not self.session.has_plan or self.session.pending_journey is not None:
             self.tick()
 
-    def replan_job(self, request: ReplanRequest):
-        outcome = self.session.run_replan(request)
+    def replan_job(self, leg: Leg, request: ReplanRequest):
+        outcome = leg.session.run_replan(request)
+        if leg is not self.leg:
+            return   # the train turned meanwhile: that leg's plans are no longer published
         if outcome.kind is ReplanOutcomeKind.INSTALLED:
-            plan = self.session.plan
+            plan = leg.session.plan
             if plan is not None:   # one line per installed plan: why, from where, what it predicts
                 why = f": {outcome.reason}" if outcome.reason else ""
                 self.get_logger().info(
                     f"plan {outcome.plan_id} ({request.reason}, {outcome.status}{why}): from "
-                    f"{self.chainage.chainage_m(plan.origin_m):.0f} m at {plan.start_time_s:.1f} s, "
+                    f"{leg.chainage.chainage_m(plan.origin_m):.0f} m at {plan.start_time_s:.1f} s, "
                     f"{j_to_kwh(plan.energy_j):.1f} kWh to the stop")
             self.publish_plan()
             self.publish_advice(self.now_s())
@@ -300,7 +371,7 @@ class ReplannerNode(Node):
             self.get_logger().warning(outcome.reason, throttle_duration_sec=2.0)
             self.publish_plan()
         elif outcome.kind is ReplanOutcomeKind.JOURNEY_REJECTED:
-            self.get_logger().warning(self.session.journey_notice)
+            self.get_logger().warning(leg.session.journey_notice)
             self.publish_plan()
             self.publish_diagnostics()
         else:
@@ -312,13 +383,14 @@ class ReplannerNode(Node):
             self._publish_plan()
 
     def _publish_plan(self):
-        out = self.session.plan_output()   # plan and journey together: a plan goes out under its own journey
+        leg = self.leg
+        out = leg.session.plan_output()   # plan and journey together: a plan goes out under its own journey
         msg = AdvisoryPlan()
         msg.header.stamp = to_stamp(self.now_s())
         msg.header.frame_id = "line"
         msg.plan_id, msg.journey_id = out.plan_id, out.journey.journey_id
         msg.status, msg.status_reason = PLAN_STATUS[out.status], out.reason
-        km = self.chainage.chainage_m
+        km = leg.chainage.chainage_m
         msg.destination_m = float(km(out.journey.destination_m))
         msg.scheduled_arrival_time_s = out.journey.arrival_s
         msg.replan_wall_s = out.replan_wall_s
@@ -335,25 +407,26 @@ class ReplannerNode(Node):
             msg.predicted_energy_j = plan.energy_j
             msg.arrival_time_error_s, msg.final_position_error_m = r.arrival_time_error_s, r.final_position_error_m
             msg.final_speed_mps, msg.max_overspeed_mps = r.final_speed_mps, r.max_overspeed_mps
-        shown = [self.chainage.restriction(r) for r in out.journey.restrictions]   # back to chainage
+        shown = [leg.chainage.restriction(r) for r in out.journey.restrictions]   # back to chainage
         msg.restriction_start_m = [r.start_m for r in shown]
         msg.restriction_end_m = [r.end_m for r in shown]
         msg.restriction_limit_mps = [r.limit_mps for r in shown]
         self.pub_plan.publish(msg)
 
     def publish_advice(self, now: float):
-        a = self.session.advice(now)
+        leg = self.leg
+        a = leg.session.advice(now)
         msg = Advice()
         msg.header.stamp = to_stamp(now)
         msg.plan_id = a.plan_id
         msg.consumed_energy_j = a.consumed_energy_j
         msg.status, msg.action, msg.u = ADVICE_STATUS[a.status], a.action, a.u
-        msg.position_m, msg.speed_mps = float(self.chainage.chainage_m(a.position_m)), a.speed_mps
+        msg.position_m, msg.speed_mps = float(leg.chainage.chainage_m(a.position_m)), a.speed_mps
         msg.target_speed_mps, msg.time_ahead_s = a.target_speed_mps, a.time_ahead_s
         if a.predicted_energy_j is not None:
             msg.predicted_energy_j = a.predicted_energy_j
         msg.next_action = a.next_action
-        msg.next_action_position_m = float(self.chainage.chainage_m(a.next_change_m))
+        msg.next_action_position_m = float(leg.chainage.chainage_m(a.next_change_m))
         msg.next_action_distance_m = a.next_change_m - a.position_m
         msg.next_target_speed_mps = a.next_target_speed_mps
         self.pub_advice.publish(msg)
@@ -365,6 +438,7 @@ class ReplannerNode(Node):
                              message=snap.message, hardware_id="das")
         d.values = [KeyValue(key=k, value=v) for k, v in snap.values.items()]
         d.values.append(KeyValue(key="compiled_after_ready", value=str(self.late_compilations)))
+        d.values.append(KeyValue(key="turns", value=str(self.turns)))
         arr = DiagnosticArray()
         arr.header.stamp = to_stamp(now)
         arr.status = [d]
@@ -395,14 +469,14 @@ def journey_target(msg: Journey, chainage: Chainage) -> JourneyTarget:
 
 
 def wrong_direction(msg: Journey, chainage: Chainage) -> str | None:
-    """Why a received journey cannot be run by this replanner: it goes the other way along the
-    line than the journey the replanner was started with (the engine runs on the line as
-    travelled; turning round means a new session). None when it goes the same way."""
+    """Why a received journey cannot be run on the current leg: it goes the other way along the
+    line (the engine runs on the line as travelled: turning round is a new leg, once the train has
+    arrived). None when it goes the same way."""
     o, d = float(msg.origin_m), float(msg.destination_m)
     if not (math.isfinite(o) and math.isfinite(d)) or o == d or Direction.of(o, d) is chainage.direction:
         return None   # the session's own checks name what is wrong
     return (f"journey {msg.journey_id!r} runs towards {Direction.of(o, d).label} chainage ({o:g} -> {d:g} m), "
-            f"this replanner towards {chainage.direction.label}: restart the stack with that journey")
+            f"the train towards {chainage.direction.label}: it is taken once the train has arrived")
 
 
 def main() -> int:

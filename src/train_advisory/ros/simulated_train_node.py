@@ -5,6 +5,13 @@ each step — corrected, as a driver would, towards the advised speed — and pu
 ``/train/state`` and ``/train/energy``. It waits at the origin, clock stopped, until the first
 plan's advice arrives; when it has come to a stand at the destination it writes a JSON summary
 (if asked) and exits. Over the last ``stop_zone_m`` it stops at the platform by sight.
+
+A day of service (``service_journeys`` N > 1): at each arrival but the last the train turns, the
+next journey (``return_journey_file`` and ``journey_file`` in turn) departing ``turnaround_s``
+after the arrival; the node publishes it on ``/journey`` (it plays the timetable too), waits,
+clock stopped, for a plan of that journey (``/advisory/plan``), stands at the platform until the
+departure, then drives by that plan's advice. The summary file is rewritten at each arrival
+(atomically): the last journey's figures, and ``journeys`` with one summary per journey so far.
 """
 
 from __future__ import annotations
@@ -17,15 +24,18 @@ import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
-from train_advisory_msgs.msg import Advice, EnergyMeter, TrainState
+from train_advisory_msgs.msg import Advice, AdvisoryPlan, EnergyMeter, Journey, TrainState
 
 from train_advisory.io import resources as bundled
 from train_advisory.io.wind_file import load_wind
 from train_advisory.planning.warm_up import warm_up_stepper
 from train_advisory.ros.common import (
+    LATCHED,
     STREAM,
     TOPIC_ADVICE,
     TOPIC_ENERGY,
+    TOPIC_JOURNEY,
+    TOPIC_PLAN,
     TOPIC_STATE,
     ParameterSpec,
     declare,
@@ -53,53 +63,107 @@ PARAMS = {
                                      low=0.05, high=1.5),
     "stop_zone_m": ParameterSpec(150.0, "driver stops by sight over this last distance, m", low=0.0),
     "summary_file": ParameterSpec("", "write a JSON summary here on arrival"),
-    "exit_on_arrival": ParameterSpec(True, "exit once stopped at the destination"),
+    "exit_on_arrival": ParameterSpec(True, "exit once stopped at the destination (of the last journey)"),
+    "service_journeys": ParameterSpec(1, "journeys in the day of service: journey_file, return_journey_file, ..."),
+    "return_journey_file": ParameterSpec("", "the journey back (service_journeys > 1)"),
+    "turnaround_s": ParameterSpec(120.0, "from an arrival to the next departure, simulated s", low=0.0, high=86400.0),
 }
+
+
+class ServiceJourney:
+    """One journey of the day as the simulated train runs it: the journey, its route and engine,
+    and its departure on the clock."""
+
+    def __init__(self, journey_file: str, line_file: str, train_file: str, mass_kg: float, wind, dt_s: float,
+                 departure_s: float):
+        journey, line, train = bundled.journey_setup(journey_file, line_file, train_file)
+        if mass_kg > 0:
+            train = train.with_mass(mass_kg)
+        route = journey.route(line)   # either direction: the engine runs on the line as travelled
+        self.journey, self.route = journey, route
+        self.sim = Simulator(route.line, train, wind, dt_s=dt_s)
+        self.chainage = route.line.chainage   # messages and the summary carry the line's chainage
+        self.origin_m, self.destination_m = route.origin_m, route.destination_m
+        self.departure_s = departure_s
+        self.scheduled_arrival_s = departure_s + (journey.scheduled_running_time_s or 0.0)
+
+    def message(self, line_id: str, train_id: str) -> Journey:
+        """The journey for ``/journey``: the line's chainage, clock times."""
+        return Journey(journey_id=self.journey.journey_id, line_id=line_id, train_id=train_id,
+                       origin_m=float(self.chainage.chainage_m(self.origin_m)),
+                       destination_m=float(self.chainage.chainage_m(self.destination_m)),
+                       departure_time_s=self.departure_s, scheduled_arrival_time_s=self.scheduled_arrival_s)
 
 
 class SimulatedTrainNode(Node):
     def __init__(self):
         super().__init__("simulated_train")
         self.p = declare(self, PARAMS)
-        journey, line, train = bundled.journey_setup(self.p["journey_file"], self.p["line_file"],
-                                                     self.p["train_file"])
-        if self.p["mass_kg"] > 0:
-            train = train.with_mass(self.p["mass_kg"])
-        wind = load_wind(self.p["wind_file"]) if self.p["wind_file"] else None
-        route = journey.route(line)   # either direction: the engine runs on the line as travelled
-        self.sim = Simulator(route.line, train, wind, dt_s=self.p["dt_s"])
-        self.chainage = route.line.chainage   # messages and the summary carry the line's chainage
-        self.origin_m, self.destination_m = route.origin_m, route.destination_m
-        self.scheduled_s = journey.scheduled_running_time_s
+        self.wind = load_wind(self.p["wind_file"]) if self.p["wind_file"] else None
+        self.journey_files = [self.p["journey_file"], self.p["return_journey_file"]]
+        if self.p["service_journeys"] < 1:
+            raise ValueError(f"parameter simulated_train.service_journeys: {self.p['service_journeys']} is not "
+                             "at least 1")
+        if self.p["service_journeys"] > 1 and not self.p["return_journey_file"]:
+            raise ValueError("parameter simulated_train.return_journey_file: needed for service_journeys > 1")
+        self.summaries: list[dict] = []
+        self.leg = self.service_journey(0, 0.0)
         # the engine's stepper and the stopping driver's capacities, loaded (or compiled) before the
         # clock can start: a compilation must never hold up a step of a running train
         warm_up_stepper(self.sim, self.origin_m)
-        self.x = self.sim.new_state(self.origin_m)
         self.t = 0.0
-        self.u = 0.0
-        self.target_mps = 0.0
-        self.advice_t = -math.inf
-        self.started = False
-        self.moved = False
         self.steps = 0
-        self.next_energy_t = 0.0
-        self.max_over = 0.0
         self.done = False
-        self.planned_energy_j = math.nan
+        self.plan_journeys: dict[str, str] = {}   # plan_id -> journey_id, from /advisory/plan
+        self.begin_journey()
         self.pub_clock = self.create_publisher(ClockMsg, "/clock", 10)
         self.pub_state = self.create_publisher(TrainState, TOPIC_STATE, STREAM)
         self.pub_energy = self.create_publisher(EnergyMeter, TOPIC_ENERGY, STREAM)
+        self.pub_journey = self.create_publisher(Journey, TOPIC_JOURNEY, LATCHED)
         self.create_subscription(Advice, TOPIC_ADVICE, self.on_advice, STREAM)
+        self.create_subscription(AdvisoryPlan, TOPIC_PLAN, self.on_plan, LATCHED)
         wall = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(self.p["dt_s"] / self.p["rate"], self.step, clock=wall)
         self.get_logger().info(f"simulated train at {self.chainage.chainage_m(self.origin_m):g} m "
                                f"({self.chainage.direction.label} chainage), waiting for advice; x{self.p['rate']:g}")
 
+    # -- the day's journeys ----------------------------------------------------------------------
+    def service_journey(self, k: int, departure_s: float) -> ServiceJourney:
+        return ServiceJourney(self.journey_files[k % 2], self.p["line_file"], self.p["train_file"], self.p["mass_kg"],
+                              self.wind, self.p["dt_s"], departure_s)
+
+    # the current journey's engine and places (the node's names before the day of service)
+    sim = property(lambda self: self.leg.sim)
+    chainage = property(lambda self: self.leg.chainage)
+    origin_m = property(lambda self: self.leg.origin_m)
+    destination_m = property(lambda self: self.leg.destination_m)
+
+    def begin_journey(self):
+        """At the platform of the current journey: a fresh state (its meters at 0), waiting for a
+        plan of this journey."""
+        self.x = self.sim.new_state(self.origin_m)
+        self.x[kernel.I_T] = self.t
+        self.u = 0.0
+        self.target_mps = 0.0
+        self.advice_t = -math.inf
+        self.started = False      # advice of this journey's plan received (the clock runs)
+        self.moved = False
+        self.next_energy_t = self.t
+        self.max_over = 0.0
+        self.planned_energy_j = math.nan
+        self.start_wall = time.monotonic()
+
+    def on_plan(self, msg: AdvisoryPlan):
+        self.plan_journeys[msg.plan_id] = msg.journey_id
+
     def on_advice(self, msg: Advice):
         if msg.status in (Advice.STATUS_NONE,) or not math.isfinite(msg.u):
             return
+        if self.plan_journeys.get(msg.plan_id, self.leg.journey.journey_id) != self.leg.journey.journey_id:
+            return   # advice of the journey before (the replanner has not turned yet)
         if not self.started:
-            self.get_logger().info("first advice received: departing")
+            self.get_logger().info("first advice received: departing" if self.t >= self.leg.departure_s else
+                                   f"first advice received: departing at {self.leg.departure_s:.1f} s")
             self.start_wall = time.monotonic()
             # what the first plan promised to the stop, against which the run is judged
             self.planned_energy_j = float(msg.predicted_energy_j)
@@ -127,6 +191,12 @@ class SimulatedTrainNode(Node):
             return
         if not self.started:
             self.publish()  # clock stays at 0 until the first plan
+            return
+        if self.t < self.leg.departure_s:   # standing at the platform until the departure, brakes on
+            self.sim.advance(self.x, -1.0, min(self.sim.dt_s, self.leg.departure_s - self.t))
+            self.t = float(self.x[kernel.I_T])
+            self.steps += 1
+            self.publish()
             return
         # a driver follows the advised command and corrects towards the advised speed
         u = 0.0
@@ -171,12 +241,12 @@ class SimulatedTrainNode(Node):
         return float(np.clip(force / capacity, -1.0, 1.0))
 
     def arrive(self):
-        self.done = True
-        self.next_energy_t = 0.0
+        self.next_energy_t = self.t
         self.publish()
         summary = {
-            "arrival_time_s": self.t, "scheduled_arrival_time_s": self.scheduled_s,
-            "arrival_time_error_s": self.t - (self.scheduled_s or 0.0),
+            "journey_id": self.leg.journey.journey_id, "departure_time_s": self.leg.departure_s,
+            "arrival_time_s": self.t, "scheduled_arrival_time_s": self.leg.scheduled_arrival_s,
+            "arrival_time_error_s": self.t - self.leg.scheduled_arrival_s,
             "final_position_m": float(self.chainage.chainage_m(float(self.x[kernel.I_S]))),
             "destination_m": float(self.chainage.chainage_m(self.destination_m)),
             "final_position_error_m": float(self.x[kernel.I_S] - self.destination_m),
@@ -187,14 +257,38 @@ class SimulatedTrainNode(Node):
         }
         wall = time.monotonic() - self.start_wall
         summary["wall_s"] = wall
+        self.summaries.append(summary)
         self.get_logger().info(f"arrived at {self.t:.1f} s, {summary['final_position_m']:.1f} m, "
                                f"{j_to_kwh(summary['net_energy_j']):.1f} kWh, {wall:.1f} s wall "
-                               f"(x{self.t / max(wall, 1e-9):.1f})")
+                               f"(x{(self.t - self.leg.departure_s) / max(wall, 1e-9):.1f}); journey "
+                               f"{len(self.summaries)} of {self.p['service_journeys']}")
         if self.p["summary_file"]:   # atomically: a reader never sees half a summary
             from train_advisory.io.atomic import write_text
-            write_text(self.p["summary_file"], json.dumps(summary, indent=2))
+            write_text(self.p["summary_file"], json.dumps({**summary, "journeys": self.summaries}, indent=2))
+        if len(self.summaries) < self.p["service_journeys"]:
+            self.turn()
+            return
+        self.done = True
         if self.p["exit_on_arrival"]:
             self.context.try_shutdown()
+
+    def turn(self):
+        """The next journey of the day, from this platform: published on /journey; the train
+        waits (clock stopped) for its plan."""
+        nxt = self.service_journey(len(self.summaries), self.t + self.p["turnaround_s"])
+        here = float(self.chainage.chainage_m(float(self.x[kernel.I_S])))
+        origin = float(nxt.chainage.chainage_m(nxt.origin_m))
+        if abs(here - origin) > self.p["stop_zone_m"]:
+            self.get_logger().error(f"journey {nxt.journey.journey_id} departs from {origin:g} m, the train is at "
+                                    f"{here:.1f} m: the day of service ends here")
+            self.done = True
+            self.context.try_shutdown()
+            return
+        self.leg = nxt
+        self.begin_journey()
+        self.pub_journey.publish(nxt.message(nxt.sim.line.line_id, nxt.sim.train.train_id))
+        self.get_logger().info(f"turning: journey {nxt.journey.journey_id} departs at {nxt.departure_s:.1f} s, "
+                               f"scheduled at {nxt.scheduled_arrival_s:.1f} s; waiting for its plan")
 
 
 def main() -> int:

@@ -16,6 +16,12 @@ its prediction to the stop, as the first advice carried it) beside what the clos
 (``net_energy_kwh``, ``saving_pct``), both against timetable driving on the same running time,
 and the difference in points (``execution_loss_pct``). With ``--json`` stdout is that one JSON
 document; every other line goes to stderr.
+
+``--service N``: a day of N journeys in one stack, the journey and its return in turn (the
+simulated train turns at each terminus, the replanner with it). The summary then has
+``journeys`` (one summary as above each), the day's energy against timetable driving, and what
+each node held at each arrival (``rss_mb``, ``threads``, ``open_fds`` and their ``growth_pct``
+from the first arrival to the last: :mod:`~train_advisory.app.node_resources`).
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ from dataclasses import replace
 from pathlib import Path, PurePosixPath
 
 from train_advisory.app.cli.stack import add_foxglove_arguments, with_foxglove
+from train_advisory.app.node_resources import ArrivalWatch
 from train_advisory.app.supervisor import Stack, StackConfig, load_stack
 from train_advisory.errors import InputError
 from train_advisory.io import resources
@@ -50,11 +57,16 @@ def add_parser(sub) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--journey", help="journey file (default: the bundled default journey; e.g. "
                                      "config/journeys/belfort_besancon.yaml, the return journey)")
+    p.add_argument("--service", type=int, default=1, metavar="N",
+                   help="a day of N journeys in one stack: the journey and its return in turn (default 1)")
+    p.add_argument("--return-journey", help="the journey back for --service (default: the default journey's "
+                                            "return, config/journeys/belfort_besancon.yaml)")
     add_foxglove_arguments(p)
     p.set_defaults(func=run)
 
 
 DEMO_STACK = PurePosixPath("config/stack/demo.yaml")   # under the bundled data
+DEFAULT_RETURN = "config/journeys/belfort_besancon.yaml"   # the default journey's return
 
 # What the closed loop may add to the planning tolerances. The plan itself arrives within
 # Tolerances() (5 s, 10 m, 0.5 km/h); the simulated driver follows it with a speed controller, the
@@ -144,7 +156,8 @@ def _config_file(path: str) -> str:
 
 def demo_stack(*, port: int, rate: float, summary_file: str, exit_on_arrival: bool, domain: str,
                journey_file: str | None = None, foxglove_port: int | None = None, foxglove_origins=(),
-               foxglove_allow_null_origin: bool = False) -> StackConfig:
+               foxglove_allow_null_origin: bool = False, service_journeys: int = 1,
+               return_journey_file: str | None = None) -> StackConfig:
     """The stack of ``config/stack/demo.yaml`` with what the command line sets: the bridge's
     port; the simulated train's rate, summary file and exit_on_arrival; ``ROS_DOMAIN_ID``; the
     journey of the replanner and the simulated train; the Foxglove endpoint when
@@ -159,7 +172,9 @@ def demo_stack(*, port: int, rate: float, summary_file: str, exit_on_arrival: bo
         "rosbridge": [f"port:={port}"],
         "replanner": journey,
         "simulated_train": [f"rate:={rate}", f"summary_file:={summary_file}",
-                            f"exit_on_arrival:={'true' if exit_on_arrival else 'false'}", *journey],
+                            f"exit_on_arrival:={'true' if exit_on_arrival else 'false'}", *journey,
+                            *([f"service_journeys:={service_journeys}", f"return_journey_file:={return_journey_file}"]
+                              if service_journeys > 1 else [])],
     }
     missing = sorted(set(overrides) - {n.name for n in base.nodes})
     if missing:
@@ -179,9 +194,52 @@ def demo_stack(*, port: int, rate: float, summary_file: str, exit_on_arrival: bo
                          allow_null_origin=foxglove_allow_null_origin)
 
 
+def judged(summary: dict, journey_file: str | None) -> dict:
+    """One journey's summary (the simulated train's) with its verdict and its energy against
+    timetable driving on the same running time."""
+    out = dict(summary)
+    journey, line, train = resources.journey_setup(journey_file)
+    problems = arrival_problems(out)
+    out["arrived_within_tolerances"] = not problems
+    out["problems"] = problems
+    route = journey.route(line)
+    base = timetable_run(Simulator(route.line, train), route.origin_m, route.destination_m,
+                         journey.scheduled_running_time_s)
+    out["baseline_energy_kwh"] = j_to_kwh(base.trajectory.net_energy_j)
+    out["net_energy_kwh"] = j_to_kwh(out["net_energy_j"])
+    out["saving_pct"] = 100 * (1 - out["net_energy_kwh"] / out["baseline_energy_kwh"])
+    out.update(promised(out))
+    return out
+
+
+def day_summary(journeys: list[dict], wanted: int, resources_report: dict) -> dict:
+    """The day of service: each journey's summary, the day's energy and the nodes' resources."""
+    problems = [f"journey {i + 1} ({j.get('journey_id', '?')}): {p}" for i, j in enumerate(journeys)
+                for p in j["problems"]]
+    if len(journeys) < wanted:
+        problems.append(f"only {len(journeys)} of {wanted} journeys arrived")
+    net = sum(j["net_energy_kwh"] for j in journeys)
+    base = sum(j["baseline_energy_kwh"] for j in journeys)
+    return {"journeys": journeys, "arrived_within_tolerances": not problems, "problems": problems,
+            "net_energy_kwh": net, "baseline_energy_kwh": base,
+            "saving_pct": 100 * (1 - net / base) if base else None, **resources_report}
+
+
 def run(args) -> int:
     journey_file = str(Path(args.journey).resolve()) if getattr(args, "journey", None) else None
+    service = getattr(args, "service", 1)
+    return_file = getattr(args, "return_journey", None)
+    if service < 1:
+        raise InputError("--service", None, f"{service} journeys: at least 1")
+    if return_file:
+        return_file = str(Path(return_file).resolve())
+    elif service > 1:
+        if journey_file is not None:
+            raise InputError("--return-journey", None, "--service with --journey needs the journey back")
+        return_file = _config_file(DEFAULT_RETURN)
     journey, line, train = resources.journey_setup(journey_file)
+    if service > 1:
+        resources.journey_setup(return_file)   # a bad return journey is named before any node starts
     with tempfile.TemporaryDirectory(prefix="train-advisory-demo-") as tmp:
         summary_file = os.path.join(tmp, "summary.json")
         domain = os.environ.get("ROS_DOMAIN_ID") or str(random.randint(30, 99))
@@ -189,45 +247,54 @@ def run(args) -> int:
         config = demo_stack(port=args.port, rate=args.rate, summary_file=summary_file,
                             exit_on_arrival=not args.keep_serving, domain=domain, journey_file=journey_file,
                             foxglove_port=foxglove_port, foxglove_origins=getattr(args, "foxglove_origin", []),
-                            foxglove_allow_null_origin=getattr(args, "foxglove_allow_null_origin", False))
+                            foxglove_allow_null_origin=getattr(args, "foxglove_allow_null_origin", False),
+                            service_journeys=service, return_journey_file=return_file)
         say = sys.stderr if args.json else sys.stdout     # with --json, stdout is the summary alone
-        print(f"demo: {journey.journey_id} on {line.name}, x{args.rate:g} simulated time, ROS_DOMAIN_ID={domain}",
-              file=say, flush=True)
+        day = f", a day of {service} journeys" if service > 1 else ""
+        print(f"demo: {journey.journey_id} on {line.name}{day}, x{args.rate:g} simulated time, "
+              f"ROS_DOMAIN_ID={domain}", file=say, flush=True)
         print(f"demo: driver display at http://127.0.0.1:{args.port}/ (rosbridge ws://127.0.0.1:{args.port})",
               file=say, flush=True)
         if foxglove_port is not None:
             print(f"demo: Foxglove WebSocket at ws://127.0.0.1:{foxglove_port} (Foxglove, Lichtblick)", file=say,
                   flush=True)
         with _stdout_to_stderr(args.json):   # the nodes inherit it: nothing of theirs reaches stdout either
-            code = Stack(config).run()
+            stack = Stack(config)
+            with ArrivalWatch(summary_file, stack.node_pids) as watch:
+                code = stack.run()
         if not os.path.exists(summary_file):
             print("demo: the simulated train did not arrive", file=sys.stderr)
             return code or 1
-        summary = json.loads(Path(summary_file).read_text())
-    problems = arrival_problems(summary)
-    summary["arrived_within_tolerances"] = not problems
-    summary["problems"] = problems
-    route = journey.route(line)
-    base = timetable_run(Simulator(route.line, train), route.origin_m, route.destination_m,
-                         journey.scheduled_running_time_s)
-    summary["baseline_energy_kwh"] = j_to_kwh(base.trajectory.net_energy_j)
-    summary["net_energy_kwh"] = j_to_kwh(summary["net_energy_j"])
-    summary["saving_pct"] = 100 * (1 - summary["net_energy_kwh"] / summary["baseline_energy_kwh"])
-    summary.update(promised(summary))
+        raw = json.loads(Path(summary_file).read_text())
+    files = [journey_file, return_file]
+    journeys = [judged(j, files[i % 2]) for i, j in enumerate(raw.get("journeys") or [raw])]
+    if service == 1:
+        summary = {**journeys[0], "journeys": journeys, **watch.report()}
+    else:
+        summary = day_summary(journeys, service, watch.report())
+    problems = summary["problems"]
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
-        print(f"demo: arrived {summary['arrival_time_error_s']:+.1f} s from the schedule, "
-              f"{summary['final_position_error_m']:+.1f} m from the stop, max overspeed "
-              f"{mps_to_kmh(summary['max_overspeed_mps']):.2f} km/h")
-        if not problems:
-            print(f"demo: {summary['net_energy_kwh']:.1f} kWh following the advice, against "
-                  f"{summary['baseline_energy_kwh']:.1f} kWh for timetable driving on the same running time "
-                  f"({summary['saving_pct']:.1f} % saved)")
-            if summary["planned_saving_pct"] is not None:
-                print(f"demo: the first plan promised {summary['planned_energy_kwh']:.1f} kWh "
-                      f"({summary['planned_saving_pct']:.1f} % saved): {summary['execution_loss_pct']:.2f} points "
-                      f"lost in the execution")
+        for i, j in enumerate(journeys):
+            which = f"journey {i + 1} ({j.get('journey_id', '?')}): " if service > 1 else ""
+            print(f"demo: {which}arrived {j['arrival_time_error_s']:+.1f} s from the schedule, "
+                  f"{j['final_position_error_m']:+.1f} m from the stop, max overspeed "
+                  f"{mps_to_kmh(j['max_overspeed_mps']):.2f} km/h")
+            if not j["problems"]:
+                print(f"demo: {which}{j['net_energy_kwh']:.1f} kWh following the advice, against "
+                      f"{j['baseline_energy_kwh']:.1f} kWh for timetable driving on the same running time "
+                      f"({j['saving_pct']:.1f} % saved)")
+                if j["planned_saving_pct"] is not None:
+                    print(f"demo: {which}the first plan promised {j['planned_energy_kwh']:.1f} kWh "
+                          f"({j['planned_saving_pct']:.1f} % saved): {j['execution_loss_pct']:.2f} points "
+                          f"lost in the execution")
+        if service > 1 and summary["saving_pct"] is not None:
+            print(f"demo: the day: {summary['net_energy_kwh']:.1f} kWh against {summary['baseline_energy_kwh']:.1f} "
+                  f"kWh ({summary['saving_pct']:.1f} % saved)")
+            for name, rss in sorted(summary["rss_mb"].items()):
+                print(f"demo: {name}: {' '.join(f'{v:.0f}' for v in rss)} MB at each arrival, "
+                      f"threads {summary['threads'][name]}, open descriptors {summary['open_fds'][name]}")
     if problems:
         print(f"demo: failed: the train did not arrive within the tolerances: {'; '.join(problems)}",
               file=sys.stderr)
