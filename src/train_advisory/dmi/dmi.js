@@ -2,6 +2,9 @@
 // with roslibjs, and shows the advice, the plan ahead and the plan status, and from the
 // replanner's diagnostics a journey it rejected (the current journey and plan are kept) and
 // whether it is still preparing (loading or compiling its engine: no advice until it is ready).
+// Advice the replanner marks stale (no train position within its stale_after_s), or advice that
+// stops coming, is shown as paused: the action is blanked and a banner says how long the train
+// position (from the diagnostics' state_age_s) or the advice has been missing.
 // SI on the wire; km/h and kWh on the screen only.
 "use strict";
 
@@ -12,15 +15,30 @@ const STATUS = ["ok", "degraded", "stale", "infeasible", "none"];
 const $ = (id) => document.getElementById(id);
 
 const REPLANNER = "train_advisory/replanner";   // its status in /diagnostics
+const ADVICE_TIMEOUT_MS = 3000;                 // advice older than this on the screen is paused
 
-const state = { plan: null, advice: null, lastAdvice: 0, notice: "", preparing: false };
+// sampleTime: clock time of the replanner's latest train state (from its diagnostics), NaN when
+// it has none (or no diagnostics came yet)
+const state = { plan: null, advice: null, lastAdvice: 0, notice: "", preparing: false, sampleTime: NaN };
 window.dmi = state;  // for tests and curious integrators
 
 function fmt(x, digits) {
   return Number.isFinite(x) ? x.toFixed(digits) : "–";
 }
 
-function setStatus(code, reason) {
+const stampS = (t) => (t ? t.sec + t.nanosec * 1e-9 : NaN);
+
+// why stale advice is stale, in the driver's words: the train position has been missing for so
+// long (clock seconds, at the advice's time) or, unknown, just missing
+function positionLost() {
+  const a = state.advice;
+  const age = a && a.header ? stampS(a.header.stamp) - state.sampleTime : NaN;
+  return (Number.isFinite(age) && age >= 0 ? `No train position for ${age.toFixed(0)} s` : "No train position")
+    + " — advice paused";
+}
+
+// `why`: the stale banner's text (default: the train position is missing)
+function setStatus(code, reason, why) {
   const name = STATUS[code] || "none";
   const preparing = name === "none" && state.preparing;
   const badge = $("plan-status");
@@ -31,16 +49,28 @@ function setStatus(code, reason) {
   if (preparing) {
     banner.className = "banner preparing";
     banner.textContent = "Preparing the advisory — no advice yet";
-  } else if (name === "degraded" || name === "stale" || name === "infeasible") {
+  } else if (name === "stale") {
+    banner.className = "banner stale";
+    banner.textContent = why || positionLost();
+  } else if (name === "degraded" || name === "infeasible") {
     banner.className = "banner " + name;
     banner.textContent = {
       degraded: "Plan degraded — last valid plan kept",
-      stale: "Train data stale — advice not reliable",
       infeasible: "Schedule cannot be met — fastest plan shown",
     }[name] + (reason ? ": " + reason : "");
   } else {
     banner.className = "banner hidden";
   }
+  showAction(name === "stale" ? null : state.advice);
+}
+
+// the action box: the advice's action, or blank (paused) for null
+function showAction(a) {
+  const action = (a && a.action) || "none";
+  $("action").className = "action " + action;
+  $("action").textContent = action === "none" ? "—" : action.toUpperCase();
+  $("u").textContent = a ? fmt(a.u, 2) : "–";
+  $("next").textContent = a ? nextText(a) : "";
 }
 
 // the plan's next phase and where it begins: "then COAST in 2.3 km" (in metres under 1 km)
@@ -57,11 +87,6 @@ state.nextText = nextText;
 function onAdvice(a) {
   state.advice = a;
   state.lastAdvice = Date.now();
-  const action = a.action || "none";
-  $("action").className = "action " + action;
-  $("action").textContent = action === "none" ? "—" : action.toUpperCase();
-  $("u").textContent = fmt(a.u, 2);
-  $("next").textContent = nextText(a);
   $("speed").textContent = fmt(a.speed_mps * KMH_PER_MPS, 0);
   $("target").textContent = fmt(a.target_speed_mps * KMH_PER_MPS, 0);
   const ahead = a.time_ahead_s;
@@ -126,6 +151,7 @@ function onDiagnostics(d) {
   if (!status) return;
   const kv = Object.fromEntries((status.values || []).map((x) => [x.key, x.value]));
   state.notice = kv.journey_notice || "";
+  state.sampleTime = stampS(d.header && d.header.stamp) - parseFloat(kv.state_age_s);   // NaN for "inf"
   const preparing = kv.ready === "false";
   if (preparing !== state.preparing) {
     state.preparing = preparing;
@@ -223,8 +249,9 @@ function connect() {
 
 // advice that stops coming is stale, whatever its last status said
 setInterval(() => {
-  if (state.advice && Date.now() - state.lastAdvice > 3000) {
-    setStatus(2, "no advice for " + ((Date.now() - state.lastAdvice) / 1000).toFixed(0) + " s");
+  if (state.advice && Date.now() - state.lastAdvice > ADVICE_TIMEOUT_MS) {
+    const s = ((Date.now() - state.lastAdvice) / 1000).toFixed(0);
+    setStatus(2, "no advice for " + s + " s", `No advice for ${s} s — advice paused`);
   }
 }, 1000);
 
