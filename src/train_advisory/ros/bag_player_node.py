@@ -12,7 +12,9 @@ streams. Latched topics before ``start_offset_s`` are still delivered.
 
 from __future__ import annotations
 
+import math
 import time
+from dataclasses import dataclass
 
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -25,10 +27,22 @@ from train_advisory.io.rosbag import recorded_qos
 from train_advisory.ros.common import ParameterSpec, declare, qos_for, qos_profile, spin_node, to_stamp
 from train_advisory.ros.msg_json import message_class
 
+
+@dataclass
+class Waiting:
+    """The wait for subscribers: since when, and how many topics had one, since when."""
+
+    start: float
+    matched: int = 0
+    since: float = 0.0
+
+
 PARAMS = {
     "bag": ParameterSpec("", "rosbag2 folder to play", check=lambda v: None if v else "required"),
     "rate": ParameterSpec(1.0, "bag seconds per wall second", low=0.01, high=1000.0),
     "start_offset_s": ParameterSpec(0.0, "start this far into the bag, s", low=0.0),
+    "wait_for_subscribers_s": ParameterSpec(5.0, "wait up to this long (wall s) for subscribers to discover the "
+                                                 "player before the first message", low=0.0, high=120.0),
     "publish_clock": ParameterSpec(True, "publish /clock from the bag time"),
     "clock_hz": ParameterSpec(40.0, "how often /clock is published, wall Hz (ros2 bag play's default: 40)",
                               low=1.0, high=1000.0),
@@ -65,7 +79,9 @@ class BagPlayerNode(Node):
         self.clock_pub = self.create_publisher(ClockMsg, topics.CLOCK.name, qos_for(topics.CLOCK))
         self.messages = self.reader.messages()
         self.t0_bag = self.reader.start_time + int(self.p["start_offset_s"] * 1e9)
-        self.t0_wall = time.monotonic() + 0.5  # let subscribers discover us first
+        self.t0_wall = math.inf   # set once subscribers have discovered the player (wait_for_subscribers)
+        self.waiting = Waiting(time.monotonic())
+        self.finished = False
         self.pending = None
         self.played = 0
         self.next_clock = 0.0
@@ -73,7 +89,23 @@ class BagPlayerNode(Node):
         self.get_logger().info(f"playing {self.p['bag']} ({self.reader.message_count} messages) "
                                f"x{self.p['rate']:g}")
 
+    def wait_for_subscribers(self) -> bool:
+        """Whether to start playing: DDS discovery takes seconds, and messages on a volatile topic
+        published before a subscriber has matched are lost to it. Starts once the number of topics
+        with a subscriber has not grown for 0.5 s (at least one), or after ``wait_for_subscribers_s``."""
+        now, w = time.monotonic(), self.waiting
+        matched = sum(pub.get_subscription_count() > 0 for pub in self.pubs.values())
+        if matched > w.matched:
+            w.matched, w.since = matched, now
+        if (w.matched > 0 and now - w.since >= 0.5) or now - w.start >= self.p["wait_for_subscribers_s"]:
+            self.t0_wall = now
+            self.get_logger().info(f"{w.matched} of {len(self.pubs)} topics have subscribers: playing")
+            return True
+        return False
+
     def play(self):
+        if self.t0_wall == math.inf and not self.wait_for_subscribers():
+            return
         bag_now = self.t0_bag + int((time.monotonic() - self.t0_wall) * self.p["rate"] * 1e9)
         if bag_now < self.t0_bag:
             return
@@ -87,7 +119,9 @@ class BagPlayerNode(Node):
                 try:
                     self.pending = next(self.messages)
                 except StopIteration:
-                    self.get_logger().info(f"played {self.played} messages")
+                    if not self.finished:   # once (the timer keeps running with exit_at_end false)
+                        self.finished = True
+                        self.get_logger().info(f"played {self.played} messages")
                     if self.p["exit_at_end"]:
                         self.context.try_shutdown()
                     return
