@@ -15,6 +15,7 @@ from browser import free_port  # noqa: E402
 
 BIN = Path(sys.executable).parent
 NODES = {"replanner", "rosbridge", "simulated_train", "wind"}
+pytestmark = pytest.mark.slow
 
 
 def test_a_day_of_two_journeys_runs_in_one_stack_each_on_time_and_no_node_grows():

@@ -367,8 +367,9 @@ class ReplannerNode(Node):
                     f"{j_to_kwh(plan.energy_j):.1f} kWh to the stop")
             self.publish_plan()
             self.publish_advice(self.now_s())
-        elif outcome.kind is ReplanOutcomeKind.DEGRADED:
-            self.get_logger().warning(outcome.reason, throttle_duration_sec=2.0)
+        elif outcome.kind is ReplanOutcomeKind.DEGRADED:   # no more often than the installed plans' lines
+            self.get_logger().warning(f"replan ({request.reason}) not installed: {outcome.reason}; plan "
+                                      f"{outcome.plan_id} kept ({outcome.status})")
             self.publish_plan()
         elif outcome.kind is ReplanOutcomeKind.JOURNEY_REJECTED:
             self.get_logger().warning(leg.session.journey_notice)
