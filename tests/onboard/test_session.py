@@ -744,3 +744,16 @@ def test_a_train_past_its_scheduled_arrival_gets_the_fastest_plan_not_a_failure(
     outcome = session.run_replan(first_request(session, JOURNEY.arrival_s + 600.0))
     assert outcome.installed and session.status is PlanStatus.INFEASIBLE, outcome
     assert session.plan.start_time_s == JOURNEY.arrival_s + 600.0 and "cannot arrive" in session.reason
+
+
+def test_a_session_for_the_next_leg_is_ready_at_once_and_knows_when_the_train_has_arrived(bundled):
+    first = session_on(bundled["sim"])
+    nxt = ReplanSession(bundled["sim"], LONGER, SETTINGS, prepared=first.warm_up)
+    assert nxt.ready and nxt.warm_up is first.warm_up and nxt.reason == "no plan yet"
+    assert nxt.next_replan(0.0).reason is ReplanReason.NO_STATE   # not PREPARING
+    assert not first.arrived()                                     # no sample yet
+    first.receive_state(JOURNEY.destination_m - 49.0, 0.5, 400.0)
+    assert not first.arrived()                                     # still moving
+    first.receive_state(JOURNEY.destination_m - 49.0, 0.0, 401.0)
+    assert first.arrived()
+    assert not ReplanSession(bundled["sim"], JOURNEY, SETTINGS).ready   # without: preparing
