@@ -66,6 +66,7 @@ from train_advisory.ros.common import (
     LATCHED,
     STREAM,
     TOPIC_ADVICE,
+    TOPIC_CLOCK,
     TOPIC_DIAGNOSTICS,
     TOPIC_ENERGY,
     TOPIC_JOURNEY,
@@ -260,7 +261,7 @@ class ReplannerNode(Node):
         now = self.now_s()
         if now - delta_s == 0.0:
             return   # the first /clock: simulated time starts, nothing was stamped before it
-        self.clock_jumped(ClockJump(delta_s, now, "/clock"))
+        self.clock_jumped(ClockJump(delta_s, now, TOPIC_CLOCK))
 
     def check_system_clock(self):
         """Without simulated time, a step of the system clock against the steady one is a jump."""
