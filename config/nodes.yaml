@@ -12,6 +12,7 @@ replanner:
     drift_time_s: 5.0
     drift_speed_mps: 3.0
     stale_after_s: 3.0
+    time_reserve_s: 3.0       # plans aim to arrive this early: the driver's losses come out of it, not the schedule
     clock_jump_back_s: 1.0    # the clock stepping back by more is a clock fault (a bag replayed in a loop)
     clock_jump_forward_s: 300.0   # forward by more (a busy node skips /clock messages: seconds are normal)
     advice_period_s: 0.5

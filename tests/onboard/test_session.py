@@ -411,6 +411,32 @@ def test_a_replan_is_due_each_period_and_when_drifting_not_while_busy(bundled, p
     assert session.next_replan(123.0).reason is ReplanReason.DRIFT
 
 
+def test_a_train_waiting_at_the_origin_for_its_departure_is_not_behind_its_plan(bundled, plans):
+    session = with_plan(bundled, plans)            # planned at 90 s from the departure at 100 s
+    session.receive_state(JOURNEY.origin_m, 0.0, 91.0)    # 9 s before the plan's time there: waiting
+    assert session.next_replan(91.0).reason is ReplanReason.WAITING
+    assert session.next_replan(120.0).reason is ReplanReason.PERIOD   # the period still holds
+    session.receive_state(JOURNEY.origin_m + 3.0, 0.0, 120.5)  # standing, but off the platform: drifted
+    assert session.next_replan(120.5).reason is ReplanReason.DRIFT
+
+
+def test_a_plan_aims_at_the_reserve_and_is_on_time_within_the_schedule_s_tolerance(bundled, plans):
+    good = plans["good"]            # planned without a reserve: arrives at the schedule (400 s)
+    session = with_plan(bundled, plans)
+    problem = session.problem_for(first_request(session, 120.0))
+    assert (problem.arrival_time_s, problem.time_reserve_s, problem.aim_arrival_s) == (400.0, 3.0, 397.0)
+    # on time against the schedule: a replan that cannot win the reserve back keeps such a plan
+    assert problem.trajectory_residuals(problem.simulate(good.u)).feasible
+    # but the search's constraints aim 3 s earlier: the run ends at 397 s, short of the stop
+    g = problem.constraint_values(problem.simulate_batch(good.u[None, :]))[0]
+    assert g[1] > 0.0
+    aimed = feasible_start(problem)
+    assert problem.aim_arrival_s - 2.0 <= aimed.trajectory.arrival_time_s <= problem.aim_arrival_s
+    assert aimed.residuals.feasible
+    with pytest.raises(InputError, match="time_reserve_s"):   # a reserve is less than the tolerance
+        dataclasses.replace(problem, time_reserve_s=5.0)
+
+
 def test_nothing_is_replanned_within_50_m_of_the_destination(bundled, plans):
     session = session_on(bundled["sim"])               # not even a first plan
     session.receive_state(JOURNEY.destination_m - 49.0, 5.0, 380.0)
@@ -437,8 +463,19 @@ def test_the_departure_rule(bundled, position_m, speed_mps, time_s, start_s):
     session.receive_state(position_m, speed_mps, time_s)
     problem = session.problem_for(first_request(session, time_s))
     assert problem.start_time_s == start_s and problem.start_m == position_m
+    # the plan aims at the arrival less the time reserve (3 s: 5 % of 260 s and more are left)
     assert problem.destination_m == JOURNEY.destination_m and problem.arrival_time_s == JOURNEY.arrival_s
+    assert problem.time_reserve_s == 3.0
     assert problem.segment_origin_m == JOURNEY.origin_m and problem.segment_length_m == SETTINGS.segment_length_m
+
+
+@pytest.mark.parametrize("start_s, reserve_s", [(100.0, 3.0), (340.0, 3.0), (360.0, 2.0), (399.0, 0.05),
+                                                (400.0, 0.0), (450.0, 0.0)])
+def test_the_time_reserve_is_the_setting_or_a_twentieth_of_the_time_left(bundled, start_s, reserve_s):
+    session = session_on(bundled["sim"])
+    assert session.time_reserve_s(JOURNEY, start_s) == pytest.approx(reserve_s)
+    off = session_on(bundled["sim"], settings=dataclasses.replace(SETTINGS, time_reserve_s=0.0))
+    assert off.time_reserve_s(JOURNEY, start_s) == 0.0
 
 
 # -- installing a replan's result -----------------------------------------------------------------

@@ -35,6 +35,9 @@ FREE_REPLAN_PHASES = (Phase(10, 0.03, False, 60), Phase(2, 0.015, True, 60))
 
 
 
+PUNCTUALITY_MISSED = "the plan misses a punctuality tolerance"   # a degraded result's reason
+
+
 class PlanStatus(StrEnum):
     """The status of a plan, of a replan's result and of the advice (values as on the wire)."""
 
@@ -141,8 +144,7 @@ def replan(problem: JourneyProblem, previous: Plan | None = None, *, budget_s: f
         return ReplanResult(PlanStatus.DEGRADED, None, "the replanned command exceeds the speed limit; not returned",
                             wall, evaluations, warm)
     if not plan.residuals.feasible:
-        return ReplanResult(PlanStatus.DEGRADED, plan, "the plan misses a punctuality tolerance", wall, evaluations,
-                            warm)
+        return ReplanResult(PlanStatus.DEGRADED, plan, PUNCTUALITY_MISSED, wall, evaluations, warm)
     if wall > budget_s * 1.1:
         return ReplanResult(PlanStatus.DEGRADED, plan, f"replan took {wall:.2f} s, over its {budget_s:.2f} s budget",
                             wall, evaluations, warm)

@@ -152,6 +152,13 @@ class SessionSettings:
     max_position_jump_back_m: float = 5.0    # odometry may step back this much, not more
     max_stamp_lead_s: float = 300.0          # a state stamped further ahead of the clock is refused
     at_origin_within_m: float = 1.0          # standing this close to the origin = waiting to depart
+    # plans aim to arrive this much before the scheduled arrival (at most ``time_reserve_fraction``
+    # of the running time left; JourneyProblem.time_reserve_s): what the driver loses to the plan
+    # (a late reaction, a gentler stop by sight at the platform, a replan that did not get through)
+    # comes out of the reserve, not out of the punctuality. A plan that keeps the schedule but not
+    # the reserve is still on time.
+    time_reserve_s: float = 3.0
+    time_reserve_fraction: float = 0.05
 
 
 # -- replanning -----------------------------------------------------------------------------------
@@ -163,6 +170,7 @@ class ReplanReason(StrEnum):
     PREPARING = "preparing"    # not due: the engine's compiled code is still being prepared
     NO_STATE = "no state"      # not due: no train sample yet
     ARRIVING = "arriving"      # not due: the plan's last segment brings the train to the stop
+    WAITING = "waiting to depart"  # not due (but for the period): standing at the origin before the departure
     BUSY = "busy"              # due, but a replan is still running
     NOT_DUE = "not due"
 
@@ -723,6 +731,9 @@ class ReplanSession:
                 reason = ReplanReason.CLOCK
             elif now_s - self._last_replan_clock_s >= self.settings.replan_period_s:
                 reason = ReplanReason.PERIOD
+            elif replan_start_time_s(sample, self._journey, self.settings.at_origin_within_m) > sample.time_s:
+                # the plan starts at the departure: a train waiting for it is not behind the plan
+                return ReplanDecision(ReplanReason.WAITING)
             elif advisor.drifted(plan, sample.position_m, sample.speed_mps, sample.time_s, self.settings.drift):
                 reason = ReplanReason.DRIFT
             else:
@@ -741,10 +752,16 @@ class ReplanSession:
         j, sample = request.journey, request.sample
         start_s = replan_start_time_s(sample, j, self.settings.at_origin_within_m)
         return JourneyProblem(request.sim, sample.position_m, j.destination_m, max(j.arrival_s, start_s + 1.0),
-                              start_speed_mps=sample.speed_mps,
+                              time_reserve_s=self.time_reserve_s(j, start_s), start_speed_mps=sample.speed_mps,
                               start_time_s=start_s,
                               segment_length_m=self.settings.segment_length_m, segment_origin_m=j.origin_m,
                               tolerances=self.settings.tolerances)
+
+    def time_reserve_s(self, journey: JourneyTarget, start_s: float) -> float:
+        """The time reserve of a plan from ``start_s``: ``time_reserve_s``, at most
+        ``time_reserve_fraction`` of the running time left to the scheduled arrival."""
+        left = max(journey.arrival_s - start_s, 0.0)
+        return min(self.settings.time_reserve_s, self.settings.time_reserve_fraction * left)
 
     def run_replan(self, request: ReplanRequest, *, executor=None) -> ReplanOutcome:
         """Replan (blocking, without the lock held) and install the result. Never raises: a failed

@@ -292,7 +292,7 @@ def feasible_start(problem: JourneyProblem, *, max_iterations: int = 12,
             prefix[stretch] = np.minimum(prefix[stretch], v_cap)
         previous = window.position_m
 
-    aim = problem.arrival_time_s - 1.0  # a little early: the optimiser stops a late train at t_f
+    aim = problem.aim_arrival_s - 1.0  # a little early: the optimiser stops a late train at its aim
     tol = problem.tolerances
 
     def solve_cruise(ending, pulse_glide=False):
@@ -307,7 +307,7 @@ def feasible_start(problem: JourneyProblem, *, max_iterations: int = 12,
 
         tried = _secant(arrival, aim, v_low, v_top, max_iterations, 0.4)
         stopped = [q for q in tried if q[2][1].status == "stopped"]
-        on_time = [q for q in stopped if q[1] <= problem.arrival_time_s - 0.05]
+        on_time = [q for q in stopped if q[1] <= problem.aim_arrival_s - 0.05]
         v, _, (u, traj) = max(on_time, key=lambda q: q[1]) if on_time else min(stopped, key=lambda q: abs(q[1] - aim))
         return (v, u, traj), traj
 

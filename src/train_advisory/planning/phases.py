@@ -232,26 +232,30 @@ class _PhaseSpace:
         self.base = np.asarray(base_u, dtype=float)
         self.free = [k for k, kind in enumerate(kinds) if kind in ("hold", "brake")]
         self.dim = (len(kinds) - 1) + len(self.free)
+        # per phase: its span in the start, its kind's band (decoding is one pass of array operations:
+        # it runs for every candidate of every generation, beside a batch kernel that is faster)
+        self._first0 = np.array([a for a, _ in self.spans0])
+        self._last0 = np.array([b - 1 for _, b in self.spans0])
+        bands = kind_bands()
+        self._lo = np.array([bands[KINDS.index(kind)][0] for kind in kinds], dtype=float)
+        self._hi = np.array([bands[KINDS.index(kind)][1] for kind in kinds], dtype=float)
+        self._rank = np.arange(len(kinds))
+        self._segment = np.arange(self.n)
 
     def command(self, x: np.ndarray, switch_scale: float, level_scale: float) -> np.ndarray:
         m = len(self.kinds) - 1
         cuts = self.starts0[1:] + switch_scale * x[:m]
         cuts = np.clip(np.round(np.sort(cuts)), 1, self.n - 1).astype(int)
-        starts = np.concatenate([[0], cuts])
-        starts = np.maximum.accumulate(starts)
-        for k in range(1, len(starts)):            # every phase at least one segment
-            starts[k] = max(starts[k], starts[k - 1] + 1)
-        starts = np.minimum(starts, self.n - (len(starts) - np.arange(len(starts))))
-        ends = np.append(starts[1:], self.n)
+        starts = np.maximum.accumulate(np.concatenate([[0], cuts]))
+        # every phase at least one segment (starts[k] >= starts[k-1] + 1), and room for the ones after
+        starts = np.maximum.accumulate(starts - self._rank) + self._rank
+        starts = np.minimum(starts, self.n - (len(starts) - self._rank))
         offsets = np.zeros(len(self.kinds))
         offsets[self.free] = level_scale * x[m:m + len(self.free)]
-        u = np.empty(self.n)
-        bands = kind_bands()
-        for k, (kind, a, b) in enumerate(zip(self.kinds, starts, ends)):
-            a0, b0 = self.spans0[k]
-            lo, hi = bands[KINDS.index(kind)]
-            u[a:b] = np.clip(self.base[np.clip(np.arange(a, b), a0, b0 - 1)] + offsets[k], lo, hi)
-        return u
+        phase = np.repeat(self._rank, np.diff(np.append(starts, self.n)))   # each segment's phase
+        # each phase keeps its start's profile (the nearest segment of it), shifted, inside its band
+        source = np.clip(self._segment, self._first0[phase], self._last0[phase])
+        return np.clip(self.base[source] + offsets[phase], self._lo[phase], self._hi[phase])
 
 
 def driveable_command(problem: JourneyProblem, u_free: np.ndarray, rule: DriveabilityRule = DriveabilityRule(), *,

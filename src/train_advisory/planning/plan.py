@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -93,12 +94,18 @@ class Plan:
         k = int(np.clip(np.searchsorted(self.end_m, position_m, side="right"), 0, len(self.u) - 1))
         return float(self.u[k])
 
+    @cached_property
+    def _by_position(self) -> tuple[np.ndarray, np.ndarray]:
+        """The trajectory's distinct positions and the index of each (sorted once: the advice
+        asks for the plan's speed and time at every train state)."""
+        return np.unique(self.trajectory.position_m, return_index=True)
+
     def speed_at(self, position_m: float) -> float:
-        pos, order = np.unique(self.trajectory.position_m, return_index=True)
+        pos, order = self._by_position
         return float(np.interp(position_m, pos, self.trajectory.speed_mps[order]))
 
     def time_at(self, position_m: float) -> float:
-        pos, order = np.unique(self.trajectory.position_m, return_index=True)
+        pos, order = self._by_position
         return float(np.interp(position_m, pos, self.trajectory.t_s[order]))
 
     def to_dict(self, **extra) -> dict:

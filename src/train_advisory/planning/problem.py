@@ -76,11 +76,14 @@ class JourneyProblem:
     tolerances: Tolerances = Tolerances()
     stop_adaptation_m: float = 1000.0   # length before the destination whose command is adapted to stop there
     timing_points: tuple[TimingWindow, ...] = ()  # intermediate windows, sorted by position
+    # the search aims to arrive this much before ``arrival_time_s`` (``aim_arrival_s``); a plan is
+    # on time (``Residuals.feasible``) within the tolerance of ``arrival_time_s`` itself
+    time_reserve_s: float = 0.0
 
     def __post_init__(self):
         where = self.sim.line.source or self.sim.line.line_id
         for name in ("start_m", "destination_m", "arrival_time_s", "start_speed_mps", "start_time_s",
-                     "segment_length_m"):
+                     "segment_length_m", "time_reserve_s"):
             value = getattr(self, name)
             if not (isinstance(value, numbers.Real) and math.isfinite(value)):
                 raise InputError(where, name, f"must be a finite number, got {value!r}")
@@ -94,6 +97,10 @@ class JourneyProblem:
                                                f"line ({self.sim.line.length_m:g} m)")
         if not self.arrival_time_s > self.start_time_s:
             raise InputError(where, "arrival_time_s", "the scheduled arrival is not after the start time")
+        reserve_max = min(self.tolerances.arrival_time_s, self.arrival_time_s - self.start_time_s)
+        if not 0.0 <= self.time_reserve_s < reserve_max:
+            raise InputError(where, "time_reserve_s", f"{self.time_reserve_s:g} s is not in [0, {reserve_max:g} s) "
+                                                      f"(under the arrival tolerance and the running time)")
         if not self.segment_length_m > 0:
             raise InputError(where, "segment_length_m", "must be > 0")
         if self.segment_length_m > self.sim.line.length_m:
@@ -140,6 +147,11 @@ class JourneyProblem:
     def running_time_s(self) -> float:
         return self.arrival_time_s - self.start_time_s
 
+    @property
+    def aim_arrival_s(self) -> float:
+        """The arrival the search aims at: the scheduled one less the time reserve."""
+        return self.arrival_time_s - self.time_reserve_s
+
     # -- evaluation -------------------------------------------------------------------------------
     def simulate(self, u: np.ndarray, time_limit_s: float | None = None) -> Trajectory:
         return self.sim.run(self.command(u), self.start_m, start_speed_mps=self.start_speed_mps,
@@ -153,7 +165,7 @@ class JourneyProblem:
         return self.sim.run_batch(u_batch, segment_start_m=self.segment_start_m,
                                   segment_length_m=self.segment_length_m, start_m=self.start_m,
                                   start_speed_mps=self.start_speed_mps, start_time_s=self.start_time_s,
-                                  time_limit_s=self.arrival_time_s,
+                                  time_limit_s=self.aim_arrival_s,
                                   stop_at_m=self.destination_m if adapt_stop else None,
                                   adapt_segments=self.adapt_segments,
                                   checkpoints_m=[w.position_m for w in self.timing_points])
@@ -195,18 +207,21 @@ class JourneyProblem:
 
     def constraint_values(self, batch: BatchResult) -> np.ndarray:
         """(n_pop, 5 + 4 per timing point) constraint values, feasible when <= 0, each in units of
-        half its tolerance: position too far / too short, still moving, arrived too early,
+        half its tolerance, against the aimed arrival (the runs end at ``aim_arrival_s``, so a late
+        one is short of the stop): position too far / too short, still moving, arrived too early,
         overspeed; then for each timing point: passed too early / too late (units of 2.5 s), too
         slow / too fast (units of 0.25 m/s)."""
         tol = self.tolerances
         pos_err = batch.final_position_m - self.destination_m
-        early = self.arrival_time_s - batch.arrival_time_s
+        early = self.aim_arrival_s - batch.arrival_time_s
         half = 0.5
+        # half the tolerance before the aim, but never earlier than the schedule's tolerance allows
+        early_allowed = min(half * tol.arrival_time_s, tol.arrival_time_s - self.time_reserve_s)
         cols = [
             (pos_err - half * tol.final_position_m) / (half * tol.final_position_m),
             (-pos_err - half * tol.final_position_m) / (half * tol.final_position_m),
             (batch.final_speed_mps - half * tol.final_speed_mps) / (half * tol.final_speed_mps),
-            (early - half * tol.arrival_time_s) / (half * tol.arrival_time_s),
+            (early - early_allowed) / (half * tol.arrival_time_s),
             batch.overspeed_integral_m / 1.0 + np.maximum(batch.max_overspeed_mps, 0.0) / tol.overspeed_mps,
         ]
         unreached = 1e3

@@ -107,6 +107,8 @@ PARAMS = {
     "drift_time_s": ParameterSpec(5.0, "replan when ahead/behind the plan by more, s", low=0.1),
     "drift_speed_mps": ParameterSpec(3.0, "replan when off the planned speed by more, m/s", low=0.01),
     "stale_after_s": ParameterSpec(3.0, "train state older than this (clock s) is stale", low=0.05),
+    "time_reserve_s": ParameterSpec(3.0, "plans aim to arrive this early (at most 5 % of the running time left), s; "
+                                         "under the arrival tolerance (5 s)", low=0.0, high=4.9),
     "advice_period_s": ParameterSpec(0.5, "advice publication period, clock s", low=0.01, high=60.0),
     "settings_file": ParameterSpec("", "optimiser settings of the first plan (default config/optimizer.yaml)",
                                    check=_file_exists),
@@ -152,6 +154,7 @@ class ReplannerNode(Node):
             replan_budget_s=self.p["replan_budget_s"], replan_period_s=self.p["replan_period_s"],
             drift=DriftThresholds(self.p["drift_time_s"], self.p["drift_speed_mps"]),
             stale_after_s=self.p["stale_after_s"], max_stamp_lead_s=self.p["clock_jump_forward_s"],
+            time_reserve_s=self.p["time_reserve_s"],
             first_plan_settings=OptimizerSettings.load(self.p["settings_file"]
                                                        or bundled.config_dir() / "optimizer.yaml"))
         sim = Simulator(line, train)
