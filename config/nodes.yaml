@@ -15,7 +15,7 @@ replanner:
     time_reserve_s: 3.0       # plans aim to arrive this early: the driver's losses come out of it, not the schedule
     clock_jump_back_s: 1.0    # the clock stepping back by more is a clock fault (a bag replayed in a loop)
     clock_jump_forward_s: 300.0   # forward by more (a busy node skips /clock messages: seconds are normal)
-    advice_period_s: 0.5
+    advice_period_s: 0.5      # replan decisions; the advice too when no state comes (each new state brings one)
     worker_threads: 1
 simulated_train:
   ros__parameters:
@@ -23,6 +23,8 @@ simulated_train:
     rate: 10.0                # simulated seconds per wall second
     dt_s: 0.5
     speed_gain_per_mps: 0.1
+    reaction_delay_s: 1.0     # the driver acts on an advice this long after it is shown (simulated s)
+    speed_band_mps: 0.5       # and corrects the speed only when off the advised one by more
     advice_timeout_s: 5.0
     exit_on_arrival: true
 recorder:

@@ -7,6 +7,7 @@ import re
 import tomllib
 from pathlib import Path
 
+import pytest
 import yaml
 
 from train_advisory.app.supervisor import load_stack
@@ -141,3 +142,33 @@ def test_the_demo_command_runs_demo_yaml_with_only_its_command_line_added(tmp_pa
         assert c.command == expected + added.get(d.name, []), d.name
         assert (c.restart, c.exit_stack) == (d.restart, d.exit_stack), d.name
     assert config.env == {**demo.env, "ROS_DOMAIN_ID": "77"} and config.grace_s == demo.grace_s
+
+
+def test_demo_params_go_to_their_node_after_the_demo_s_own(tmp_path):
+    from train_advisory.app.cli.demo import demo_stack
+
+    config = demo_stack(port=9123, rate=7.5, summary_file=str(tmp_path / "s.json"), exit_on_arrival=True, domain="77",
+                        params=["simulated_train.reaction_delay_s:=0", "replanner.time_reserve_s:=0.0",
+                                "simulated_train.rate:=3"])
+    nodes = {n.name: n.command for n in config.nodes}
+    train = nodes["simulated_train"]
+    assert train[-4:] == ["-p", "reaction_delay_s:=0", "-p", "rate:=3"]   # the user's rate after the demo's
+    assert train.index("rate:=7.5") < train.index("rate:=3")
+    assert nodes["replanner"][-2:] == ["-p", "time_reserve_s:=0.0"]
+
+
+@pytest.mark.parametrize("value, fragment", [
+    ("reaction_delay_s:=0", "is not NODE.NAME:=VALUE"),
+    ("simulated_train.reaction_delay_s=0", "is not NODE.NAME:=VALUE"),
+    ("simulated_train.:=0", "is not NODE.NAME:=VALUE"),
+    ("simulated_train.rate:=", "is not NODE.NAME:=VALUE"),
+    ("planner.rate:=3", "the demo runs no node 'planner'"),
+])
+def test_a_bad_demo_param_is_named_before_any_node_starts(tmp_path, value, fragment):
+    from train_advisory.app.cli.demo import demo_stack
+    from train_advisory.errors import InputError
+
+    with pytest.raises(InputError, match=fragment) as caught:
+        demo_stack(port=9123, rate=7.5, summary_file=str(tmp_path / "s.json"), exit_on_arrival=True, domain="77",
+                   params=[value])
+    assert "--param" in str(caught.value)

@@ -112,6 +112,10 @@ def replan(problem: JourneyProblem, previous: Plan | None = None, *, budget_s: f
         evaluations += result.evaluations
         if result.residuals.feasible:
             u_best, warm = result.u, True
+        elif problem.trajectory_residuals(problem.simulate(continuation)).feasible:
+            # nothing better found in the time (a loaded computer), but the plan the driver follows
+            # is still on time (within the schedule's tolerance, if not the reserve): it goes on
+            u_best, warm = continuation, True
     if u_best is None:
         # the fallback: timetable driving from here (feasible by construction), and for a train
         # late (early) on the previous plan, that plan with a power (coasting) phase first
@@ -146,8 +150,9 @@ def replan(problem: JourneyProblem, previous: Plan | None = None, *, budget_s: f
     if not plan.residuals.feasible:
         return ReplanResult(PlanStatus.DEGRADED, plan, PUNCTUALITY_MISSED, wall, evaluations, warm)
     if wall > budget_s * 1.1:
-        return ReplanResult(PlanStatus.DEGRADED, plan, f"replan took {wall:.2f} s, over its {budget_s:.2f} s budget",
-                            wall, evaluations, warm)
+        how = "" if warm or previous is None else " (the warm search found no plan on time: the fallback ran)"
+        return ReplanResult(PlanStatus.DEGRADED, plan,
+                            f"replan took {wall:.2f} s, over its {budget_s:.2f} s budget{how}", wall, evaluations, warm)
     return ReplanResult(PlanStatus.OK, plan, "", wall, evaluations, warm)
 
 

@@ -1,7 +1,8 @@
 """A simulated train that drives by the advice (closed loop), in accelerated simulated time.
 
 It integrates the model (the same RK4 step as the simulator) with the advised ``u`` held over
-each step — corrected, as a driver would, towards the advised speed — and publishes ``/clock``,
+each step — applied a reaction time late and corrected, as a driver would, towards the advised
+speed when off it by more than a band (``sim/driver.py``) — and publishes ``/clock``,
 ``/train/state`` and ``/train/energy``. It waits at the origin, clock stopped, until the first
 plan's advice arrives; when it has come to a stand at the destination it writes a JSON summary
 (if asked) and exits. Over the last ``stop_zone_m`` it stops at the platform by sight.
@@ -43,6 +44,7 @@ from train_advisory.ros.common import (
     to_stamp,
 )
 from train_advisory.sim import kernel
+from train_advisory.sim.driver import AdviceFollower
 from train_advisory.sim.simulator import Simulator
 from train_advisory.units import j_to_kwh
 
@@ -57,8 +59,12 @@ PARAMS = {
     "state_every_steps": ParameterSpec(1, "publish /train/state every N steps"),
     "energy_period_s": ParameterSpec(1.0, "publish /train/energy every this many simulated s", low=0.1),
     "advice_timeout_s": ParameterSpec(5.0, "coast when the last advice is older (simulated s)", low=0.1),
-    "speed_gain_per_mps": ParameterSpec(0.1, "driver: u = advised u + gain (target speed - speed)", low=0.0,
-                                        high=10.0),
+    "speed_gain_per_mps": ParameterSpec(0.1, "driver: u = advised u + gain (target speed - speed, outside the "
+                                             "band)", low=0.0, high=10.0),
+    "reaction_delay_s": ParameterSpec(1.0, "driver: acts on an advice this long after it is shown, simulated s",
+                                      low=0.0, high=10.0),
+    "speed_band_mps": ParameterSpec(0.5, "driver: corrects the speed only when off the advised one by more, m/s",
+                                    low=0.0, high=5.0),
     "stop_decel_mps2": ParameterSpec(0.8, "driver's stopping deceleration at the platform, m/s^2",
                                      low=0.05, high=1.5),
     "stop_zone_m": ParameterSpec(150.0, "driver stops by sight over this last distance, m", low=0.0),
@@ -115,6 +121,8 @@ class SimulatedTrainNode(Node):
         self.steps = 0
         self.done = False
         self.plan_journeys: dict[str, str] = {}   # plan_id -> journey_id, from /advisory/plan
+        self.driver = AdviceFollower(self.p["reaction_delay_s"], self.p["speed_band_mps"],
+                                     self.p["speed_gain_per_mps"])
         self.begin_journey()
         self.pub_clock = self.create_publisher(ClockMsg, "/clock", 10)
         self.pub_state = self.create_publisher(TrainState, TOPIC_STATE, STREAM)
@@ -143,8 +151,7 @@ class SimulatedTrainNode(Node):
         plan of this journey."""
         self.x = self.sim.new_state(self.origin_m)
         self.x[kernel.I_T] = self.t
-        self.u = 0.0
-        self.target_mps = 0.0
+        self.driver.clear()
         self.advice_t = -math.inf
         self.started = False      # advice of this journey's plan received (the clock runs)
         self.moved = False
@@ -167,8 +174,8 @@ class SimulatedTrainNode(Node):
             self.start_wall = time.monotonic()
             # what the first plan promised to the stop, against which the run is judged
             self.planned_energy_j = float(msg.predicted_energy_j)
-        self.u = float(np.clip(msg.u, -1.0, 1.0))
-        self.target_mps = float(msg.target_speed_mps) if math.isfinite(msg.target_speed_mps) else 0.0
+        self.driver.show(self.t, float(np.clip(msg.u, -1.0, 1.0)),
+                         float(msg.target_speed_mps) if math.isfinite(msg.target_speed_mps) else 0.0)
         self.advice_t = self.t
         self.started = True
 
@@ -198,11 +205,11 @@ class SimulatedTrainNode(Node):
             self.steps += 1
             self.publish()
             return
-        # a driver follows the advised command and corrects towards the advised speed
+        # a driver follows the advised command a reaction time late, correcting towards the advised
+        # speed when off it by more than the band; coasts when the advice stops
         u = 0.0
         if self.t - self.advice_t <= self.p["advice_timeout_s"]:
-            u = float(np.clip(self.u + self.p["speed_gain_per_mps"] * (self.target_mps - self.x[kernel.I_V]),
-                              -1.0, 1.0))
+            u = self.driver.command(self.t, float(self.x[kernel.I_V])) or 0.0
         stopping = self.stopping_command()
         if stopping is not None:
             u = stopping

@@ -61,8 +61,28 @@ def add_parser(sub) -> None:
                    help="a day of N journeys in one stack: the journey and its return in turn (default 1)")
     p.add_argument("--return-journey", help="the journey back for --service (default: the default journey's "
                                             "return, config/journeys/belfort_besancon.yaml)")
+    p.add_argument("--param", action="append", default=[], metavar="NODE.NAME:=VALUE",
+                   help="a node's parameter for this run, over config/nodes.yaml, e.g. "
+                        "simulated_train.reaction_delay_s:=0 (an ideal driver); repeatable")
     add_foxglove_arguments(p)
     p.set_defaults(func=run)
+
+
+def node_parameters(values: list[str], nodes: set[str]) -> dict[str, list[str]]:
+    """``--param NODE.NAME:=VALUE`` arguments as ``-p NAME:=VALUE`` per node. Raises InputError
+    naming the argument when it is not of that form or names a node the demo does not run."""
+    out: dict[str, list[str]] = {}
+    for value in values:
+        target, sep, given = value.partition(":=")
+        node, dot, name = target.partition(".")
+        if not (sep and dot and node and name and given.strip()):
+            raise InputError("--param", None, f"{value!r} is not NODE.NAME:=VALUE (e.g. "
+                                              f"simulated_train.reaction_delay_s:=0)")
+        if node not in nodes:
+            raise InputError("--param", None, f"{value!r}: the demo runs no node {node!r} (it runs "
+                                              f"{', '.join(sorted(nodes))})")
+        out.setdefault(node, []).append(f"{name}:={given}")
+    return out
 
 
 DEMO_STACK = PurePosixPath("config/stack/demo.yaml")   # under the bundled data
@@ -157,11 +177,11 @@ def _config_file(path: str) -> str:
 def demo_stack(*, port: int, rate: float, summary_file: str, exit_on_arrival: bool, domain: str,
                journey_file: str | None = None, foxglove_port: int | None = None, foxglove_origins=(),
                foxglove_allow_null_origin: bool = False, service_journeys: int = 1,
-               return_journey_file: str | None = None) -> StackConfig:
+               return_journey_file: str | None = None, params: list[str] = ()) -> StackConfig:
     """The stack of ``config/stack/demo.yaml`` with what the command line sets: the bridge's
     port; the simulated train's rate, summary file and exit_on_arrival; ``ROS_DOMAIN_ID``; the
-    journey of the replanner and the simulated train; the Foxglove endpoint when
-    ``foxglove_port`` is given (:func:`stack.with_foxglove`)."""
+    journey of the replanner and the simulated train; the ``--param`` values (last: they win); the
+    Foxglove endpoint when ``foxglove_port`` is given (:func:`stack.with_foxglove`)."""
     if foxglove_port is not None and foxglove_port == port:
         raise InputError("--foxglove-port", None, f"{foxglove_port} is the rosbridge port (--port) too: choose "
                                                   f"another (Foxglove's default is 8765)")
@@ -179,6 +199,8 @@ def demo_stack(*, port: int, rate: float, summary_file: str, exit_on_arrival: bo
     missing = sorted(set(overrides) - {n.name for n in base.nodes})
     if missing:
         raise InputError(str(path), "nodes", f"the demo needs the nodes {', '.join(missing)}")
+    for node, values in node_parameters(list(params), {n.name for n in base.nodes}).items():
+        overrides[node] = [*overrides.get(node, []), *values]   # after the demo's own: the user's win
     nodes = []
     for node in base.nodes:
         command = [_config_file(arg) if i and node.command[i - 1] == "--params-file" else arg
@@ -248,7 +270,8 @@ def run(args) -> int:
                             exit_on_arrival=not args.keep_serving, domain=domain, journey_file=journey_file,
                             foxglove_port=foxglove_port, foxglove_origins=getattr(args, "foxglove_origin", []),
                             foxglove_allow_null_origin=getattr(args, "foxglove_allow_null_origin", False),
-                            service_journeys=service, return_journey_file=return_file)
+                            service_journeys=service, return_journey_file=return_file,
+                            params=getattr(args, "param", []))
         say = sys.stderr if args.json else sys.stdout     # with --json, stdout is the summary alone
         day = f", a day of {service} journeys" if service > 1 else ""
         print(f"demo: {journey.journey_id} on {line.name}{day}, x{args.rate:g} simulated time, "

@@ -1,0 +1,130 @@
+"""The closed loop's promise kept: ``demo`` runs of the default journey and its return with the
+simulated driver (a 1 s reaction delay, a 0.5 m/s speed-holding band), each judged on its arrival
+error and its execution loss (the first plan's promised saving less the achieved one, points).
+Real processes over DDS (ROS_DOMAIN_ID 79). Prints one JSON object.
+
+    .venv/bin/python benchmarks/bench_closed_loop.py [--runs 3] [--loaded-runs 1] [--rate 10]
+
+Per journey: ``--runs`` quiet runs with the driver, one with an ideal driver (no delay, no band:
+a controller), and ``--loaded-runs`` with the driver while another process keeps one core busy.
+The loss per cause, from the medians: ``driver`` (the driver's runs less the ideal driver's) and
+``replanning`` (what the ideal driver still loses: replans that did not get through at x10, the
+stop by sight, the model's and the engine's differences), and what the time reserve costs the
+promise (the first plan without the reserve less the one with it, planned offline on the same
+engine). Targets (issue #21): loss at most 0.5 points and arrival within 5 s in every quiet run,
+loss at most 1.0 point loaded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+BIN = Path(sys.executable).parent
+ROOT = Path(__file__).resolve().parents[1]
+JOURNEYS = {"default": ROOT / "config/journeys/besancon_belfort.yaml",
+            "return": ROOT / "config/journeys/belfort_besancon.yaml"}
+IDEAL = ["simulated_train.reaction_delay_s:=0.0", "simulated_train.speed_band_mps:=0.0"]
+
+
+def busy(stop_at: float) -> None:
+    while time.monotonic() < stop_at:
+        pass
+
+
+def demo(journey: Path, rate: float, params: list[str], loaded: bool) -> dict:
+    env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE",
+                                                                         "LOCALHOST"), "ROS_DOMAIN_ID": "79"}
+    hog = None
+    if loaded:   # one core kept busy by another process for the whole run
+        hog = multiprocessing.Process(target=busy, args=(time.monotonic() + 3600.0,), daemon=True)
+        hog.start()
+    start = time.monotonic()
+    try:
+        proc = subprocess.run([str(BIN / "train-advisory"), "demo", "--json", "--journey", str(journey), "--rate",
+                               str(rate), "--port", "9479", *[a for p in params for a in ("--param", p)]],
+                              capture_output=True, text=True, env=env)
+    finally:
+        if hog is not None:
+            hog.terminate()
+            hog.join()
+    try:
+        s = json.loads(proc.stdout)
+    except ValueError:
+        return {"error": "demo gave no summary", "returncode": proc.returncode, "stderr_tail": proc.stderr[-1500:]}
+    return {"arrival_time_error_s": round(s["arrival_time_error_s"], 2),
+            "final_position_error_m": round(s["final_position_error_m"], 2),
+            "planned_saving_pct": round(s["planned_saving_pct"], 2), "saving_pct": round(s["saving_pct"], 2),
+            "execution_loss_pct": round(s["execution_loss_pct"], 2),
+            "replans_over_budget": proc.stderr.count("over its"),
+            "replans_missing_punctuality": proc.stderr.count("misses a punctuality tolerance"),
+            "wall_s": round(time.monotonic() - start, 1)}
+
+
+def reserve_cost_pct(journey: Path, reserve_s: float) -> dict:
+    """The first plan's energy with and without the time reserve (offline, the replanner's settings)."""
+    from train_advisory.io import resources
+    from train_advisory.planning.optimizer import OptimizerSettings, optimize
+    from train_advisory.planning.problem import JourneyProblem
+    from train_advisory.sim.simulator import Simulator
+
+    j, line, train = resources.journey_setup(journey)
+    route = j.route(line)
+    sim = Simulator(line.in_direction(route.direction), train)
+    settings = OptimizerSettings.load(ROOT / "config/optimizer.yaml")
+    energy = {}
+    for reserve in (0.0, reserve_s):
+        problem = JourneyProblem(sim, route.origin_m, route.destination_m, j.scheduled_running_time_s,
+                                 segment_origin_m=route.origin_m, time_reserve_s=reserve)
+        energy[reserve] = optimize(problem, settings).energy_kwh
+    return {"without_kwh": round(energy[0.0], 1), "with_kwh": round(energy[reserve_s], 1),
+            "cost_pct": round(100.0 * (energy[reserve_s] / energy[0.0] - 1.0), 2)}
+
+
+def median(runs: list[dict], key: str) -> float | None:
+    values = [r[key] for r in runs if key in r]
+    return round(statistics.median(values), 2) if values else None
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--loaded-runs", type=int, default=1)
+    ap.add_argument("--rate", type=float, default=10.0)
+    ap.add_argument("--journeys", default="default,return")
+    args = ap.parse_args()
+    out: dict = {"date": time.strftime("%Y-%m-%d"), "rate": args.rate, "journeys": {}}
+    ok = True
+    for name in args.journeys.split(","):
+        journey = JOURNEYS[name]
+        quiet = [demo(journey, args.rate, [], False) for _ in range(args.runs)]
+        ideal = [demo(journey, args.rate, IDEAL, False)]
+        loaded = [demo(journey, args.rate, [], True) for _ in range(args.loaded_runs)]
+        loss_driver, loss_ideal = median(quiet, "execution_loss_pct"), median(ideal, "execution_loss_pct")
+        targets = {
+            "quiet_loss_at_most_0.5": all(r.get("execution_loss_pct", 99.0) <= 0.5 for r in quiet),
+            "quiet_arrival_within_5_s": all(abs(r.get("arrival_time_error_s", 99.0)) <= 5.0 for r in quiet),
+            "loaded_loss_at_most_1.0": all(r.get("execution_loss_pct", 99.0) <= 1.0 for r in loaded),
+        }
+        ok = ok and all(targets.values())
+        out["journeys"][name] = {
+            "quiet": quiet, "ideal_driver": ideal, "one_core_loaded": loaded,
+            "loss_per_cause_points": {
+                "driver": None if loss_driver is None or loss_ideal is None else round(loss_driver - loss_ideal, 2),
+                "replanning_and_the_rest": loss_ideal},
+            "time_reserve": reserve_cost_pct(journey, 3.0),
+            "targets": targets}
+    out["targets_met"] = ok
+    print(json.dumps(out, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
