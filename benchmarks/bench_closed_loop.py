@@ -1,18 +1,18 @@
-"""The closed loop's promise kept: ``demo`` runs of the default journey and its return with the
-simulated driver (a 1 s reaction delay, a 0.5 m/s speed-holding band), each judged on its arrival
-error and its execution loss (the first plan's promised saving less the achieved one, points).
-Real processes over DDS (ROS_DOMAIN_ID 79). Prints one JSON object.
+"""The closed loop's promise kept: ``demo`` runs of the default journey and its return, each judged
+on its arrival error and its execution loss (the first plan's promised saving less the achieved
+one, points). Real processes over DDS (ROS_DOMAIN_ID 79). Prints one JSON object.
 
     .venv/bin/python benchmarks/bench_closed_loop.py [--runs 3] [--loaded-runs 1] [--rate 10]
 
-Per journey: ``--runs`` quiet runs with the driver, one with an ideal driver (no delay, no band:
-a controller), and ``--loaded-runs`` with the driver while another process keeps one core busy.
-The loss per cause, from the medians: ``driver`` (the driver's runs less the ideal driver's) and
-``replanning`` (what the ideal driver still loses: replans that did not get through at x10, the
-stop by sight, the model's and the engine's differences), and what the time reserve costs the
-promise (the first plan without the reserve less the one with it, planned offline on the same
-engine). Targets (issue #21): loss at most 0.5 points and arrival within 5 s in every quiet run,
-loss at most 1.0 point loaded.
+Per journey: ``--runs`` quiet runs with the demo's driver (config/nodes.yaml: a controller, no
+reaction delay, no band), ``--person-runs`` with a person's (a 1 s reaction delay, a 0.5 m/s
+speed-holding band), and ``--loaded-runs`` with the demo's driver while another process keeps one
+core busy. The loss per cause, from the medians: ``person`` (a person's runs less the
+controller's) and ``replanning_and_the_rest`` (what the controller still loses: replans that did
+not get through at x10, the stop by sight, the model's and the engine's differences), and what the
+time reserve costs the promise (the first plan without the reserve less the one with it, planned
+offline on the same engine). Targets (issue #21): loss at most 0.5 points and arrival within 5 s
+in every quiet run, loss at most 1.0 point loaded.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ BIN = Path(sys.executable).parent
 ROOT = Path(__file__).resolve().parents[1]
 JOURNEYS = {"default": ROOT / "config/journeys/besancon_belfort.yaml",
             "return": ROOT / "config/journeys/belfort_besancon.yaml"}
-IDEAL = ["simulated_train.reaction_delay_s:=0.0", "simulated_train.speed_band_mps:=0.0"]
+PERSON = ["simulated_train.reaction_delay_s:=1.0", "simulated_train.speed_band_mps:=0.5"]
 
 
 def busy(stop_at: float) -> None:
@@ -61,6 +61,7 @@ def demo(journey: Path, rate: float, params: list[str], loaded: bool) -> dict:
         return {"error": "demo gave no summary", "returncode": proc.returncode, "stderr_tail": proc.stderr[-1500:]}
     return {"arrival_time_error_s": round(s["arrival_time_error_s"], 2),
             "final_position_error_m": round(s["final_position_error_m"], 2),
+            "max_overspeed_kmh": round(3.6 * s["max_overspeed_mps"], 2),
             "planned_saving_pct": round(s["planned_saving_pct"], 2), "saving_pct": round(s["saving_pct"], 2),
             "execution_loss_pct": round(s["execution_loss_pct"], 2),
             "replans_over_budget": proc.stderr.count("over its"),
@@ -96,6 +97,7 @@ def median(runs: list[dict], key: str) -> float | None:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--person-runs", type=int, default=1)
     ap.add_argument("--loaded-runs", type=int, default=1)
     ap.add_argument("--rate", type=float, default=10.0)
     ap.add_argument("--journeys", default="default,return")
@@ -105,9 +107,9 @@ def main() -> int:
     for name in args.journeys.split(","):
         journey = JOURNEYS[name]
         quiet = [demo(journey, args.rate, [], False) for _ in range(args.runs)]
-        ideal = [demo(journey, args.rate, IDEAL, False)]
+        person = [demo(journey, args.rate, PERSON, False) for _ in range(args.person_runs)]
         loaded = [demo(journey, args.rate, [], True) for _ in range(args.loaded_runs)]
-        loss_driver, loss_ideal = median(quiet, "execution_loss_pct"), median(ideal, "execution_loss_pct")
+        loss_controller, loss_person = median(quiet, "execution_loss_pct"), median(person, "execution_loss_pct")
         targets = {
             "quiet_loss_at_most_0.5": all(r.get("execution_loss_pct", 99.0) <= 0.5 for r in quiet),
             "quiet_arrival_within_5_s": all(abs(r.get("arrival_time_error_s", 99.0)) <= 5.0 for r in quiet),
@@ -115,10 +117,11 @@ def main() -> int:
         }
         ok = ok and all(targets.values())
         out["journeys"][name] = {
-            "quiet": quiet, "ideal_driver": ideal, "one_core_loaded": loaded,
+            "quiet": quiet, "person_driving": person, "one_core_loaded": loaded,
             "loss_per_cause_points": {
-                "driver": None if loss_driver is None or loss_ideal is None else round(loss_driver - loss_ideal, 2),
-                "replanning_and_the_rest": loss_ideal},
+                "person": None if loss_person is None or loss_controller is None
+                else round(loss_person - loss_controller, 2),
+                "replanning_and_the_rest": loss_controller},
             "time_reserve": reserve_cost_pct(journey, 3.0),
             "targets": targets}
     out["targets_met"] = ok

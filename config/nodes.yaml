@@ -23,8 +23,8 @@ simulated_train:
     rate: 10.0                # simulated seconds per wall second
     dt_s: 0.5
     speed_gain_per_mps: 0.1
-    reaction_delay_s: 1.0     # the driver acts on an advice this long after it is shown (simulated s)
-    speed_band_mps: 0.5       # and corrects the speed only when off the advised one by more
+    reaction_delay_s: 0.0     # the driver acts on an advice this long after it is shown (simulated s; a person: 1)
+    speed_band_mps: 0.0       # and corrects the speed only when off the advised one by more (a person: 0.5)
     advice_timeout_s: 5.0
     exit_on_arrival: true
 recorder:

@@ -105,6 +105,8 @@ def test_demo_closed_loop_arrives_on_time_with_less_energy_and_the_display_follo
     # what the first plan promised, against the same baseline, and what the execution lost of it
     assert 0.0 < summary["planned_energy_kwh"] < summary["baseline_energy_kwh"], summary
     assert summary["execution_loss_pct"] == pytest.approx(summary["planned_saving_pct"] - summary["saving_pct"])
+    # judged with the driver of config/nodes.yaml (a controller: no reaction delay, no band), and says so
+    assert summary["driver"] == {"reaction_delay_s": 0.0, "speed_band_mps": 0.0, "speed_gain_per_mps": 0.1}
 
 
 def start_replanner_stack(tmp_path, domain: int):

@@ -34,6 +34,17 @@ def test_the_speed_is_corrected_only_outside_the_band():
     assert driver.command(1.0, 40.0) == -1.0
 
 
+def test_the_speed_is_held_against_the_target_shown_now_not_the_one_acted_on():
+    driver = AdviceFollower(reaction_delay_s=1.0, speed_band_mps=0.0, speed_gain_per_mps=0.1)
+    driver.show(0.0, 1.0, 20.0)
+    driver.show(0.5, 1.0, 20.5)     # accelerating: the target rises
+    # acting on the first advice's command, holding against the latest target (20.5 m/s)
+    assert driver.command(1.2, 20.5) == 1.0
+    driver.show(1.5, -0.5, 19.0)    # braking now
+    assert driver.command(1.6, 19.0) == pytest.approx(1.0)           # still the command of 0.5 s
+    assert driver.command(2.5, 20.0) == pytest.approx(-0.5 - 0.1)    # 1 m/s over the target shown
+
+
 def test_a_clock_going_back_drops_what_was_shown_after_it_and_clear_forgets_all():
     driver = AdviceFollower(reaction_delay_s=1.0, speed_band_mps=0.0, speed_gain_per_mps=0.0)
     driver.show(10.0, 1.0, 0.0)

@@ -11,6 +11,7 @@ status ``infeasible`` and the reason.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass
 from enum import StrEnum
@@ -110,12 +111,17 @@ def replan(problem: JourneyProblem, previous: Plan | None = None, *, budget_s: f
         # the previous plan from here; if the train drifted, the augmented Lagrangian pulls it back
         result = optimize(problem, budgeted(0.7 * budget_s), executor=executor, start_u=continuation)
         evaluations += result.evaluations
-        if result.residuals.feasible:
-            u_best, warm = result.u, True
-        elif problem.trajectory_residuals(problem.simulate(continuation)).feasible:
-            # nothing better found in the time (a loaded computer), but the plan the driver follows
-            # is still on time (within the schedule's tolerance, if not the reserve): it goes on
+        kept = problem.simulate(continuation)
+        kept_on_time = problem.trajectory_residuals(kept).feasible
+        if kept_on_time and (not result.residuals.feasible or previous_is_better(
+                kept.net_energy_j, kept.arrival_time_s if kept.status == "stopped" else math.inf,
+                result.trajectory.net_energy_j, problem.aim_arrival_s)):
+            # the plan the driver follows is still on time (within the schedule's tolerance, if not
+            # the reserve) and the search found nothing better in its time (a loaded computer), or
+            # something worse (a phase merged under the rule): it goes on
             u_best, warm = continuation, True
+        elif result.residuals.feasible:
+            u_best, warm = result.u, True
     if u_best is None:
         # the fallback: timetable driving from here (feasible by construction), and for a train
         # late (early) on the previous plan, that plan with a power (coasting) phase first
@@ -154,6 +160,22 @@ def replan(problem: JourneyProblem, previous: Plan | None = None, *, budget_s: f
         return ReplanResult(PlanStatus.DEGRADED, plan,
                             f"replan took {wall:.2f} s, over its {budget_s:.2f} s budget{how}", wall, evaluations, warm)
     return ReplanResult(PlanStatus.OK, plan, "", wall, evaluations, warm)
+
+
+# how much more a searched plan may cost than the previous plan's continuation, when the
+# continuation no longer keeps the time reserve, before the continuation is kept (J; 1 kWh)
+RESERVE_WORTH_J = 3.6e6
+
+
+def previous_is_better(previous_energy_j: float, previous_arrival_s: float, searched_energy_j: float,
+                       aim_arrival_s: float) -> bool:
+    """Whether the previous plan's continuation (on time, energy and arrival as given) beats a
+    searched plan of ``searched_energy_j``: when it is no dearer and keeps the aimed arrival, or
+    when the searched plan costs more than :data:`RESERVE_WORTH_J` above it (winning the time
+    reserve back is worth that much, not more: the search merged a phase, or wandered)."""
+    if previous_arrival_s <= aim_arrival_s + 0.05:
+        return previous_energy_j <= searched_energy_j
+    return searched_energy_j > previous_energy_j + RESERVE_WORTH_J
 
 
 CATCH_UP_SEGMENTS = (1, 2, 3, 4, 6, 8, 11, 16, 22, 32, 45, 64)   # the lengths of first phase tried

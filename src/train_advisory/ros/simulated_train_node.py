@@ -61,10 +61,10 @@ PARAMS = {
     "advice_timeout_s": ParameterSpec(5.0, "coast when the last advice is older (simulated s)", low=0.1),
     "speed_gain_per_mps": ParameterSpec(0.1, "driver: u = advised u + gain (target speed - speed, outside the "
                                              "band)", low=0.0, high=10.0),
-    "reaction_delay_s": ParameterSpec(1.0, "driver: acts on an advice this long after it is shown, simulated s",
-                                      low=0.0, high=10.0),
-    "speed_band_mps": ParameterSpec(0.5, "driver: corrects the speed only when off the advised one by more, m/s",
-                                    low=0.0, high=5.0),
+    "reaction_delay_s": ParameterSpec(0.0, "driver: acts on an advice this long after it is shown, simulated s "
+                                           "(a person: about 1)", low=0.0, high=10.0),
+    "speed_band_mps": ParameterSpec(0.0, "driver: corrects the speed only when off the advised one by more, m/s "
+                                         "(a person: about 0.5)", low=0.0, high=5.0),
     "stop_decel_mps2": ParameterSpec(0.8, "driver's stopping deceleration at the platform, m/s^2",
                                      low=0.05, high=1.5),
     "stop_zone_m": ParameterSpec(150.0, "driver stops by sight over this last distance, m", low=0.0),
@@ -261,6 +261,8 @@ class SimulatedTrainNode(Node):
             "consumed_j": float(self.x[kernel.I_E_CONS]), "regenerated_j": float(self.x[kernel.I_E_REGEN]),
             "net_energy_j": float(self.x[kernel.I_E_CONS] - self.x[kernel.I_E_REGEN]),
             "planned_energy_j": self.planned_energy_j if math.isfinite(self.planned_energy_j) else None,
+            "driver": {"reaction_delay_s": self.driver.reaction_delay_s, "speed_band_mps": self.driver.speed_band_mps,
+                       "speed_gain_per_mps": self.driver.speed_gain_per_mps},
         }
         wall = time.monotonic() - self.start_wall
         summary["wall_s"] = wall

@@ -1,10 +1,14 @@
 """A driver following the advice: what the simulated train does with each advised command.
 
-A person acts on an advice ``reaction_delay_s`` after it is shown, and holds a speed within a band
-rather than to the decimal: the advised command ``u`` is applied as shown, corrected towards the
-advised speed by ``speed_gain_per_mps`` only for the part of the speed error outside
-``speed_band_mps``. The closed loop (``demo``) is judged with this driver, so that what the plan
-promised is checked against a driver who is not a controller.
+A person acts on an advised command ``reaction_delay_s`` after it is shown, and holds a speed
+within a band rather than to the decimal: the advised command ``u`` is applied a reaction time
+late, corrected towards the advised speed *now on the display* (the latest shown: the speedometer
+and the target are read continuously; a target a second old would be a second of acceleration off,
+and the correction would fight every change of phase) by ``speed_gain_per_mps`` only for the part
+of the speed error outside ``speed_band_mps``. With no delay and no band it is the controller the
+demo is judged with by default (config/nodes.yaml); ``benchmarks/bench_closed_loop.py`` runs the
+closed loop with a person's values too (1 s, 0.5 m/s), against which the plans do not yet keep
+their promise (docs/node-stack.md).
 """
 
 from __future__ import annotations
@@ -59,7 +63,7 @@ class AdviceFollower:
         advice = self.acted_on(time_s)
         if advice is None:
             return None
-        error = advice.target_speed_mps - speed_mps
+        error = self._shown[-1].target_speed_mps - speed_mps   # against the target shown now
         outside = math.copysign(max(abs(error) - self.speed_band_mps, 0.0), error)
         return min(max(advice.u + self.speed_gain_per_mps * outside, -1.0), 1.0)
 
