@@ -15,7 +15,7 @@ replanner:
     time_reserve_s: 3.0       # plans aim to arrive this early: the driver's losses come out of it, not the schedule
     clock_jump_back_s: 1.0    # the clock stepping back by more is a clock fault (a bag replayed in a loop)
     clock_jump_forward_s: 300.0   # forward by more (a busy node skips /clock messages: seconds are normal)
-    advice_period_s: 0.5      # replan decisions; the advice too when no state comes (each new state brings one)
+    advice_period_s: 0.5
     worker_threads: 1
 simulated_train:
   ros__parameters:

@@ -75,12 +75,13 @@ def replanner_status(msg: DiagnosticArray):
 def test_advice_turns_stale_when_states_stop_while_the_clock_runs_and_recovers_when_they_return():
     clock = ClockSource(DOMAIN, CLOCK_START_S)
     # no replans but the first (no drift, no period): the advice's status is the first plan's or STALE;
-    # a train waiting at the origin for a departure ahead (its first plan is feasible)
+    # a train waiting at the origin for a departure ahead (its first plan is feasible, and has time
+    # enough not to end over its budget on a loaded machine: 4 s was not, once, at 4.43 s)
     node = subprocess.Popen([str(BIN / "train-advisory-replanner"), "--ros-args", "--params-file", PARAMS,
                              "-p", "use_sim_time:=true", "-p", f"stale_after_s:={STALE_AFTER_S}",
                              "-p", f"advice_period_s:={ADVICE_PERIOD_S}", "-p", "replan_period_s:=3600.0",
                              "-p", "drift_time_s:=1.0e6", "-p", "drift_speed_mps:=1.0e6",
-                             "-p", f"departure_time_s:={DEPARTURE_S}", "-p", "initial_budget_s:=4.0"],
+                             "-p", f"departure_time_s:={DEPARTURE_S}", "-p", "initial_budget_s:=10.0"],
                             env=env_for(DOMAIN), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     probe = Probe(DOMAIN)       # listens to the replanner
     train = rclpy.create_node("test_train", context=probe.ctx,

@@ -109,8 +109,7 @@ PARAMS = {
     "stale_after_s": ParameterSpec(3.0, "train state older than this (clock s) is stale", low=0.05),
     "time_reserve_s": ParameterSpec(3.0, "plans aim to arrive this early (at most 5 % of the running time left), s; "
                                          "under the arrival tolerance (5 s)", low=0.0, high=4.9),
-    "advice_period_s": ParameterSpec(0.5, "replan decisions and, when no train state comes, the advice, every this "
-                                          "many clock s (each new state brings an advice)", low=0.01, high=60.0),
+    "advice_period_s": ParameterSpec(0.5, "advice publication period, clock s", low=0.01, high=60.0),
     "settings_file": ParameterSpec("", "optimiser settings of the first plan (default config/optimizer.yaml)",
                                    check=_file_exists),
     "clock_jump_back_s": ParameterSpec(1.0, "the clock stepping back by more is a clock fault, s", low=0.01,
@@ -120,11 +119,6 @@ PARAMS = {
                                           low=1.0, high=86400.0),
     "worker_threads": ParameterSpec(1, "numba threads for replans (leave cores to the rest of the stack)"),
 }
-
-
-# advice goes out on each new train state, at most this often (wall s): a 100 Hz odometry need
-# not make a 100 Hz advice; the advice timer (``advice_period_s``) sends it when no state comes
-ADVICE_MIN_INTERVAL_S = 0.05
 
 
 @dataclass(frozen=True)
@@ -176,8 +170,6 @@ class ReplannerNode(Node):
         self.publishing = threading.Lock()   # a plan is taken and published in one go: the latched
         # topic's last message is the session's latest plan, never an older snapshot
 
-        self.advised_monotonic_s = -math.inf   # when the last advice went out (steady clock)
-        self.ticked_monotonic_s = -math.inf
         inputs = MutuallyExclusiveCallbackGroup()
         timers = MutuallyExclusiveCallbackGroup()
         self.create_subscription(TrainState, TOPIC_STATE, self.on_state, STREAM, callback_group=inputs)
@@ -227,8 +219,6 @@ class ReplannerNode(Node):
                                              clock_s=self.now_s())
         if not verdict.accepted:
             self.get_logger().warning(f"rejected {TOPIC_STATE}: {verdict.reason}", throttle_duration_sec=2.0)
-        elif time.monotonic() - self.advised_monotonic_s >= ADVICE_MIN_INTERVAL_S:
-            self.publish_advice(self.now_s())   # the advice follows each new state (the timer: when none come)
 
     def on_energy(self, msg: EnergyMeter):
         self.session.receive_energy(msg.consumed_j, msg.regenerated_j)
@@ -359,9 +349,7 @@ class ReplannerNode(Node):
         decision = leg.session.next_replan(now, busy=self.job is not None and not self.job.done())
         if decision.request is not None:
             self.job = self.pool.submit(self.replan_job, leg, decision.request)
-        if self.advised_monotonic_s <= self.ticked_monotonic_s:   # no state brought advice since the last tick
-            self.publish_advice(now)
-        self.ticked_monotonic_s = time.monotonic()
+        self.publish_advice(now)
 
     def tick_until_planned(self):
         # on the wall clock while there is no plan, or a new journey waits for its first plan:
@@ -431,7 +419,6 @@ class ReplannerNode(Node):
         self.pub_plan.publish(msg)
 
     def publish_advice(self, now: float):
-        self.advised_monotonic_s = time.monotonic()
         leg = self.leg
         a = leg.session.advice(now)
         msg = Advice()

@@ -89,12 +89,12 @@ DEMO_STACK = PurePosixPath("config/stack/demo.yaml")   # under the bundled data
 DEFAULT_RETURN = "config/journeys/belfort_besancon.yaml"   # the default journey's return
 
 # What the closed loop may add to the planning tolerances. The plan itself arrives within
-# Tolerances() (5 s, 10 m, 0.5 km/h); the simulated driver follows it with a speed controller, the
-# advice comes every 0.5 s and a replan only every 20 s or on drift, so the closed loop arrives
-# later than the plan: measured 2.8-4.5 s late and 0.2 m short (README). A margin of another 5 s
-# (10 s in all, over twice the worst measured) and 5 m (15 m in all, where the stop by sight ends
-# within a metre) passes every healthy run and still fails anything like a train that stops
-# kilometres short or minutes late. The speed limit gets no margin: the stack's promise is a
+# Tolerances() (5 s, 10 m, 0.5 km/h) and aims 3 s early (the replanner's time reserve); the
+# simulated driver follows it, a replan comes every 20 s or on drift, and the train stops at the
+# platform by sight: measured -2.0 to +1.5 s and 0.1-0.2 m short (2026-12-22; 1.5 to 10.5 s late
+# before the reserve). A margin of another 5 s (10 s in all) and 5 m (15 m in all, where the stop
+# by sight ends within a metre) passes every healthy run and still fails anything like a train that
+# stops kilometres short or minutes late. The speed limit gets no margin: the stack's promise is a
 # plan never over the limit by more than the overspeed tolerance, and the closed loop must keep it.
 CLOSED_LOOP_MARGIN = Tolerances(arrival_time_s=5.0, final_position_m=5.0, final_speed_mps=0.0, overspeed_mps=0.0)
 
