@@ -69,6 +69,16 @@ class Train:
             self.probe.executor.spin_once(timeout_sec=0.1)
 
 
+def recorded_states(folder) -> int:
+    """The /train/state messages a running recorder's metadata.yaml counts (0 while unreadable)."""
+    try:
+        meta = yaml.safe_load((folder / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        return sum(int(t["message_count"]) for t in meta["topics_with_message_count"]
+                   if t["topic_metadata"]["name"] == "/train/state")
+    except (OSError, KeyError, TypeError, ValueError, yaml.YAMLError):
+        return 0
+
+
 def test_a_killed_recorder_leaves_a_bag_that_reindex_makes_readable_and_a_restart_takes_a_new_folder(tmp_path):
     from rosbags.rosbag2 import Reader
 
@@ -95,6 +105,12 @@ def test_a_killed_recorder_leaves_a_bag_that_reindex_makes_readable_and_a_restar
         assert probe.spin_until(train.matched, 30)
         probe.spin_until(lambda: False, 1.0)
         train.run_for(2.0)
+        # "matched" may still count the killed recorder (DDS notices a SIGKILLed participant only when
+        # its lease ends): drive on until the restarted one has recorded states (its metadata is
+        # rewritten every flush), not for a fixed time
+        deadline = time.monotonic() + 30.0
+        while recorded_states(tmp_path / "run_1") < 10 and time.monotonic() < deadline:
+            train.run_for(0.5)
     finally:
         probe.close()
         if again is not None:
