@@ -11,7 +11,7 @@ core busy. The loss per cause, from the medians: ``person`` (a person's runs les
 controller's) and ``replanning_and_the_rest`` (what the controller still loses: replans that did
 not get through at x10, the stop by sight, the model's and the engine's differences), and what the
 time reserve costs the promise (the first plan without the reserve less the one with it, planned
-offline on the same engine). Targets (issue #21): loss at most 0.5 points and arrival within 5 s
+offline on the same engine). Targets: loss at most 0.5 points and arrival within 5 s
 in every quiet run, loss at most 1.0 point loaded.
 """
 

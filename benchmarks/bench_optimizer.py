@@ -1,4 +1,4 @@
-"""Optimiser benchmark (issue #11): driveable CMA-ES plans on five journeys of three kinds, each
+"""Optimiser benchmark: driveable CMA-ES plans on five journeys of three kinds, each
 with three seeds, their gap to the independent DP reference (``planning/gap.py``: its one
 definition, the reference's error estimate by refinement and the engine's run of its command), the
 seed spread (also with the train calibrated on the bundled measured runs), driveability and what

@@ -28,7 +28,7 @@ that only fits noise predicts held-out runs worse. A Bayesian information criter
 whole fit (with one independent sample per ``bic_sample_m`` of line, the residuals being strongly
 correlated along a run) is reported as a second opinion.
 
-Beside the energy, the kinematics (:mod:`train_advisory.calibration.evidence`, issue #12 item 2):
+Beside the energy, the kinematics (:mod:`train_advisory.calibration.evidence`):
 each round, the braking phases, the acceleration ceilings and the coasting phases of the runs are
 read under the current model; a candidate they name (``mass_offset``, ``regen_limit``,
 ``adhesion_limit``) is fitted from their estimate (its bounds narrowed to a few of their standard
@@ -42,7 +42,7 @@ selected) stays above a threshold: then no candidate explains it, and the report
 of naming the least bad candidate. The threshold is ``noise_floor_factor`` times the noise floor
 estimated from the data (:mod:`train_advisory.calibration.noise_floor`: meter resolution,
 run-to-run repeatability, the inverse method's reproduction error; :func:`judge`), unless
-``explained_error_pct`` fixes it (it was a fixed 0.5 % before). The ratio of the smooth to the
+``explained_error_pct`` fixes it. The ratio of the smooth to the
 rough part of the residual along the line is reported as a second, scale-free indicator.
 """
 

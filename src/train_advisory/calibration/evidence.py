@@ -1,4 +1,4 @@
-"""Evidence from kinematics and the meter's power, phase by phase (issue #12 item 2).
+"""Evidence from kinematics and the meter's power, phase by phase.
 
 The energy fit compares cumulative energies; some effects are absorbed there by the 8 base
 parameters on runs of one style. Beside it, this module looks at *phases* where the forces are

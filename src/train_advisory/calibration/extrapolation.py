@@ -1,4 +1,4 @@
-"""Selection and validation by extrapolation (issue #12 item 1): runs unlike the fitted ones.
+"""Selection and validation by extrapolation : runs unlike the fitted ones.
 
 Fitting runs like the validation runs is not the test that matters: the advice drives
 differently (longer coasts, other power levels, the other direction). The *extrapolation set*

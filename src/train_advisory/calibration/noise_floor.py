@@ -1,6 +1,6 @@
-"""The noise floor of a calibration, estimated from the data (issue #12 item 5).
+"""The noise floor of a calibration, estimated from the data.
 
-"Unexplained" used to mean a held-out error above a fixed 0.5 %. The floor is now what the data
+A residual is "unexplained" when the held-out error stays above the noise floor: what the data
 themselves allow, from three components, each in the units of the error metric (the relative L2
 norm of the cumulative-energy residual, mean over runs, %):
 

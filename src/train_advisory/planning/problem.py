@@ -29,7 +29,7 @@ MAX_SEGMENTS = 2000   # the optimiser's dimension: 400 km in 200 m segments
 
 @dataclass(frozen=True)
 class Tolerances:
-    """When a plan counts as meeting its constraints (the acceptance of the optimiser issue)."""
+    """When a plan counts as meeting its constraints (the optimiser's acceptance)."""
 
     arrival_time_s: float = 5.0
     final_position_m: float = 10.0
