@@ -1,12 +1,16 @@
 """What the stack's web endpoints (the rosbridge endpoint and the Foxglove endpoint) accept from a
-browser or a client, as plain functions without ROS: origins, Host headers, the parameters that
-list them, and the headers every response carries. ``ros/bridge_node.py`` describes the policy.
+browser or a client, without ROS: origins, Host headers, the parameters that list them, the
+headers every response carries, and one endpoint's policy (:class:`EndpointPolicy`, which
+:mod:`train_advisory.io.web_endpoint` applies in the handshake). ``ros/bridge_node.py`` describes
+the policy.
 """
 
 from __future__ import annotations
 
 import ipaddress
 import urllib.parse
+from dataclasses import dataclass
+from typing import NamedTuple
 
 from train_advisory.io import topics
 
@@ -113,3 +117,58 @@ def host_problem(header: str | None, port: int, host_names, any_interface: bool,
         return None
     return (f"Host {name[:80]!r} is not a name of this {what} (accepted: {', '.join(sorted(host_names))}"
             f"{', IP addresses' if any_interface else ''}; more with allowed_hosts)")
+
+
+class OriginVerdict(NamedTuple):
+    """What a browser's ``Origin`` counts as at one endpoint."""
+
+    origin: str       # the origin it counts against in the per-origin limit
+    display: bool     # the endpoint's own page (the driver display)
+    accepted: bool    # it may connect
+
+
+@dataclass(frozen=True)
+class EndpointPolicy:
+    """Who may connect to one endpoint: the Host names that name it (:func:`host_problem`) and
+    the browser origins it accepts.
+
+    ``serves_page``: the endpoint serves a page of its own (the bridge's driver display), whose
+    origin (``http://`` + the Host it was reached by) is accepted and marked ``display``.
+    ``allow_null_origin``: ``Origin: null`` and ``Origin: file://`` (a page loaded from a local
+    file, and any sandboxed iframe) are accepted, as the origin ``"null"``. ``what`` names the
+    endpoint in a refusal ("bridge", "endpoint")."""
+
+    port: int
+    host_names: frozenset[str]
+    any_interface: bool
+    allowed_origins: frozenset[str]
+    what: str
+    serves_page: bool = False
+    allow_null_origin: bool = False
+
+    @classmethod
+    def bound_to(cls, host: str, port: int, allowed_hosts, allowed_origins, what: str, *, serves_page: bool = False,
+                 allow_null_origin: bool = False) -> EndpointPolicy:
+        """The policy of an endpoint bound to ``host`` (a wildcard: all interfaces, so any IP
+        literal names it; otherwise the bound address does, besides the loopback names and
+        ``allowed_hosts``)."""
+        bound = str(host).strip().lower().strip("[]")
+        any_interface = bound in WILDCARD_HOSTS
+        names = LOOPBACK_NAMES | {h.lower() for h in allowed_hosts} | (set() if any_interface else {bound})
+        return cls(port=int(port), host_names=frozenset(names), any_interface=any_interface,
+                   allowed_origins=frozenset(normalise_origin(o) for o in allowed_origins), what=what,
+                   serves_page=serves_page, allow_null_origin=allow_null_origin)
+
+    def host_problem(self, header: str | None) -> str | None:
+        """Why a Host header does not name this endpoint (DNS rebinding); None when it does."""
+        return host_problem(header, self.port, self.host_names, self.any_interface, self.what)
+
+    def origin_verdict(self, given: str, host: str | None) -> OriginVerdict:
+        """What a browser's ``Origin`` header ``given`` (stripped) counts as, reached by ``host``:
+        the origin it counts against (normalised, or its first 80 characters), whether it is
+        the endpoint's own page, and whether it may connect."""
+        origin = normalise_origin(given) or given[:80]
+        if self.allow_null_origin and given.lower() in ("null", "file://"):
+            return OriginVerdict("null", False, True)
+        display = self.serves_page and origin == normalise_origin(f"http://{host}")
+        return OriginVerdict(origin, display, display or origin in self.allowed_origins)

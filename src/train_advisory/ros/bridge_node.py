@@ -36,9 +36,14 @@ that is not valid, NaN or Infinity (refused in every numeric field; ``null`` in 
 too), deep nesting, lone surrogates, ids that are not strings or integers, stamps out of range,
 throttle rates that are not a finite number of milliseconds up to an hour.
 
+The websocket endpoint itself (the handshake's Host, Origin and admission checks, the HTTP
+replies' headers, the frame-size and rate limits, the hand-off, the counts) is the one the
+Foxglove endpoint uses too, without ROS: :mod:`train_advisory.io.web_endpoint`; this module is the
+rosbridge protocol on it and the ROS side.
+
 Threads: rclpy spins in its own thread; the websocket server runs on asyncio in the main thread.
-A ROS message is converted to JSON once in the ROS thread, then handed to asyncio through a
-bounded hand-off (``handoff_queue`` stream messages, the newest of each latched topic; the
+A ROS message is converted to JSON once in the ROS thread, then handed to asyncio through the
+endpoint's bounded hand-off (``handoff_queue`` stream messages, the newest of each latched topic; the
 oldest stream messages are dropped and counted when asyncio falls behind) and queued to each
 subscribed client (a bounded queue per client and topic: a slow client loses its oldest
 messages, never blocks the others). A callback that raises is logged and counted, never ends the
@@ -54,7 +59,6 @@ import json
 import math
 import mimetypes
 import sys
-import threading
 import time
 import urllib.parse
 from dataclasses import dataclass, field
@@ -65,17 +69,20 @@ import cbor2
 
 from train_advisory.io import topics
 from train_advisory.io.resources import dmi_dir
+from train_advisory.io.web_endpoint import (
+    EndpointClient,
+    EndpointSettings,
+    EndpointStats,
+    HandshakeVerdict,
+    Slot,
+    WebEndpoint,
+)
 from train_advisory.io.web_policy import (
     LOOPBACK_NAMES,
-    SECURITY_HEADERS,
     TOPIC_TYPES,
-    WILDCARD_HOSTS,
     host_list_problem,
-    host_problem,
     int_at_least,
-    is_connection_closed,
-    normalise_origin,
-    one_header,
+    normalise_origin,  # noqa: F401 - the bridge's origin rule, as its callers and tests name it
     origin_list_problem,
     topic_list_problem,
 )
@@ -139,22 +146,10 @@ ROSLIBJS = Path(sys.prefix) / "share" / "train-advisory" / "node_modules" / "ros
 
 
 @dataclass
-class Stats:
-    """The bridge's counts, published on /diagnostics."""
+class Stats(EndpointStats):
+    """The bridge's counts, published on /diagnostics: the endpoint's, and wrong tokens."""
 
-    clients: int = 0
-    callback_errors: int = 0      # a ROS callback (subscription, timer) raised: logged, the thread goes on
-    ros_thread_errors: int = 0    # the executor itself raised: logged, spinning resumes
-    handoff_dropped: int = 0      # stream messages dropped as the asyncio side fell behind
-    request_errors: int = 0       # a request that raised inside the bridge (answered with an error)
-    refused_origin: int = 0
-    refused_host: int = 0
-    refused_full: int = 0
     auth_failures: int = 0
-    last_error: str = ""
-
-    def values(self) -> dict[str, str]:
-        return {k: str(v) for k, v in self.__dict__.items()}
 
 
 class BridgeNode(EndpointNode):
@@ -219,81 +214,35 @@ class Subscription:
 
 
 @dataclass(eq=False)
-class Client:
-    ws: object
-    cid: int
-    tokens: float
-    stamp: float
+class Client(EndpointClient):
+    """A rosbridge connection: its write authentication and subscriptions by topic."""
+
     authenticated: bool = False
     auth_failures: int = 0
     subs: dict = field(default_factory=dict)
-    wake: asyncio.Event = field(default_factory=asyncio.Event)
-    last_rate_error: float = 0.0
 
 
-@dataclass(eq=False)
-class Slot:
-    """An admitted connection, from its handshake on: which origin it counts against."""
+class Bridge(WebEndpoint):
+    """The rosbridge protocol on the shared endpoint: one :class:`Client` per connection, fan-out of
+    ROS messages, the display's files over HTTP."""
 
-    origin: str            # "" for a client without an Origin
-    display: bool          # the bridge's own origin: the driver display
-    authenticated: bool    # a right ?token= on the URL
-
-
-class Bridge:
-    """The websocket side: one :class:`Client` per connection, fan-out of ROS messages."""
+    client_type = Client
 
     def __init__(self, node: BridgeNode, loop: asyncio.AbstractEventLoop):
-        self.node, self.loop = node, loop
-        self.p = node.p
-        self.stats = node.stats
-        self.clients: set[Client] = set()
-        self.slots: dict[object, Slot] = {}   # connection -> its slot, from the handshake until it ends
+        settings = EndpointSettings.from_params(
+            node.p, what="bridge", name="bridge", serves_page=True,
+            who_may_connect="the driver display's own origin and allowed_origins may")
+        super().__init__(settings, node.stats, loop, count=node.count,
+                         warn=lambda text: node.get_logger().warning(text))
+        self.node, self.p = node, node.p
         self.latest: dict[str, Payload] = {}    # last message per latched topic, for late subscribers
-        self.next_id = 0
         self.dmi_dir = Path(self.p["dmi_dir"]) if self.p["dmi_dir"] else DMI_DIR
-        self.port = int(self.p["port"])
-        bound = str(self.p["host"]).strip().lower().strip("[]")
-        self.any_interface = bound in WILDCARD_HOSTS
-        self.host_names = LOOPBACK_NAMES | {h.lower() for h in self.p["allowed_hosts"]} | \
-            (set() if self.any_interface else {bound})
-        self.allowed_origins = {normalise_origin(o) for o in self.p["allowed_origins"]}
         self.token = str(self.p["write_token"])
-        # the hand-off from rclpy's thread: stream messages in order (bounded), the newest per latched topic
-        self.handoff: collections.deque = collections.deque(maxlen=int(self.p["handoff_queue"]))
-        self.handoff_latched: dict[str, str] = {}
-        self.handoff_lock = threading.Lock()
-        self.drain_scheduled = False
 
     # -- ROS -> clients -------------------------------------------------------------------------
     def on_ros_message(self, topic: str, msg) -> None:   # rclpy's thread
         text = Payload(json.dumps({"op": "publish", "topic": topic, "msg": to_json(msg)}, allow_nan=False), topic, msg)
-        with self.handoff_lock:
-            if topics.is_latched(topic):
-                self.handoff_latched[topic] = text
-            else:
-                if len(self.handoff) == self.handoff.maxlen:
-                    self.stats.handoff_dropped += 1
-                self.handoff.append((topic, text))
-            if self.drain_scheduled:
-                return
-            self.drain_scheduled = True
-        try:
-            self.loop.call_soon_threadsafe(self.drain)
-        except RuntimeError:   # the loop is closed: shutting down
-            pass
-
-    def drain(self) -> None:
-        with self.handoff_lock:
-            latched, self.handoff_latched = self.handoff_latched, {}
-            stream = list(self.handoff)
-            self.handoff.clear()
-            self.drain_scheduled = False
-        for topic, text in [*latched.items(), *stream]:
-            try:
-                self.fan_out(topic, text)
-            except Exception as exc:  # noqa: BLE001 - one message must not stop the others
-                self.node.count("callback_errors", f"fan-out of {topic}: {type(exc).__name__}: {exc}")
+        self.hand_off(topic, text)
 
     def fan_out(self, topic: str, text: str) -> None:
         if topics.is_latched(topic):
@@ -323,48 +272,19 @@ class Bridge:
             text, sub.pending = sub.pending, None
             self.offer(client, topic, sub, text, time.monotonic())
 
-    async def sender(self, client: Client) -> None:
-        while True:
-            await client.wake.wait()
-            client.wake.clear()
-            while True:
-                batch = [sub.queue.popleft() for sub in list(client.subs.values()) if sub.queue]
-                if not batch:
-                    break
-                for text in batch:
-                    await client.ws.send(text)
+    def outgoing(self, client: Client) -> list[collections.deque]:
+        return [sub.queue for sub in list(client.subs.values())]
 
     # -- clients -> bridge ------------------------------------------------------------------------
-    async def reply(self, client: Client, obj: dict) -> None:
-        await client.ws.send(json.dumps(obj, allow_nan=False))
-
-    async def error(self, client: Client, message: str, req_id=None) -> None:
+    async def error(self, client: Client, message: str, request_id=None) -> None:
+        """A ``status`` error reply, with the request's ``id`` when it had one."""
         obj = {"op": "status", "level": "error", "msg": message}
-        if req_id is not None:
-            obj["id"] = req_id
-        await self.reply(client, obj)
-
-    def take_token(self, client: Client) -> bool:
-        now = time.monotonic()
-        rate = float(self.p["max_messages_per_s"])
-        client.tokens = min(rate, client.tokens + (now - client.stamp) * rate)
-        client.stamp = now
-        if client.tokens < 1.0:
-            return False
-        client.tokens -= 1.0
-        return True
+        if request_id is not None:
+            obj["id"] = request_id
+        await self.send_json(client, obj)
 
     async def handle(self, client: Client, raw) -> None:
-        size = len(raw.encode("utf-8", "surrogatepass") if isinstance(raw, str) else raw)
-        if size > int(self.p["max_frame_bytes"]):
-            return await self.error(client, f"frame of {size} bytes is over the limit of "
-                                            f"{self.p['max_frame_bytes']} bytes")
-        if not self.take_token(client):
-            now = time.monotonic()
-            if now - client.last_rate_error > 1.0:   # one error a second, not one per dropped request
-                client.last_rate_error = now
-                await self.error(client, f"rate limit: more than {self.p['max_messages_per_s']:g} requests "
-                                         f"per second; requests dropped")
+        if not await self.within_limits(client, raw):
             return
         try:
             req = msg_json.loads_strict(raw)
@@ -384,13 +304,7 @@ class Bridge:
         if handler is None:
             return await self.error(client, f"unknown op {op[:64]!r} (supported: subscribe, unsubscribe, advertise, "
                                             f"unadvertise, publish, call_service, auth)", req_id)
-        try:
-            await handler(client, req, req_id)
-        except Exception as exc:  # noqa: BLE001 - a request the checks missed: answered, the connection stays
-            if is_connection_closed(exc):
-                raise
-            self.node.count("request_errors", f"client {client.cid} op {op}: {type(exc).__name__}: {exc}")
-            await self.error(client, f"{op} failed in the bridge: {type(exc).__name__}", req_id)
+        await self.dispatch(client, op, lambda: handler(client, req, req_id), req_id)
 
     def _check_type(self, topic: str, req: dict) -> str | None:
         given = req.get("type")
@@ -453,15 +367,15 @@ class Bridge:
 
     async def op_auth(self, client: Client, req: dict, req_id) -> None:
         if not self.token:
-            return await self.reply(client, {"op": "status", "level": "info",
-                                             "msg": "no authentication needed (the bridge has no write_token)"})
+            return await self.send_json(client, {"op": "status", "level": "info",
+                                                 "msg": "no authentication needed (the bridge has no write_token)"})
         if client.auth_failures >= MAX_AUTH_FAILURES:
             return await self.error(client, f"authentication refused: {MAX_AUTH_FAILURES} wrong tokens on this "
                                             f"connection", req_id)
         given = req.get("mac", req.get("token"))
         if isinstance(given, str) and hmac.compare_digest(given.encode(), self.token.encode()):
             client.authenticated = True
-            return await self.reply(client, {"op": "status", "level": "info", "msg": "authenticated"})
+            return await self.send_json(client, {"op": "status", "level": "info", "msg": "authenticated"})
         client.auth_failures += 1
         self.stats.auth_failures += 1
         await self.error(client, "authentication failed: wrong token", req_id)
@@ -511,133 +425,65 @@ class Bridge:
         obj = {"op": "service_response", "service": service, "values": values, "result": ok}
         if req_id is not None:
             obj["id"] = req_id
-        await self.reply(client, obj)
+        await self.send_json(client, obj)
 
     # -- connections and HTTP ---------------------------------------------------------------------
-    async def serve_client(self, ws) -> None:
-        rate = float(self.p["max_messages_per_s"])
-        self.next_id += 1
-        slot = self.slots.get(ws) or Slot(origin="", display=False, authenticated=False)
-        client = Client(ws=ws, cid=self.next_id, tokens=rate, stamp=time.monotonic(),
-                        authenticated=slot.authenticated)
-        self.clients.add(client)
-        self.stats.clients = len(self.clients)
-        sender = asyncio.create_task(self.sender(client))
-        try:
-            async for raw in ws:
-                await self.handle(client, raw)
-        except Exception as exc:  # noqa: BLE001 - one client's failure must not reach the others
-            if not is_connection_closed(exc):
-                self.node.get_logger().warning(f"client {client.cid}: {type(exc).__name__}: {exc}")
-        finally:
-            sender.cancel()
-            for sub in client.subs.values():
-                if sub.flush is not None:
-                    sub.flush.cancel()
-            self.clients.discard(client)
-            self.slots.pop(ws, None)
-            self.stats.clients = len(self.clients)
+    async def on_connect(self, client: Client, slot: Slot) -> None:
+        client.authenticated = slot.authenticated
 
-    def _host_problem(self, header: str | None) -> str | None:
-        """Why a Host header does not name this bridge (DNS rebinding: a page's own name pointed here)."""
-        return host_problem(header, self.port, self.host_names, self.any_interface, "bridge")
+    def forget(self, client: Client) -> None:
+        for sub in client.subs.values():
+            if sub.flush is not None:
+                sub.flush.cancel()
 
-    def _admit(self, connection, origin: str, display: bool) -> str | None:
-        """Why a websocket may not have a slot now (None: admitted; counted from now)."""
-        from websockets.protocol import State
+    def content_security_policy(self, host: str | None) -> str:
+        return CSP.format(ws=f" ws://{host}" if host else "")
 
-        for conn in [c for c in self.slots if c.state is State.CLOSED]:   # handshakes that failed later
-            del self.slots[conn]
-        total = len(self.slots)
-        limit = int(self.p["max_clients"]) + (int(self.p["reserved_display_slots"]) if display else 0)
-        if total >= limit:
-            return f"too many clients ({total})"
-        same = sum(1 for s in self.slots.values() if s.origin == origin)
-        if same >= int(self.p["max_clients_per_origin"]):
-            return f"too many clients from {'origin ' + origin if origin else 'clients without an Origin'} ({same})"
-        return None
+    def check_handshake(self, request) -> HandshakeVerdict:
+        """A ``?token=`` on the URL: right, the connection may publish; wrong, HTTP 403."""
+        query = urllib.parse.parse_qs(urllib.parse.urlsplit(request.path).query)
+        if self.token and "token" in query:
+            if not hmac.compare_digest(query["token"][0].encode(), self.token.encode()):
+                self.stats.auth_failures += 1
+                return HandshakeVerdict.refuse(HTTPStatus.FORBIDDEN, "forbidden: wrong token")
+            return HandshakeVerdict(authenticated=True)
+        return HandshakeVerdict()
 
-    def process_request(self, connection, request):
-        """The HTTP side of the port: the websocket handshake's checks, and the display's files."""
-        from websockets.datastructures import Headers
-        from websockets.http11 import Response
-
-        host = one_header(request.headers, "Host")
-
-        def respond(status: HTTPStatus, body: bytes, ctype: str = "text/plain; charset=utf-8"):
-            headers = Headers([("Content-Type", ctype), ("Content-Length", str(len(body))),
-                               ("Cache-Control", "no-cache"), ("Connection", "close"), *SECURITY_HEADERS])
-            ws_self = f" ws://{host}" if host and self._host_problem(host) is None else ""
-            headers["Content-Security-Policy"] = CSP.format(ws=ws_self)
-            return Response(status.value, status.phrase, headers, body)
-
-        problem = self._host_problem(host)
-        if problem:
-            self.stats.refused_host += 1
-            return respond(HTTPStatus.FORBIDDEN, f"forbidden: {problem}\n".encode())
-        if (one_header(request.headers, "Upgrade") or "").lower() == "websocket":
-            origins = request.headers.get_all("Origin")
-            origin, display = "", False
-            if len(origins) > 1:
-                self.stats.refused_origin += 1
-                return respond(HTTPStatus.FORBIDDEN, b"forbidden: more than one Origin header\n")
-            if origins:
-                given = origins[0].strip()
-                origin = normalise_origin(given) or given[:80]
-                display = origin == normalise_origin(f"http://{host}")
-                if not display and origin not in self.allowed_origins:
-                    self.stats.refused_origin += 1
-                    return respond(HTTPStatus.FORBIDDEN, f"forbidden: origin {given[:80]!r} may not connect (the "
-                                                         f"driver display's own origin and allowed_origins may)\n"
-                                   .encode())
-            authenticated = False
-            query = urllib.parse.parse_qs(urllib.parse.urlsplit(request.path).query)
-            if self.token and "token" in query:
-                if not hmac.compare_digest(query["token"][0].encode(), self.token.encode()):
-                    self.stats.auth_failures += 1
-                    return respond(HTTPStatus.FORBIDDEN, b"forbidden: wrong token\n")
-                authenticated = True
-            full = self._admit(connection, origin, display)
-            if full:
-                self.stats.refused_full += 1
-                return respond(HTTPStatus.SERVICE_UNAVAILABLE, f"{full}\n".encode())
-            self.slots[connection] = Slot(origin=origin, display=display, authenticated=authenticated)
-            return None
+    def http_reply(self, request, host: str | None):
+        """The driver display's files (and roslibjs); 404 for anything else."""
         path = urllib.parse.urlsplit(request.path).path
         if len(path) > MAX_PATH_CHARS or "\x00" in path or "\\" in path:
-            return respond(HTTPStatus.NOT_FOUND, b"not found\n")
+            return self.refuse(host, HTTPStatus.NOT_FOUND, "not found")
         rel = "index.html" if path in ("/", "") else path.lstrip("/")
         try:
             if rel == "roslib.min.js":
                 target = Path(self.p["roslibjs_file"]) if self.p["roslibjs_file"] else ROSLIBJS
                 if not target.is_file():
-                    return respond(HTTPStatus.NOT_FOUND, f"roslibjs not installed at {target}: run scripts/setup.sh\n"
-                                                         .encode())
+                    return self.refuse(host, HTTPStatus.NOT_FOUND, f"roslibjs not installed at {target}: run "
+                                                                   f"scripts/setup.sh")
             else:
                 target = (self.dmi_dir / rel).resolve()
                 if self.dmi_dir.resolve() not in target.parents or not target.is_file():
-                    return respond(HTTPStatus.NOT_FOUND, f"not found: {path[:80]}\n".encode())
+                    return self.refuse(host, HTTPStatus.NOT_FOUND, f"not found: {path[:80]}")
             body = target.read_bytes()
         except (OSError, ValueError):   # a name too long, not a name: nothing the display has
-            return respond(HTTPStatus.NOT_FOUND, f"not found: {path[:80]}\n".encode())
+            return self.refuse(host, HTTPStatus.NOT_FOUND, f"not found: {path[:80]}")
         ctype = mimetypes.guess_type(target.name)[0] or "application/octet-stream"
-        return respond(HTTPStatus.OK, body, ctype)
+        return self.respond(host, HTTPStatus.OK, body, ctype)
 
 
 async def _serve(node: BridgeNode, stop: asyncio.Event) -> None:
-    from websockets.asyncio.server import serve
-
     bridge = Bridge(node, asyncio.get_running_loop())
-    limit = int(node.p["max_frame_bytes"])
-    async with serve(bridge.serve_client, node.p["host"], int(node.p["port"]), process_request=bridge.process_request,
-                     max_size=max(4 * limit, 1 << 20), ping_interval=20, ping_timeout=20):
+
+    def listening() -> None:
         node.get_logger().info(f"rosbridge v2 on ws://{node.p['host']}:{node.p['port']}, driver display on "
                                f"http://{node.p['host']}:{node.p['port']}/")
         if not bridge.token and node.writable and str(node.p["host"]).strip("[]") not in LOOPBACK_NAMES:
             node.get_logger().warning(f"listening beyond loopback ({node.p['host']}) with no write_token: any "
                                       f"client that reaches the port may publish {', '.join(sorted(node.writable))}")
         print(f"rosbridge: listening on ws://{node.p['host']}:{node.p['port']}", flush=True)
-        await stop.wait()
+
+    await bridge.serve(stop, on_listening=listening)
 
 
 def main() -> int:

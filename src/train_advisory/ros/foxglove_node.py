@@ -19,8 +19,10 @@ would reach it too). The server side of the protocol that a read-only endpoint n
   encapsulation header, as rclpy's raw subscription gives it);
 - ``status`` (level 2, error) for anything not understood; the connection stays.
 
-Who may connect, as for the rosbridge endpoint (:mod:`train_advisory.ros.bridge_node`, whose
-checks this uses): bound to 127.0.0.1 by default; the ``Host`` must name this machine (a
+Who may connect, as for the rosbridge endpoint (:mod:`train_advisory.ros.bridge_node`): both are
+the one websocket endpoint of :mod:`train_advisory.io.web_endpoint` (the handshake's checks, the
+limits, the HTTP replies, the hand-off and the counts, without ROS), this module the Foxglove
+protocol on it and the ROS side. Bound to 127.0.0.1 by default; the ``Host`` must name this machine (a
 DNS-rebound name is refused with HTTP 403); a browser's ``Origin`` must be one of
 ``allowed_origins`` (this endpoint serves no page of its own, so with none set every browser page
 is refused); clients without an ``Origin`` (tools, native clients) are accepted. ``null`` and
@@ -41,26 +43,24 @@ from __future__ import annotations
 
 import asyncio
 import collections
-import json
 import struct
 import sys
-import threading
 import time
 from dataclasses import dataclass, field
 from http import HTTPStatus
 
 from train_advisory.io import topics
+from train_advisory.io.web_endpoint import (
+    EndpointClient,
+    EndpointSettings,
+    EndpointStats,
+    HandshakeVerdict,
+    WebEndpoint,
+)
 from train_advisory.io.web_policy import (
-    LOOPBACK_NAMES,
-    SECURITY_HEADERS,
     TOPIC_TYPES,
-    WILDCARD_HOSTS,
     host_list_problem,
-    host_problem,
     int_at_least,
-    is_connection_closed,
-    normalise_origin,
-    one_header,
     origin_list_problem,
     topic_list_problem,
 )
@@ -105,21 +105,8 @@ PARAMS = {
 
 
 @dataclass
-class Stats:
-    """The endpoint's counts, published on /diagnostics."""
-
-    clients: int = 0
-    callback_errors: int = 0
-    ros_thread_errors: int = 0
-    handoff_dropped: int = 0
-    request_errors: int = 0
-    refused_origin: int = 0
-    refused_host: int = 0
-    refused_full: int = 0
-    last_error: str = ""
-
-    def values(self) -> dict[str, str]:
-        return {k: str(v) for k, v in self.__dict__.items()}
+class Stats(EndpointStats):
+    """The Foxglove endpoint's counts, published on /diagnostics: the endpoint's, no others."""
 
 
 @dataclass(frozen=True)
@@ -142,77 +129,44 @@ class FoxgloveNode(EndpointNode):
 
 
 @dataclass(eq=False)
-class Client:
-    ws: object
-    cid: int
-    tokens: float
-    stamp: float
+class Client(EndpointClient):
+    """A Foxglove connection: its subscriptions, both ways, and a queue of frames per subscription."""
+
     subs: dict = field(default_factory=dict)          # subscription id -> channel id
     by_channel: dict = field(default_factory=dict)    # channel id -> subscription id
     queues: dict = field(default_factory=dict)        # subscription id -> deque of frames
-    wake: asyncio.Event = field(default_factory=asyncio.Event)
-    last_rate_error: float = 0.0
 
 
-class FoxgloveServer:
-    """The websocket side: the protocol, the handshake's checks, fan-out of CDR messages."""
+class FoxgloveServer(WebEndpoint):
+    """The Foxglove protocol on the shared endpoint: the channels, subscriptions, fan-out of CDR messages."""
 
-    def __init__(self, node: FoxgloveNode, loop: asyncio.AbstractEventLoop):
-        self.node, self.loop, self.p, self.stats = node, loop, node.p, node.stats
+    client_type = Client
+
+    def __init__(self, node: FoxgloveNode, loop: asyncio.AbstractEventLoop | None):
+        settings = EndpointSettings.from_params(
+            node.p, what="endpoint", name="server", allow_null_origin=bool(node.p["allow_null_origin"]),
+            who_may_connect="only allowed_origins may; null and file:// with allow_null_origin")
+        super().__init__(settings, node.stats, loop, count=node.count,
+                         warn=lambda text: node.get_logger().warning(text))
+        self.node, self.p = node, node.p
         self.channels = {i: Channel(i, t, TOPIC_TYPES[t], msg_defs.full_text(TOPIC_TYPES[t]))
                          for i, t in enumerate(self.p["topics"], start=1)}
         self.channel_of = {c.topic: c.id for c in self.channels.values()}
-        self.clients: set[Client] = set()
-        self.slots: dict[object, str] = {}      # connection -> its origin ("" without one)
         self.latest: dict[str, tuple[int, bytes]] = {}   # latched topic -> (receive ns, CDR)
-        self.next_id = 0
         self.session_id = str(time.time_ns())
-        self.port = int(self.p["port"])
-        bound = str(self.p["host"]).strip().lower().strip("[]")
-        self.any_interface = bound in WILDCARD_HOSTS
-        self.host_names = LOOPBACK_NAMES | {h.lower() for h in self.p["allowed_hosts"]} | \
-            (set() if self.any_interface else {bound})
-        self.allowed_origins = {normalise_origin(o) for o in self.p["allowed_origins"]}
-        self.handoff: collections.deque = collections.deque(maxlen=int(self.p["handoff_queue"]))
-        self.handoff_latched: dict[str, tuple[int, bytes]] = {}
-        self.handoff_lock = threading.Lock()
-        self.drain_scheduled = False
 
     # -- ROS -> clients -------------------------------------------------------------------------
     def on_ros_message(self, topic: str, data: bytes) -> None:   # rclpy's thread
-        item = (time.time_ns(), bytes(data))
-        with self.handoff_lock:
-            if topics.is_latched(topic):
-                self.handoff_latched[topic] = item
-            else:
-                if len(self.handoff) == self.handoff.maxlen:
-                    self.stats.handoff_dropped += 1
-                self.handoff.append((topic, item))
-            if self.drain_scheduled:
-                return
-            self.drain_scheduled = True
-        try:
-            self.loop.call_soon_threadsafe(self.drain)
-        except RuntimeError:   # the loop is closed: shutting down
-            pass
+        self.hand_off(topic, (time.time_ns(), bytes(data)))
 
-    def drain(self) -> None:
-        with self.handoff_lock:
-            latched, self.handoff_latched = self.handoff_latched, {}
-            stream = list(self.handoff)
-            self.handoff.clear()
-            self.drain_scheduled = False
-        for topic, item in [*latched.items(), *stream]:
-            try:
-                if topics.is_latched(topic):
-                    self.latest[topic] = item
-                channel = self.channel_of[topic]
-                for client in self.clients:
-                    sid = client.by_channel.get(channel)
-                    if sid is not None:
-                        self.offer(client, sid, item)
-            except Exception as exc:  # noqa: BLE001 - one message must not stop the others
-                self.node.count("callback_errors", f"fan-out of {topic}: {type(exc).__name__}: {exc}")
+    def fan_out(self, topic: str, item: tuple[int, bytes]) -> None:
+        if topics.is_latched(topic):
+            self.latest[topic] = item
+        channel = self.channel_of[topic]
+        for client in self.clients:
+            sid = client.by_channel.get(channel)
+            if sid is not None:
+                self.offer(client, sid, item)
 
     @staticmethod
     def frame(sid: int, item: tuple[int, bytes]) -> bytes:
@@ -223,45 +177,19 @@ class FoxgloveServer:
         client.queues[sid].append(self.frame(sid, item))   # a full queue drops its oldest frame
         client.wake.set()
 
-    async def sender(self, client: Client) -> None:
-        while True:
-            await client.wake.wait()
-            client.wake.clear()
-            while True:
-                batch = [q.popleft() for q in list(client.queues.values()) if q]
-                if not batch:
-                    break
-                for data in batch:
-                    await client.ws.send(data)
+    def outgoing(self, client: Client) -> list[collections.deque]:
+        return list(client.queues.values())
 
     # -- clients -> server ----------------------------------------------------------------------
-    async def send_json(self, client: Client, obj: dict) -> None:
-        await client.ws.send(json.dumps(obj, allow_nan=False))
-
     async def status(self, client: Client, message: str, level: int = STATUS_ERROR) -> None:
         await self.send_json(client, {"op": "status", "level": level, "message": message})
 
-    def take_token(self, client: Client) -> bool:
-        now = time.monotonic()
-        rate = float(self.p["max_messages_per_s"])
-        client.tokens = min(rate, client.tokens + (now - client.stamp) * rate)
-        client.stamp = now
-        if client.tokens < 1.0:
-            return False
-        client.tokens -= 1.0
-        return True
+    async def error(self, client: Client, message: str, request_id=None) -> None:
+        """A status of level error (the protocol's requests have no ids)."""
+        await self.status(client, message)
 
     async def handle(self, client: Client, raw) -> None:
-        size = len(raw.encode("utf-8", "surrogatepass") if isinstance(raw, str) else raw)
-        if size > int(self.p["max_frame_bytes"]):
-            return await self.status(client, f"frame of {size} bytes is over the limit of "
-                                             f"{self.p['max_frame_bytes']} bytes")
-        if not self.take_token(client):
-            now = time.monotonic()
-            if now - client.last_rate_error > 1.0:
-                client.last_rate_error = now
-                await self.status(client, f"rate limit: more than {self.p['max_messages_per_s']:g} requests per "
-                                          f"second; requests dropped")
+        if not await self.within_limits(client, raw):
             return
         if isinstance(raw, bytes):
             return await self.status(client, "binary client messages are not supported: this endpoint is read-only "
@@ -277,13 +205,7 @@ class FoxgloveServer:
         if handler is None:
             return await self.status(client, f"op {op[:64]!r} is not supported (this endpoint is read-only: "
                                              f"subscribe, unsubscribe)")
-        try:
-            await handler(client, req)
-        except Exception as exc:  # noqa: BLE001 - a request the checks missed: answered, the connection stays
-            if is_connection_closed(exc):
-                raise
-            self.node.count("request_errors", f"client {client.cid} op {op}: {type(exc).__name__}: {exc}")
-            await self.status(client, f"{op} failed in the server: {type(exc).__name__}")
+        await self.dispatch(client, op, lambda: handler(client, req))
 
     async def op_subscribe(self, client: Client, req: dict) -> None:
         subs = req.get("subscriptions")
@@ -327,85 +249,22 @@ class FoxgloveServer:
             client.queues.pop(sid, None)
 
     # -- connections and the handshake ----------------------------------------------------------
-    async def serve_client(self, ws) -> None:
-        self.next_id += 1
-        client = Client(ws=ws, cid=self.next_id, tokens=float(self.p["max_messages_per_s"]), stamp=time.monotonic())
-        self.clients.add(client)
-        self.stats.clients = len(self.clients)
-        sender = asyncio.create_task(self.sender(client))
-        try:
-            await self.send_json(client, {"op": "serverInfo", "name": "train-advisory", "capabilities": [],
-                                          "supportedEncodings": [], "metadata": {}, "sessionId": self.session_id})
-            await self.send_json(client, {"op": "advertise",
-                                          "channels": [c.advertisement() for c in self.channels.values()]})
-            async for raw in ws:
-                await self.handle(client, raw)
-        except Exception as exc:  # noqa: BLE001 - one client's failure must not reach the others
-            if not is_connection_closed(exc):
-                self.node.get_logger().warning(f"client {client.cid}: {type(exc).__name__}: {exc}")
-        finally:
-            sender.cancel()
-            self.clients.discard(client)
-            self.slots.pop(ws, None)
-            self.stats.clients = len(self.clients)
+    async def on_connect(self, client: Client, slot) -> None:
+        await self.send_json(client, {"op": "serverInfo", "name": "train-advisory", "capabilities": [],
+                                      "supportedEncodings": [], "metadata": {}, "sessionId": self.session_id})
+        await self.send_json(client, {"op": "advertise",
+                                      "channels": [c.advertisement() for c in self.channels.values()]})
 
-    def _host_problem(self, header: str | None) -> str | None:
-        return host_problem(header, self.port, self.host_names, self.any_interface, "endpoint")
+    def http_reply(self, request, host: str | None):
+        return self.refuse(host, HTTPStatus.UPGRADE_REQUIRED, f"the Foxglove WebSocket endpoint of train-advisory: "
+                                                              f"connect with the {SUBPROTOCOL} subprotocol")
 
-    def _admit(self, origin: str) -> str | None:
-        from websockets.protocol import State
-
-        for conn in [c for c in self.slots if c.state is State.CLOSED]:   # handshakes that failed later
-            del self.slots[conn]
-        if len(self.slots) >= int(self.p["max_clients"]):
-            return f"too many clients ({len(self.slots)})"
-        same = sum(1 for o in self.slots.values() if o == origin)
-        if same >= int(self.p["max_clients_per_origin"]):
-            return f"too many clients from {'origin ' + origin if origin else 'clients without an Origin'} ({same})"
-        return None
-
-    def process_request(self, connection, request):
-        from websockets.datastructures import Headers
-        from websockets.http11 import Response
-
-        def respond(status: HTTPStatus, text: str):
-            body = f"{text}\n".encode()
-            headers = Headers([("Content-Type", "text/plain; charset=utf-8"), ("Content-Length", str(len(body))),
-                               ("Cache-Control", "no-cache"), ("Connection", "close"), *SECURITY_HEADERS,
-                               ("Content-Security-Policy", "default-src 'none'; frame-ancestors 'none'")])
-            return Response(status.value, status.phrase, headers, body)
-
-        problem = self._host_problem(one_header(request.headers, "Host"))
-        if problem:
-            self.stats.refused_host += 1
-            return respond(HTTPStatus.FORBIDDEN, f"forbidden: {problem}")
-        if (one_header(request.headers, "Upgrade") or "").lower() != "websocket":
-            return respond(HTTPStatus.UPGRADE_REQUIRED, f"the Foxglove WebSocket endpoint of train-advisory: connect "
-                                                        f"with the {SUBPROTOCOL} subprotocol")
-        origins = request.headers.get_all("Origin")
-        origin = ""
-        if len(origins) > 1:
-            self.stats.refused_origin += 1
-            return respond(HTTPStatus.FORBIDDEN, "forbidden: more than one Origin header")
-        if origins:
-            given = origins[0].strip()
-            origin = normalise_origin(given) or given[:80]
-            if self.p["allow_null_origin"] and given.lower() in ("null", "file://"):
-                origin = "null"
-            elif origin not in self.allowed_origins:
-                self.stats.refused_origin += 1
-                return respond(HTTPStatus.FORBIDDEN, f"forbidden: origin {given[:80]!r} may not connect (only "
-                                                     f"allowed_origins may; null and file:// with "
-                                                     f"allow_null_origin)")
+    def check_handshake(self, request) -> HandshakeVerdict:
         offered = {p.strip() for v in request.headers.get_all("Sec-WebSocket-Protocol") for p in v.split(",")}
         if SUBPROTOCOL not in offered:
-            return respond(HTTPStatus.BAD_REQUEST, f"this endpoint speaks the {SUBPROTOCOL} subprotocol only")
-        full = self._admit(origin)
-        if full:
-            self.stats.refused_full += 1
-            return respond(HTTPStatus.SERVICE_UNAVAILABLE, full)
-        self.slots[connection] = origin
-        return None
+            return HandshakeVerdict.refuse(HTTPStatus.BAD_REQUEST, f"this endpoint speaks the {SUBPROTOCOL} "
+                                                                   f"subprotocol only")
+        return HandshakeVerdict()
 
 
 def _uint32(value) -> bool:
@@ -413,17 +272,14 @@ def _uint32(value) -> bool:
 
 
 async def _serve(node: FoxgloveNode, stop: asyncio.Event) -> None:
-    from websockets.asyncio.server import serve
-
     server = FoxgloveServer(node, asyncio.get_running_loop())
-    limit = int(node.p["max_frame_bytes"])
-    async with serve(server.serve_client, node.p["host"], int(node.p["port"]), process_request=server.process_request,
-                     subprotocols=[SUBPROTOCOL], max_size=max(4 * limit, 1 << 20), ping_interval=20,
-                     ping_timeout=20):
+
+    def listening() -> None:
         url = f"ws://{node.p['host']}:{node.p['port']}"
         node.get_logger().info(f"Foxglove WebSocket ({SUBPROTOCOL}) on {url}: {len(server.channels)} channels")
         print(f"foxglove: listening on {url}", flush=True)
-        await stop.wait()
+
+    await server.serve(stop, subprotocols=[SUBPROTOCOL], on_listening=listening)
 
 
 def main() -> int:
