@@ -47,9 +47,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from train_advisory.io.bag import BagWriter, typestore
 from train_advisory.io.config_files import load_line, load_train
 from train_advisory.io.resources import config_dir, line_path, train_path
-from train_advisory.io.rosbag import BagWriter, typestore
 from train_advisory.io.topics import ENERGY, RUN_INFO, STATE, WIND, Topic
 from train_advisory.model.journey import route_between
 from train_advisory.model.train import Davis, LinearEfficiency, Train

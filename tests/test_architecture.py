@@ -3,6 +3,7 @@
     base (errors, units, _jit) <- model <- sim <- io <- planning <- onboard
                                                   io <- calibration
     app: everything but ros/;  ros: everything but app/;  rclpy and ROS messages only in ros/
+    MCAP is written only in io/bag/
 """
 
 from __future__ import annotations
@@ -147,9 +148,41 @@ def test_the_layer_check_sees_a_forbidden_import(tmp_path):
     assert layer("sim.simulator") not in ALLOWED[layer("model.x")]
 
 
-# The independent reference shares no code with the engine (issue #11): every module it reaches,
-# directly or through the modules it imports (and the packages they sit in), is plain data or the
-# package's base — never the simulator, the force and energy functions or the per-car track table.
+# MCAP is written in one place: the bag package (its crash-safe writer, and the salvage that writes an
+# unfinished file again); everything else that records goes through its BagWriter.
+BAG_PACKAGE = "io.bag"
+MCAP_WRITERS = ("mcap.writer", "mcap_ros2.writer", "rosbags.rosbag2.writer", "rosbags.rosbag2.Writer")
+
+
+def mcap_writer_imports(module: str, path: Path) -> list[str]:
+    """The imports of an MCAP writer in the file: ``name (line N)``."""
+    return [f"{name} (line {line})" for name, line in imports(module, path)
+            if any(name == w or name.startswith(w + ".") for w in MCAP_WRITERS)]
+
+
+def test_only_the_bag_package_writes_mcap():
+    for module, path in modules().items():
+        if module == BAG_PACKAGE or module.startswith(BAG_PACKAGE + "."):
+            continue
+        found = mcap_writer_imports(module, path)
+        assert not found, f"{module} writes MCAP ({', '.join(found)}): record through train_advisory.io.bag.BagWriter"
+
+
+def test_the_mcap_writer_check_sees_a_writer_import(tmp_path):
+    """The check above would catch each way of importing a writer, and the bag package does import one."""
+    fake = tmp_path / "x.py"
+    fake.write_text("import mcap.writer\nfrom mcap.writer import Writer\nfrom mcap_ros2.writer import Writer as W\n"
+                    "from rosbags.rosbag2 import Writer as R\nfrom mcap.reader import make_reader\n")
+    assert [f.split(" ")[0] for f in mcap_writer_imports("io.x", fake)] == [
+        "mcap.writer", "mcap.writer", "mcap.writer.Writer", "mcap_ros2.writer", "mcap_ros2.writer.Writer",
+        "rosbags.rosbag2.Writer"]
+    mods = modules()
+    assert mcap_writer_imports("io.bag.writer", mods["io.bag.writer"])
+
+
+# The independent reference, the optimiser's certificate, shares no code with the engine: every
+# module it reaches, directly or through the modules it imports (and the packages they sit in), is
+# plain data or the package's base — never the simulator, the force and energy functions or the per-car track table.
 REFERENCE = "planning.reference"
 REFERENCE_MAY_REACH = {"planning.reference", "planning.drive_rule", "model.line", "model.train", "model.wind", "errors",
                        "units", "_jit", "", "model", "planning"}     # the last three: package __init__ files

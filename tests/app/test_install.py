@@ -50,13 +50,13 @@ def test_simulate_runs_from_another_folder(installed, tmp_path):
 
 
 def test_the_installed_package_reads_its_own_data(installed, tmp_path):
-    code = ("import train_advisory, json; from train_advisory.io import resources, rosbag; "
+    code = ("import train_advisory, json; from train_advisory.io import bag, resources; "
             "i, v, x = resources.bundled_split(); "
             "print(json.dumps({'pkg': train_advisory.__file__, 'config': str(resources.config_dir()), "
             "'runs': len(i) + len(v) + len(x), 'runs_exist': all(p.is_dir() for p in i + v + x), "
             "'dmi': (resources.dmi_dir() / 'index.html').is_file(), "
             "'msgs': len(list(resources.msg_dir().glob('*.msg'))), "
-            "'typestore': 'train_advisory_msgs/msg/TrainState' in rosbag.typestore().fielddefs}))")
+            "'typestore': 'train_advisory_msgs/msg/TrainState' in bag.typestore().fielddefs}))")
     proc = run_in(installed, tmp_path, installed / "bin" / "python", "-c", code)
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)

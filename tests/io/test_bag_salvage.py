@@ -18,9 +18,9 @@ import yaml
 
 from train_advisory.app.cli import main as cli
 from train_advisory.errors import InputError
+from train_advisory.io.bag import STATE_KEY, BagWriter, McapScan, reindex, typestore
 from train_advisory.io.measured_run import BagError, BagSalvageWarning, read_run
 from train_advisory.io.resources import bundled_runs
-from train_advisory.io.rosbag import STATE_KEY, BagWriter, McapScan, reindex, typestore
 
 PFX = "train_advisory_msgs/msg/"
 STORE = typestore()
@@ -245,7 +245,7 @@ def test_bag_reindex_on_the_command_line(tmp_path, good, capsys):
 WRITE_UNTIL_EFBIG = r"""
 import json, os, resource, sys
 from pathlib import Path
-from train_advisory.io.rosbag import BagWriteError, BagWriter
+from train_advisory.io.bag import BagWriteError, BagWriter
 resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, 200_000))   # as a full disk does, with EFBIG
 ticks = iter(range(10**9))
 bag = BagWriter(Path(sys.argv[1]), flush_period_s=10, clock=lambda: float(next(ticks)))

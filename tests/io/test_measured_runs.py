@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from train_advisory.io.bag import BagWriter, typestore
 from train_advisory.io.measured_run import BagError, read_run, read_runs
 from train_advisory.io.resources import bundled_runs
-from train_advisory.io.rosbag import BagWriter, typestore
 
 PFX = "train_advisory_msgs/msg/"
 

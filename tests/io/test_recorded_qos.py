@@ -5,7 +5,7 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 from rosbags.rosbag2 import Reader
 
 from train_advisory.io import resources, topics
-from train_advisory.io.rosbag import MAX_PLAYBACK_DEPTH, BagWriter, recorded_qos
+from train_advisory.io.bag import MAX_PLAYBACK_DEPTH, BagWriter, recorded_qos
 from train_advisory.io.topics import QosSpec
 
 

@@ -50,7 +50,7 @@ def test_the_qos_kinds_are_the_stacks():
 def test_every_type_exists():
     from rosbags.typesys import Stores, get_typestore
 
-    from train_advisory.io.rosbag import typestore
+    from train_advisory.io.bag import typestore
     standard = get_typestore(Stores.ROS2_JAZZY).types
     ours = typestore().types
     for t in topics.TOPICS:

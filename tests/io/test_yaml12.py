@@ -11,9 +11,9 @@ import yaml
 from train_advisory.app.supervisor import load_stack
 from train_advisory.errors import InputError
 from train_advisory.io import resources as bundled
+from train_advisory.io.bag import metadata_text
 from train_advisory.io.checker import dump_yaml_text, load_yaml_text, read_input
 from train_advisory.io.config_files import load_train, save_train
-from train_advisory.io.rosbag import metadata_text
 
 TRAIN = bundled.train_path("tgv_dasye").read_text()
 STACK = "nodes:\n  - name: a\n    command: [x]\n    restart: RESTART\n"

@@ -14,7 +14,7 @@ from std_msgs.msg import String  # noqa: E402
 from test_recorder_crash import start_recorder  # noqa: E402
 from test_ros_stack import BIN, Probe, env_for  # noqa: E402
 
-from train_advisory.io.rosbag import recorded_qos  # noqa: E402
+from train_advisory.io.bag import recorded_qos  # noqa: E402
 
 CUSTOM = "/custom/latched"     # outside the topic contract: the contract would make it a stream
 OFFERED = QoSProfile(depth=3, durability=DurabilityPolicy.TRANSIENT_LOCAL, reliability=ReliabilityPolicy.RELIABLE)

@@ -17,8 +17,8 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from test_ros_stack import BIN, Probe, env_for  # noqa: E402
 from train_advisory_msgs.msg import EnergyMeter, RunInfo, TrainState, WindProfile  # noqa: E402
 
+from train_advisory.io.bag import reindex  # noqa: E402
 from train_advisory.io.measured_run import BagSalvageWarning, read_run  # noqa: E402
-from train_advisory.io.rosbag import reindex  # noqa: E402
 from train_advisory.ros.common import LATCHED, STREAM, to_stamp  # noqa: E402
 
 RUN_TOPICS = "topics:=[/run/info,/wind/forecast,/train/state,/train/energy]"
@@ -82,7 +82,7 @@ def recorded_states(folder) -> int:
 def test_a_killed_recorder_leaves_a_bag_that_reindex_makes_readable_and_a_restart_takes_a_new_folder(tmp_path):
     from rosbags.rosbag2 import Reader
 
-    from train_advisory.io.rosbag import typestore
+    from train_advisory.io.bag import typestore
 
     out = tmp_path / "run"
     rec = start_recorder(out, 61, RUN_TOPICS)

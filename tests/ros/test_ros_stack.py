@@ -251,7 +251,7 @@ def test_a_replan_over_budget_keeps_the_last_plan_marked_degraded():
 def test_the_recorder_writes_a_bag_that_rosbags_reads(tmp_path):
     from rosbags.rosbag2 import Reader
 
-    from train_advisory.io.rosbag import typestore
+    from train_advisory.io.bag import typestore
     out = tmp_path / "run"
     rec = subprocess.Popen([str(BIN / "train-advisory-recorder"), "--ros-args", "-p", f"output_dir:={out}"],
                            env=env_for(55), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -290,7 +290,7 @@ def _write_run_bag(path):
     from rclpy.serialization import serialize_message
     from train_advisory_msgs.msg import RunInfo
 
-    from train_advisory.io.rosbag import BagWriter
+    from train_advisory.io.bag import BagWriter
     bag = BagWriter(path)
     info = RunInfo(run_id="r1", line_id="lgv_rhin_rhone_est", train_id="tgv_dasye", mass_kg=424000.0)
     bag.write("/run/info", "train_advisory_msgs/msg/RunInfo", 1_000_000_000, serialize_message(info))

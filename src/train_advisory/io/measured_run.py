@@ -12,7 +12,7 @@ Every problem raises :class:`BagError` naming the bag, the topic (and message in
 wrong; :func:`read_runs` collects those errors and goes on with the other bags.
 
 A bag cut short at the end (a recorder killed, a machine that lost power, a copy that stopped)
-is salvaged: its records are read in order (:class:`~train_advisory.io.rosbag.McapScan`) up to
+is salvaged: its records are read in order (:class:`~train_advisory.io.bag.McapScan`) up to
 the first incomplete one, the run is checked as usual on that complete part, and a
 :class:`BagSalvageWarning` says how many messages were kept (``MeasuredRun.salvaged`` too). A bag
 so damaged that no run message is left is still a :class:`BagError`. So is a rosbag2 folder
@@ -30,9 +30,9 @@ import numpy as np
 
 from train_advisory.errors import InputError
 from train_advisory.io import topics
+from train_advisory.io.bag import McapScan, mcap_file_of, typestore
 from train_advisory.io.config_files import load_line, load_train
 from train_advisory.io.resources import config_dir
-from train_advisory.io.rosbag import McapScan, mcap_file_of, typestore
 from train_advisory.model.line import Direction, Line
 from train_advisory.model.train import Train
 from train_advisory.model.wind import WindProfile

@@ -23,7 +23,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 
 from train_advisory.errors import InputError
 from train_advisory.io import topics
-from train_advisory.io.rosbag import recorded_qos
+from train_advisory.io.bag import recorded_qos
 from train_advisory.ros.common import ParameterSpec, declare, qos_for, qos_profile, spin_node, to_stamp
 from train_advisory.ros.msg_json import message_class
 

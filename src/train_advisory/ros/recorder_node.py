@@ -3,7 +3,7 @@ stamped with the receive time). Each topic is subscribed with the QoS of the sta
 contract (:mod:`train_advisory.io.topics`): latched or stream; a topic outside the contract as a
 stream.
 
-Crash-safe (:class:`~train_advisory.io.rosbag.BagWriter`): metadata.yaml is written at the start
+Crash-safe (:class:`~train_advisory.io.bag.BagWriter`): metadata.yaml is written at the start
 and kept current, and the data is written out and fsynced every ``flush_period_s`` (at most a
 second), so after a SIGKILL or a power loss ``train-advisory bag-reindex FOLDER`` gives back all
 but about the last second. A recorder restarted on an existing folder (the stack restarts a node
@@ -24,7 +24,7 @@ from rclpy.node import Node
 
 from train_advisory.errors import InputError
 from train_advisory.io import topics
-from train_advisory.io.rosbag import BagWriter
+from train_advisory.io.bag import BagWriter
 from train_advisory.ros.common import (
     STREAM,
     TOPIC_DIAGNOSTICS,

@@ -1,14 +1,14 @@
 """``train-advisory bag-reindex FOLDER``: make an unfinished recording readable again, like
 ``ros2 bag reindex``. The MCAP file of a recorder that was killed or lost its power has no summary
 and no footer; its complete records are written again as a finished MCAP file and metadata.yaml
-is rebuilt from what is there (:func:`train_advisory.io.rosbag.reindex`). A bag that is complete
+is rebuilt from what is there (:func:`train_advisory.io.bag.reindex`). A bag that is complete
 already only gets its metadata.yaml rebuilt."""
 
 from __future__ import annotations
 
 import argparse
 
-from train_advisory.io.rosbag import reindex
+from train_advisory.io.bag import reindex
 
 
 def add_parser(sub) -> None:
