@@ -36,7 +36,7 @@ from train_advisory.io.journey_file import load_journey
 from train_advisory.io.measured_run import read_runs
 from train_advisory.io.ttobench import load_ttobench_track, load_ttobench_train
 from train_advisory.onboard.replan import replan
-from train_advisory.onboard.session import SessionSettings
+from train_advisory.onboard.session_types import SessionSettings
 from train_advisory.planning.executors import KernelThreads, ProcessPool
 from train_advisory.planning.gap import certify_references, gap_pct
 from train_advisory.planning.minimum_time import minimum_time_run

@@ -12,21 +12,18 @@ from train_advisory.errors import InputError
 from train_advisory.model.line import SpeedRestriction
 from train_advisory.onboard import replan as replan_module
 from train_advisory.onboard.advice import DriftThresholds
-from train_advisory.onboard.replan import ReplanResult
-from train_advisory.onboard.session import (
+from train_advisory.onboard.replan import PlanStatus, ReplanResult
+from train_advisory.onboard.session import ReplanSession, plan_acceptable, replan_start_time_s
+from train_advisory.onboard.session_types import (
     ClockJump,
     DiagnosticLevel,
     InputKind,
     JourneyTarget,
-    PlanStatus,
     ReplanOutcomeKind,
     ReplanReason,
     ReplanRequest,
-    ReplanSession,
     SessionSettings,
     TrainSample,
-    plan_acceptable,
-    replan_start_time_s,
 )
 from train_advisory.planning.feasible_start import feasible_start
 from train_advisory.planning.plan import Plan

@@ -50,15 +50,15 @@ from train_advisory.errors import InputError
 from train_advisory.io import resources as bundled
 from train_advisory.model.line import Chainage, Direction, SpeedRestriction
 from train_advisory.onboard.advice import DriftThresholds
-from train_advisory.onboard.session import (
+from train_advisory.onboard.replan import PlanStatus
+from train_advisory.onboard.session import ReplanSession
+from train_advisory.onboard.session_types import (
     ClockJump,
     DiagnosticLevel,
     InputKind,
     JourneyTarget,
-    PlanStatus,
     ReplanOutcomeKind,
     ReplanRequest,
-    ReplanSession,
     SessionSettings,
 )
 from train_advisory.planning.optimizer import OptimizerSettings
