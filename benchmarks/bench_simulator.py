@@ -40,9 +40,10 @@ from numba import njit
 
 from train_advisory.io import resources as bundled
 from train_advisory.io.config_files import load_line, load_train
+from train_advisory.model.command import SegmentCommand
 from train_advisory.planning.minimum_time import minimum_time_run
 from train_advisory.planning.timetable import timetable_run
-from train_advisory.sim.simulator import SegmentCommand, Simulator
+from train_advisory.sim.simulator import Simulator
 
 SEGMENT_M = 200.0
 WARM_UP = Path(__file__).resolve().parents[1] / "scripts" / "warm_up.py"

@@ -1,7 +1,8 @@
 """The package's layers, read from the source with ``ast`` (so they stay true as the code grows).
 
-    base (errors, units, _jit) <- model <- sim <- io <- planning <- onboard
-                                                  io <- calibration
+    base (errors, units, _jit) <- model <- sim, io <- planning <- onboard
+                                           sim, io <- calibration
+    sim and io stand side by side on model: neither imports the other.
     app: everything but ros/;  ros: everything but app/;  rclpy and ROS messages only in ros/
 """
 
@@ -18,7 +19,7 @@ ALLOWED = {
     "base": {"base"},
     "model": {"base", "model"},
     "sim": {"base", "model", "sim"},
-    "io": {"base", "model", "sim", "io"},
+    "io": {"base", "model", "io"},
     "planning": {"base", "model", "sim", "io", "planning"},
     "calibration": {"base", "model", "sim", "io", "calibration"},
     "onboard": {"base", "model", "sim", "io", "planning", "onboard"},
@@ -138,16 +139,19 @@ def test_no_private_names_imported_across_modules():
 
 
 def test_the_layer_check_sees_a_forbidden_import(tmp_path):
-    """The checks above would catch a model module importing the simulator, and a cycle."""
+    """The checks above would catch a model module importing the simulator, an io module importing
+    it, and a cycle."""
     assert "sim" not in ALLOWED["model"] and "planning" not in ALLOWED["calibration"]
+    assert "sim" not in ALLOWED["io"] and "io" not in ALLOWED["sim"]
     fake = tmp_path / "x.py"
     fake.write_text("from train_advisory.sim.simulator import Simulator\nimport rclpy\n")
     names = [n for n, _ in imports("model.x", fake)]
     assert "train_advisory.sim.simulator" in names and "rclpy" in names
     assert layer("sim.simulator") not in ALLOWED[layer("model.x")]
+    assert layer("sim.simulator") not in ALLOWED[layer("io.x")]
 
 
-# The independent reference shares no code with the engine (issue #11): every module it reaches,
+# The independent reference shares no code with the engine: every module it reaches,
 # directly or through the modules it imports (and the packages they sit in), is plain data or the
 # package's base — never the simulator, the force and energy functions or the per-car track table.
 REFERENCE = "planning.reference"

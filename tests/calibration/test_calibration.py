@@ -181,7 +181,8 @@ def test_calibrate_cli_on_the_bundled_runs_names_the_generators_effect(tmp_path,
 
     # the effect is a real term of the model from the calibrated train file on
     from train_advisory.io.resources import journey_setup
-    from train_advisory.sim.simulator import SegmentCommand, Simulator
+    from train_advisory.model.command import SegmentCommand
+    from train_advisory.sim.simulator import Simulator
     calibrated = load_train(out / "calibrated_train.yaml")
     assert calibrated.effects.tunnel_extra_c_n_per_mps2 == pytest.approx(8.0, rel=0.15)
     _, line, _ = journey_setup()

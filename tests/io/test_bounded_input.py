@@ -23,9 +23,10 @@ from train_advisory.io.command_file import load_command_file
 from train_advisory.io.config_files import load_line, load_train
 from train_advisory.io.journey_file import load_journey
 from train_advisory.io.ttobench import load_ttobench_track, load_ttobench_train
+from train_advisory.model.command import SegmentCommand
 from train_advisory.planning.problem import MAX_SEGMENTS, JourneyProblem
 from train_advisory.sim import simulator
-from train_advisory.sim.simulator import SegmentCommand, Simulator
+from train_advisory.sim.simulator import Simulator
 
 CONFIG = bundled.config_dir()
 TTO = CONFIG / "ttobench"

@@ -14,6 +14,7 @@ from train_advisory.errors import InputError
 from train_advisory.io import resources as bundled
 from train_advisory.io.command_file import load_command_file
 from train_advisory.io.journey_file import load_journey
+from train_advisory.model.command import SegmentCommand
 from train_advisory.model.journey import route_between
 from train_advisory.model.line import Chainage, CurveSection, Direction, Line, Station, StepProfile, Tunnel
 from train_advisory.model.wind import WindProfile
@@ -22,7 +23,7 @@ from train_advisory.planning.minimum_time import minimum_time_run
 from train_advisory.planning.plan import Plan
 from train_advisory.planning.problem import JourneyProblem
 from train_advisory.planning.timetable import resolve_running_time, timetable_run
-from train_advisory.sim.simulator import SegmentCommand, Simulator
+from train_advisory.sim.simulator import Simulator
 from train_advisory.units import kmh_to_mps
 
 L = 30_000.0

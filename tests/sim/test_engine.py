@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from factories import flat_line, simple_train
 
+from train_advisory.model.command import SegmentCommand
 from train_advisory.model.line import CurveSection
 from train_advisory.model.train import Capacity, Davis, LinearEfficiency, Train
 from train_advisory.model.wind import WindProfile
@@ -14,7 +15,7 @@ from train_advisory.planning.feasible_start import feasible_start
 from train_advisory.planning.minimum_time import minimum_time_run
 from train_advisory.planning.problem import JourneyProblem
 from train_advisory.sim import kernel
-from train_advisory.sim.simulator import SegmentCommand, Simulator
+from train_advisory.sim.simulator import Simulator
 
 
 def hilly_line():

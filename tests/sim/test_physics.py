@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 from factories import flat_line, simple_train
 
+from train_advisory.model.command import SegmentCommand
 from train_advisory.model.track_profile import car_offsets_m, cell_at
 from train_advisory.model.train import Davis
 from train_advisory.planning.minimum_time import minimum_time_run
 from train_advisory.sim import kernel
-from train_advisory.sim.simulator import SegmentCommand, Simulator
+from train_advisory.sim.simulator import Simulator
 from train_advisory.units import STANDARD_GRAVITY_MPS2 as G
 
 

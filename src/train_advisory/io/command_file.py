@@ -8,6 +8,7 @@ import numpy as np
 
 from train_advisory.errors import InputError
 from train_advisory.io.checker import Checker, Section, read_input
+from train_advisory.model.command import SegmentCommand
 from train_advisory.model.line import MAX_LINE_LENGTH_M, Chainage, Direction
 
 COMMAND_KEYS = {"start_m", "segment_length_m", "u"}
@@ -25,7 +26,6 @@ def load_command_file(path: str | Path, chainage: Chainage = Chainage()):
     shorter). Positions are the line's chainage; the segments follow one another in the
     direction of travel that ``chainage`` gives (a plan.json says its own ``direction``: it must
     be the same). The command returned is in run positions."""
-    from train_advisory.sim.simulator import SegmentCommand
     data, check = read_input(Path(path))
     if "segments" in data:
         top = check.section(data, "", PLAN_KEYS)

@@ -5,9 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from train_advisory.io.checker import read_input
-from train_advisory.model.journey import Journey
+from train_advisory.model.journey import MAX_RUNNING_TIME_S, Journey
 from train_advisory.model.line import MAX_LINE_LENGTH_M, MAX_RESTRICTION_MPS, MIN_RESTRICTION_MPS, SpeedRestriction
-from train_advisory.sim.simulator import MAX_RUNNING_TIME_S
 from train_advisory.units import kmh_to_mps, mps_to_kmh
 
 JOURNEY_KEYS = {"journey_id", "line_id", "train_id", "from", "to", "scheduled_running_time_s",

@@ -10,6 +10,8 @@ import numpy as np
 from train_advisory.errors import InputError
 from train_advisory.model.line import Direction, Line, SpeedRestriction
 
+MAX_RUNNING_TIME_S = 24 * 3600.0   # a scheduled running time (the files, the command line)
+
 
 @dataclass(frozen=True)
 class Route:

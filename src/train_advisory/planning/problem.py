@@ -20,8 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from train_advisory.errors import InputError
-from train_advisory.model.journey import TimingWindow
-from train_advisory.sim.simulator import MAX_RUNNING_TIME_S, BatchResult, SegmentCommand, Simulator, Trajectory
+from train_advisory.model.command import SegmentCommand
+from train_advisory.model.journey import MAX_RUNNING_TIME_S, TimingWindow
+from train_advisory.sim.simulator import BatchResult, Simulator, Trajectory
 from train_advisory.units import J_PER_KWH, KMH_PER_MPS
 
 MAX_SEGMENTS = 2000   # the optimiser's dimension: 400 km in 200 m segments

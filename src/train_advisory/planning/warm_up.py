@@ -24,13 +24,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from train_advisory._jit import counting_compilations
+from train_advisory.model.command import SegmentCommand
 from train_advisory.planning.drive_rule import DriveabilityRule
 from train_advisory.planning.feasible_start import feasible_start
 from train_advisory.planning.minimum_time import minimum_time_run
 from train_advisory.planning.problem import JourneyProblem
 from train_advisory.planning.reference import GRIDS, solve_reference
 from train_advisory.sim import kernel
-from train_advisory.sim.simulator import SegmentCommand, Simulator
+from train_advisory.sim.simulator import Simulator
 
 WARM_UP_DISTANCE_M = 6_000.0   # the runs are short: the types decide what is compiled, not the distance
 

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from train_advisory.errors import InputError
+from train_advisory.model.command import SegmentCommand
 from train_advisory.model.line import MAX_LINE_LENGTH_M, Direction, Line
 from train_advisory.model.track_profile import TrackProfile, build_track_profile
 from train_advisory.model.train import MAX_CARS, MAX_TRAIN_LENGTH_M, Train
@@ -42,7 +43,6 @@ MIN_DT_S = 1e-3
 MAX_DT_S = 10.0
 MAX_STEPS = 2_000_000
 MAX_GRID_CELLS = 2_000_000
-MAX_RUNNING_TIME_S = 24 * 3600.0   # a scheduled running time (the files, the command line)
 SOURCE = "simulator"               # the source InputErrors of the simulator's own checks name
 
 
@@ -76,38 +76,6 @@ def check_steps(dt_s: float, start_time_s: float, time_limit_s: float) -> int:
         raise InputError(SOURCE, "dt_s", f"{time_limit_s - start_time_s:g} s at a time step of {dt_s:g} s is "
                                          f"{steps} steps, more than {MAX_STEPS}: use a larger time step")
     return steps
-
-
-@dataclass(frozen=True)
-class SegmentCommand:
-    """``u[k]`` holds for head positions in ``[start_m + k L, start_m + (k+1) L)``; the last value
-    holds beyond the last segment."""
-
-    start_m: float
-    segment_length_m: float
-    u: np.ndarray
-
-    def __post_init__(self):
-        u = np.asarray(self.u, dtype=float)
-        if u.ndim != 1 or len(u) == 0:
-            raise ValueError("SegmentCommand.u must be a non-empty 1-D array")
-        if not np.all(np.isfinite(u)) or np.any(np.abs(u) > 1.0):
-            raise ValueError("SegmentCommand.u must be finite and within [-1, 1]")
-        if not self.segment_length_m > 0:
-            raise ValueError("SegmentCommand.segment_length_m must be > 0")
-        object.__setattr__(self, "u", u)
-
-    @staticmethod
-    def n_segments(start_m: float, end_m: float, segment_length_m: float) -> int:
-        return max(1, int(np.ceil((end_m - start_m) / segment_length_m - 1e-9)))
-
-    @classmethod
-    def constant(cls, start_m: float, end_m: float, value: float, segment_length_m: float = 200.0):
-        return cls(start_m, segment_length_m, np.full(cls.n_segments(start_m, end_m, segment_length_m), value))
-
-    @property
-    def bounds_m(self) -> np.ndarray:
-        return self.start_m + np.arange(len(self.u) + 1) * self.segment_length_m
 
 
 @dataclass(frozen=True)

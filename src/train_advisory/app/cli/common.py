@@ -14,11 +14,10 @@ from train_advisory.io.config_files import load_line, load_train
 from train_advisory.io.formats import load_line_file, load_train_file
 from train_advisory.io.journey_file import MAX_RESTRICTION_KMH, MIN_RESTRICTION_KMH, load_journey
 from train_advisory.io.wind_file import load_wind
-from train_advisory.model.journey import Route, route_between
+from train_advisory.model.journey import MAX_RUNNING_TIME_S, Route, route_between
 from train_advisory.model.line import MAX_LINE_LENGTH_M, Line, SpeedRestriction
 from train_advisory.model.train import Train
 from train_advisory.model.wind import WindProfile
-from train_advisory.sim.simulator import MAX_RUNNING_TIME_S
 from train_advisory.units import j_to_kwh, kmh_to_mps, mps_to_kmh
 
 
