@@ -1,4 +1,4 @@
-# Settings of bags/run_generator.py for the bundled runs (bags/runs/). Calibration never reads this
+# Settings of `train-advisory generate-runs` for the bundled runs (bags/runs/). Calibration never reads this
 # file: it is the "truth" the calibration has to rediscover from the bags alone.
 line_id: lgv_rhin_rhone_est
 train_id: tgv_dasye

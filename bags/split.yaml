@@ -1,4 +1,4 @@
-# The bundled runs (bags/runs/, made by bags/run_generator.py from bags/generator.yaml): which
+# The bundled runs (bags/runs/, made by `train-advisory generate-runs` from bags/generator.yaml): which
 # calibrate fits on (identification), which it only checks (validation), and which are unlike the
 # fitted runs and help choose the effects, never fitted (extrapolation). Identification: every
 # journey and driver style of the timetable drivers, all towards increasing chainage; validation:

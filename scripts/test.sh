@@ -22,7 +22,7 @@ fi
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 cd "$ROOT"
 stage "browser"
-.venv/bin/ruff check src tests benchmarks scripts bags
+.venv/bin/ruff check src tests benchmarks scripts
 stage "lint"
 status=0
 .venv/bin/python -m pytest --durations=15 "$@" || status=$?

@@ -1,4 +1,4 @@
-"""Kinematic evidence (#12 item 2) and the noise floor from the data (#12 item 5).
+"""Kinematic evidence and the noise floor from the data.
 
 Runs of one driving style (the generator's ``steady`` driver, three journeys): on such runs the 8
 base parameters absorb a heavier train (the energy's held-out error drops too little to name
@@ -10,11 +10,11 @@ from __future__ import annotations
 import copy
 import json
 import math
-import sys
 from pathlib import Path
 
 import pytest
 
+from train_advisory.app import synthetic_runs as gen
 from train_advisory.calibration import identification as cal
 from train_advisory.calibration.effect_search import SearchSettings, search
 from train_advisory.calibration.effects import library
@@ -26,8 +26,6 @@ from train_advisory.io.config_files import load_train
 from train_advisory.io.measured_run import read_runs
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(PROJECT_ROOT / "bags"))
-import run_generator as gen  # noqa: E402
 
 BASE = gen.load_settings(PROJECT_ROOT / "bags" / "generator.yaml")
 NOMINAL = load_train(PROJECT_ROOT / "config" / "trains" / "tgv_dasye.yaml")

@@ -1,22 +1,20 @@
-"""Selection and validation by extrapolation (#12 item 1): the eco-driver of the generator follows
+"""Selection and validation by extrapolation: the eco-driver of the generator follows
 the project's own plan; the rule that judges effects on runs unlike the fitted ones."""
 
 from __future__ import annotations
 
 import copy
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from train_advisory.app import synthetic_runs as gen
 from train_advisory.calibration.extrapolation import Extrapolation, ExtrapolationEvidence
 from train_advisory.io.measured_run import read_run
 from train_advisory.io.resources import bundled_split
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(PROJECT_ROOT / "bags"))
-import run_generator as gen  # noqa: E402
 
 BASE = gen.load_settings(PROJECT_ROOT / "bags" / "generator.yaml")
 VIL, BES = "Villers-les-Pots", "Besancon Franche-Comte TGV"

@@ -1,24 +1,22 @@
-"""Measured runs towards decreasing chainage (#14 item 1, the base of #12 part 6): the generator
+"""Measured runs towards decreasing chainage: the generator
 writes them in chainage, the reader puts them on the line as travelled, and calibration uses
 runs of both directions together."""
 
 from __future__ import annotations
 
 import copy
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from train_advisory.app import synthetic_runs as gen
 from train_advisory.calibration.report import calibrate_runs
 from train_advisory.io.config_files import load_train
 from train_advisory.io.measured_run import _read_messages, read_run, read_runs
 from train_advisory.model.line import Direction
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(PROJECT_ROOT / "bags"))
-import run_generator as gen  # noqa: E402
 
 BASE = gen.load_settings(PROJECT_ROOT / "bags" / "generator.yaml")
 BES, BEL = "Besancon Franche-Comte TGV", "Belfort-Montbeliard TGV"

@@ -1,4 +1,4 @@
-"""A constant wind the forecast lacks (#12 item 6): named from runs in both directions, where its
+"""A constant wind the forecast lacks: named from runs in both directions, where its
 sign relative to the train changes; not claimed from runs that all go one way, where it is a change
 of Davis A and B — and then a return run in the extrapolation set shows the model does not
 extrapolate."""
@@ -6,18 +6,16 @@ extrapolate."""
 from __future__ import annotations
 
 import copy
-import sys
 from pathlib import Path
 
 import pytest
 
+from train_advisory.app import synthetic_runs as gen
 from train_advisory.calibration.report import calibrate_runs
 from train_advisory.io.config_files import load_train
 from train_advisory.io.measured_run import read_runs
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(PROJECT_ROOT / "bags"))
-import run_generator as gen  # noqa: E402
 
 BASE = gen.load_settings(PROJECT_ROOT / "bags" / "generator.yaml")
 BES, BEL = "Besancon Franche-Comte TGV", "Belfort-Montbeliard TGV"

@@ -8,59 +8,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from measured_bags import PFX, write_run
 
 from train_advisory.io.measured_run import BagError, read_run, read_runs
 from train_advisory.io.resources import bundled_runs
-from train_advisory.io.rosbag import BagWriter, typestore
-
-PFX = "train_advisory_msgs/msg/"
+from train_advisory.io.rosbag import BagWriter
 
 
 @pytest.fixture(scope="module")
 def good():
     ident, _ = bundled_runs()
     return read_run(next(p for p in ident if "vil_bes" in p.name))
-
-
-def write(path: Path, run, *, skip=(), info_overrides=None, states=None, meters=None, info=True):
-    """Rewrite a measured run as a bag (rosbags), with changes."""
-    store = typestore()
-    T = store.types
-
-    def header(t_ns):
-        return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=t_ns // 10**9,
-                                                                               nanosec=t_ns % 10**9), frame_id="")
-
-    w = BagWriter(path)
-    t0 = run.start_stamp_ns
-
-    def put(topic, typ, t_ns, msg):
-        w.write(topic, PFX + typ, t_ns, store.serialize_cdr(msg, PFX + typ))
-
-    if info and "/run/info" not in skip:
-        fields = dict(run_id=run.run_id, line_id=run.line.line_id, train_id=run.train.train_id,
-                      mass_kg=run.train.mass_kg, departure_position_m=run.departure_m,
-                      arrival_position_m=run.arrival_m, scheduled_running_time_s=run.scheduled_running_time_s)
-        fields.update(info_overrides or {})
-        put("/run/info", "RunInfo", t0, T[PFX + "RunInfo"](header=header(t0), **fields))
-    if "/wind/forecast" not in skip:
-        put("/wind/forecast", "WindProfile", t0, T[PFX + "WindProfile"](
-            header=header(t0), position_m=run.wind.position_m, along_track_mps=run.wind.along_track_mps))
-    t, s, v = states if states is not None else (run.state_t_s, run.position_m, run.speed_mps)
-    if "/train/state" not in skip:
-        # the recorder's log time only grows; the header stamps are what the train said
-        for ti, log_t, si, vi in zip(t, np.maximum.accumulate(t), s, v):
-            t_ns = t0 + int(round(ti * 1e9))
-            put("/train/state", "TrainState", t0 + int(round(log_t * 1e9)), T[PFX + "TrainState"](
-                header=header(t_ns), position_m=float(si), speed_mps=float(vi)))
-    tm, c, r = meters if meters is not None else (run.meter_t_s, run.consumed_j, run.regenerated_j)
-    if "/train/energy" not in skip:
-        for ti, ci, ri in zip(tm, c, r):
-            t_ns = t0 + int(round(ti * 1e9))
-            put("/train/energy", "EnergyMeter", t_ns, T[PFX + "EnergyMeter"](
-                header=header(t_ns), consumed_j=float(ci), regenerated_j=float(ri)))
-    w.close()
-    return path
 
 
 def test_bundled_bag_follows_the_contract(good):
@@ -74,7 +32,7 @@ def test_bundled_bag_follows_the_contract(good):
 
 
 def test_a_rewritten_bag_reads_back_the_same(tmp_path, good):
-    again = read_run(write(tmp_path / "copy", good))
+    again = read_run(write_run(tmp_path / "copy", good))
     assert again.run_id == good.run_id
     np.testing.assert_allclose(again.position_m, good.position_m)
     np.testing.assert_allclose(again.consumed_j, good.consumed_j)
@@ -110,13 +68,13 @@ def _bad_cases(good):
                                   "position jump", "unknown line", "meter decreasing"])
 def test_a_bad_bag_is_a_clear_error_and_the_others_are_still_read(tmp_path, good, case):
     kwargs, field, problem = _bad_cases(good)[case]
-    bad = write(tmp_path / "bad", good, **kwargs)
+    bad = write_run(tmp_path / "bad", good, **kwargs)
     with pytest.raises(BagError) as info:
         read_run(bad)
     assert info.value.source == str(bad)
     assert field in (info.value.field or "")
     assert problem.lower() in str(info.value).lower()
-    ok = write(tmp_path / "ok", good)
+    ok = write_run(tmp_path / "ok", good)
     result = read_runs([bad, ok])
     assert [r.run_id for r in result.runs] == [good.run_id]
     assert len(result.errors) == 1 and result.errors[0].source == str(bad)
@@ -148,8 +106,8 @@ def test_not_a_bag_and_no_bag(tmp_path):
 
 
 def test_the_same_run_twice_is_reported(tmp_path, good):
-    a = write(tmp_path / "a", good)
-    b = write(tmp_path / "b", good)
+    a = write_run(tmp_path / "a", good)
+    b = write_run(tmp_path / "b", good)
     result = read_runs([a, b])
     assert len(result.runs) == 1
     assert "given twice" in str(result.errors[0])

@@ -1,1 +1,1 @@
-"""Applications: the command line and the stack supervisor."""
+"""Applications: the command line, the stack supervisor and the synthetic measured runs' generator."""

@@ -4,7 +4,8 @@ measured-run bag (``bags/README.md``).
 
 No ROS imports: :mod:`train_advisory.ros.common` builds the rclpy ``QoSProfile`` objects from
 :class:`QosSpec` (``qos_for``); the nodes, the bridge, the recorder, the bag player, the
-measured-run reader and ``bags/run_generator.py`` take names, types and the latched set from here.
+measured-run reader and the synthetic runs' generator (``app/synthetic_runs.py``) take names,
+types and the latched set from here.
 
 Two QoS kinds, both RELIABLE and KEEP_LAST:
 

@@ -11,10 +11,10 @@ from __future__ import annotations
 import argparse
 import sys
 
-from train_advisory.app.cli import bag_reindex, calibrate, demo, optimize, simulate, stack
+from train_advisory.app.cli import bag_reindex, calibrate, demo, generate_runs, optimize, simulate, stack
 from train_advisory.errors import InputError, OutputError
 
-COMMANDS = (simulate, optimize, stack, calibrate, demo, bag_reindex)
+COMMANDS = (simulate, optimize, stack, calibrate, demo, bag_reindex, generate_runs)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,8 +1,10 @@
 """Generate "measured" runs: a truth model drives the bundled line and a recorder writes bags.
 
-This is the stand-in for a fleet's on-board recorders. It lives apart from the calibration code
-(``train_advisory.calibration`` never import it nor read its settings): calibration
-only sees the bags, exactly as it would see bags recorded on a real train.
+This is the stand-in for a fleet's on-board recorders: how a user makes runs to test a
+calibration. It lives apart from the calibration code (``train_advisory.calibration`` never
+imports it nor reads its settings): calibration only sees the bags, exactly as it would see bags
+recorded on a real train. It sits in ``app/``, above ``planning/`` and ``calibration/``: the
+eco-driver's advice is the optimiser's plan, and ``calibration/`` may not import ``planning/``.
 
 The truth model is the nominal train file with
 
@@ -31,24 +33,23 @@ about 4 Hz with jitter and noise and the energy meter at 1 Hz, quantised and pos
 (``meter_delay_s``). Bags follow the contract of ``bags/README.md``: ``/run/info`` first,
 ``/wind/forecast``, ``/train/state``, ``/train/energy``; the driver command is not recorded.
 
-    python bags/run_generator.py                 # rewrite the bundled bags from bags/generator.yaml
-    python bags/run_generator.py --settings X.yaml --out DIR
+    train-advisory generate-runs --out bags/runs                  # the bundled bags, from bags/generator.yaml
+    train-advisory generate-runs --settings X.yaml --out DIR      # (app/cli/generate_runs.py)
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import shutil
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import yaml
 
 from train_advisory.io.config_files import load_line, load_train
-from train_advisory.io.resources import config_dir, line_path, train_path
+from train_advisory.io.resources import bags_dir, config_dir, line_path, train_path
 from train_advisory.io.rosbag import BagWriter, typestore
 from train_advisory.io.topics import ENERGY, RUN_INFO, STATE, WIND, Topic
 from train_advisory.model.journey import route_between
@@ -58,10 +59,9 @@ from train_advisory.planning.minimum_time import minimum_time_run
 from train_advisory.planning.optimizer import OptimizerSettings, optimize
 from train_advisory.planning.plan import Plan
 from train_advisory.planning.problem import JourneyProblem
-from train_advisory.sim.simulator import Simulator
+from train_advisory.sim.simulator import Simulator, Trajectory
 
-HERE = Path(__file__).resolve().parent
-DEFAULT_SETTINGS = HERE / "generator.yaml"
+DEFAULT_SETTINGS = bags_dir() / "generator.yaml"   # the truth and runs of the bundled bags
 EPOCH_NS = 1_772_352_000 * 10**9  # 2026-03-01T08:00:00Z, the first run's departure
 
 
@@ -249,7 +249,17 @@ class PlanFollower(Driver):
         return float(np.clip(u, -1.0, st.traction_level))
 
 
-def simulate(line, nominal: Train, truth: Truth, spec: RunSpec, advice: EcoPlan | None = None):
+class TruthRun(NamedTuple):
+    """A run in the truth world: its trajectory, the meter's cumulative energies along it (with
+    the out-of-library ``section_power``) and the forecast wind it ran in."""
+
+    trajectory: Trajectory
+    consumed_j: np.ndarray
+    regenerated_j: np.ndarray
+    wind: WindProfile
+
+
+def simulate(line, nominal: Train, truth: Truth, spec: RunSpec, advice: EcoPlan | None = None) -> TruthRun:
     """The truth run of ``spec`` on ``line`` as travelled (run positions; see ``generate``);
     an eco-driver follows ``advice``."""
     train = truth_train(nominal, truth).with_mass(spec.mass_kg)
@@ -263,10 +273,22 @@ def simulate(line, nominal: Train, truth: Truth, spec: RunSpec, advice: EcoPlan 
         inside = (traj.position_m >= s0) & (traj.position_m < s1)
         extra = np.concatenate([[0.0], np.cumsum(np.diff(traj.t_s) * p_w * inside[:-1])])
         consumed = consumed + extra
-    return traj, consumed, regenerated, wind
+    return TruthRun(traj, consumed, regenerated, wind)
 
 
-def measure(traj, consumed, regenerated, recorder: Recorder, rng: np.random.Generator, t_end_s: float):
+class Samples(NamedTuple):
+    """What the recorder wrote: states (times from the run's start, positions, speeds) and meter
+    readings (times, cumulative consumed and regenerated energy)."""
+
+    state_t_s: np.ndarray
+    position_m: np.ndarray
+    speed_mps: np.ndarray
+    meter_t_s: np.ndarray
+    consumed_j: np.ndarray
+    regenerated_j: np.ndarray
+
+
+def measure(traj, consumed, regenerated, recorder: Recorder, rng: np.random.Generator, t_end_s: float) -> Samples:
     """Sample what the recorder would have written (times from the run's start)."""
     n = int(t_end_s / recorder.state_period_s) + 2
     t_state = np.arange(n) * recorder.state_period_s + rng.uniform(-1, 1, n) * recorder.state_jitter_s
@@ -280,7 +302,7 @@ def measure(traj, consumed, regenerated, recorder: Recorder, rng: np.random.Gene
     q = recorder.meter_quantum_j
     cons = np.floor(np.interp(lagged, traj.t_s, consumed, left=0.0) / q) * q
     regen = np.floor(np.interp(lagged, traj.t_s, regenerated, left=0.0) / q) * q
-    return t_state, pos, speed, t_meter, cons, regen
+    return Samples(t_state, pos, speed, t_meter, cons, regen)
 
 
 def _stamp(store, t_ns: int):
@@ -290,7 +312,7 @@ def _stamp(store, t_ns: int):
 
 
 def write_bag(path: Path, spec: RunSpec, line, train_id: str, scheduled_s: float, wind: WindProfile,
-              samples, start_ns: int) -> None:
+              samples: Samples, start_ns: int) -> None:
     store = typestore()
     T = store.types
     t_state, pos, speed, t_meter, cons, regen = samples
@@ -367,7 +389,7 @@ def generate(settings: dict, out_dir: Path, line=None, nominal: Train | None = N
             raise RuntimeError(f"run {spec.run_id}: the driver did not stop ({traj.status})")
         samples = measure(traj, cons, regen, recorder, rng, traj.running_time_s)
         chainage = route.line.chainage
-        samples = (samples[0], np.asarray(chainage.chainage_m(samples[1]), dtype=float), *samples[2:])
+        samples = samples._replace(position_m=np.asarray(chainage.chainage_m(samples.position_m), dtype=float))
         spec = dataclasses.replace(spec, departure_m=route.origin_chainage_m, arrival_m=route.destination_chainage_m)
         scheduled = advice.scheduled_s if advice is not None else 60.0 * np.ceil(traj.running_time_s * 1.02 / 60.0)
         path = out_dir / spec.run_id
@@ -380,17 +402,3 @@ def generate(settings: dict, out_dir: Path, line=None, nominal: Train | None = N
 def load_settings(path: Path) -> dict:
     return yaml.safe_load(Path(path).read_text())
 
-
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--settings", type=Path, default=DEFAULT_SETTINGS)
-    ap.add_argument("--out", type=Path, default=HERE / "runs")
-    args = ap.parse_args(argv)
-    for run in generate(load_settings(args.settings), args.out, progress=print):
-        print(f"{run.run_id}: {run.running_time_s:.0f} s, {run.net_energy_j / 3.6e6:.0f} kWh, "
-              f"stopped {run.stop_error_m:+.1f} m from the platform -> {run.path}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
