@@ -73,3 +73,17 @@ def test_bad_requests_exit_2_with_a_clear_message(args, fragment):
     assert proc.returncode == 2
     assert fragment in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_generate_runs_writes_readable_bags_of_the_settings_runs(tmp_path):
+    from train_advisory.app.synthetic_runs import DEFAULT_SETTINGS
+    from train_advisory.io.measured_run import read_run
+
+    settings = yaml.safe_load(DEFAULT_SETTINGS.read_text())
+    settings["runs"] = [r for r in settings["runs"] if not settings["drivers"][r["driver"]].get("follows_plan")][:1]
+    (tmp_path / "generator.yaml").write_text(yaml.safe_dump(settings))
+    proc = run_cli("generate-runs", "--settings", tmp_path / "generator.yaml", "--out", tmp_path / "runs")
+    run_id = settings["runs"][0]["run_id"]
+    assert f"{run_id}: " in proc.stdout and "from the platform" in proc.stdout
+    run = read_run(tmp_path / "runs" / run_id)
+    assert run.run_id == run_id and run.train.train_id == settings["train_id"]
