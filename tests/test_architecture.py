@@ -1,7 +1,8 @@
 """The package's layers, read from the source with ``ast`` (so they stay true as the code grows).
 
-    base (errors, units, _jit) <- model <- sim <- io <- planning <- onboard
-                                                  io <- calibration
+    base (errors, units, _jit) <- model <- sim, io <- planning <- onboard
+                                           sim, io <- calibration
+    sim and io stand side by side on model: neither imports the other.
     app: everything but ros/;  ros: everything but app/;  rclpy and ROS messages only in ros/
     MCAP is written only in io/bag/
 """
@@ -19,7 +20,7 @@ ALLOWED = {
     "base": {"base"},
     "model": {"base", "model"},
     "sim": {"base", "model", "sim"},
-    "io": {"base", "model", "sim", "io"},
+    "io": {"base", "model", "io"},
     "planning": {"base", "model", "sim", "io", "planning"},
     "calibration": {"base", "model", "sim", "io", "calibration"},
     "onboard": {"base", "model", "sim", "io", "planning", "onboard"},
@@ -139,13 +140,16 @@ def test_no_private_names_imported_across_modules():
 
 
 def test_the_layer_check_sees_a_forbidden_import(tmp_path):
-    """The checks above would catch a model module importing the simulator, and a cycle."""
+    """The checks above would catch a model module importing the simulator, an io module importing
+    it, and a cycle."""
     assert "sim" not in ALLOWED["model"] and "planning" not in ALLOWED["calibration"]
+    assert "sim" not in ALLOWED["io"] and "io" not in ALLOWED["sim"]
     fake = tmp_path / "x.py"
     fake.write_text("from train_advisory.sim.simulator import Simulator\nimport rclpy\n")
     names = [n for n, _ in imports("model.x", fake)]
     assert "train_advisory.sim.simulator" in names and "rclpy" in names
     assert layer("sim.simulator") not in ALLOWED[layer("model.x")]
+    assert layer("sim.simulator") not in ALLOWED[layer("io.x")]
 
 
 # MCAP is written in one place: the bag package (its crash-safe writer, and the salvage that writes an
