@@ -44,8 +44,9 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 from browser import free_port  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from ros_support import BIN  # noqa: E402
+from ros_support import Probe as ProbeNode  # noqa: E402
 from train_advisory_msgs.msg import AdvisoryPlan  # noqa: E402
 
 from train_advisory.app.cli import demo  # noqa: E402
@@ -54,8 +55,6 @@ from train_advisory.ros.common import STREAM  # noqa: E402
 
 pytestmark = pytest.mark.slow
 
-BIN = Path(sys.executable).parent
-DOMAIN = 75
 HOGS = max(2, len(os.sched_getaffinity(0)))     # one per core this process may run on: all of them busy
 DEMO_TIMEOUT_S = 600.0
 # "plan 5bd453932356 (no plan, ok): from 51900 m at 0.0 s, 1540.8 kWh to the stop"
@@ -116,16 +115,12 @@ class Published(NamedTuple):
     replan_wall_s: float      # the wall time of the replan just done (installed or not)
 
 
-class Probe:
+class Probe(ProbeNode):
     """A test-side node on the demo's domain: every /advisory/plan publication and the replanner's
     latest diagnostics."""
 
     def __init__(self, domain: int):
-        self.ctx = rclpy.context.Context()
-        rclpy.init(context=self.ctx, domain_id=domain)
-        self.node = rclpy.create_node("overload_probe", context=self.ctx)
-        self.executor = SingleThreadedExecutor(context=self.ctx)
-        self.executor.add_node(self.node)
+        super().__init__(domain, "overload_probe")
         self.plans: list[Published] = []
         self.replanner: dict[str, str] = {}
         self.node.create_subscription(AdvisoryPlan, "/advisory/plan", self.on_plan, EVERY_PLAN)
@@ -138,11 +133,6 @@ class Probe:
         for status in msg.status:
             if status.name == "train_advisory/replanner":
                 self.replanner = {kv.key: kv.value for kv in status.values}
-
-    def close(self):
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.ctx)
 
 
 def kept_after_degraded(plans: list[Published]) -> Counter:
@@ -158,17 +148,18 @@ def kept_after_degraded(plans: list[Published]) -> Counter:
     return kept
 
 
-def test_with_every_core_saturated_the_train_arrives_on_time_and_a_replan_over_budget_keeps_the_last_plan(tmp_path):
+def test_with_every_core_saturated_the_train_arrives_on_time_and_a_replan_over_budget_keeps_the_last_plan(
+        ros_domain, tmp_path):
     marker = f"overload-hog-{uuid.uuid4().hex}"
     port = free_port()
-    env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_DOMAIN_ID": str(DOMAIN)}
+    env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_DOMAIN_ID": str(ros_domain)}
     out_path, err_path = tmp_path / "summary.json", tmp_path / "demo.stderr"
     hogs: list[subprocess.Popen] = []
     probe = None
     try:
         start_hogs(marker, hogs)
         hog_cpu0 = [cpu_seconds(h.pid) for h in hogs]
-        probe = Probe(DOMAIN)
+        probe = Probe(ros_domain)
         t0 = time.monotonic()
         with open(out_path, "w") as out, open(err_path, "w") as err:
             proc = subprocess.Popen([str(BIN / "train-advisory"), "demo", "--rate", "10", "--json",

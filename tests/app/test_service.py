@@ -1,6 +1,6 @@
 """A day of service in one stack: ``demo --service 2`` runs the default journey and its return
 without a restart; the replanner and the simulated train turn at the terminus, and the driver
-display (headless Chromium) follows. Real processes over DDS (ROS_DOMAIN_ID 72); about four and a
+display (headless Chromium) follows. Real processes over DDS; about four and a
 half minutes."""
 
 import json
@@ -15,19 +15,21 @@ import pytest
 
 pytest.importorskip("rclpy")
 from browser import Chromium, free_port  # noqa: E402
+from ros_support import env_for  # noqa: E402
 
 BIN = Path(sys.executable).parent
 NODES = {"replanner", "rosbridge", "simulated_train", "wind"}
 pytestmark = pytest.mark.slow
 
 
-def test_a_day_of_two_journeys_runs_in_one_stack_each_on_time_the_display_follows_and_no_node_grows(tmp_path):
+def test_a_day_of_two_journeys_runs_in_one_stack_each_on_time_the_display_follows_and_no_node_grows(
+        ros_domain, tmp_path):
     port = free_port()
     # to files, not pipes: nobody reads a pipe while the display is watched, and a full one blocks the demo
     out_file, err_file = (tmp_path / "demo.out").open("w+"), (tmp_path / "demo.err").open("w+")
     proc = subprocess.Popen([str(BIN / "train-advisory"), "demo", "--service", "2", "--json", "--port", str(port)],
                             stdout=out_file, stderr=err_file, text=True,
-                            env={**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_DOMAIN_ID": "72"})
+                            env=env_for(ros_domain))
     journeys_shown = []   # the display's journey line, in the order it changed
     have_browser = bool(shutil.which("chromium") or os.environ.get("CI"))  # CI has it (scripts/test.sh)
     try:

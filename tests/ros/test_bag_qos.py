@@ -10,9 +10,8 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from ros_support import BIN, Probe, env_for, start_recorder  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
-from test_recorder_crash import start_recorder  # noqa: E402
-from test_ros_stack import BIN, Probe, env_for  # noqa: E402
 
 from train_advisory.io.rosbag import recorded_qos  # noqa: E402
 
@@ -20,12 +19,13 @@ CUSTOM = "/custom/latched"     # outside the topic contract: the contract would 
 OFFERED = QoSProfile(depth=3, durability=DurabilityPolicy.TRANSIENT_LOCAL, reliability=ReliabilityPolicy.RELIABLE)
 
 
-def test_a_latched_topic_outside_the_contract_is_recorded_and_replayed_latched(tmp_path):
+def test_a_latched_topic_outside_the_contract_is_recorded_and_replayed_latched(ros_domains, tmp_path):
+    domain_0, domain_1 = ros_domains(), ros_domains()
     from rosbags.rosbag2 import Reader
 
     out = tmp_path / "run"
-    rec = start_recorder(out, 66, f"topics:=[{CUSTOM},/train/state]")
-    probe = Probe(66)
+    rec = start_recorder(out, domain_0, f"topics:=[{CUSTOM},/train/state]")
+    probe = Probe(domain_0)
     try:
         latched = probe.node.create_publisher(String, CUSTOM, OFFERED)
         latched.publish(String(data="the only message"))   # before the recorder has subscribed
@@ -47,10 +47,10 @@ def test_a_latched_topic_outside_the_contract_is_recorded_and_replayed_latched(t
     assert spec is not None and spec.durability == "transient_local" and spec.reliability == "reliable"
 
     # replayed: a subscriber that joins after the message went out still gets it (a stream would not)
-    probe = Probe(67)
+    probe = Probe(domain_1)
     got = []
     player = subprocess.Popen([str(BIN / "train-advisory-bag-player"), "--ros-args", "-p", f"bag:={out}",
-                               "-p", "exit_at_end:=false"], env=env_for(67), stdout=subprocess.PIPE,
+                               "-p", "exit_at_end:=false"], env=env_for(domain_1), stdout=subprocess.PIPE,
                               stderr=subprocess.STDOUT, text=True)
     try:
         probe.spin_until(lambda: False, 4.0)   # the player has published its one message before we subscribe

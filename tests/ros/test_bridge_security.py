@@ -2,7 +2,7 @@
 frames answered on a connection that stays up, the HTTP side (paths, headers), the ROS side
 (a failing callback, the bounded hand-off) and integer values for float parameters.
 
-Real bridge processes on 127.0.0.1 with real DDS on loopback (ROS_DOMAIN_ID 81-86); the hand-off
+Real bridge processes on 127.0.0.1 with real DDS on loopback (a ROS_DOMAIN_ID per bridge); the hand-off
 and the ROS thread are also checked in-process with stand-ins (no DDS)."""
 
 import base64
@@ -20,9 +20,8 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 from browser import Chromium, free_port  # noqa: E402
-from test_ros_stack import BIN, Probe, env_for  # noqa: E402
-from test_rosbridge import start_bridge  # noqa: E402
-from train_advisory_msgs.msg import Advice, Journey  # noqa: E402
+from ros_support import BIN, Probe, env_for, start_bridge  # noqa: E402
+from train_advisory_msgs.msg import Advice, Journey, TrainState  # noqa: E402
 from websockets.exceptions import InvalidStatus  # noqa: E402
 from websockets.sync.client import connect  # noqa: E402
 
@@ -30,7 +29,6 @@ from train_advisory.ros import bridge_node  # noqa: E402
 from train_advisory.ros import common as ros_common  # noqa: E402
 from train_advisory.ros.common import LATCHED, STREAM  # noqa: E402
 
-DOMAIN = 81
 BRIDGE = [str(BIN / "train-advisory-bridge")]
 
 
@@ -47,12 +45,12 @@ def stop(proc: subprocess.Popen) -> str:
 
 
 @pytest.fixture(scope="module")
-def bridge():
+def bridge(module_ros_domain):
     port = free_port()
     # max_messages_per_s:=200 is an integer for a float parameter: accepted (issue item 7)
-    proc = start(port, DOMAIN, "max_messages_per_s:=200", "allowed_origins:=['http://dash.example:8080']",
+    proc = start(port, module_ros_domain, "max_messages_per_s:=200", "allowed_origins:=['http://dash.example:8080']",
                  "diagnostics_period_s:=0.5")
-    probe = Probe(DOMAIN)
+    probe = Probe(module_ros_domain)
     yield {"port": port, "url": f"ws://127.0.0.1:{port}", "probe": probe, "proc": proc}
     probe.close()
     stop(proc)
@@ -128,8 +126,8 @@ def test_a_host_that_is_not_this_bridge_is_refused_against_dns_rebinding(bridge)
     assert http_get(port, "/", host=f"localhost:{port}").status == 200
 
 
-def test_writable_topics_need_the_token_when_one_is_set():
-    port, domain = free_port(), DOMAIN + 1
+def test_writable_topics_need_the_token_when_one_is_set(ros_domain):
+    port, domain = free_port(), ros_domain
     proc = start(port, domain, "write_token:=s3cret-token")
     probe = Probe(domain)
     journeys = []
@@ -170,8 +168,8 @@ def test_writable_topics_need_the_token_when_one_is_set():
         stop(proc)
 
 
-def test_the_display_has_reserved_slots_and_each_origin_a_quota(tmp_path):
-    port, domain = free_port(), DOMAIN + 2
+def test_the_display_has_reserved_slots_and_each_origin_a_quota(ros_domain, tmp_path):
+    port, domain = free_port(), ros_domain
     proc = start(port, domain, "max_clients:=3", "reserved_display_slots:=1", "max_clients_per_origin:=2",
                  "allowed_origins:=['http://dash.example']")
     url, display = f"ws://127.0.0.1:{port}", f"http://127.0.0.1:{port}"
@@ -315,8 +313,8 @@ sys.exit(bridge_node.main())
 """
 
 
-def test_a_failing_callback_is_logged_counted_on_diagnostics_and_the_bridge_stays_up():
-    port, domain = free_port(), DOMAIN + 3
+def test_a_failing_callback_is_logged_counted_on_diagnostics_and_the_bridge_stays_up(ros_domain):
+    port, domain = free_port(), ros_domain
     proc = start(port, domain, "diagnostics_period_s:=0.3", command=[sys.executable, "-c", INJECT])
     probe = Probe(domain)
     pub = probe.node.create_publisher(Advice, "/advisory/advice", STREAM)
@@ -434,11 +432,11 @@ def test_a_host_on_all_interfaces_accepts_ip_hosts_and_names_it_is_given():
 
 # -- item 7: an integer for a float parameter ----------------------------------------------------------
 
-def test_an_integer_for_a_float_parameter_is_taken_and_a_bad_value_exits_2(tmp_path):
+def test_an_integer_for_a_float_parameter_is_taken_and_a_bad_value_exits_2(ros_domain, tmp_path):
     params = tmp_path / "params.yaml"
     params.write_text("simulated_train:\n  ros__parameters:\n    rate: 10\n    dt_s: 1\n")
     node = subprocess.Popen([str(BIN / "train-advisory-simulated-train"), "--ros-args", "--params-file", str(params),
-                             "-p", "advice_timeout_s:=5"], env=env_for(DOMAIN + 4), stdout=subprocess.PIPE,
+                             "-p", "advice_timeout_s:=5"], env=env_for(ros_domain), stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
     lines = []
     reader = threading.Thread(target=lambda: lines.extend(node.stdout), daemon=True)
@@ -448,7 +446,14 @@ def test_an_integer_for_a_float_parameter_is_taken_and_a_bad_value_exits_2(tmp_p
         while time.monotonic() < deadline and not any("simulated train at" in x for x in lines):
             assert node.poll() is None, "".join(lines)
             time.sleep(0.2)
-        time.sleep(1.0)
+        # running on those parameters: it publishes its state (standing at the origin until a plan)
+        probe = Probe(ros_domain)
+        try:
+            states = []
+            probe.node.create_subscription(TrainState, "/train/state", states.append, STREAM)
+            assert probe.spin_until(lambda: len(states) >= 3, 30), "".join(lines)
+        finally:
+            probe.close()
         assert node.poll() is None and any("simulated train at" in x for x in lines), "".join(lines)
     finally:
         node.send_signal(signal.SIGINT)
@@ -458,9 +463,9 @@ def test_an_integer_for_a_float_parameter_is_taken_and_a_bad_value_exits_2(tmp_p
     for args, name in ((["-p", "rate:=fast"], "simulated_train.rate"), (["-p", "rate:=0"], "simulated_train.rate"),
                        (["-p", "state_every_steps:=2.5"], "simulated_train.state_every_steps")):
         proc = subprocess.run([str(BIN / "train-advisory-simulated-train"), "--ros-args", *args],
-                              env=env_for(DOMAIN + 4), capture_output=True, text=True, timeout=60)
+                              env=env_for(ros_domain), capture_output=True, text=True, timeout=60)
         assert proc.returncode == 2, (args, proc.stderr)
         assert proc.stderr.strip().count("\n") == 0 and name in proc.stderr, proc.stderr
     proc = subprocess.run([*BRIDGE, "--ros-args", "-p", "max_messages_per_s:=0", "-p", f"port:={free_port()}"],
-                          env=env_for(DOMAIN + 4), capture_output=True, text=True, timeout=60)
+                          env=env_for(ros_domain), capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "rosbridge.max_messages_per_s: must be >= 0.1" in proc.stderr, proc.stderr

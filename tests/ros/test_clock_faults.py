@@ -2,7 +2,7 @@
 forward, and the system clock stepping by an hour under a replanner without simulated time
 (libfaketime). The replanner must not wedge (states refused for ever, a timer waiting an hour), must
 not install a plan made on the old clock, says what happened on ``/diagnostics`` and plans again
-on the new clock (ROS_DOMAIN_IDs 70 and 71)."""
+on the new clock."""
 
 import os
 import shutil
@@ -14,8 +14,8 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from ros_support import BIN, PARAMS, Probe, env_for  # noqa: E402
 from rosgraph_msgs.msg import Clock as ClockMsg  # noqa: E402
-from test_ros_stack import BIN, PARAMS, Probe, env_for  # noqa: E402
 from train_advisory_msgs.msg import Advice, AdvisoryPlan, TrainState  # noqa: E402
 
 from train_advisory.ros.common import LATCHED, STREAM, to_stamp  # noqa: E402
@@ -68,9 +68,9 @@ def stop(proc: subprocess.Popen) -> str:
     return err
 
 
-def test_the_ros_clock_jumping_back_and_forward_never_wedges_the_replanner_nor_installs_an_old_plan():
-    proc = start_replanner(70, "use_sim_time:=true", "departure_time_s:=0.0", "stale_after_s:=3.0")
-    probe = Probe(70)
+def test_the_ros_clock_jumping_back_and_forward_never_wedges_the_replanner_nor_installs_an_old_plan(ros_domain):
+    proc = start_replanner(ros_domain, "use_sim_time:=true", "departure_time_s:=0.0", "stale_after_s:=3.0")
+    probe = Probe(ros_domain)
     clock = {"t": 0.0, "step": 1.0}   # clock s per 0.05 s of wall time (x20)
     try:
         watch = Watch(probe)
@@ -132,14 +132,14 @@ def test_the_ros_clock_jumping_back_and_forward_never_wedges_the_replanner_nor_i
 
 @pytest.mark.skipif(LIBFAKETIME is None, reason="libfaketime is not installed (apt-get install libfaketime; "
                                                 "scripts/test.sh installs it when run as root)")
-def test_the_system_clock_stepping_an_hour_either_way_never_wedges_a_replanner_on_wall_time(tmp_path):
+def test_the_system_clock_stepping_an_hour_either_way_never_wedges_a_replanner_on_wall_time(ros_domain, tmp_path):
     offset_file = tmp_path / "faketime"
     offset_file.write_text("+0\n")
-    env = {**env_for(71), "LD_PRELOAD": LIBFAKETIME, "FAKETIME_TIMESTAMP_FILE": str(offset_file),
+    env = {**env_for(ros_domain), "LD_PRELOAD": LIBFAKETIME, "FAKETIME_TIMESTAMP_FILE": str(offset_file),
            "FAKETIME_CACHE_DURATION": "1", "FAKETIME_DONT_FAKE_MONOTONIC": "1"}
     start = time.time()
-    proc = start_replanner(71, "use_sim_time:=false", f"departure_time_s:={start + 10.0}", env=env)
-    probe = Probe(71)
+    proc = start_replanner(ros_domain, "use_sim_time:=false", f"departure_time_s:={start + 10.0}", env=env)
+    probe = Probe(ros_domain)
     step = {"s": 0.0}    # the replanner's system clock: ours + step (the state source steps with it)
     try:
         watch = Watch(probe)

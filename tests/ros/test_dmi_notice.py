@@ -1,5 +1,5 @@
 """The driver display shows a journey the replanner rejected, and that the replanner is still
-preparing (both from /diagnostics), in Chromium through the rosbridge endpoint (ROS_DOMAIN_ID 64)."""
+preparing (both from /diagnostics), in Chromium through the rosbridge endpoint (a ROS_DOMAIN_ID of its own)."""
 
 import time
 
@@ -8,12 +8,10 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 from browser import Chromium, free_port  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
-from test_ros_stack import Probe  # noqa: E402
-from test_rosbridge import start_bridge  # noqa: E402
+from ros_support import Probe, start_bridge  # noqa: E402
 
 from train_advisory.ros.common import STREAM  # noqa: E402
 
-DOMAIN = 64
 NOTICE = "journey 'nan_journey' rejected: origin_m is not finite; journey 'besancon_belfort' kept"
 
 
@@ -28,10 +26,10 @@ def diagnostics(notice: str, ready: bool = True) -> DiagnosticArray:
     return DiagnosticArray(status=[other, replanner])
 
 
-def test_the_display_shows_a_rejected_journey_and_hides_it_once_one_is_taken(tmp_path):
+def test_the_display_shows_a_rejected_journey_and_hides_it_once_one_is_taken(ros_domain, tmp_path):
     port = free_port()
-    bridge = start_bridge(port, DOMAIN)
-    probe = Probe(DOMAIN)
+    bridge = start_bridge(port, ros_domain)
+    probe = Probe(ros_domain)
     browser = None
     try:
         pub = probe.node.create_publisher(DiagnosticArray, "/diagnostics", STREAM)

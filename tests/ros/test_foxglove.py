@@ -2,7 +2,7 @@
 rosbridge player needs from the rosbridge endpoint (``/rosapi/topics_and_raw_types``, CBOR).
 
 Real processes on 127.0.0.1 (the Foxglove node and the bridge), real DDS on loopback to a
-test-side node (ROS_DOMAIN_ID 90), plain websocket clients speaking each protocol; the CBOR frames
+test-side node (a ROS_DOMAIN_ID of its own), plain websocket clients speaking each protocol; the CBOR frames
 are decoded with cbor2 and the CDR payloads with rclpy's own deserialiser."""
 
 import contextlib
@@ -21,8 +21,7 @@ import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 from browser import free_port  # noqa: E402
 from rclpy.serialization import deserialize_message  # noqa: E402
-from test_ros_stack import Probe  # noqa: E402
-from test_rosbridge import start_bridge  # noqa: E402
+from ros_support import Probe, start_bridge  # noqa: E402
 from train_advisory_msgs.msg import Advice, AdvisoryPlan  # noqa: E402
 from websockets.exceptions import InvalidStatus  # noqa: E402
 from websockets.sync.client import connect  # noqa: E402
@@ -31,7 +30,6 @@ from train_advisory.io import topics  # noqa: E402
 from train_advisory.ros import msg_defs  # noqa: E402
 from train_advisory.ros.common import LATCHED, STREAM  # noqa: E402
 
-DOMAIN = 90
 ROOT = Path(__file__).resolve().parents[2]
 FOXGLOVE = [sys.executable, "-m", "train_advisory.ros.foxglove_node"]   # the entry point's module
 SUBPROTOCOL = "foxglove.websocket.v1"
@@ -39,12 +37,12 @@ APP_ORIGIN = "https://app.foxglove.dev"
 
 
 @pytest.fixture(scope="module")
-def stack():
+def stack(module_ros_domain):
     fox_port, bridge_port = free_port(), free_port()
-    fox = start_bridge(fox_port, DOMAIN, "max_frame_bytes:=4096", f'allowed_origins:=["{APP_ORIGIN}"]',
+    fox = start_bridge(fox_port, module_ros_domain, "max_frame_bytes:=4096", f'allowed_origins:=["{APP_ORIGIN}"]',
                        command=FOXGLOVE)
-    bridge = start_bridge(bridge_port, DOMAIN, "max_messages_per_s:=200.0")
-    probe = Probe(DOMAIN)
+    bridge = start_bridge(bridge_port, module_ros_domain, "max_messages_per_s:=200.0")
+    probe = Probe(module_ros_domain)
     yield {"fox": f"ws://127.0.0.1:{fox_port}", "fox_port": fox_port, "bridge": f"ws://127.0.0.1:{bridge_port}",
            "probe": probe}
     probe.close()
@@ -302,8 +300,15 @@ def test_a_cbor_subscription_gets_binary_frames_that_decode_to_the_json_message(
     with connect(stack["bridge"]) as as_json, connect(stack["bridge"]) as as_cbor:
         as_json.send(json.dumps({"op": "subscribe", "topic": "/advisory/plan"}))
         as_cbor.send(json.dumps({"op": "subscribe", "topic": "/advisory/plan", "compression": "cbor"}))
-        time.sleep(0.5)
         got_json, got_cbor = [], []
+
+        def pairs():
+            """(JSON, CBOR) decodings of the same publication (the clients subscribed at their own moments)."""
+            from_json = [json.loads(f) for f in got_json if isinstance(f, str) and "cbor-plan" in f]
+            from_cbor = [cbor2.loads(f, tag_hook=_typed_arrays) for f in got_cbor if isinstance(f, bytes)]
+            by_energy = {m["msg"]["predicted_energy_j"]: m for m in from_cbor if m["msg"]["plan_id"] == "cbor-plan"}
+            return [(j, by_energy[j["msg"]["predicted_energy_j"]]) for j in from_json
+                    if j["msg"]["predicted_energy_j"] in by_energy]
 
         def collect():
             for ws, out in ((as_json, got_json), (as_cbor, got_cbor)):
@@ -311,8 +316,7 @@ def test_a_cbor_subscription_gets_binary_frames_that_decode_to_the_json_message(
                     out.append(ws.recv(timeout=0.05))
                 except TimeoutError:
                     pass
-            return any(isinstance(f, str) and "cbor-plan" in f for f in got_json) and \
-                any(isinstance(f, bytes) for f in got_cbor)
+            return bool(pairs())
 
         def make(i):
             return AdvisoryPlan(plan_id="cbor-plan", journey_id="j", status=1, u=[0.25, -1.0, 0.0],
@@ -321,12 +325,8 @@ def test_a_cbor_subscription_gets_binary_frames_that_decode_to_the_json_message(
 
         assert publish_until(probe, pub, make, collect, timeout_s=30)
         assert all(isinstance(f, bytes) for f in got_cbor), got_cbor     # binary frames only
-        from_json = [json.loads(f) for f in got_json if "cbor-plan" in f][-1]
-        from_cbor = [cbor2.loads(f, tag_hook=_typed_arrays) for f in got_cbor]
-        from_cbor = [m for m in from_cbor if m["msg"]["plan_id"] == "cbor-plan"]
-        match = [m for m in from_cbor if m["msg"]["predicted_energy_j"] == from_json["msg"]["predicted_energy_j"]]
-        assert match, (from_json, from_cbor)
-        assert match[0] == from_json
+        from_json, from_cbor = pairs()[-1]
+        assert from_cbor == from_json
         raw = cbor2.loads(got_cbor[-1])                  # the arrays are tagged float64 typed arrays
         assert isinstance(raw["msg"]["u"], cbor2.CBORTag) and raw["msg"]["u"].tag == 86
 
@@ -336,7 +336,6 @@ def test_a_cbor_raw_subscription_gets_the_cdr_bytes_as_foxgloves_rosbridge_playe
     pub = probe.node.create_publisher(Advice, "/advisory/advice", STREAM)
     with connect(stack["bridge"]) as ws:
         ws.send(json.dumps({"op": "subscribe", "topic": "/advisory/advice", "compression": "cbor-raw"}))
-        time.sleep(0.5)
         frames = []
 
         def got():

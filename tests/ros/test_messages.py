@@ -47,8 +47,8 @@ PUBLISHER = textwrap.dedent("""
 """)
 
 
-def test_a_train_state_travels_between_two_processes():
-    env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_DOMAIN_ID": "41"}
+def test_a_train_state_travels_between_two_processes(ros_domain):
+    env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_DOMAIN_ID": str(ros_domain)}
     received = []
     proc = subprocess.Popen([sys.executable, "-c", PUBLISHER], env=env)
     try:

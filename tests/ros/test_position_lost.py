@@ -1,8 +1,8 @@
 """A lost position source: train states stop while the clock runs. Over DDS, with /clock from its
 own node (not the states' publisher), the replanner's advice turns STALE within stale_after_s of
 the last state's stamp and its diagnostics say the train state is stale; both recover once states
-come back (ROS_DOMAIN_ID 73). The driver display says so plainly, blanks the action, and clears
-when OK advice returns (Chromium through the rosbridge endpoint, ROS_DOMAIN_ID 74)."""
+come back. The driver display says so plainly, blanks the action, and clears
+when OK advice returns (Chromium through the rosbridge endpoint)."""
 
 import signal
 import subprocess
@@ -16,14 +16,13 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # n
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import QoSProfile  # noqa: E402
+from ros_support import BIN, PARAMS, Probe, env_for, start_bridge  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_msgs.msg import Header  # noqa: E402
-from test_ros_stack import BIN, PARAMS, Probe, env_for  # noqa: E402
 from train_advisory_msgs.msg import Advice, AdvisoryPlan, TrainState  # noqa: E402
 
 from train_advisory.ros.common import LATCHED, STREAM, stamp_s, to_stamp  # noqa: E402
 
-DOMAIN, DMI_DOMAIN = 73, 74
 REPLANNER = "train_advisory/replanner"
 ORIGIN = 51_900.0            # the default journey's origin (chainage)
 STALE_AFTER_S = 5.0          # clock s
@@ -72,8 +71,8 @@ def replanner_status(msg: DiagnosticArray):
     return next((s for s in msg.status if s.name == REPLANNER), None)
 
 
-def test_advice_turns_stale_when_states_stop_while_the_clock_runs_and_recovers_when_they_return():
-    clock = ClockSource(DOMAIN, CLOCK_START_S)
+def test_advice_turns_stale_when_states_stop_while_the_clock_runs_and_recovers_when_they_return(ros_domain):
+    clock = ClockSource(ros_domain, CLOCK_START_S)
     # no replans but the first (no drift, no period): the advice's status is the first plan's or STALE;
     # a train waiting at the origin for a departure ahead (its first plan is feasible, and has time
     # enough not to end over its budget on a loaded machine: 4 s was not, once, at 4.43 s)
@@ -82,8 +81,8 @@ def test_advice_turns_stale_when_states_stop_while_the_clock_runs_and_recovers_w
                              "-p", f"advice_period_s:={ADVICE_PERIOD_S}", "-p", "replan_period_s:=3600.0",
                              "-p", "drift_time_s:=1.0e6", "-p", "drift_speed_mps:=1.0e6",
                              "-p", f"departure_time_s:={DEPARTURE_S}", "-p", "initial_budget_s:=10.0"],
-                            env=env_for(DOMAIN), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    probe = Probe(DOMAIN)       # listens to the replanner
+                            env=env_for(ros_domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    probe = Probe(ros_domain)       # listens to the replanner
     train = rclpy.create_node("test_train", context=probe.ctx,
                               parameter_overrides=[Parameter("use_sim_time", value=True)])
     probe.executor.add_node(train)   # the train: its own node, its clock from /clock
@@ -180,13 +179,13 @@ def test_advice_turns_stale_when_states_stop_while_the_clock_runs_and_recovers_w
     assert node.returncode == 0, out[-3000:]
 
 
-def test_the_display_says_the_train_position_is_missing_pauses_the_advice_and_clears_when_ok_returns(tmp_path):
+def test_the_display_says_the_train_position_is_missing_pauses_the_advice_and_clears_when_ok_returns(
+        ros_domain, tmp_path):
     from browser import Chromium, free_port
-    from test_rosbridge import start_bridge
 
     port = free_port()
-    bridge = start_bridge(port, DMI_DOMAIN)
-    probe = Probe(DMI_DOMAIN)
+    bridge = start_bridge(port, ros_domain)
+    probe = Probe(ros_domain)
     browser = None
     try:
         pub = probe.node.create_publisher(Advice, "/advisory/advice", STREAM)

@@ -4,7 +4,6 @@ folder), and a write error (RLIMIT_FSIZE, as a full disk gives EFBIG). Loopback 
 import os
 import resource
 import signal
-import subprocess
 import time
 import warnings
 
@@ -14,7 +13,7 @@ import yaml
 
 rclpy = pytest.importorskip("rclpy")
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from test_ros_stack import BIN, Probe, env_for  # noqa: E402
+from ros_support import Probe, start_recorder  # noqa: E402
 from train_advisory_msgs.msg import EnergyMeter, RunInfo, TrainState, WindProfile  # noqa: E402
 
 from train_advisory.io.measured_run import BagSalvageWarning, read_run  # noqa: E402
@@ -22,14 +21,6 @@ from train_advisory.io.rosbag import reindex  # noqa: E402
 from train_advisory.ros.common import LATCHED, STREAM, to_stamp  # noqa: E402
 
 RUN_TOPICS = "topics:=[/run/info,/wind/forecast,/train/state,/train/energy]"
-
-
-def start_recorder(out, domain, *params, preexec_fn=None):
-    args = [str(BIN / "train-advisory-recorder"), "--ros-args", "-p", f"output_dir:={out}"]
-    for p in params:
-        args += ["-p", p]
-    return subprocess.Popen(args, env=env_for(domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            preexec_fn=preexec_fn)
 
 
 class Train:
@@ -79,14 +70,15 @@ def recorded_states(folder) -> int:
         return 0
 
 
-def test_a_killed_recorder_leaves_a_bag_that_reindex_makes_readable_and_a_restart_takes_a_new_folder(tmp_path):
+def test_a_killed_recorder_leaves_a_bag_that_reindex_makes_readable_and_a_restart_takes_a_new_folder(
+        ros_domain, tmp_path):
     from rosbags.rosbag2 import Reader
 
     from train_advisory.io.rosbag import typestore
 
     out = tmp_path / "run"
-    rec = start_recorder(out, 61, RUN_TOPICS)
-    probe = Probe(61)
+    rec = start_recorder(out, ros_domain, RUN_TOPICS)
+    probe = Probe(ros_domain)
     again = None
     try:
         train = Train(probe)
@@ -100,7 +92,7 @@ def test_a_killed_recorder_leaves_a_bag_that_reindex_makes_readable_and_a_restar
         meta = yaml.safe_load((out / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
         assert meta["message_count"] > 0 and meta["custom_data"]["train_advisory.recording"] == "in progress"
         # the stack restarts the recorder on the same folder: it records into a new one
-        again = start_recorder(out, 61, RUN_TOPICS)
+        again = start_recorder(out, ros_domain, RUN_TOPICS)
         assert probe.spin_until(lambda: (tmp_path / "run_1" / "metadata.yaml").is_file(), 30)
         assert probe.spin_until(train.matched, 30)
         probe.spin_until(lambda: False, 1.0)
@@ -146,7 +138,7 @@ def test_a_killed_recorder_leaves_a_bag_that_reindex_makes_readable_and_a_restar
         assert sum(1 for c, _, _ in reader.messages() if c.topic == "/train/state") >= 10
 
 
-def test_a_write_error_is_reported_in_diagnostics_and_the_bag_written_until_then_stays_readable(tmp_path):
+def test_a_write_error_is_reported_in_diagnostics_and_the_bag_written_until_then_stays_readable(ros_domain, tmp_path):
     from rosbags.rosbag2 import Reader
 
     limit = 3_000_000
@@ -155,8 +147,8 @@ def test_a_write_error_is_reported_in_diagnostics_and_the_bag_written_until_then
         resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
 
     out = tmp_path / "full"
-    rec = start_recorder(out, 62, "topics:=[/train/state,/test/blob]", preexec_fn=file_size_limit)
-    probe = Probe(62)
+    rec = start_recorder(out, ros_domain, "topics:=[/train/state,/test/blob]", preexec_fn=file_size_limit)
+    probe = Probe(ros_domain)
     errors = []
 
     def on_diagnostics(msg):

@@ -1,6 +1,6 @@
 """A replanner on an empty compile cache (a source changed and the set-up was not rerun) compiles
 before it is ready: /diagnostics says "preparing" meanwhile and no plan goes out; once ready it
-reports what it compiled and plans (ROS_DOMAIN_ID 47)."""
+reports what it compiled and plans."""
 
 import subprocess
 import time
@@ -9,21 +9,20 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from test_ros_stack import BIN, PARAMS, Probe, env_for  # noqa: E402
+from ros_support import BIN, PARAMS, Probe, env_for  # noqa: E402
 from train_advisory_msgs.msg import AdvisoryPlan, TrainState  # noqa: E402
 
 from train_advisory.ros.common import LATCHED, STREAM, to_stamp  # noqa: E402
 
-DOMAIN = 47
 REPLANNER = "train_advisory/replanner"
 
 
-def test_a_replanner_on_an_empty_cache_says_preparing_plans_nothing_until_ready_then_plans(tmp_path):
-    env = {**env_for(DOMAIN), "NUMBA_CACHE_DIR": str(tmp_path / "empty-cache")}
+def test_a_replanner_on_an_empty_cache_says_preparing_plans_nothing_until_ready_then_plans(ros_domain, tmp_path):
+    env = {**env_for(ros_domain), "NUMBA_CACHE_DIR": str(tmp_path / "empty-cache")}
     proc = subprocess.Popen([str(BIN / "train-advisory-replanner"), "--ros-args", "--params-file", PARAMS,
                              "-p", "use_sim_time:=false"], env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True)
-    probe = Probe(DOMAIN)
+    probe = Probe(ros_domain)
     seen = []      # (wall time, ready, message, compiled_at_start)
     plans = []     # (wall time, plan)
     try:

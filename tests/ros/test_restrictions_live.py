@@ -1,8 +1,8 @@
-"""Temporary speed restrictions and the return direction through the running stack (#14 items 1
-and 2), over real DDS between processes: a replanner and a simulated train on the return journey
-(towards decreasing chainage, ROS_DOMAIN_ID 68); a restriction arriving on /journey is planned at
+"""Temporary speed restrictions and the return direction through the running stack,
+over real DDS between processes: a replanner and a simulated train on the return journey
+(towards decreasing chainage); a restriction arriving on /journey is planned at
 once and the plan obeys it; a journey the other way round is rejected with a reason. The driver
-display shows the next restriction, in Chromium through the rosbridge endpoint (domain 69)."""
+display shows the next restriction, in Chromium through the rosbridge endpoint."""
 
 from __future__ import annotations
 
@@ -17,8 +17,7 @@ import yaml
 rclpy = pytest.importorskip("rclpy")
 from browser import Chromium, free_port  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from test_ros_stack import BIN, PARAMS, Probe, env_for  # noqa: E402
-from test_rosbridge import start_bridge  # noqa: E402
+from ros_support import BIN, PARAMS, Probe, env_for, start_bridge  # noqa: E402
 from train_advisory_msgs.msg import Advice, AdvisoryPlan, Journey  # noqa: E402
 
 from train_advisory.io import resources as bundled  # noqa: E402
@@ -36,7 +35,7 @@ def _replanner_values(diags) -> dict:
     return {}
 
 
-def test_a_return_run_replans_for_a_restriction_and_rejects_a_journey_the_other_way(tmp_path):
+def test_a_return_run_replans_for_a_restriction_and_rejects_a_journey_the_other_way(ros_domain, tmp_path):
     config = {"nodes": [
         {"name": "replanner", "command": ["train-advisory-replanner", "--ros-args", "--params-file", PARAMS,
                                           "-p", f"journey_file:={RETURN}"]},
@@ -47,11 +46,11 @@ def test_a_return_run_replans_for_a_restriction_and_rejects_a_journey_the_other_
     cfg = tmp_path / "stack.yaml"
     cfg.write_text(yaml.safe_dump(config))
     stack = subprocess.Popen([str(BIN / "train-advisory"), "stack", "--config", str(cfg)], stdout=subprocess.PIPE,
-                             stderr=subprocess.STDOUT, text=True, env=env_for(68))
+                             stderr=subprocess.STDOUT, text=True, env=env_for(ros_domain))
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(iter(stack.stdout.readline, "")), daemon=True)
     reader.start()
-    probe = Probe(68)
+    probe = Probe(ros_domain)
     try:
         advice, plans, diags = [], [], []
         probe.node.create_subscription(Advice, "/advisory/advice", advice.append, STREAM)
@@ -111,10 +110,10 @@ def test_a_return_run_replans_for_a_restriction_and_rejects_a_journey_the_other_
         reader.join(timeout=5)
 
 
-def test_the_display_shows_the_next_restriction_ahead_on_a_return_run(tmp_path):
+def test_the_display_shows_the_next_restriction_ahead_on_a_return_run(ros_domain, tmp_path):
     port = free_port()
-    bridge = start_bridge(port, 69)
-    probe = Probe(69)
+    bridge = start_bridge(port, ros_domain)
+    probe = Probe(ros_domain)
     browser = None
     try:
         pub_plan = probe.node.create_publisher(AdvisoryPlan, "/advisory/plan", LATCHED)

@@ -9,7 +9,6 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,7 +16,7 @@ import yaml
 
 rclpy = pytest.importorskip("rclpy")
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from ros_support import BIN, PARAMS, Probe, env_for  # noqa: E402
 from train_advisory_msgs.msg import Advice, TrainState  # noqa: E402
 
 from train_advisory.app.supervisor import load_stack  # noqa: E402
@@ -25,44 +24,13 @@ from train_advisory.errors import InputError  # noqa: E402
 from train_advisory.io import resources as bundled  # noqa: E402
 from train_advisory.ros.common import STREAM, to_stamp  # noqa: E402
 
-BIN = Path(sys.executable).parent
-PARAMS = str(bundled.config_dir() / "nodes.yaml")
 
-
-def env_for(domain: int) -> dict:
-    return {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_DOMAIN_ID": str(domain)}
-
-
-class Probe:
-    """A test-side rclpy node on its own context and domain."""
-
-    def __init__(self, domain: int):
-        self.ctx = rclpy.context.Context()
-        rclpy.init(context=self.ctx, domain_id=domain)
-        self.node = rclpy.create_node("test_probe", context=self.ctx)
-        self.executor = SingleThreadedExecutor(context=self.ctx)
-        self.executor.add_node(self.node)
-
-    def spin_until(self, predicate, timeout_s: float) -> bool:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.1)
-            if predicate():
-                return True
-        return False
-
-    def close(self):
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.ctx)
-
-
-def test_demo_closed_loop_arrives_on_time_with_less_energy_and_the_display_follows(tmp_path):
+def test_demo_closed_loop_arrives_on_time_with_less_energy_and_the_display_follows(ros_domain, tmp_path):
     from browser import Chromium, free_port
 
     port = free_port()
     proc = subprocess.Popen([str(BIN / "train-advisory"), "demo", "--rate", "10", "--json", "--port", str(port)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env_for(51))
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env_for(ros_domain))
     shown = []
     have_browser = bool(shutil.which("chromium") or os.environ.get("CI"))  # CI has it (scripts/test.sh)
     try:
@@ -129,8 +97,8 @@ def start_replanner_stack(tmp_path, domain: int):
     return stack, probe, lines, reader
 
 
-def test_a_killed_replanner_is_restarted_and_advice_resumes(tmp_path):
-    stack, probe, lines, reader = start_replanner_stack(tmp_path, 52)
+def test_a_killed_replanner_is_restarted_and_advice_resumes(ros_domain, tmp_path):
+    stack, probe, lines, reader = start_replanner_stack(tmp_path, ros_domain)
     try:
         got = []
         probe.node.create_subscription(Advice, "/advisory/advice", lambda m: got.append(m), STREAM)
@@ -154,11 +122,11 @@ def test_a_killed_replanner_is_restarted_and_advice_resumes(tmp_path):
     assert any("stopped" in x for x in lines)
 
 
-def test_the_replanner_rejects_bad_states_and_stays_up():
+def test_the_replanner_rejects_bad_states_and_stays_up(ros_domain):
     node = subprocess.Popen([str(BIN / "train-advisory-replanner"), "--ros-args", "--params-file", PARAMS, "-p",
-                             "use_sim_time:=false", "-p", "initial_budget_s:=2.0"], env=env_for(53),
+                             "use_sim_time:=false", "-p", "initial_budget_s:=2.0"], env=env_for(ros_domain),
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    probe = Probe(53)
+    probe = Probe(ros_domain)
     try:
         diags = []
         probe.node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: diags.append(m), STREAM)
@@ -185,7 +153,6 @@ def test_the_replanner_rejects_bad_states_and_stays_up():
         assert probe.spin_until(lambda: int(values().get("rejected_inputs", 0)) >= 4, 20), values()
         assert "goes back" in values()["last_rejection"]
         # still alive and answering, and stale state is flagged once the stream stops
-        time.sleep(3.5)
         diags.clear()
         assert probe.spin_until(lambda: bool(diags) and "stale" in diags[-1].status[0].message, 20)
         assert node.poll() is None
@@ -210,16 +177,16 @@ def test_bad_stack_files(tmp_path, text, fragment):
     assert fragment in str(info.value) and str(path) in str(info.value)
 
 
-def test_a_replan_over_budget_keeps_the_last_plan_marked_degraded():
+def test_a_replan_over_budget_keeps_the_last_plan_marked_degraded(ros_domain):
     from train_advisory_msgs.msg import AdvisoryPlan
 
     from train_advisory.ros.common import LATCHED
     start = time.time()
     node = subprocess.Popen([str(BIN / "train-advisory-replanner"), "--ros-args", "--params-file", PARAMS, "-p",
                              "use_sim_time:=false", "-p", f"departure_time_s:={start + 5.0}", "-p",
-                             "replan_budget_s:=0.01", "-p", "replan_period_s:=0.2"], env=env_for(54),
+                             "replan_budget_s:=0.01", "-p", "replan_period_s:=0.2"], env=env_for(ros_domain),
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    probe = Probe(54)
+    probe = Probe(ros_domain)
     try:
         plans = []
         probe.node.create_subscription(AdvisoryPlan, "/advisory/plan", lambda m: plans.append(m), LATCHED)
@@ -248,26 +215,37 @@ def test_a_replan_over_budget_keeps_the_last_plan_marked_degraded():
         node.communicate(timeout=30)
 
 
-def test_the_recorder_writes_a_bag_that_rosbags_reads(tmp_path):
+def test_the_recorder_writes_a_bag_that_rosbags_reads(ros_domain, tmp_path):
     from rosbags.rosbag2 import Reader
 
     from train_advisory.io.rosbag import typestore
     out = tmp_path / "run"
     rec = subprocess.Popen([str(BIN / "train-advisory-recorder"), "--ros-args", "-p", f"output_dir:={out}"],
-                           env=env_for(55), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    wind = subprocess.Popen([str(BIN / "train-advisory-wind")], env=env_for(55))
-    probe = Probe(55)
+                           env=env_for(ros_domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    wind = subprocess.Popen([str(BIN / "train-advisory-wind")], env=env_for(ros_domain))
+    probe = Probe(ros_domain)
     try:
         pub = probe.node.create_publisher(TrainState, "/train/state", STREAM)
-        # the recorder subscribes once it has discovered the topic; give the match a moment to settle
-        assert probe.spin_until(lambda: pub.get_subscription_count() > 0, 20)
-        probe.spin_until(lambda: False, 1.0)
+        recorder = {}
+
+        def on_diagnostics(msg):
+            recorder.update({kv.key: kv.value for s in msg.status if s.name == "train_advisory/recorder"
+                             for kv in s.values})
+
+        probe.node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, STREAM)
+
+        def on_disk() -> int:
+            return int(recorder.get("messages_on_disk", 0))
+        # the recorder subscribes once it has discovered the topic, and is recording once the latched
+        # forecast is on disk
+        assert probe.spin_until(lambda: pub.get_subscription_count() > 0 and on_disk() >= 1, 20), recorder
         for sent in range(40):
             msg = TrainState(position_m=1000.0 + sent, speed_mps=20.0)
             msg.header.stamp = to_stamp(100.0 + sent)
             pub.publish(msg)
             probe.executor.spin_once(timeout_sec=0.05)
-        time.sleep(1.0)
+        # the forecast and at least the 30 states asserted below are on disk before the recorder is stopped
+        assert probe.spin_until(lambda: on_disk() >= 31, 20), recorder
     finally:
         probe.close()
         for p in (rec, wind):
@@ -302,20 +280,20 @@ def _write_run_bag(path):
     bag.close()
 
 
-def test_the_bag_player_replays_with_clock_and_latched_topics(tmp_path):
+def test_the_bag_player_replays_with_clock_and_latched_topics(ros_domain, tmp_path):
     from rosgraph_msgs.msg import Clock as ClockMsg
     from train_advisory_msgs.msg import RunInfo
 
     from train_advisory.ros.common import LATCHED
     bag = tmp_path / "run"
     _write_run_bag(bag)
-    probe = Probe(56)
+    probe = Probe(ros_domain)
     states, clocks, infos = [], [], []
     probe.node.create_subscription(TrainState, "/train/state", states.append, STREAM)
     probe.node.create_subscription(ClockMsg, "/clock", clocks.append, 10)
     player = subprocess.Popen([str(BIN / "train-advisory-bag-player"), "--ros-args", "-p", f"bag:={bag}", "-p",
                                "rate:=5.0", "-p", "start_offset_s:=2.0", "-p", "exit_at_end:=false"],
-                              env=env_for(56), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                              env=env_for(ros_domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         assert probe.spin_until(lambda: bool(states) and states[-1].position_m >= 1490.0, 30), len(states)
         # a late subscriber still gets the latched run info
@@ -334,7 +312,7 @@ def test_the_bag_player_replays_with_clock_and_latched_topics(tmp_path):
     assert clocks and 2.9 <= clocks[-1].clock.sec + clocks[-1].clock.nanosec * 1e-9 <= 12.0
 
 
-def test_a_bundled_measured_run_replayed_through_the_nodes_gets_plans_and_advice():
+def test_a_bundled_measured_run_replayed_through_the_nodes_gets_plans_and_advice(ros_domain):
     """End to end: the bag player replays a bundled measured run (bags/runs/) into the replanner,
     which gets the run's journey on /journey as an integrator would send it; plans and advice come
     out, and the first plan matches a direct call of the replanner's core."""
@@ -367,11 +345,11 @@ def test_a_bundled_measured_run_replayed_through_the_nodes_gets_plans_and_advice
                     "train), 51900.0, 131000.0, 1200.0), None, budget_s=3.0)"], check=True, capture_output=True,
                    timeout=300)
 
-    env = env_for(57)
+    env = env_for(ros_domain)
     replanner = subprocess.Popen([str(BIN / "train-advisory-replanner"), "--ros-args", "--params-file", PARAMS,
                                   "-p", f"departure_time_s:={departure_s}"], env=env,
                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    probe = Probe(57)
+    probe = Probe(ros_domain)
     player = None
     plans, advice = [], []
     try:
@@ -419,20 +397,20 @@ def test_a_bundled_measured_run_replayed_through_the_nodes_gets_plans_and_advice
     assert positions == sorted(positions)
 
 
-def test_the_track_position_node_publishes_a_measured_run_as_live_odometry():
+def test_the_track_position_node_publishes_a_measured_run_as_live_odometry(ros_domain):
     from train_advisory_msgs.msg import EnergyMeter
 
     from train_advisory.io.measured_run import read_run
     ident, _ = bundled.bundled_runs()
     bag = next(p for p in ident if "vil_bes" in p.name)
     run = read_run(bag)
-    probe = Probe(59)
+    probe = Probe(ros_domain)
     states, meters = [], []
     probe.node.create_subscription(TrainState, "/train/state", states.append, STREAM)
     probe.node.create_subscription(EnergyMeter, "/train/energy", meters.append, STREAM)
     start = time.time()
     node = subprocess.Popen([str(BIN / "train-advisory-track-position"), "--ros-args", "-p", f"bag:={bag}", "-p",
-                             "rate:=100.0", "-p", "start_offset_s:=600.0"], env=env_for(59),
+                             "rate:=100.0", "-p", "start_offset_s:=600.0"], env=env_for(ros_domain),
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         assert probe.spin_until(lambda: node.poll() is not None, 60)
@@ -456,15 +434,15 @@ def test_the_track_position_node_publishes_a_measured_run_as_live_odometry():
     assert meters and meters[-1].consumed_j == pytest.approx(run.consumed_j[-1])
 
 
-def test_the_track_position_node_names_a_bad_bag_and_exits_2(tmp_path):
+def test_the_track_position_node_names_a_bad_bag_and_exits_2(ros_domain, tmp_path):
     bad = tmp_path / "nothing"
     proc = subprocess.run([str(BIN / "train-advisory-track-position"), "--ros-args", "-p", f"bag:={bad}"],
-                          env=env_for(59), capture_output=True, text=True, timeout=60)
+                          env=env_for(ros_domain), capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert str(bad) in proc.stderr and "no such bag" in proc.stderr
 
 
-def test_the_wind_node_publishes_the_forecast_of_a_bag_latched():
+def test_the_wind_node_publishes_the_forecast_of_a_bag_latched(ros_domain):
     from train_advisory_msgs.msg import WindProfile
 
     from train_advisory.io.measured_run import read_run
@@ -472,8 +450,8 @@ def test_the_wind_node_publishes_the_forecast_of_a_bag_latched():
     ident, _ = bundled.bundled_runs()
     run = read_run(ident[0])
     node = subprocess.Popen([str(BIN / "train-advisory-wind"), "--ros-args", "-p", f"bag:={ident[0]}"],
-                            env=env_for(60), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    probe = Probe(60)
+                            env=env_for(ros_domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    probe = Probe(ros_domain)
     got = []
     try:
         time.sleep(2.0)   # subscribe late: the forecast is latched
@@ -485,18 +463,18 @@ def test_the_wind_node_publishes_the_forecast_of_a_bag_latched():
         node.communicate(timeout=30)
     assert list(got[0].along_track_mps) == pytest.approx(list(run.wind.along_track_mps))
     bad = subprocess.run([str(BIN / "train-advisory-wind"), "--ros-args", "-p", "bag:=/nonexistent"],
-                         env=env_for(60), capture_output=True, text=True, timeout=60)
+                         env=env_for(ros_domain), capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "/nonexistent" in bad.stderr
 
 
-def test_a_nan_journey_during_a_running_stack_is_rejected_and_the_train_keeps_its_plan(tmp_path):
+def test_a_nan_journey_during_a_running_stack_is_rejected_and_the_train_keeps_its_plan(ros_domain, tmp_path):
     """The issue's bad journey (``origin_m`` NaN, arrival Infinity) on /journey while the train
     runs: rejected, counted and noticed in /diagnostics; the plan and the advice go on. The
     journey is latched: a restarted replanner gets it again and rejects it again."""
     from train_advisory_msgs.msg import AdvisoryPlan, Journey
 
     from train_advisory.ros.common import LATCHED
-    stack, probe, lines, reader = start_replanner_stack(tmp_path, 63)
+    stack, probe, lines, reader = start_replanner_stack(tmp_path, ros_domain)
     try:
         advice, plans, diags = [], [], []
         probe.node.create_subscription(Advice, "/advisory/advice", advice.append, STREAM)

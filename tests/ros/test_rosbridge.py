@@ -1,10 +1,9 @@
 """The rosbridge endpoint: unmodified roslibpy clients, the protocol's error cases, fan-out.
 
-A real bridge process on 127.0.0.1, real DDS on loopback to a test-side node (ROS_DOMAIN_ID 58)."""
+A real bridge process on 127.0.0.1, real DDS on loopback to a test-side node (a ROS_DOMAIN_ID of its own)."""
 
 import contextlib
 import json
-import socket
 import subprocess
 import threading
 import time
@@ -13,39 +12,18 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 from browser import Chromium, free_port  # noqa: E402
-from test_ros_stack import BIN, Probe, env_for  # noqa: E402
+from ros_support import BIN, Probe, env_for, start_bridge  # noqa: E402
 from train_advisory_msgs.msg import Advice, Journey  # noqa: E402
 from websockets.sync.client import connect  # noqa: E402
 
 from train_advisory.ros.common import LATCHED, STREAM  # noqa: E402
 
-DOMAIN = 58
-
-
-def start_bridge(port: int, domain: int, *params: str, command=None) -> subprocess.Popen:
-    """A bridge process on 127.0.0.1:port (``-p`` params), once it accepts connections."""
-    args = [*(command or [str(BIN / "train-advisory-bridge")]), "--ros-args", "-p", f"port:={port}"]
-    for p in params:
-        args += ["-p", p]
-    proc = subprocess.Popen(args, env=env_for(domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            pytest.fail(f"bridge exited {proc.returncode}: {proc.communicate()[0]}")
-        try:
-            socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
-            return proc
-        except OSError:
-            time.sleep(0.2)
-    proc.kill()
-    pytest.fail(f"bridge did not start: {proc.communicate()[0]}")
-
 
 @pytest.fixture(scope="module")
-def bridge():
+def bridge(module_ros_domain):
     port = free_port()
-    proc = start_bridge(port, DOMAIN, "max_frame_bytes:=4096", "max_messages_per_s:=200.0")
-    probe = Probe(DOMAIN)
+    proc = start_bridge(port, module_ros_domain, "max_frame_bytes:=4096", "max_messages_per_s:=200.0")
+    probe = Probe(module_ros_domain)
     yield {"port": port, "url": f"ws://127.0.0.1:{port}", "probe": probe, "proc": proc}
     probe.close()
     proc.terminate()
@@ -288,19 +266,19 @@ def test_the_driver_display_connects_and_follows_the_train_in_chromium(bridge, t
         browser.close()
 
 
-def test_a_bad_bridge_parameter_is_named_and_exits_2():
+def test_a_bad_bridge_parameter_is_named_and_exits_2(ros_domain):
     proc = subprocess.run([str(BIN / "train-advisory-bridge"), "--ros-args", "-p", "readable_topics:=[/nope]",
-                           "-p", f"port:={free_port()}"], env=env_for(DOMAIN + 1), capture_output=True, text=True,
+                           "-p", f"port:={free_port()}"], env=env_for(ros_domain), capture_output=True, text=True,
                           timeout=60)
     assert proc.returncode == 2
     assert "rosbridge.readable_topics" in proc.stderr and "/nope" in proc.stderr
 
 
-def test_clients_over_the_limit_are_refused_and_the_others_kept():
+def test_clients_over_the_limit_are_refused_and_the_others_kept(ros_domain):
     from websockets.exceptions import InvalidStatus
 
     port = free_port()
-    proc = start_bridge(port, DOMAIN + 1, "max_clients:=2")
+    proc = start_bridge(port, ros_domain, "max_clients:=2")
     try:
         url = f"ws://127.0.0.1:{port}"
         with connect(url) as a, connect(url) as b:
