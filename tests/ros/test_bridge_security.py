@@ -25,6 +25,7 @@ from train_advisory_msgs.msg import Advice, Journey, TrainState  # noqa: E402
 from websockets.exceptions import InvalidStatus  # noqa: E402
 from websockets.sync.client import connect  # noqa: E402
 
+from train_advisory.io import web_policy  # noqa: E402
 from train_advisory.ros import bridge_node  # noqa: E402
 from train_advisory.ros import common as ros_common  # noqa: E402
 from train_advisory.ros.common import LATCHED, STREAM  # noqa: E402
@@ -426,8 +427,8 @@ def test_a_host_on_all_interfaces_accepts_ip_hosts_and_names_it_is_given():
         assert b._host_problem(host) is not None, host
     loopback = bridge_node.Bridge(FakeNode(port=9090), FakeLoop())
     assert loopback._host_problem("192.168.1.20:9090") is not None
-    assert bridge_node.normalise_origin("HTTP://Dash.Example:80/") == "http://dash.example"
-    assert bridge_node.normalise_origin("null") is None and bridge_node.normalise_origin("file://") is None
+    assert web_policy.normalise_origin("HTTP://Dash.Example:80/") == "http://dash.example"
+    assert web_policy.normalise_origin("null") is None and web_policy.normalise_origin("file://") is None
 
 
 # -- item 7: an integer for a float parameter ----------------------------------------------------------

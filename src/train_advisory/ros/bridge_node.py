@@ -82,7 +82,6 @@ from train_advisory.io.web_policy import (
     TOPIC_TYPES,
     host_list_problem,
     int_at_least,
-    normalise_origin,  # noqa: F401 - the bridge's origin rule, as its callers and tests name it
     origin_list_problem,
     topic_list_problem,
 )
