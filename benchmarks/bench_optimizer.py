@@ -1,4 +1,4 @@
-"""Optimiser benchmark (issue #11): driveable CMA-ES plans on five journeys of three kinds, each
+"""Optimiser benchmark: driveable CMA-ES plans on five journeys of three kinds, each
 with three seeds, their gap to the independent DP reference (``planning/gap.py``: its one
 definition, the reference's error estimate by refinement and the engine's run of its command), the
 seed spread (also with the train calibrated on the bundled measured runs), driveability and what
@@ -37,11 +37,12 @@ from train_advisory.io.measured_run import read_runs
 from train_advisory.io.ttobench import load_ttobench_track, load_ttobench_train
 from train_advisory.onboard.replan import replan
 from train_advisory.onboard.session import SessionSettings
+from train_advisory.planning.drive_rule import DriveabilityRule
 from train_advisory.planning.executors import KernelThreads, ProcessPool
 from train_advisory.planning.gap import certify_references, gap_pct
 from train_advisory.planning.minimum_time import minimum_time_run
 from train_advisory.planning.optimizer import OptimizerSettings, optimize
-from train_advisory.planning.phases import DriveabilityRule, assess, phases_of
+from train_advisory.planning.phases import assess, phases_of
 from train_advisory.planning.plan import Plan
 from train_advisory.planning.problem import JourneyProblem
 from train_advisory.planning.reference import GRIDS
@@ -139,7 +140,7 @@ def plan_case(case: Case, settings: OptimizerSettings, seeds: list[int], referen
         "saving_pct_median": round(100 * (1 - statistics.median(energies) / base_kwh), 2),
         "seeds": runs,
     }
-    # the paper's method beside it: CMA-ES on the free segment command (the configured phases, no
+    # the paper's method beside it: CMA-ES on the free segment command (the configured stages, no
     # driveability rule), one seed; the best unconstrained command found is the cheaper of its
     # command and the free reference's (re-simulated by the engine, below)
     free = optimize(problem, dataclasses.replace(settings, driveability=None, seed=seeds[0]))
@@ -263,7 +264,7 @@ def main() -> None:
         out["population_24_ms_median"] = executors(default, results["default_journey"][0])
     out["load_average_end"] = os.getloadavg()[0]
     out["targets"] = TARGETS
-    out["settings"] = {"phases": [dataclasses.asdict(p) for p in settings.phases], "popsize": settings.popsize,
+    out["settings"] = {"stages": [dataclasses.asdict(s) for s in settings.stages], "popsize": settings.popsize,
                        "driveability": None if settings.driveability is None
                        else dataclasses.asdict(settings.driveability),
                        "phase_iterations": settings.phase_iterations, "phase_restarts": settings.phase_restarts,

@@ -1,4 +1,4 @@
-"""The CSV outputs (issue #14 item 8): plan.csv beside plan.json, ``simulate --csv FILE``, and the
+"""The CSV outputs: plan.csv beside plan.json, ``simulate --csv FILE``, and the
 calibration's residuals.csv beside report.json; each read back with the csv module and checked
 against the JSON the same command writes."""
 
@@ -17,14 +17,15 @@ from train_advisory.app.cli.simulate import TRAJECTORY_CSV_COLUMNS
 from train_advisory.calibration.report import RESIDUALS_CSV_COLUMNS
 from train_advisory.io import resources
 from train_advisory.io.csv_files import write_csv
-from train_advisory.planning.plan import PLAN_CSV_COLUMNS, phase_of
+from train_advisory.planning.drive_rule import phase_of
+from train_advisory.planning.plan import PLAN_CSV_COLUMNS
 
 TTO = resources.config_dir() / "ttobench"
 TWO_LEGS = resources.config_dir() / "journeys" / "stgallen_wil_two_legs.json"
 FLIRT = TTO / "trains" / "CH_Stadler_FLIRT_TPF.json"
 # a short search (one phase, a few iterations): the CSV is what is tested, not the optimiser
 FAST_SETTINGS = {"popsize": 6, "seed": 1,
-                 "phases": [{"block_segments": 20, "sigma0": 0.05, "diagonal": False, "max_iterations": 3}]}
+                 "stages": [{"block_segments": 20, "sigma0": 0.05, "diagonal": False, "max_iterations": 3}]}
 
 
 def read_csv(path):

@@ -1,4 +1,4 @@
-"""``optimize --against BAG`` (#11 item 6): the measured run's journey planned on its recorded
+"""``optimize --against BAG``: the measured run's journey planned on its recorded
 running time, its meter against the plan (the paper's Fig. 7 comparison), on every bundled run."""
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ RUNS = sorted(p for p in (bundled.bags_dir() / "runs").iterdir() if p.is_dir())
 def quick_settings(tmp_path_factory):
     """The bundled settings, cut short: this tests the comparison, not the optimiser."""
     data = yaml.safe_load((bundled.config_dir() / "optimizer.yaml").read_text())
-    data["phases"] = [{"block_segments": 10, "sigma0": 0.05, "diagonal": False, "max_iterations": 15}]
+    data["stages"] = [{"block_segments": 10, "sigma0": 0.05, "diagonal": False, "max_iterations": 15}]
     data["driveability"]["max_iterations"] = 15
     path = tmp_path_factory.mktemp("settings") / "optimizer.yaml"
     path.write_text(yaml.safe_dump(data))

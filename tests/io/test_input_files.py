@@ -134,8 +134,8 @@ def test_every_bundled_file_loads(loader, path):
 def test_the_bundled_settings_load_as_written():
     settings = OptimizerSettings.load(CONFIG / "optimizer.yaml")
     assert settings.popsize is None and settings.time_budget_s is None and settings.seed == 1
-    assert [p.block_segments for p in settings.phases] == [10, 2]
-    assert [p.diagonal for p in settings.phases] == [False, True]
+    assert [s.block_segments for s in settings.stages] == [10, 2]
+    assert [s.diagonal for s in settings.stages] == [False, True]
     cal, search = load_settings(CONFIG / "calibration.yaml")
     assert cal.prior["b_eta"] == 0.05 and cal.bound_sd == 3.0 and search.max_effects == 3
     stack = load_stack(CONFIG / "stack" / "demo.yaml")
@@ -163,7 +163,7 @@ UNKNOWN = {
     "wind_json": [(["speed"], "speed")],
     "command": [(["segment_lenght_m"], "segment_lenght_m")],
     "plan_command": [(["segmnets_count"], "segmnets_count"), (["segments", 1, "uu"], "segments[1].uu")],
-    "optimiser_settings": [(["pop_size"], "pop_size"), (["phases", 1, "sigma_0"], "phases[1].sigma_0")],
+    "optimiser_settings": [(["pop_size"], "pop_size"), (["stages", 1, "sigma_0"], "stages[1].sigma_0")],
     "calibration_settings": [(["identification", "prior", "e_n"], "identification.prior.e_n"),
                              (["effects", "max_effect"], "effects.max_effect"), (["search"], "search")],
     "stack": [(["nodes", 0, "restrat"], "nodes[0].restrat"), (["graceful_s"], "graceful_s")],
@@ -187,8 +187,16 @@ def test_an_unknown_key_is_an_error_naming_the_file_and_the_key(tmp_path, kind, 
 def test_the_unknown_key_message_lists_the_allowed_keys(tmp_path):
     err = _error("optimiser_settings", _write(tmp_path, "optimiser_settings",
                                               _edited("optimiser_settings", _set("time_budget", 5))))
-    assert err.problem == ("unknown key at top level (allowed: driveability, phases, popsize, seed, time_budget_s, "
+    assert err.problem == ("unknown key at top level (allowed: driveability, popsize, seed, stages, time_budget_s, "
                            "tol_sigma)")
+
+
+def test_optimiser_settings_that_say_phases_for_the_stages_are_refused(tmp_path):
+    """The CMA-ES stages are ``stages:``; ``phases:`` (the driving phases' word) is an unknown key."""
+    data = _edited("optimiser_settings", lambda d: d.update(phases=d.pop("stages")))
+    err = _error("optimiser_settings", _write(tmp_path, "optimiser_settings", data))
+    assert err.field == "phases" and err.problem.startswith("unknown key at top level"), str(err)
+    assert "stages" in err.problem, str(err)
 
 
 def test_documentation_keys_and_ttobench_keys_we_ignore_are_accepted(tmp_path):
@@ -251,15 +259,15 @@ BAD_VALUES = [
     ("optimiser_settings", _set("time_budget_s", "1 min"), "time_budget_s", "must be a number"),
     ("optimiser_settings", _set("tol_sigma", -1e-3), "tol_sigma", "must be > 0"),
     ("optimiser_settings", _set("seed", 1.5), "seed", "must be an integer"),
-    ("optimiser_settings", _set("phases", []), "phases", "non-empty list of phases"),
-    ("optimiser_settings", _set("phases", {"block_segments": 2}), "phases", "non-empty list of phases"),
-    ("optimiser_settings", _set("phases", 0, "oops"), "phases[0]", "must be a mapping"),
-    ("optimiser_settings", _set("phases", 0, "diagonal", "yes"), "phases[0].diagonal", "must be true or false"),
-    ("optimiser_settings", _set("phases", 1, "block_segments", 0), "phases[1].block_segments", "must be >= 1"),
-    ("optimiser_settings", _set("phases", 1, "block_segments", 2.0), "phases[1].block_segments", "integer"),
-    ("optimiser_settings", _set("phases", 0, "sigma0", -0.1), "phases[0].sigma0", "must be > 0"),
-    ("optimiser_settings", _set("phases", 0, "max_iterations", "300"), "phases[0].max_iterations", "integer"),
-    ("optimiser_settings", _drop("phases", 1, "max_iterations"), "phases[1].max_iterations", "missing key"),
+    ("optimiser_settings", _set("stages", []), "stages", "non-empty list of stages"),
+    ("optimiser_settings", _set("stages", {"block_segments": 2}), "stages", "non-empty list of stages"),
+    ("optimiser_settings", _set("stages", 0, "oops"), "stages[0]", "must be a mapping"),
+    ("optimiser_settings", _set("stages", 0, "diagonal", "yes"), "stages[0].diagonal", "must be true or false"),
+    ("optimiser_settings", _set("stages", 1, "block_segments", 0), "stages[1].block_segments", "must be >= 1"),
+    ("optimiser_settings", _set("stages", 1, "block_segments", 2.0), "stages[1].block_segments", "integer"),
+    ("optimiser_settings", _set("stages", 0, "sigma0", -0.1), "stages[0].sigma0", "must be > 0"),
+    ("optimiser_settings", _set("stages", 0, "max_iterations", "300"), "stages[0].max_iterations", "integer"),
+    ("optimiser_settings", _drop("stages", 1, "max_iterations"), "stages[1].max_iterations", "missing key"),
     ("calibration_settings", _set("identification", "prior", "a_n", "big"), "identification.prior.a_n",
      "must be a number"),
     ("calibration_settings", _set("identification", "bound_sd", 0), "identification.bound_sd", "must be > 0"),

@@ -10,7 +10,6 @@ from factories import flat_line, simple_train
 
 from train_advisory.errors import InputError
 from train_advisory.model.line import SpeedRestriction
-from train_advisory.onboard import replan as replan_module
 from train_advisory.onboard.advice import DriftThresholds
 from train_advisory.onboard.replan import ReplanResult
 from train_advisory.onboard.session import (
@@ -97,8 +96,7 @@ def with_plan(bundled, plans, status=PlanStatus.OK) -> ReplanSession:
 
 
 # -- statuses -------------------------------------------------------------------------------------
-def test_plan_status_is_the_wire_string_and_the_old_names_still_import():
-    assert replan_module.STATUS_OK is PlanStatus.OK and replan_module.STATUS_INFEASIBLE is PlanStatus.INFEASIBLE
+def test_plan_status_is_the_wire_string():
     assert PlanStatus.DEGRADED == "degraded" and f"plan {PlanStatus.NONE}" == "plan none"
     assert {s.value for s in PlanStatus} == {"ok", "degraded", "stale", "infeasible", "none"}
 
@@ -284,7 +282,7 @@ def test_a_new_journey_whose_first_plan_fails_is_rejected_and_the_old_journey_an
     on_plan(session, plans["good"], 53_000.0)
     assert session.receive_journey(LONGER).accepted and session.status is PlanStatus.DEGRADED
     request = session.next_replan(110.0).request
-    if kind == "raises":    # what a NaN journey did before: the replan raised
+    if kind == "raises":    # the replan raised (as one on a NaN journey can)
         outcome = session.fail(request, "replan failed: cannot convert float NaN to integer")
     else:
         outcome = session.install(request, _failed(plans)[kind])

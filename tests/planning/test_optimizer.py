@@ -9,12 +9,12 @@ import pytest
 from train_advisory.errors import InputError
 from train_advisory.io import resources as bundled
 from train_advisory.io.ttobench import load_ttobench_track, load_ttobench_train
-from train_advisory.onboard.replan import STATUS_OK, _warm_start, catch_up_start, ongoing_phase, replan
+from train_advisory.onboard.replan import PlanStatus, _warm_start, catch_up_start, ongoing_phase, replan
 from train_advisory.planning.drive_rule import DriveabilityRule, check_rule
 from train_advisory.planning.feasible_start import feasible_start
 from train_advisory.planning.gap import gap_pct
 from train_advisory.planning.minimum_time import minimum_time_run
-from train_advisory.planning.optimizer import OptimizerSettings, Phase, optimize
+from train_advisory.planning.optimizer import OptimizerSettings, SearchStage, optimize
 from train_advisory.planning.phases import DrivePhase, assess, phases_of
 from train_advisory.planning.plan import Plan
 from train_advisory.planning.problem import JourneyProblem
@@ -81,7 +81,7 @@ def test_replan_from_mid_journey_continues_the_plan(default_plan):
                            start_speed_mps=traj.speed_mps[i] * 0.98, start_time_s=traj.t_s[i] + 3.0,
                            segment_origin_m=problem.segment_origin_m)
     res = replan(state, plan, budget_s=1.0)
-    assert res.status == STATUS_OK and res.warm_start_used
+    assert res.status == PlanStatus.OK and res.warm_start_used
     new = res.plan
     assert new.residuals.feasible
     assert abs(new.trajectory.arrival_time_s - problem.arrival_time_s) <= 5.0
@@ -165,7 +165,7 @@ def test_replan_says_when_the_schedule_cannot_be_met(default_plan):
 def test_the_dask_executor_gives_the_local_result(small_journey):
     distributed = pytest.importorskip("distributed")
     from train_advisory.planning.executors import DaskExecutor, KernelThreads
-    settings = OptimizerSettings(phases=(Phase(5, 0.1, False, 15),), seed=7)
+    settings = OptimizerSettings(stages=(SearchStage(5, 0.1, False, 15),), seed=7)
     local = optimize(small_journey, settings, executor=KernelThreads())
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None,
                                   processes=True) as cluster:
@@ -180,7 +180,7 @@ def test_the_dask_executor_gives_the_local_result(small_journey):
 
 def test_the_process_pool_gives_the_local_result(small_journey):
     from train_advisory.planning.executors import KernelThreads, ProcessPool
-    settings = OptimizerSettings(phases=(Phase(5, 0.1, False, 5),), seed=3)
+    settings = OptimizerSettings(stages=(SearchStage(5, 0.1, False, 5),), seed=3)
     pool = ProcessPool(2)
     try:
         remote = optimize(small_journey, settings, executor=pool)

@@ -1,4 +1,4 @@
-"""Driveable plans (#11 item 1): the command as a short sequence of power / hold / coast / brake
+"""Driveable plans: the command as a short sequence of power / hold / coast / brake
 phases, at most one change of kind a minute and few short phases; what it costs against the free
 command; the phases in plan.json and in the advice."""
 
@@ -12,17 +12,9 @@ import pytest
 from train_advisory.errors import InputError
 from train_advisory.io import resources as bundled
 from train_advisory.onboard.advice import advice
+from train_advisory.planning.drive_rule import KINDS, DriveabilityRule, kinds_of, phase_of
 from train_advisory.planning.optimizer import OptimizerSettings, optimize
-from train_advisory.planning.phases import (
-    KINDS,
-    DriveabilityRule,
-    assess,
-    kinds_of,
-    meets_rule,
-    merge_short_phases,
-    phase_of,
-    phases_of,
-)
+from train_advisory.planning.phases import assess, meets_rule, merge_short_phases, phases_of
 from train_advisory.planning.plan import Plan
 from train_advisory.planning.problem import JourneyProblem
 

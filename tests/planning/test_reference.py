@@ -183,7 +183,7 @@ def test_optimize_reports_the_gap_by_its_one_definition(tmp_path):
     schedule-corrected energy, with the reference's error estimate and the engine's run of it."""
     settings = tmp_path / "fast.yaml"
     settings.write_text(yaml.safe_dump({"popsize": 6, "seed": 1,
-                                        "phases": [{"block_segments": 10, "sigma0": 0.05, "diagonal": False,
+                                        "stages": [{"block_segments": 10, "sigma0": 0.05, "diagonal": False,
                                                     "max_iterations": 15}]}))
     out = tmp_path / "out"
     code = main(["optimize", "--from", "0", "--to", "20000", "--margin", "10", "--reference", "coarse",

@@ -144,7 +144,7 @@ def test_optimize_reports_the_gap_to_the_reference_under_the_plans_rule(tmp_path
     settings = tmp_path / "fast.yaml"
     settings.write_text(yaml.safe_dump({
         "popsize": 6, "seed": 1,
-        "phases": [{"block_segments": 10, "sigma0": 0.05, "diagonal": False, "max_iterations": 15}],
+        "stages": [{"block_segments": 10, "sigma0": 0.05, "diagonal": False, "max_iterations": 15}],
         "driveability": {"min_phase_s": 10.0, "max_short_share": 0.1, "max_changes_per_min": 1.0,
                          "max_iterations": 10, "restarts": 1}}))
     out = tmp_path / "out"

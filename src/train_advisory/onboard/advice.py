@@ -10,7 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from train_advisory.planning.plan import COAST_BAND_U, FULL_POWER_U, Plan
+from train_advisory.planning.drive_rule import COAST_BAND_U, FULL_POWER_U
+from train_advisory.planning.plan import Plan
 
 ACTIONS = ("accelerate", "hold", "coast", "brake", "none")
 
@@ -32,7 +33,7 @@ class Advice:
 
 def action_for(u: float, speed_mps: float, target_speed_mps: float) -> str:
     """The driver-facing name of a command: full or rising power = accelerate, part power near
-    the target = hold, zero = coast, negative = brake (the bands of ``planning.plan.phase_of``)."""
+    the target = hold, zero = coast, negative = brake (the bands of ``planning.drive_rule.phase_of``)."""
     if u < -COAST_BAND_U:
         return "brake"
     if u <= COAST_BAND_U:

@@ -20,20 +20,19 @@ from typing import NamedTuple
 import numpy as np
 
 from train_advisory.errors import InputError
+from train_advisory.planning.drive_rule import DriveabilityRule
 from train_advisory.planning.feasible_start import feasible_start
 from train_advisory.planning.minimum_time import minimum_time_run
-from train_advisory.planning.optimizer import OptimizerSettings, Phase, optimize
-from train_advisory.planning.phases import DriveabilityRule
+from train_advisory.planning.optimizer import OptimizerSettings, SearchStage, optimize
 from train_advisory.planning.plan import Plan
 from train_advisory.planning.problem import JourneyProblem
 
 # a short search around the warm start: the previous plan is already near the optimum, and
-# driveable: its phase switching points and levels are what is searched (no free phases, which
-# would break the phases up again)
-REPLAN_SETTINGS = OptimizerSettings(phases=(), tol_sigma=1e-3, driveability=DriveabilityRule(), phase_iterations=60)
+# driveable: its phase switching points and levels are what is searched (no free CMA-ES stages,
+# which would break the phases up again)
+REPLAN_SETTINGS = OptimizerSettings(stages=(), tol_sigma=1e-3, driveability=DriveabilityRule(), phase_iterations=60)
 # the free search, for settings without a driveability rule
-FREE_REPLAN_PHASES = (Phase(10, 0.03, False, 60), Phase(2, 0.015, True, 60))
-
+FREE_REPLAN_STAGES = (SearchStage(10, 0.03, False, 60), SearchStage(2, 0.015, True, 60))
 
 
 PUNCTUALITY_MISSED = "the plan misses a punctuality tolerance"   # a degraded result's reason
@@ -47,12 +46,6 @@ class PlanStatus(StrEnum):
     STALE = "stale"            # advice only: the train state is too old to advise on
     INFEASIBLE = "infeasible"  # cannot meet the schedule; the returned plan is the fastest one
     NONE = "none"              # no plan yet
-
-
-# the names this module had before PlanStatus
-STATUS_OK = PlanStatus.OK
-STATUS_DEGRADED = PlanStatus.DEGRADED
-STATUS_INFEASIBLE = PlanStatus.INFEASIBLE
 
 
 @dataclass(frozen=True)
@@ -103,8 +96,8 @@ def replan(problem: JourneyProblem, previous: Plan | None = None, *, budget_s: f
         settings = dataclasses.replace(settings, driveability=settings.driveability.continuing(*ongoing))
 
     def budgeted(seconds):
-        phases = settings.phases if settings.phases or settings.driveability is not None else FREE_REPLAN_PHASES
-        return dataclasses.replace(settings, phases=phases, time_budget_s=max(seconds, 0.0))
+        stages = settings.stages if settings.stages or settings.driveability is not None else FREE_REPLAN_STAGES
+        return dataclasses.replace(settings, stages=stages, time_budget_s=max(seconds, 0.0))
 
     continuation = _warm_start(problem, previous) if previous is not None else None
     if continuation is not None:

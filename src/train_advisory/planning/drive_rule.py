@@ -8,6 +8,9 @@ imports nothing but numpy (the reference may reach it: ``tests/test_architecture
 A segment's kind is read from its command alone: ``power`` at ``u >= FULL_POWER_U`` (0.95),
 ``coast`` at ``|u| <= COAST_BAND_U`` (0.02), ``brake`` below ``-COAST_BAND_U`` and ``hold`` (part
 power, as when holding a speed) in between. A phase is a run of consecutive segments of one kind.
+The bands as intervals of commands (:func:`kind_bands`) are the one table of them: the phase
+search keeps every candidate's phases inside them, the reference DP chooses its commands in them,
+and a merged phase takes its one level in them (:func:`merged_level_bands`, further inside).
 The rule (:class:`DriveabilityRule`): at most ``max_changes_per_min`` changes of kind per minute of
 running on average, and at most ``max_short_share`` of the phases shorter than ``min_phase_s``
 (the final stop, a last phase of braking, exempt).
@@ -25,6 +28,13 @@ POWER, HOLD, COAST, BRAKE = range(4)
 FULL_POWER_U = 0.95    # u at or above: full power
 COAST_BAND_U = 0.02    # |u| at or below: coasting (neither traction nor brake)
 BAND_MARGIN_U = 1e-6   # how far inside an open band edge a command stays to keep its kind
+# The one level a merged phase takes (phases.merge_short_phases) is what the driver is told for the
+# whole phase, so it keeps clear of the neighbouring kinds by more than BAND_MARGIN_U: a hold or
+# brake level at least MERGED_COAST_MARGIN_U from coasting and a hold at least
+# MERGED_POWER_MARGIN_U under full power (a notch of traction or brake, not coasting or full power
+# but for a millionth); power is full power (1) and coasting no traction (0).
+MERGED_COAST_MARGIN_U = 0.01
+MERGED_POWER_MARGIN_U = 0.005
 
 
 def phase_of(u: float) -> str:
@@ -44,13 +54,25 @@ def kinds_of(u: np.ndarray) -> np.ndarray:
     return np.select([u < -COAST_BAND_U, u <= COAST_BAND_U, u >= FULL_POWER_U], [BRAKE, COAST, POWER], default=HOLD)
 
 
-def kind_bands() -> np.ndarray:
+def kind_bands(coast_margin_u: float = BAND_MARGIN_U, power_margin_u: float = BAND_MARGIN_U) -> np.ndarray:
     """Per kind (rows in :data:`KINDS` order) the closed interval of commands ``[lo, hi]`` that
-    keep it (an open edge moved inside by ``BAND_MARGIN_U``)."""
+    keep it: an open edge moved inside by ``coast_margin_u`` (the hold and brake bands' edges at
+    coasting) and by ``power_margin_u`` (the hold band's edge at full power), ``BAND_MARGIN_U``
+    unless given."""
     return np.array([[FULL_POWER_U, 1.0],
-                     [COAST_BAND_U + BAND_MARGIN_U, FULL_POWER_U - BAND_MARGIN_U],
+                     [COAST_BAND_U + coast_margin_u, FULL_POWER_U - power_margin_u],
                      [-COAST_BAND_U, COAST_BAND_U],
-                     [-1.0, -COAST_BAND_U - BAND_MARGIN_U]])
+                     [-1.0, -COAST_BAND_U - coast_margin_u]])
+
+
+def merged_level_bands() -> np.ndarray:
+    """Per kind (rows in :data:`KINDS` order) the interval ``[lo, hi]`` of the one level a merged
+    phase takes: power 1, coasting 0, hold and brake inside :func:`kind_bands` by the merged
+    margins (``MERGED_COAST_MARGIN_U``, ``MERGED_POWER_MARGIN_U``; see there for why)."""
+    bands = kind_bands(MERGED_COAST_MARGIN_U, MERGED_POWER_MARGIN_U)
+    bands[POWER] = 1.0
+    bands[COAST] = 0.0
+    return bands
 
 
 @dataclass(frozen=True)

@@ -37,7 +37,7 @@ def fig6_population(history, path: str | Path, max_boxes: int = 40) -> None:
     for ax in axes[1:]:
         ax.axhline(0.0, color="k", lw=0.8)
     axes[2].set_xticks(range(1, len(picked) + 1), labels, rotation=90, fontsize=7)
-    axes[2].set_xlabel("iteration (all phases)")
+    axes[2].set_xlabel("iteration (all stages)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

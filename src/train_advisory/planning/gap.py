@@ -31,7 +31,8 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from train_advisory.planning.phases import Driveability, DriveabilityRule, assess, phases_of
+from train_advisory.planning.drive_rule import DriveabilityRule
+from train_advisory.planning.phases import Driveability, assess, phases_of
 from train_advisory.planning.problem import JourneyProblem, Residuals
 from train_advisory.planning.reference import (
     GRIDS,

@@ -3,8 +3,9 @@
 The decision variable is a deviation ``Δu`` around a command that already meets punctuality (the
 paper's perturbation method; the start comes from :mod:`feasible_start` or a previous plan):
 ``u = clip(u0 + E Δu, -1, 1)``, where ``E`` repeats each entry of ``Δu`` over a block of
-segments. The search runs in phases from coarse blocks to single segments (each phase starts from
-the previous one's best command); high-dimensional phases use the diagonal (separable) CMA-ES.
+segments. The search runs in stages (:class:`SearchStage`) from coarse blocks to single segments
+(each stage starts from the previous one's best command); high-dimensional stages use the
+diagonal (separable) CMA-ES.
 Constraints go through pycma's own :class:`cma.ConstrainedFitnessAL`, whose ``update`` is called
 every iteration; a whole population is simulated in one batch call of the executor.
 
@@ -23,10 +24,11 @@ from pathlib import Path
 import numpy as np
 
 from train_advisory.io.checker import read_input
+from train_advisory.planning.drive_rule import DriveabilityRule
 from train_advisory.planning.executors import KernelThreads
 from train_advisory.planning.feasible_start import FeasibleStart, feasible_start
 from train_advisory.planning.lagrangian import constrained_fitness
-from train_advisory.planning.phases import Driveability, DriveabilityRule, driveable_command
+from train_advisory.planning.phases import Driveability, assess, driveable_command, phases_of
 from train_advisory.planning.problem import JourneyProblem, Residuals
 from train_advisory.planning.reference import GRIDS, solve_reference
 from train_advisory.sim.simulator import Trajectory
@@ -36,8 +38,11 @@ with warnings.catch_warnings():
     warnings.simplefilter("ignore")  # cma warns that matplotlib is missing; plots are ours
     import cma
 
+
 @dataclass(frozen=True)
-class Phase:
+class SearchStage:
+    """One stage of the free CMA-ES search: a deviation ``Δu`` in blocks of ``block_segments``."""
+
     block_segments: int     # segments sharing one decision variable
     sigma0: float           # initial step size of Δu
     diagonal: bool          # separable CMA-ES (diagonal covariance)
@@ -46,12 +51,15 @@ class Phase:
 
 @dataclass(frozen=True)
 class OptimizerSettings:
-    phases: tuple[Phase, ...]
+    """How :func:`optimize` searches (``config/optimizer.yaml``): the free CMA-ES stages, the
+    population, stopping and seed, and the driveability rule with its phase search."""
+
+    stages: tuple[SearchStage, ...]
     popsize: int | None = None          # None: CMA-ES default 4 + 3 ln(n)
-    tol_sigma: float = 1e-3             # stop a phase when sigma falls under this
-    time_budget_s: float | None = None  # wall-clock budget over all phases
+    tol_sigma: float = 1e-3             # stop a stage when sigma falls under this
+    time_budget_s: float | None = None  # wall-clock budget over the whole search
     seed: int = 1
-    # driveable plans: after the free phases, a search over phase switching points under this rule
+    # driveable plans: after the free stages, a search over phase switching points under this rule
     # (planning/phases.py); None: the free command is the plan
     driveability: DriveabilityRule | None = None
     phase_iterations: int = 150         # CMA-ES iterations of that search
@@ -65,7 +73,7 @@ class OptimizerSettings:
         """Read ``config/optimizer.yaml`` (format: ``config/README.md``); unknown keys are errors."""
         data, check = read_input(Path(path), "yaml")
         top = check.section(data, "", SETTINGS_KEYS)
-        default = OptimizerSettings(phases=())
+        default = OptimizerSettings(stages=())
         popsize = top.raw("popsize", None)
         if popsize == "auto":
             popsize = None
@@ -73,11 +81,11 @@ class OptimizerSettings:
             if isinstance(popsize, str):
                 check.fail("popsize", f"must be an integer >= 2, null or auto, got {popsize!r}")
             popsize = check.integer(popsize, "popsize", minimum=2)
-        phases = tuple(Phase(block_segments=p.integer("block_segments", minimum=1),
-                             sigma0=p.number("sigma0", minimum=0.0, exclusive=True),
-                             diagonal=p.boolean("diagonal"),
-                             max_iterations=p.integer("max_iterations", minimum=1))
-                       for p in top.sections("phases", PHASE_KEYS, nonempty=True, what="phases"))
+        stages = tuple(SearchStage(block_segments=s.integer("block_segments", minimum=1),
+                                   sigma0=s.number("sigma0", minimum=0.0, exclusive=True),
+                                   diagonal=s.boolean("diagonal"),
+                                   max_iterations=s.integer("max_iterations", minimum=1))
+                       for s in top.sections("stages", STAGE_KEYS, nonempty=True, what="stages"))
         rule, iterations, restarts = None, default.phase_iterations, default.phase_restarts
         reference_start = None
         if top.has("driveability"):
@@ -95,24 +103,26 @@ class OptimizerSettings:
                 check.fail(d.key("reference_start"),
                            f"must be one of {', '.join(GRIDS)} or null, got {reference_start!r}")
         return OptimizerSettings(
-            phases=phases, popsize=popsize,
+            stages=stages, popsize=popsize,
             tol_sigma=top.number("tol_sigma", default.tol_sigma, minimum=0.0, exclusive=True),
             time_budget_s=top.number("time_budget_s", None, minimum=0.0, exclusive=True),
             seed=top.integer("seed", default.seed, minimum=0), driveability=rule, phase_iterations=iterations,
             phase_restarts=restarts, reference_start=reference_start)
 
 
-SETTINGS_KEYS = {"popsize", "tol_sigma", "time_budget_s", "seed", "phases", "driveability"}
+SETTINGS_KEYS = {"popsize", "tol_sigma", "time_budget_s", "seed", "stages", "driveability"}
 DRIVEABILITY_KEYS = {"min_phase_s", "max_short_share", "max_changes_per_min", "max_iterations", "restarts",
                      "reference_start"}
-PHASE_KEYS = {"block_segments", "sigma0", "diagonal", "max_iterations"}
+STAGE_KEYS = {"block_segments", "sigma0", "diagonal", "max_iterations"}
 
 
 @dataclass
 class IterationRecord:
-    """One CMA-ES iteration: the population's energies and constraint values (Fig. 6)."""
+    """One CMA-ES iteration: the population's energies and constraint values (Fig. 6). ``stage``
+    is the index of the free stage in ``OptimizerSettings.stages``; the phase search's iterations
+    come after them, as stage ``len(stages)``."""
 
-    phase: int
+    stage: int
     iteration: int
     evaluations: int
     sigma: float
@@ -171,94 +181,148 @@ def _expand(x: np.ndarray, block: int, n: int) -> np.ndarray:
 def optimize(problem: JourneyProblem, settings: OptimizerSettings, *, executor=None,
              start_u: np.ndarray | None = None,
              progress: Callable[[IterationRecord], None] | None = None) -> OptimizationResult:
-    t_start = time.perf_counter()
+    """The least-energy feasible command for ``problem``, from ``start_u`` (a previous plan's
+    command) or from the feasible start.
+
+    A fresh plan under a driveability rule with a ``reference_start`` first searches the phases of
+    the reference DP's run under the same rule (:func:`_search_from_reference`). Only when that
+    gives no feasible driveable command, or for a replan or without a rule, do the free CMA-ES
+    stages run (:func:`_free_stages`), followed under a rule by the phase search from their command
+    (:func:`_driveable_search`). ``progress`` is called with every iteration's record."""
+    run = _begin(problem, settings, executor, start_u, progress)
+    reference_applies = settings.driveability is not None and settings.reference_start is not None \
+        and start_u is None
+    if reference_applies and _search_from_reference(run):
+        return _result(run, free_energy_kwh=None)
+    _free_stages(run)
+    free_energy_kwh = _driveable_search(run) if settings.driveability is not None else None
+    return _result(run, free_energy_kwh)
+
+
+@dataclass
+class _Run:
+    """One call of :func:`optimize` under way: the problem and its settings, the start, the best
+    feasible command so far, and what has been counted and recorded."""
+
+    problem: JourneyProblem
+    settings: OptimizerSettings
+    executor: object
+    progress: Callable[[IterationRecord], None] | None
+    t_start_s: float                 # time.perf_counter() at the call
+    start: FeasibleStart | None      # the feasible start (None: started from a given command)
+    start_energy_kwh: float
+    u_best: np.ndarray
+    f_best_kwh: float                # the best feasible command's energy (inf: the start is infeasible)
+    evaluations: int = 1
+    history: list[IterationRecord] = field(default_factory=list)
+    stop_reason: str = "stages done"
+
+    def time_left_s(self) -> float | None:
+        """What is left of the whole time budget (None: no budget)."""
+        budget_s = self.settings.time_budget_s
+        return None if budget_s is None else budget_s - (time.perf_counter() - self.t_start_s)
+
+    def record(self, rec: IterationRecord) -> None:
+        self.history.append(rec)
+        if self.progress:
+            self.progress(rec)
+
+
+def _begin(problem: JourneyProblem, settings: OptimizerSettings, executor, start_u: np.ndarray | None,
+           progress) -> _Run:
+    """The start: the given command (clipped to [-1, 1]) or the feasible start, evaluated once
+    (with its stop-adapted final segments); it is the best command so far when it is feasible."""
+    t_start_s = time.perf_counter()
     executor = executor or KernelThreads()
     start = None
     if start_u is None:
         start = feasible_start(problem)
-        u_best = start.u.copy()
+        u = start.u.copy()
     else:
-        u_best = np.clip(np.asarray(start_u, dtype=float), -1, 1)
+        u = np.clip(np.asarray(start_u, dtype=float), -1, 1)
     n = problem.n_segments
-    if len(u_best) != n:
-        raise ValueError(f"start command has {len(u_best)} segments, the problem {n}")
-
-    first = executor.evaluate(problem, u_best[None, :])
-    u_best = first.commands[0].copy()
+    if len(u) != n:
+        raise ValueError(f"start command has {len(u)} segments, the problem {n}")
+    first = executor.evaluate(problem, u[None, :])
     g0 = problem.constraint_values(first)[0]
-    f_best = float(problem.energy_kwh(first)[0]) if np.all(g0 <= 0) else np.inf
-    start_energy = float(problem.energy_kwh(first)[0])
-    history: list[IterationRecord] = []
-    evaluations = 1
-    stop_reason = "phases done"
-    rng_seed = settings.seed
-    # One augmented Lagrangian for all phases, so the multipliers learnt in a phase carry over: a
-    # fresh one starts at lambda = 0 and lets the next phase wander into cheaper, infeasible
-    # commands first. Values come from the batch evaluation through this cache.
-    cache: dict[bytes, tuple[float, np.ndarray]] = {}
-    cfun = constrained_fitness(lambda x: cache[x.tobytes()][0], lambda x: list(cache[x.tobytes()][1]))
+    energy_kwh = float(problem.energy_kwh(first)[0])
+    return _Run(problem, settings, executor, progress, t_start_s, start, start_energy_kwh=energy_kwh,
+                u_best=first.commands[0].copy(), f_best_kwh=energy_kwh if np.all(g0 <= 0) else np.inf)
 
-    # with a driveability rule the free phases leave 40 % of a time budget to the phase search
+
+def _phase_search_progress(run: _Run) -> Callable:
+    """The progress callback of one phase search (:func:`phases.driveable_command`): its iterations
+    recorded as stage ``len(stages)``, after the free stages, evaluations counted on from the run's."""
+    stage = len(run.settings.stages)
+    evaluations_before = run.evaluations
+    seen = 0
+
+    def report(sigma, energy, G, best_kwh):
+        nonlocal seen
+        seen += len(energy)
+        run.record(IterationRecord(stage, len(run.history), evaluations_before + seen, sigma, energy, G, best_kwh))
+
+    return report
+
+
+def _search_from_reference(run: _Run) -> bool:
+    """The phase search from the reference DP's run under the rule (planning/reference.py,
+    ``reference_start``): a driveable run near the optimum, which the phase search refines on the
+    engine. True when it found a feasible driveable command, then the run's best."""
+    settings = run.settings
+    for grid_name, u_ref in _reference_start(run.problem, settings):
+        found = driveable_command(run.problem, u_ref, settings.driveability, restarts=settings.phase_restarts,
+                                  executor=run.executor, max_iterations=settings.phase_iterations,
+                                  seed=settings.seed, time_budget_s=run.time_left_s(),
+                                  progress=_phase_search_progress(run))
+        run.evaluations += found.evaluations
+        if found.feasible:
+            run.u_best = found.u
+            run.stop_reason = f"phase search from the reference ({grid_name} grid) done"
+            return True
+    return False
+
+
+def _free_stages(run: _Run) -> None:
+    """The paper's CMA-ES on the segment command, stage after stage (:class:`SearchStage`), each
+    from the best feasible command so far; keeps the best feasible command evaluated."""
+    problem, settings, executor = run.problem, run.settings, run.executor
+    n = problem.n_segments
+    # with a driveability rule the free stages leave 40 % of a time budget to the phase search
     free_budget_s = None if settings.time_budget_s is None else \
         settings.time_budget_s * (0.6 if settings.driveability is not None else 1.0)
 
     def out_of_time() -> bool:
-        return free_budget_s is not None and time.perf_counter() - t_start > free_budget_s
+        return free_budget_s is not None and time.perf_counter() - run.t_start_s > free_budget_s
 
-    # A fresh plan under a driveability rule first searches the phases of the reference DP's run
-    # under the same rule (planning/reference.py, `reference_start`): a driveable run near the
-    # optimum, which the phase search refines on the engine. Only when the DP finds no such run,
-    # or no feasible driveable command comes of it, do the free phases and their phase search run.
-    search_phase = len(settings.phases)   # the phase search's iterations, numbered after the free phases
-
-    def phase_progress(sigma, energy, G, best_kwh):
-        nonlocal evaluations_seen
-        evaluations_seen += len(energy)
-        rec = IterationRecord(search_phase, len(history), evaluations + evaluations_seen, sigma, energy, G, best_kwh)
-        history.append(rec)
-        if progress:
-            progress(rec)
-
-    evaluations_seen = 0
-    if settings.driveability is not None and settings.reference_start is not None and start_u is None:
-        for grid_name, u_ref in _reference_start(problem, settings):
-            left = None if settings.time_budget_s is None else settings.time_budget_s - (time.perf_counter() - t_start)
-            evaluations_seen = 0
-            found = driveable_command(problem, u_ref, settings.driveability, restarts=settings.phase_restarts,
-                                      executor=executor, max_iterations=settings.phase_iterations, seed=settings.seed,
-                                      time_budget_s=left, progress=phase_progress)
-            evaluations += found.evaluations
-            if found.feasible:
-                traj = problem.simulate(found.u)
-                return OptimizationResult(
-                    u=found.u, trajectory=traj, residuals=problem.trajectory_residuals(traj),
-                    energy_kwh=j_to_kwh(traj.net_energy_j), start=start, start_energy_kwh=start_energy,
-                    evaluations=evaluations, wall_s=time.perf_counter() - t_start, history=history,
-                    stop_reason=f"phase search from the reference ({grid_name} grid) done",
-                    free_energy_kwh=None, driveability=found.driveability)
-    for phase_index, phase in enumerate(settings.phases):
+    # One augmented Lagrangian for all stages, so the multipliers learnt in a stage carry over: a
+    # fresh one starts at lambda = 0 and lets the next stage wander into cheaper, infeasible
+    # commands first. Values come from the batch evaluation through this cache.
+    cache: dict[bytes, tuple[float, np.ndarray]] = {}
+    cfun = constrained_fitness(lambda x: cache[x.tobytes()][0], lambda x: list(cache[x.tobytes()][1]))
+    scale = 100.0 / max(run.start_energy_kwh, 1e-9)  # energies in % of the start's
+    for stage_index, stage in enumerate(settings.stages):
         if out_of_time():
-            stop_reason = "time budget"
-            break
-        u0 = u_best.copy()
-        dim = int(np.ceil(n / phase.block_segments))
+            run.stop_reason = "time budget"
+            return
+        u0 = run.u_best.copy()
+        dim = int(np.ceil(n / stage.block_segments))
         if dim < 2:
             continue
         # stopping is ours (sigma threshold, iterations, time): pycma's own criteria are switched off
-        opts = {"seed": rng_seed + phase_index, "verbose": -9, "verb_log": 0, "CMA_diagonal": phase.diagonal,
+        opts = {"seed": settings.seed + stage_index, "verbose": -9, "verb_log": 0, "CMA_diagonal": stage.diagonal,
                 "tolx": 0, "tolfun": 0, "tolflatfitness": 10**9, "tolstagnation": 10**9,
-                "maxiter": phase.max_iterations}
+                "maxiter": stage.max_iterations}
         if settings.popsize:
             opts["popsize"] = int(settings.popsize)
-        es = cma.CMAEvolutionStrategy(np.zeros(dim), phase.sigma0, opts)
+        es = cma.CMAEvolutionStrategy(np.zeros(dim), stage.sigma0, opts)
         cache.clear()
-        scale = 100.0 / max(start_energy, 1e-9)  # energies in % of the start's
-        for iteration in range(phase.max_iterations):
+        for iteration in range(stage.max_iterations):
             X = np.array(es.ask())
-            U = np.clip(u0 + _expand(X, phase.block_segments, n), -1.0, 1.0)
+            U = np.clip(u0 + _expand(X, stage.block_segments, n), -1.0, 1.0)
             res = executor.evaluate(problem, U)
             U = res.commands  # with the stop-adapted final segments
-            evaluations += len(X)
+            run.evaluations += len(X)
             energy = problem.energy_kwh(res)
             G = problem.constraint_values(res)
             for x, e, g in zip(X, energy, G):
@@ -266,48 +330,56 @@ def optimize(problem: JourneyProblem, settings: OptimizerSettings, *, executor=N
             feasible = np.all(G <= 0.0, axis=1)
             if np.any(feasible):
                 i = int(np.argmin(np.where(feasible, energy, np.inf)))
-                if energy[i] < f_best:
-                    f_best, u_best = float(energy[i]), U[i].copy()
+                if energy[i] < run.f_best_kwh:
+                    run.f_best_kwh, run.u_best = float(energy[i]), U[i].copy()
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # pycma's AL reports its coefficient updates as warnings
                 es.tell(list(X), [cfun(x) for x in X])
                 cfun.update(es)
-            rec = IterationRecord(phase_index, iteration, evaluations, float(es.sigma), energy, G, f_best)
-            history.append(rec)
-            if progress:
-                progress(rec)
+            run.record(IterationRecord(stage_index, iteration, run.evaluations, float(es.sigma), energy, G,
+                                       run.f_best_kwh))
             if es.sigma < settings.tol_sigma:
                 break
             if out_of_time():
-                stop_reason = "time budget"
-                break
-        if stop_reason == "time budget":
-            break
+                run.stop_reason = "time budget"
+                return
 
-    free_kwh, driveability = None, None
-    if settings.driveability is not None:
-        left = None if settings.time_budget_s is None else settings.time_budget_s - (time.perf_counter() - t_start)
-        if left is None or left > 0.0:
-            # from the free optimum and from the feasible start (timetable driving: driveable by
-            # construction, and a better start when the schedule is tight), each searched again
-            extra = (start.u,) if start is not None and not np.array_equal(start.u, u_best) else ()
-            evaluations_seen = 0
-            found = driveable_command(problem, u_best, settings.driveability, extra_starts=extra,
-                                      restarts=settings.phase_restarts, executor=executor,
-                                      max_iterations=settings.phase_iterations, seed=settings.seed, time_budget_s=left,
-                                      progress=phase_progress)
-            evaluations += found.evaluations
-            free_kwh = found.unconstrained_energy_kwh
-            if found.feasible:   # else the free command stays the plan (its phases say it is not driveable)
-                u_best = found.u
-            else:
-                stop_reason += "; no driveable command met the constraints"
-    traj = problem.simulate(u_best)
-    residuals = problem.trajectory_residuals(traj)
-    if settings.driveability is not None:
-        from train_advisory.planning.phases import assess, phases_of
-        driveability = assess(phases_of(problem, u_best, traj), settings.driveability)
-    return OptimizationResult(u=u_best, trajectory=traj, residuals=residuals, energy_kwh=j_to_kwh(traj.net_energy_j),
-                              start=start, start_energy_kwh=start_energy, evaluations=evaluations,
-                              wall_s=time.perf_counter() - t_start, history=history, stop_reason=stop_reason,
-                              free_energy_kwh=free_kwh, driveability=driveability)
+
+def _driveable_search(run: _Run) -> float | None:
+    """The phase search from the free command and from the feasible start (timetable driving:
+    driveable by construction, and a better start when the schedule is tight), each searched
+    again; its feasible driveable command becomes the plan, else the free command stays (its
+    phases then say it is not driveable). Returns the free command's energy (kWh) the cost of
+    driveability is measured against; None when no time was left for the search."""
+    settings = run.settings
+    left = run.time_left_s()
+    if left is not None and left <= 0.0:
+        return None
+    start = run.start
+    extra = (start.u,) if start is not None and not np.array_equal(start.u, run.u_best) else ()
+    found = driveable_command(run.problem, run.u_best, settings.driveability, extra_starts=extra,
+                              restarts=settings.phase_restarts, executor=run.executor,
+                              max_iterations=settings.phase_iterations, seed=settings.seed, time_budget_s=left,
+                              progress=_phase_search_progress(run))
+    run.evaluations += found.evaluations
+    if found.feasible:
+        run.u_best = found.u
+    else:
+        run.stop_reason += "; no driveable command met the constraints"
+    return found.unconstrained_energy_kwh
+
+
+def _result(run: _Run, free_energy_kwh: float | None) -> OptimizationResult:
+    """The run's best command as the result: simulated once more, with its residuals and, under a
+    driveability rule, its phases judged by the rule."""
+    problem = run.problem
+    traj = problem.simulate(run.u_best)
+    driveability = None
+    if run.settings.driveability is not None:
+        driveability = assess(phases_of(problem, run.u_best, traj), run.settings.driveability)
+    return OptimizationResult(u=run.u_best, trajectory=traj, residuals=problem.trajectory_residuals(traj),
+                              energy_kwh=j_to_kwh(traj.net_energy_j), start=run.start,
+                              start_energy_kwh=run.start_energy_kwh, evaluations=run.evaluations,
+                              wall_s=time.perf_counter() - run.t_start_s, history=run.history,
+                              stop_reason=run.stop_reason, free_energy_kwh=free_energy_kwh,
+                              driveability=driveability)

@@ -5,7 +5,7 @@ and braking (Pontryagin's principle; Howlett, Khmelnitsky). CMA-ES on free segme
 a cheap command, but one that flips between kinds every few seconds: no driver can follow it. This
 module turns such a command into a driveable one and searches the phase space:
 
-1. **Phases** (:func:`phases_of`): consecutive segments of one kind (:func:`plan.phase_of`: power,
+1. **Phases** (:func:`phases_of`): consecutive segments of one kind (:func:`drive_rule.phase_of`: power,
    hold, coast, brake) are one phase, with its command level (the segments' time-weighted mean),
    bounds, duration and mean speed.
 2. **Merge** (:func:`merge_short_phases`): the shortest phase (in planned time) is absorbed by its
@@ -34,15 +34,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from train_advisory.planning.drive_rule import (  # noqa: F401 - the bands and the rule, re-exported
-    COAST_BAND_U,
-    FULL_POWER_U,
+from train_advisory.planning.drive_rule import (
     KINDS,
     DriveabilityRule,
     check_rule,
     kind_bands,
     kinds_of,
-    phase_of,
+    merged_level_bands,
 )
 from train_advisory.planning.lagrangian import constrained_fitness
 from train_advisory.planning.problem import JourneyProblem
@@ -149,18 +147,13 @@ def command_of(kinds: list[str], starts: np.ndarray, levels: np.ndarray, n: int)
 KEPT_SIGMA_FACTOR = 0.2   # the initial step of a search from a start that already met the rule, relative
 
 
-def _level_bounds(kind: str) -> tuple[float, float]:
-    """The command levels a phase of ``kind`` may take (inside its band, so the kind stays)."""
-    return {"power": (1.0, 1.0), "coast": (0.0, 0.0), "hold": (0.03, FULL_POWER_U - 0.005),
-            "brake": (-1.0, -0.03)}[kind]
-
-
 def merge_short_phases(problem: JourneyProblem, u: np.ndarray, rule: DriveabilityRule,
                        max_rounds: int = 400) -> np.ndarray:
     """A command of few, long phases made from ``u``: the shortest phase is absorbed by its
     neighbours until the rule holds (see the module docstring); each phase then has one level."""
     u = np.asarray(u, dtype=float).copy()
     n = len(u)
+    levels = merged_level_bands()   # the one level of a merged phase, inside its kind's band
     for _ in range(max_rounds):
         traj = problem.simulate(u)
         phases = phases_of(problem, u, traj)
@@ -187,12 +180,12 @@ def merge_short_phases(problem: JourneyProblem, u: np.ndarray, rule: Driveabilit
             into, span = after, (phases[k].first_segment, after.first_segment + after.n_segments)
         else:
             into, span = before, (before.first_segment, phases[k].first_segment + phases[k].n_segments)
-        lo, hi = _level_bounds(into.kind)
+        lo, hi = levels[KINDS.index(into.kind)]
         u[span[0]:span[1]] = np.clip(into.u, lo, hi) if lo < hi else lo
     # one level per phase
     phases = phases_of(problem, u)
     for p in phases:
-        lo, hi = _level_bounds(p.kind)
+        lo, hi = levels[KINDS.index(p.kind)]
         u[p.first_segment:p.first_segment + p.n_segments] = np.clip(p.u, lo, hi) if lo < hi else lo
     return u[:n]
 

@@ -1,6 +1,6 @@
 """A plan: the optimised command with its predicted speed and passing times, as data, JSON and CSV.
 
-The driving phase of a segment is read from its command alone (:func:`phase_of`): ``power`` at
+The driving phase of a segment is read from its command alone (:func:`drive_rule.phase_of`): ``power`` at
 ``u >= FULL_POWER_U`` (0.95), ``coast`` at ``|u| <= COAST_BAND_U`` (0.02), ``brake`` below
 ``-COAST_BAND_U`` and ``hold`` (part power, as when holding a speed) in between. The onboard
 advice names the same bands (:func:`train_advisory.onboard.advice.action_for`).
@@ -18,13 +18,8 @@ import numpy as np
 from train_advisory.io.atomic import write_text
 from train_advisory.io.csv_files import write_csv
 from train_advisory.model.line import Chainage
-from train_advisory.planning.phases import (  # noqa: F401 - phase_of and the bands were defined here first
-    COAST_BAND_U,
-    FULL_POWER_U,
-    DrivePhase,
-    phase_of,
-    phases_of,
-)
+from train_advisory.planning.drive_rule import phase_of
+from train_advisory.planning.phases import DrivePhase, phases_of
 from train_advisory.planning.problem import JourneyProblem, Residuals
 from train_advisory.sim.simulator import Trajectory
 from train_advisory.units import J_PER_KWH

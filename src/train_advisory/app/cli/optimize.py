@@ -100,7 +100,7 @@ def _run_legs(args) -> int:
     sim = Simulator(line, train, load_wind(args.wind) if args.wind else None)
     settings = _settings(args)
     executor = make_executor(args.executor)
-    bar = ProgressBar(len(journey.legs) * sum(p.max_iterations for p in settings.phases), "optimize",
+    bar = ProgressBar(len(journey.legs) * sum(s.max_iterations for s in settings.stages), "optimize",
                       enabled=True if args.progress else None)
     count = {"n": 0}
 
@@ -202,7 +202,7 @@ def _run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     executor = make_executor(args.executor)
     total_iterations = (0 if settings.driveability is not None and settings.reference_start is not None
-                        else sum(p.max_iterations for p in settings.phases))
+                        else sum(s.max_iterations for s in settings.stages))
     if settings.driveability is not None:
         total_iterations += settings.phase_iterations * settings.phase_restarts
     bar = ProgressBar(total_iterations, "optimize", enabled=True if args.progress else None)
@@ -211,7 +211,7 @@ def _run(args) -> int:
     def progress(rec):
         count["n"] += 1
         best = f"{rec.best_feasible_kwh:.1f} kWh" if np.isfinite(rec.best_feasible_kwh) else "no feasible yet"
-        where = f"phase {rec.phase + 1}/{len(settings.phases)}" if rec.phase < len(settings.phases) else "phase search"
+        where = f"stage {rec.stage + 1}/{len(settings.stages)}" if rec.stage < len(settings.stages) else "phase search"
         bar.update(min(count["n"], total_iterations), f"{where} best {best}")
 
     try:
