@@ -28,7 +28,7 @@ from train_advisory.planning.drive_rule import DriveabilityRule
 from train_advisory.planning.executors import KernelThreads
 from train_advisory.planning.feasible_start import FeasibleStart, feasible_start
 from train_advisory.planning.lagrangian import constrained_fitness
-from train_advisory.planning.phases import Driveability, assess, driveable_command, phases_of
+from train_advisory.planning.phases import Driveability, DriveableResult, assess, driveable_command, phases_of
 from train_advisory.planning.problem import JourneyProblem, Residuals
 from train_advisory.planning.reference import GRIDS, solve_reference
 from train_advisory.sim.simulator import Trajectory
@@ -185,10 +185,11 @@ def optimize(problem: JourneyProblem, settings: OptimizerSettings, *, executor=N
     command) or from the feasible start.
 
     A fresh plan under a driveability rule with a ``reference_start`` first searches the phases of
-    the reference DP's run under the same rule (:func:`_search_from_reference`). Only when that
-    gives no feasible driveable command, or for a replan or without a rule, do the free CMA-ES
-    stages run (:func:`_free_stages`), followed under a rule by the phase search from their command
-    (:func:`_driveable_search`). ``progress`` is called with every iteration's record."""
+    the reference DP's run under the same rule (:func:`_search_from_reference`). When that gives
+    no feasible driveable command, or does not apply (a given ``start_u``, no rule or no
+    ``reference_start``), the free CMA-ES stages run (:func:`_free_stages`), followed under a rule
+    by the phase search from their command (:func:`_driveable_search`). The result is built in one
+    place (:func:`_result`). ``progress`` is called with every iteration's record."""
     run = _begin(problem, settings, executor, start_u, progress)
     reference_applies = settings.driveability is not None and settings.reference_start is not None \
         and start_u is None
@@ -265,17 +266,25 @@ def _phase_search_progress(run: _Run) -> Callable:
     return report
 
 
+def _phase_search(run: _Run, u_from: np.ndarray, *, extra_starts: tuple[np.ndarray, ...] = (),
+                  time_budget_s: float | None) -> DriveableResult:
+    """:func:`phases.driveable_command` from ``u_from`` (and ``extra_starts``) under the settings'
+    rule, iterations, restarts and seed; its iterations recorded and its evaluations counted in the run."""
+    settings = run.settings
+    found = driveable_command(run.problem, u_from, settings.driveability, extra_starts=extra_starts,
+                              restarts=settings.phase_restarts, executor=run.executor,
+                              max_iterations=settings.phase_iterations, seed=settings.seed,
+                              time_budget_s=time_budget_s, progress=_phase_search_progress(run))
+    run.evaluations += found.evaluations
+    return found
+
+
 def _search_from_reference(run: _Run) -> bool:
     """The phase search from the reference DP's run under the rule (planning/reference.py,
     ``reference_start``): a driveable run near the optimum, which the phase search refines on the
     engine. True when it found a feasible driveable command, then the run's best."""
-    settings = run.settings
-    for grid_name, u_ref in _reference_start(run.problem, settings):
-        found = driveable_command(run.problem, u_ref, settings.driveability, restarts=settings.phase_restarts,
-                                  executor=run.executor, max_iterations=settings.phase_iterations,
-                                  seed=settings.seed, time_budget_s=run.time_left_s(),
-                                  progress=_phase_search_progress(run))
-        run.evaluations += found.evaluations
+    for grid_name, u_ref in _reference_start(run.problem, run.settings):
+        found = _phase_search(run, u_ref, time_budget_s=run.time_left_s())
         if found.feasible:
             run.u_best = found.u
             run.stop_reason = f"phase search from the reference ({grid_name} grid) done"
@@ -351,17 +360,12 @@ def _driveable_search(run: _Run) -> float | None:
     again; its feasible driveable command becomes the plan, else the free command stays (its
     phases then say it is not driveable). Returns the free command's energy (kWh) the cost of
     driveability is measured against; None when no time was left for the search."""
-    settings = run.settings
     left = run.time_left_s()
     if left is not None and left <= 0.0:
         return None
     start = run.start
     extra = (start.u,) if start is not None and not np.array_equal(start.u, run.u_best) else ()
-    found = driveable_command(run.problem, run.u_best, settings.driveability, extra_starts=extra,
-                              restarts=settings.phase_restarts, executor=run.executor,
-                              max_iterations=settings.phase_iterations, seed=settings.seed, time_budget_s=left,
-                              progress=_phase_search_progress(run))
-    run.evaluations += found.evaluations
+    found = _phase_search(run, run.u_best, extra_starts=extra, time_budget_s=left)
     if found.feasible:
         run.u_best = found.u
     else:
