@@ -4,7 +4,8 @@
 ``error_model="numpy"`` drops the Python-semantics checks on every division (the kernel never
 divides by zero: capacities are guarded, masses are validated), which the RK4 hot loop pays for
 at every stage otherwise. Compiled code is cached on disk next to the sources, safely for several
-processes at once (:func:`_locked_save`, below).
+processes at once (:func:`_locked_save`, below), and stale as soon as any compiled module of the
+package changes (:func:`compiled_sources_digest`, below).
 
 **Inlining is LLVM's, not numba's.** The small functions of the model (forces, energy, the RK4
 stage, the event-aware step) are decorated :data:`jit_inline`: numba types and lowers each once
@@ -26,12 +27,16 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import functools
+import hashlib
 import itertools
 import os
+import re
 import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from functools import partial
+from pathlib import Path
 
 from numba import njit
 from numba.core import caching, event
@@ -70,6 +75,43 @@ def _locked_save(self, key, data):
 
 
 caching.IndexDataCacheFile.save = _locked_save
+
+
+# -- when the cache is stale -------------------------------------------------------------------------
+# numba stamps a function's cache entries with the hash of the function's own source file only: a
+# change to a function it calls in another file goes unseen, and the caller keeps machine code with
+# the old callee inlined into it (the model's functions are inlined into the stepping loops of
+# sim/kernel.py by LLVM). The stamp of every function of this package is therefore its own file's
+# hash and that of every module of the package that compiles anything: one changed compiled module
+# makes the whole package's cache stale, and the next run (or the set-up's warm-up) compiles again.
+PACKAGE_DIR = Path(__file__).resolve().parent
+_COMPILED = re.compile(rb"^@jit(_inline)?\b", re.M)
+
+
+def compiled_sources_digest(package_dir: Path = PACKAGE_DIR) -> bytes:
+    """The hash of every module under ``package_dir`` that compiles with numba (a function decorated
+    ``@jit`` or ``@jit_inline``), and of this module (the flags): names and contents."""
+    h = hashlib.sha256()
+    for path in sorted(package_dir.rglob("*.py")):
+        text = path.read_bytes()
+        if path.name == "_jit.py" or _COMPILED.search(text):
+            h.update(str(path.relative_to(package_dir)).encode())
+            h.update(hashlib.sha256(text).digest())
+    return h.digest()
+
+
+_package_digest = functools.cache(compiled_sources_digest)
+_own_file_stamp = caching._SourceFileBackedLocatorMixin.get_source_stamp
+
+
+def _package_stamp(self):
+    stamp = _own_file_stamp(self)
+    if Path(self._py_file).resolve().is_relative_to(PACKAGE_DIR):
+        return hashlib.sha256(stamp + _package_digest()).digest()
+    return stamp
+
+
+caching._SourceFileBackedLocatorMixin.get_source_stamp = _package_stamp
 
 
 # -- what was compiled ------------------------------------------------------------------------------

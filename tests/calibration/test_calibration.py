@@ -5,48 +5,34 @@ per test; calibration only ever sees the bags."""
 
 from __future__ import annotations
 
-import copy
 import json
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from train_advisory.app import synthetic_runs as gen
 from train_advisory.app.cli import main as cli_main
 from train_advisory.calibration import identification as cal
 from train_advisory.calibration.report import calibrate_runs
 from train_advisory.io.config_files import load_train
-from train_advisory.io.measured_run import read_runs
 from train_advisory.io.resources import bundled_runs, bundled_split
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 
-BASE = gen.load_settings(PROJECT_ROOT / "bags" / "generator.yaml")
 # six identification runs over both journeys and all driver styles, two validation runs
 RUNS = ["r01_bes_bel_sporty", "r02_bes_bel_steady", "r03_bes_bel_coaster", "r04_vil_bes_sporty",
         "r05_vil_bes_relaxed", "r07_bes_bel_relaxed", "r09_vil_bes_steady", "r10_bes_bel_sporty"]
 
 
-def generate(tmp: Path, effects: dict, section_power=None, recorder=None, relative=None, seed=7):
-    s = copy.deepcopy(BASE)
-    s["seed"] = seed
-    s["runs"] = [r for r in s["runs"] if r["run_id"] in RUNS]
-    s["truth"]["effects"] = effects
-    if relative is not None:
-        s["truth"]["relative"] = relative
-    if section_power:
-        s["truth"]["section_power"] = section_power
-    if recorder:
-        s["recorder"] = {**s["recorder"], **recorder}
-    gen.generate(s, tmp)
-    runs = read_runs(sorted(tmp.glob("r*")))
-    assert not runs.errors
-    return runs.runs[:6], runs.runs[6:]
+def generate(run_generator, tmp: Path, effects: dict, seed=7, **changes):
+    """The eight runs of RUNS with ``effects`` in the truth: (six identification, two validation runs)."""
+    runs = run_generator.generate(tmp, runs=RUNS, effects=effects, seed=seed, **changes).runs
+    return runs[:6], runs[6:]
 
 
-def calibrate(tmp: Path, **kw):
-    ident, valid = generate(tmp, **kw)
+def calibrate(run_generator, tmp: Path, **kw):
+    ident, valid = generate(run_generator, tmp, **kw)
     nominal = load_train(PROJECT_ROOT / "config" / "trains" / "tgv_dasye.yaml")
     return calibrate_runs(ident, valid, nominal)
 
@@ -60,8 +46,9 @@ def calibrate(tmp: Path, **kw):
     # reconstructed braking power around the cap's kink (not investigated further)
     ("regen_limit", {"regen_max_power_w": 3.0e6}, "regen_max_power_w", 0.15),
 ])
-def test_the_undeclared_effect_is_named_and_the_error_drops(tmp_path, effect, truth, parameter, tolerance):
-    report = calibrate(tmp_path, effects=truth)
+def test_the_undeclared_effect_is_named_and_the_error_drops(run_generator, tmp_path, effect, truth, parameter,
+                                                            tolerance):
+    report = calibrate(run_generator, tmp_path, effects=truth)
     assert [e.id for e in report.search.selected] == [effect]
     assert not report.search.unexplained
     found = report.search.selected[0].parameters[parameter]
@@ -77,9 +64,9 @@ def test_the_undeclared_effect_is_named_and_the_error_drops(tmp_path, effect, tr
         "meter_delay", "adhesion_limit", "speed_dependent_efficiency"}
 
 
-def test_clean_runs_name_no_effect_and_calibration_recovers_the_parameters(tmp_path):
+def test_clean_runs_name_no_effect_and_calibration_recovers_the_parameters(run_generator, tmp_path):
     relative = {"c_n_per_mps2": 0.10, "b_eta": -0.03, "d_eta": -0.06, "aux_power_w": 0.25}
-    report = calibrate(tmp_path, effects={}, relative=relative)
+    report = calibrate(run_generator, tmp_path, effects={}, relative=relative)
     assert report.search.selected == []
     assert not report.search.unexplained
     nominal, found = report.nominal, report.calibrated.values
@@ -94,22 +81,22 @@ def test_clean_runs_name_no_effect_and_calibration_recovers_the_parameters(tmp_p
     assert err["calibrated"]["validation"] < 0.3
 
 
-def test_noise_does_not_create_effects(tmp_path):
+def test_noise_does_not_create_effects(run_generator, tmp_path):
     noisy = {"position_noise_m": 1.5, "speed_noise_mps": 0.15, "state_jitter_s": 0.1, "meter_quantum_j": 3.6e6}
-    report = calibrate(tmp_path, effects={}, recorder=noisy, seed=11)
+    report = calibrate(run_generator, tmp_path, effects={}, recorder=noisy, seed=11)
     assert report.search.selected == []
 
 
-def test_an_effect_outside_the_library_is_reported_unexplained(tmp_path):
+def test_an_effect_outside_the_library_is_reported_unexplained(run_generator, tmp_path):
     # 1.5 MW more drawn between km 60 and km 90: no candidate is a position-local power
-    report = calibrate(tmp_path, effects={}, section_power=[60000.0, 90000.0, 1.5e6])
+    report = calibrate(run_generator, tmp_path, effects={}, section_power=[60000.0, 90000.0, 1.5e6])
     assert report.search.unexplained
     assert report.search.selected == []
     assert report.to_dict()["effects"]["unexplained"] is True
 
 
-def test_sensitivity_table_has_the_eleven_parameters_and_sensible_signs(tmp_path):
-    ident, _ = generate(tmp_path, effects={})
+def test_sensitivity_table_has_the_eleven_parameters_and_sensible_signs(run_generator, tmp_path):
+    ident, _ = generate(run_generator, tmp_path, effects={})
     nominal = ident[0].train
     rows = {r.parameter: r for r in cal.sensitivity(cal.prepare(ident[:2]), nominal)}
     assert len(rows) == 11
@@ -120,10 +107,10 @@ def test_sensitivity_table_has_the_eleven_parameters_and_sensible_signs(tmp_path
     assert rows["traction_efficiency_factor"].magnitude_pct > rows["a_n"].magnitude_pct
 
 
-def test_inverse_method_reproduces_the_measured_speed(tmp_path):
+def test_inverse_method_reproduces_the_measured_speed(run_generator, tmp_path):
     from train_advisory.calibration.inverse import check_forward, invert
 
-    ident, _ = generate(tmp_path, effects={})
+    ident, _ = generate(run_generator, tmp_path, effects={})
     model = cal.RunModel(ident[3])
     result = invert(model.run, model.sim, model.kin)
     assert np.all(np.abs(result.u) <= 1.0)
@@ -135,7 +122,9 @@ def test_inverse_method_reproduces_the_measured_speed(tmp_path):
 
 def test_calibrate_cli_on_the_bundled_runs_names_the_generators_effect(tmp_path, capsys):
     out = tmp_path / "cal"
+    t0 = time.perf_counter()
     assert cli_main(["calibrate", "--out", str(out)]) == 0
+    command_wall_s = time.perf_counter() - t0
 
     def no_nan(token):
         raise AssertionError(f"report.json holds {token}: not JSON")
@@ -165,7 +154,8 @@ def test_calibrate_cli_on_the_bundled_runs_names_the_generators_effect(tmp_path,
     assert set(inverse) == set(report["runs"]["identification"] + report["runs"]["validation"]
                                + report["runs"]["extrapolation"])
     assert all(v["speed_rms_mps"] < 0.3 and v["traction_shortfall_share"] < 0.1 for v in inverse.values()), inverse
-    assert report["calibrate_wall_s"] > 0
+    # the calibration's own time: a part of the command's (which also reads the bags and draws the figures)
+    assert 0.1 * command_wall_s < report["calibrate_wall_s"] < command_wall_s
     for name in ("report.md", "residual.png", "sensitivity.png", "calibrated_train.yaml"):
         assert (out / name).stat().st_size > 0
     assert len(list(out.glob("run_*.png"))) >= 3
@@ -255,7 +245,8 @@ def test_calibrate_cli_skips_runs_of_another_train(tmp_path, monkeypatch, capsys
     assert "skipped run foreign: train tgv_other, not tgv_dasye" in capsys.readouterr().err
 
 
-def test_a_calibrated_train_file_always_loads_even_where_the_unconstrained_fit_leaves_0_1(tmp_path):
+def test_a_calibrated_train_file_always_loads_even_where_the_unconstrained_fit_leaves_0_1(run_generator,
+                                                                                           tmp_path):
     """A train file whose efficiency lines end just under 1 at full power (eta_T 0.986, eta_R 0.981)
     and runs whose truth is a few % more efficient: fitted with the range lifted, eta_T comes out
     above 1 at full power and the train loader rejects the file; fitted as the calibration does,
@@ -270,7 +261,7 @@ def test_a_calibrated_train_file_always_loads_even_where_the_unconstrained_fit_l
                            recovery_efficiency=LinearEfficiency(3.3e-8, 0.75))
     # the truth: that train with b 4 % and d 5 % higher (eta_T 1.018 at full power: the simulator caps it)
     relative = {"a_eta": 2e-8 / 8.6e-9 - 1, "b_eta": 0.04, "c_eta": 2.3, "d_eta": 0.05}
-    ident, valid = generate(tmp_path / "runs", effects={}, relative=relative)
+    ident, valid = generate(run_generator, tmp_path / "runs", effects={}, relative=relative)
     models = cal.prepare(ident)
 
     def ends(train):

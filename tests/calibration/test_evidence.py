@@ -7,14 +7,12 @@ forces are known (braking, full traction) name them."""
 
 from __future__ import annotations
 
-import copy
 import json
 import math
 from pathlib import Path
 
 import pytest
 
-from train_advisory.app import synthetic_runs as gen
 from train_advisory.calibration import identification as cal
 from train_advisory.calibration.effect_search import SearchSettings, search
 from train_advisory.calibration.effects import library
@@ -23,11 +21,9 @@ from train_advisory.calibration.noise_floor import estimate_noise_floor, meter_q
 from train_advisory.calibration.outputs import write_outputs
 from train_advisory.calibration.report import calibrate_runs
 from train_advisory.io.config_files import load_train
-from train_advisory.io.measured_run import read_runs
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 
-BASE = gen.load_settings(PROJECT_ROOT / "bags" / "generator.yaml")
 NOMINAL = load_train(PROJECT_ROOT / "config" / "trains" / "tgv_dasye.yaml")
 BES, BEL, VIL = "Besancon Franche-Comte TGV", "Belfort-Montbeliard TGV", "Villers-les-Pots"
 JOURNEYS = [(BES, BEL, 424000, -2.0), (VIL, BES, 430000, 1.0), (VIL, BEL, 418000, 2.0), (BES, BEL, 427000, 0.5),
@@ -36,33 +32,27 @@ MASS_OFFSET_KG = 25_440.0      # +6 % of the declared 424 t
 REGEN_CAP_W = 4.5e6            # the electric brake feeds the catenary up to about 4.9 MW
 
 
-def runs_of(tmp: Path, driver: str, effects: dict, recorder: dict | None = None, seed: int = 7):
-    s = copy.deepcopy(BASE)
-    s["seed"] = seed
-    s["truth"]["effects"] = effects
-    if recorder:
-        s["recorder"] = {**s["recorder"], **recorder}
-    s["runs"] = [{"run_id": f"s{i + 1}", "from": a, "to": b, "driver": driver, "mass_kg": m, "wind_mps": w,
-                  "wind_swing_mps": 1.0} for i, (a, b, m, w) in enumerate(JOURNEYS)]
-    gen.generate(s, tmp)
-    got = read_runs(sorted(tmp.glob("s*")))
-    assert not got.errors
-    return got.runs[:4], got.runs[4:]
+def runs_of(run_generator, tmp: Path, driver: str, effects: dict, recorder: dict | None = None, seed: int = 7):
+    """The six JOURNEYS driven by ``driver`` with ``effects`` in the truth: (4 identification, 2 validation runs)."""
+    runs = [{"run_id": f"s{i + 1}", "from": a, "to": b, "driver": driver, "mass_kg": m, "wind_mps": w,
+             "wind_swing_mps": 1.0} for i, (a, b, m, w) in enumerate(JOURNEYS)]
+    got = run_generator.generate(tmp, runs=runs, effects=effects, recorder=recorder, seed=seed).runs
+    return got[:4], got[4:]
 
 
 @pytest.fixture(scope="module")
-def heavier(tmp_path_factory):
-    return runs_of(tmp_path_factory.mktemp("heavier"), "steady", {"mass_offset_kg": MASS_OFFSET_KG})
+def heavier(run_generator, tmp_path_factory):
+    return runs_of(run_generator, tmp_path_factory.mktemp("heavier"), "steady", {"mass_offset_kg": MASS_OFFSET_KG})
 
 
 @pytest.fixture(scope="module")
-def capped(tmp_path_factory):
-    return runs_of(tmp_path_factory.mktemp("capped"), "steady", {"regen_max_power_w": REGEN_CAP_W})
+def capped(run_generator, tmp_path_factory):
+    return runs_of(run_generator, tmp_path_factory.mktemp("capped"), "steady", {"regen_max_power_w": REGEN_CAP_W})
 
 
 @pytest.fixture(scope="module")
-def clean(tmp_path_factory):
-    return runs_of(tmp_path_factory.mktemp("clean"), "steady", {})
+def clean(run_generator, tmp_path_factory):
+    return runs_of(run_generator, tmp_path_factory.mktemp("clean"), "steady", {})
 
 
 def energy_only(ident):
@@ -110,7 +100,7 @@ def test_a_regeneration_cap_is_named_by_the_plateau_of_regenerated_power(capped)
     assert not report.search.unexplained
 
 
-def test_clean_runs_name_neither_from_the_kinematics(clean):
+def test_clean_runs_name_neither_from_the_kinematics(run_generator, clean):
     ident, valid = clean
     report = calibrate_runs(ident, valid, NOMINAL)
     assert report.search.selected == []
@@ -126,12 +116,12 @@ def test_clean_runs_name_neither_from_the_kinematics(clean):
     assert d["repeatability_counted_pct"] == pytest.approx(min(c["repeatability"], 2 * c["reproduction"]))
     assert d["floor_pct"] == pytest.approx(max(c["meter_resolution"], c["reproduction"],
                                                d["repeatability_counted_pct"]))
-    assert d["meter_quantum_j"] == pytest.approx(BASE["recorder"]["meter_quantum_j"])
+    assert d["meter_quantum_j"] == pytest.approx(run_generator.base["recorder"]["meter_quantum_j"])
     assert report.search.explained_error_pct == pytest.approx(d["threshold_pct"])
 
 
-def test_an_adhesion_limit_is_named_from_the_acceleration_ceilings(tmp_path):
-    ident, _ = runs_of(tmp_path, "sporty", {"adhesion_max_force_n": 180_000.0})
+def test_an_adhesion_limit_is_named_from_the_acceleration_ceilings(run_generator, tmp_path):
+    ident, _ = runs_of(run_generator, tmp_path, "sporty", {"adhesion_max_force_n": 180_000.0})
     models = cal.prepare(ident)
     fit = cal.identify(models, NOMINAL)
     ev = kinematic_evidence(models, fit.train).evidence
@@ -139,15 +129,15 @@ def test_an_adhesion_limit_is_named_from_the_acceleration_ceilings(tmp_path):
     assert ev["adhesion_limit"].value == pytest.approx(180_000.0, rel=0.05)
     assert any("force-limited" in p.phase for p in ev["adhesion_limit"].phases)
     # a driver who never pulls at full power carries no evidence of it
-    relaxed, _ = runs_of(tmp_path / "relaxed", "relaxed", {"adhesion_max_force_n": 180_000.0})
+    relaxed, _ = runs_of(run_generator, tmp_path / "relaxed", "relaxed", {"adhesion_max_force_n": 180_000.0})
     models = cal.prepare(relaxed)
     ev = kinematic_evidence(models, cal.identify(models, NOMINAL).train).evidence["adhesion_limit"]
     assert not ev.named and not math.isfinite(ev.value)
 
 
-def test_the_noise_floor_rises_with_the_recorders_noise_and_quantisation(clean, tmp_path):
+def test_the_noise_floor_rises_with_the_recorders_noise_and_quantisation(run_generator, clean, tmp_path):
     coarse = {"position_noise_m": 1.5, "speed_noise_mps": 0.15, "meter_quantum_j": 36e6}   # a 10 kWh meter
-    noisy, _ = runs_of(tmp_path, "steady", {}, recorder=coarse, seed=11)
+    noisy, _ = runs_of(run_generator, tmp_path, "steady", {}, recorder=coarse, seed=11)
     floors = []
     for ident in (clean[0], noisy):
         models = cal.prepare(ident)

@@ -3,20 +3,17 @@ the project's own plan; the rule that judges effects on runs unlike the fitted o
 
 from __future__ import annotations
 
-import copy
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from train_advisory.app import synthetic_runs as gen
 from train_advisory.calibration.extrapolation import Extrapolation, ExtrapolationEvidence
 from train_advisory.io.measured_run import read_run
 from train_advisory.io.resources import bundled_split
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 
-BASE = gen.load_settings(PROJECT_ROOT / "bags" / "generator.yaml")
 VIL, BES = "Villers-les-Pots", "Besancon Franche-Comte TGV"
 
 
@@ -42,13 +39,12 @@ def test_the_extrapolation_rule(cv_ok, gates_ok, base, with_, improved, selected
 
 
 @pytest.fixture(scope="module")
-def eco_and_steady(tmp_path_factory):
+def eco_and_steady(run_generator, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("eco")
-    s = copy.deepcopy(BASE)
-    s["runs"] = [{"run_id": "eco", "from": VIL, "to": BES, "driver": "eco", "mass_kg": 424000, "wind_mps": 1.0},
-                 {"run_id": "steady", "from": VIL, "to": BES, "driver": "steady", "mass_kg": 424000, "wind_mps": 1.0}]
-    made = {m.run_id: m for m in gen.generate(s, tmp)}
-    return made, {k: read_run(m.path) for k, m in made.items()}
+    runs = [{"run_id": "eco", "from": VIL, "to": BES, "driver": "eco", "mass_kg": 424000, "wind_mps": 1.0},
+            {"run_id": "steady", "from": VIL, "to": BES, "driver": "steady", "mass_kg": 424000, "wind_mps": 1.0}]
+    made = run_generator.generate(tmp, runs=runs)
+    return {m.run_id: m for m in made.made}, {r.run_id: r for r in made.runs}
 
 
 def test_the_eco_driver_follows_the_projects_plan_in_the_truth_world(eco_and_steady):

@@ -4,13 +4,11 @@ runs of both directions together."""
 
 from __future__ import annotations
 
-import copy
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from train_advisory.app import synthetic_runs as gen
 from train_advisory.calibration.report import calibrate_runs
 from train_advisory.io.config_files import load_train
 from train_advisory.io.measured_run import _read_messages, read_run, read_runs
@@ -18,7 +16,6 @@ from train_advisory.model.line import Direction
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 
-BASE = gen.load_settings(PROJECT_ROOT / "bags" / "generator.yaml")
 BES, BEL = "Besancon Franche-Comte TGV", "Belfort-Montbeliard TGV"
 RUNS = [  # identification: two each way; validation: one each way
     {"run_id": "f1_sporty", "from": BES, "to": BEL, "driver": "sporty", "mass_kg": 424000, "wind_mps": -2.0},
@@ -31,12 +28,9 @@ RUNS = [  # identification: two each way; validation: one each way
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
+def runs(run_generator, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("both_ways")
-    s = copy.deepcopy(BASE)
-    s["runs"] = RUNS
-    s["truth"]["effects"] = {}
-    made = gen.generate(s, tmp)
+    made = run_generator.generate(tmp, runs=RUNS, effects={}).made
     assert all(abs(m.stop_error_m) < 5.0 for m in made), [(m.run_id, m.stop_error_m) for m in made]
     return tmp, {m.run_id: m for m in made}
 

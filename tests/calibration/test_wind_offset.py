@@ -5,19 +5,15 @@ extrapolate."""
 
 from __future__ import annotations
 
-import copy
 from pathlib import Path
 
 import pytest
 
-from train_advisory.app import synthetic_runs as gen
 from train_advisory.calibration.report import calibrate_runs
 from train_advisory.io.config_files import load_train
-from train_advisory.io.measured_run import read_runs
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 
-BASE = gen.load_settings(PROJECT_ROOT / "bags" / "generator.yaml")
 BES, BEL = "Besancon Franche-Comte TGV", "Belfort-Montbeliard TGV"
 WIND_MPS = 3.0     # the undeclared wind, along increasing chainage: a tailwind Besancon -> Belfort
 RUNS = [
@@ -32,14 +28,8 @@ RUNS = [
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("wind")
-    s = copy.deepcopy(BASE)
-    s["runs"] = RUNS
-    s["truth"]["effects"] = {"wind_offset_mps": WIND_MPS}
-    gen.generate(s, tmp)
-    got = read_runs(sorted(tmp.glob("*")))
-    assert not got.errors
+def runs(run_generator, tmp_path_factory):
+    got = run_generator.generate(tmp_path_factory.mktemp("wind"), runs=RUNS, effects={"wind_offset_mps": WIND_MPS})
     return {r.run_id: r for r in got.runs}
 
 

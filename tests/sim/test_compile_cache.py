@@ -97,3 +97,50 @@ def test_counting_compilations_counts_compiles_not_cache_loads():
 
 if __name__ == "__main__":
     sys.exit(pytest.main([__file__, "-q"]))
+
+
+CALLEE = "from ._jit import jit_inline\n\n\n@jit_inline\ndef gain(x):\n    return {factor} * x\n"
+CALLER = ("from ._jit import jit\nfrom .callee import gain\n\n\n@jit\ndef run(x):\n    return gain(x) + 1.0\n\n\n"
+          "if __name__ == '__main__':\n    print(run(2.0))\n")
+
+
+def test_a_change_to_a_compiled_module_makes_its_callers_cache_stale(tmp_path):
+    """numba alone stamps a cache entry with the hash of the function's own file: a caller in another
+    file would keep its old machine code, the callee inlined into it. A package with this project's
+    _jit.py: the caller follows the callee's change, and only loads from the cache when nothing changed."""
+    from train_advisory import _jit
+
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "_jit.py").write_text(open(_jit.__file__).read())
+    (pkg / "caller.py").write_text(CALLER)
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache"), "PYTHONPATH": str(tmp_path)}
+
+    def result(factor: float) -> str:
+        (pkg / "callee.py").write_text(CALLEE.format(factor=factor))
+        run = subprocess.run([sys.executable, "-m", "pkg.caller"], env=env, capture_output=True, text=True,
+                             timeout=300)
+        assert run.returncode == 0, run.stderr
+        return run.stdout.strip()
+
+    assert result(2.0) == "5.0"
+    assert result(3.0) == "7.0"          # numba's own stamp would still say 5.0 here
+    assert result(3.0) == "7.0"
+    assert list((tmp_path / "cache").rglob("*.nbi"))
+
+
+def test_the_package_stamp_covers_the_compiled_modules_only(tmp_path):
+    from train_advisory._jit import compiled_sources_digest
+
+    (tmp_path / "_jit.py").write_text("FLAGS = 1\n")
+    (tmp_path / "engine.py").write_text("@jit\ndef f(x):\n    return x\n")
+    (tmp_path / "node.py").write_text("from ._jit import counting_compilations\n")
+    before = compiled_sources_digest(tmp_path)
+    (tmp_path / "node.py").write_text("from ._jit import counting_compilations  # changed\n")
+    assert compiled_sources_digest(tmp_path) == before      # compiles nothing: no recompilation for it
+    (tmp_path / "engine.py").write_text("@jit\ndef f(x):\n    return 2 * x\n")
+    changed = compiled_sources_digest(tmp_path)
+    assert changed != before
+    (tmp_path / "_jit.py").write_text("FLAGS = 2\n")
+    assert compiled_sources_digest(tmp_path) != changed
