@@ -16,7 +16,7 @@ phases:
 # times a minute on average and at most max_short_share of its phases last under min_phase_s (the
 # final stop exempt). Remove the section for the free command (the phases above, as in the paper).
 # reference_start (coarse | medium | fine | null): a fresh plan starts that search from the
-# independent reference DP's run under the same rule on this grid (planning/reference.py; about a
+# independent reference DP's run under the same rule on this grid (planning/reference/; about a
 # second on the coarse grid), and the free phases above run only when that gives no feasible
 # driveable command; null: the free phases first, then the search from their command and from the
 # feasible start. restarts: searches from each start (other seeds).

@@ -147,11 +147,13 @@ def test_the_layer_check_sees_a_forbidden_import(tmp_path):
     assert layer("sim.simulator") not in ALLOWED[layer("model.x")]
 
 
-# The independent reference shares no code with the engine (issue #11): every module it reaches,
-# directly or through the modules it imports (and the packages they sit in), is plain data or the
-# package's base — never the simulator, the force and energy functions or the per-car track table.
+# The independent reference shares no code with the engine: every module it reaches, from any of
+# its own modules, directly or through the modules it imports (and the packages they sit in), is
+# its own, plain data or the package's base — never the simulator, the force and energy functions
+# or the per-car track table.
 REFERENCE = "planning.reference"
-REFERENCE_MAY_REACH = {"planning.reference", "planning.drive_rule", "model.line", "model.train", "model.wind", "errors",
+REFERENCE_MODULES = sorted(m for m in modules() if m == REFERENCE or m.startswith(REFERENCE + "."))
+REFERENCE_MAY_REACH = {*REFERENCE_MODULES, "planning.drive_rule", "model.line", "model.train", "model.wind", "errors",
                        "units", "_jit", "", "model", "planning"}     # the last three: package __init__ files
 ENGINE = ("sim", "model.forces", "model.energy", "model.track_profile")
 
@@ -172,9 +174,10 @@ def reached(module: str, edges: dict[str, set[str]] | None = None) -> set[str]:
     return seen
 
 
-def test_the_reference_shares_no_code_with_the_engine():
-    reach = reached(REFERENCE)
-    assert reach <= REFERENCE_MAY_REACH, f"{REFERENCE} reaches {sorted(reach - REFERENCE_MAY_REACH)}"
+@pytest.mark.parametrize("module", REFERENCE_MODULES)
+def test_the_reference_shares_no_code_with_the_engine(module):
+    reach = reached(module)
+    assert reach <= REFERENCE_MAY_REACH, f"{module} reaches {sorted(reach - REFERENCE_MAY_REACH)}"
     assert not [m for m in reach for e in ENGINE if m == e or m.startswith(e + ".")]
 
 

@@ -1,4 +1,4 @@
-"""The independent reference (planning/reference.py): its integrator against the engine on the same
+"""The independent reference (planning/reference/): its integrator against the engine on the same
 commands, its convergence under refinement, its exact final stop, its answer re-simulated by the
 engine, and the one definition of the gap (planning/gap.py)."""
 

@@ -1,4 +1,4 @@
-"""The independent reference under the driveability rule (planning/reference.py, ``rule=``): its run
+"""The independent reference under the driveability rule (planning/reference/, ``rule=``): its run
 meets the rule (on its own integrator and re-simulated by the engine), costs at least the free
 reference up to the grid error while changing kind far less often, binds its price per change
 when the rule is tight, and carries its error estimate by refinement; the gap of a driveable
@@ -18,15 +18,9 @@ from train_advisory.planning.drive_rule import DriveabilityRule, check_rule
 from train_advisory.planning.gap import certify, certify_references
 from train_advisory.planning.minimum_time import minimum_time_run
 from train_advisory.planning.problem import JourneyProblem
-from train_advisory.planning.reference import (
-    GRIDS,
-    UNREACHABLE,
-    Discretised,
-    ReferenceProblem,
-    phase_minimum_segments,
-    simulate_command,
-    solve_reference,
-)
+from train_advisory.planning.reference import GRIDS, ReferenceProblem, simulate_command, solve_reference
+from train_advisory.planning.reference.integrator import Discretised
+from train_advisory.planning.reference.rule_dp import UNREACHABLE, phase_minimum_segments
 from train_advisory.sim.simulator import Simulator
 
 TTO = bundled.config_dir() / "ttobench"

@@ -57,7 +57,7 @@ class OptimizerSettings:
     phase_iterations: int = 150         # CMA-ES iterations of that search
     phase_restarts: int = 1             # searches from each start (other seeds)
     # a start for that search: the independent reference's DP under the same rule, on this grid
-    # ("coarse", "medium", "fine"; planning/reference.py); None: no such start
+    # ("coarse", "medium", "fine"; planning/reference/problem.py); None: no such start
     reference_start: str | None = None
 
     @staticmethod
@@ -206,7 +206,7 @@ def optimize(problem: JourneyProblem, settings: OptimizerSettings, *, executor=N
         return free_budget_s is not None and time.perf_counter() - t_start > free_budget_s
 
     # A fresh plan under a driveability rule first searches the phases of the reference DP's run
-    # under the same rule (planning/reference.py, `reference_start`): a driveable run near the
+    # under the same rule (planning/reference/, `reference_start`): a driveable run near the
     # optimum, which the phase search refines on the engine. Only when the DP finds no such run,
     # or no feasible driveable command comes of it, do the free phases and their phase search run.
     search_phase = len(settings.phases)   # the phase search's iterations, numbered after the free phases

@@ -35,7 +35,7 @@ from train_advisory.planning.timetable import resolve_running_time, timetable_ru
 from train_advisory.sim.simulator import Simulator, concatenate
 from train_advisory.units import j_to_kwh, mps_to_kmh
 
-REFERENCE_GRIDS = ("coarse", "medium", "fine")   # planning/reference.py GRIDS
+REFERENCE_GRIDS = ("coarse", "medium", "fine")   # planning/reference/problem.py GRIDS
 # the options that name a journey (argparse dest -> the flag as typed)
 JOURNEY_FLAGS = {"origin": "--from", "destination": "--to", "running_time": "--running-time", "margin": "--margin",
                  "journey": "--journey"}
