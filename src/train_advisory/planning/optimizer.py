@@ -65,7 +65,7 @@ class OptimizerSettings:
     phase_iterations: int = 150         # CMA-ES iterations of that search
     phase_restarts: int = 1             # searches from each start (other seeds)
     # a start for that search: the independent reference's DP under the same rule, on this grid
-    # ("coarse", "medium", "fine"; planning/reference.py); None: no such start
+    # ("coarse", "medium", "fine"; planning/reference/problem.py); None: no such start
     reference_start: str | None = None
 
     @staticmethod
@@ -280,7 +280,7 @@ def _phase_search(run: _Run, u_from: np.ndarray, *, extra_starts: tuple[np.ndarr
 
 
 def _search_from_reference(run: _Run) -> bool:
-    """The phase search from the reference DP's run under the rule (planning/reference.py,
+    """The phase search from the reference DP's run under the rule (planning/reference/,
     ``reference_start``): a driveable run near the optimum, which the phase search refines on the
     engine. True when it found a feasible driveable command, then the run's best."""
     for grid_name, u_ref in _reference_start(run.problem, run.settings):
