@@ -92,8 +92,9 @@ def optimize(tmp_path, *args):
     settings.write_text(yaml.safe_dump(FAST_SETTINGS))
     out = tmp_path / "out"
     code = main(["optimize", *map(str, args), "--settings", str(settings), "--out", str(out)])
-    assert code in (0, 1)   # 1: a plan that misses a tolerance is still written
-    return json.loads((out / "plan.json").read_text()), out / "plan.csv"
+    doc = json.loads((out / "plan.json").read_text())
+    assert code == (0 if doc["totals"]["feasible"] else 1)   # 1: a plan that misses a tolerance is still written
+    return doc, out / "plan.csv"
 
 
 def check_plan_csv(doc, path):

@@ -45,8 +45,8 @@ def test_the_measured_journey_is_what_the_run_drove():
 def test_optimize_against_every_bundled_run(tmp_path, quick_settings, bag, capsys):
     out = tmp_path / "out"
     code = cli_main(["optimize", "--against", str(bag), "--settings", str(quick_settings), "--out", str(out)])
-    assert code in (0, 1), capsys.readouterr().err
     doc = json.loads((out / "plan.json").read_text())
+    assert code == (0 if doc["totals"]["feasible"] else 1), capsys.readouterr().err
     t = doc["totals"]
     mj = measured_journey(read_run(bag))
     assert t["measured_run"] == bag.name

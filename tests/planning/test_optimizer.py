@@ -8,19 +8,16 @@ import pytest
 
 from train_advisory.errors import InputError
 from train_advisory.io import resources as bundled
-from train_advisory.io.ttobench import load_ttobench_track, load_ttobench_train
 from train_advisory.onboard.replan import PlanStatus, _warm_start, catch_up_start, ongoing_phase, replan
 from train_advisory.planning.drive_rule import DriveabilityRule, check_rule
 from train_advisory.planning.feasible_start import feasible_start
 from train_advisory.planning.gap import gap_pct
-from train_advisory.planning.minimum_time import minimum_time_run
 from train_advisory.planning.optimizer import OptimizerSettings, SearchStage, optimize
 from train_advisory.planning.phases import DrivePhase, assess, phases_of
 from train_advisory.planning.plan import Plan
 from train_advisory.planning.problem import JourneyProblem
 from train_advisory.planning.reference import GRIDS, solve_reference
 from train_advisory.planning.timetable import timetable_run
-from train_advisory.sim.simulator import Simulator
 
 SETTINGS = OptimizerSettings.load(bundled.config_dir() / "optimizer.yaml")
 TTO = bundled.config_dir() / "ttobench"
@@ -49,14 +46,6 @@ def test_default_journey_plan_saves_energy_over_the_baseline(default_plan, bundl
     base = timetable_run(bundled["sim"], problem.start_m, problem.destination_m, problem.running_time_s)
     assert result.energy_kwh < 0.95 * base.trajectory.net_energy_j / 3.6e6
     assert result.energy_kwh < result.start_energy_kwh
-
-
-@pytest.fixture(scope="module")
-def small_journey():
-    line = load_ttobench_track(TTO / "tracks" / "CH_StGallen_Wil.json")
-    sim = Simulator(line, load_ttobench_train(TTO / "trains" / "CH_Stadler_FLIRT_TPF.json"))
-    t_min = minimum_time_run(sim, 0.0, 15_000.0).running_time_s
-    return JourneyProblem(sim, 0.0, 15_000.0, 1.1 * t_min)
 
 
 GAP_PCT = 1.0  # stated gap of CMA-ES to the DP reference on the small journey

@@ -12,7 +12,6 @@ from factories import flat_line, simple_train
 
 from train_advisory.app.cli import main
 from train_advisory.io import resources as bundled
-from train_advisory.io.ttobench import load_ttobench_track, load_ttobench_train
 from train_advisory.model.line import Direction, Tunnel
 from train_advisory.model.train import TunnelResistance
 from train_advisory.model.wind import WindProfile
@@ -109,14 +108,6 @@ def test_the_reference_integrator_converges_at_fourth_order(bundled):
 
 
 @pytest.fixture(scope="module")
-def small_journey():
-    line = load_ttobench_track(TTO / "tracks" / "CH_StGallen_Wil.json")
-    sim = Simulator(line, load_ttobench_train(TTO / "trains" / "CH_Stadler_FLIRT_TPF.json"))
-    t_min = minimum_time_run(sim, 0.0, 15_000.0).running_time_s
-    return JourneyProblem(sim, 0.0, 15_000.0, 1.1 * t_min)
-
-
-@pytest.fixture(scope="module")
 def small_refinement(small_journey):
     return {name: solve_reference(small_journey, GRIDS[name]) for name in ("coarse", "medium", "fine")}
 
@@ -188,8 +179,8 @@ def test_optimize_reports_the_gap_by_its_one_definition(tmp_path):
     out = tmp_path / "out"
     code = main(["optimize", "--from", "0", "--to", "20000", "--margin", "10", "--reference", "coarse",
                  "--settings", str(settings), "--out", str(out)])
-    assert code in (0, 1)
     doc = json.loads((out / "plan.json").read_text())
+    assert code == (0 if doc["totals"]["feasible"] else 1)   # the exit status says whether the plan met its tolerances
     t = doc["totals"]
     scheduled = doc["scheduled_arrival_s"] - doc["start_time_s"]
     assert t["gap_pct"] == pytest.approx(100 * (t["energy_kwh"] / t["reference_energy_kwh"] - 1), abs=2e-3)

@@ -13,10 +13,8 @@ from factories import flat_line, simple_train
 
 from train_advisory.app.cli import main
 from train_advisory.io import resources as bundled
-from train_advisory.io.ttobench import load_ttobench_track, load_ttobench_train
 from train_advisory.planning.drive_rule import DriveabilityRule, check_rule
 from train_advisory.planning.gap import certify, certify_references
-from train_advisory.planning.minimum_time import minimum_time_run
 from train_advisory.planning.problem import JourneyProblem
 from train_advisory.planning.reference import GRIDS, ReferenceProblem, simulate_command, solve_reference
 from train_advisory.planning.reference.integrator import Discretised
@@ -25,15 +23,6 @@ from train_advisory.sim.simulator import Simulator
 
 TTO = bundled.config_dir() / "ttobench"
 RULE = DriveabilityRule()
-
-
-@pytest.fixture(scope="module")
-def small_journey():
-    """St. Gallen - 15 km (FLIRT) at 10 % above its minimum time (tests/planning/test_reference.py)."""
-    line = load_ttobench_track(TTO / "tracks" / "CH_StGallen_Wil.json")
-    sim = Simulator(line, load_ttobench_train(TTO / "trains" / "CH_Stadler_FLIRT_TPF.json"))
-    t_min = minimum_time_run(sim, 0.0, 15_000.0).running_time_s
-    return JourneyProblem(sim, 0.0, 15_000.0, 1.1 * t_min)
 
 
 @pytest.fixture(scope="module")
@@ -144,8 +133,8 @@ def test_optimize_reports_the_gap_to_the_reference_under_the_plans_rule(tmp_path
     out = tmp_path / "out"
     code = main(["optimize", "--from", "0", "--to", "20000", "--margin", "10", "--reference", "coarse",
                  "--settings", str(settings), "--out", str(out)])
-    assert code in (0, 1)
     t = json.loads((out / "plan.json").read_text())["totals"]
+    assert code == (0 if t["feasible"] else 1)   # the exit status says whether the plan met its tolerances
     assert t["reference_rule"] == {"min_phase_s": 10.0, "max_short_share": 0.1, "max_changes_per_min": 1.0}
     assert t["reference_driveable"] and t["reference_engine_driveable"] and t["reference_engine_feasible"]
     assert t["reference_changes_per_min"] <= 1.0 and t["reference_short_phase_share"] <= 0.1
