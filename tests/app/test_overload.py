@@ -1,4 +1,4 @@
-"""An overloaded computer (issue #25, item 5): with every core saturated by other processes for the
+"""An overloaded computer: with every core saturated by other processes for the
 whole demo, the train still arrives on time (within 10 s), at the stop (within 15 m) and never over
 the limit, and a replan that misses its budget keeps the last plan.
 

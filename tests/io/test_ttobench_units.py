@@ -1,4 +1,4 @@
-"""All of TTOBench (issue #14, item 4): every vendored TTOBench v1.5 file loads; the same train,
+"""All of TTOBench: every vendored TTOBench v1.5 file loads; the same train,
 track and journey written in any of the units TTOBench's validators accept load to the same SI
 model; the optional fields take TTOBench's defaults; ETCS braking data is checked and reported as
 ignored; a unit, a missing field or a value TTOBench would refuse is an InputError naming the file

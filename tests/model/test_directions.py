@@ -1,4 +1,4 @@
-"""Both directions (#14 item 1): a journey towards decreasing chainage runs on the line as
+"""Both directions: a journey towards decreasing chainage runs on the line as
 travelled (mirrored); forward and return runs over a symmetric line agree; a return run over
 the bundled line stops where it should, never over the limit; positions come back as chainage."""
 

@@ -1,4 +1,4 @@
-"""Temporary speed restrictions (#14 item 2): in journey files and on the command line, in the
+"""Temporary speed restrictions: in journey files and on the command line, in the
 line's chainage; the limit is the lower one wherever a restriction applies, for the whole train,
 in both directions."""
 

@@ -22,7 +22,7 @@ from train_advisory.planning.reference import GRIDS, GridSettings, ReferenceProb
 from train_advisory.sim.simulator import Simulator
 
 TTO = bundled.config_dir() / "ttobench"
-ENERGY_PCT = 0.1    # the agreement on the same command: energy within 0.1 %,
+ENERGY_PCT = 0.1    # the agreement required on the same command: energy within 0.1 %,
 TIME_S = 0.5        # time within 0.5 s
 
 

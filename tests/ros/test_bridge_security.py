@@ -48,7 +48,7 @@ def stop(proc: subprocess.Popen) -> str:
 @pytest.fixture(scope="module")
 def bridge(module_ros_domain):
     port = free_port()
-    # max_messages_per_s:=200 is an integer for a float parameter: accepted (issue item 7)
+    # max_messages_per_s:=200 is an integer for a float parameter: accepted
     proc = start(port, module_ros_domain, "max_messages_per_s:=200", "allowed_origins:=['http://dash.example:8080']",
                  "diagnostics_period_s:=0.5")
     probe = Probe(module_ros_domain)

@@ -1,4 +1,4 @@
-"""Foxglove and Lichtblick (issue 14 item 5): the Foxglove WebSocket endpoint, and what their
+"""Foxglove and Lichtblick: the Foxglove WebSocket endpoint, and what their
 rosbridge player needs from the rosbridge endpoint (``/rosapi/topics_and_raw_types``, CBOR).
 
 Real processes on 127.0.0.1 (the Foxglove node and the bridge), real DDS on loopback to a

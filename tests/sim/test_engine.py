@@ -53,7 +53,7 @@ def test_fourth_order_through_switches_and_gradient_changes():
             if errors[k + 1, q] > 10 * floor[q]:
                 # fourth order: about 16x per halving (at least 9x allowed for the step mix)
                 assert errors[k, q] / errors[k + 1, q] > 9.0, (q, errors[:, q])
-    # and dt = 0.5 s against 1/32 s: the acceptance
+    # and dt = 0.5 s against 1/32 s: the engine's acceptance
     assert errors[-1, 0] < 0.5 and errors[-1, 1] < 0.05 and errors[-1, 2] < 2e-4 * ref[2]
 
 

@@ -260,7 +260,7 @@ def test_model_effects_act_in_the_kernel():
 
 @pytest.mark.parametrize("back", [False, True])
 def test_the_wind_offset_is_a_wind_along_the_chainage_like_a_wind_file(back):
-    """``wind_offset_mps`` is a constant wind along increasing chainage (#12 item 6): a tailwind for
+    """``wind_offset_mps`` is a constant wind along increasing chainage: a tailwind for
     a train running towards increasing chainage, a headwind for one running back — the same run as
     with a constant forecast of that wind, in either direction."""
     from train_advisory.model.line import Direction
