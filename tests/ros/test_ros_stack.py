@@ -468,7 +468,7 @@ def test_the_wind_node_publishes_the_forecast_of_a_bag_latched(ros_domain):
 
 
 def test_a_nan_journey_during_a_running_stack_is_rejected_and_the_train_keeps_its_plan(ros_domain, tmp_path):
-    """The issue's bad journey (``origin_m`` NaN, arrival Infinity) on /journey while the train
+    """A bad journey (``origin_m`` NaN, arrival Infinity) on /journey while the train
     runs: rejected, counted and noticed in /diagnostics; the plan and the advice go on. The
     journey is latched: a restarted replanner gets it again and rejects it again."""
     from train_advisory_msgs.msg import AdvisoryPlan, Journey
