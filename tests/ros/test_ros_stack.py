@@ -371,11 +371,17 @@ def test_a_bundled_measured_run_replayed_through_the_nodes_gets_plans_and_advice
                                 and advice[-1].consumed_energy_j > 0.0, 60)
     finally:
         probe.close()
-        for proc in (player, replanner):
+        logs = {}
+        for name, proc in (("player", player), ("replanner", replanner)):
             if proc is not None:
                 proc.send_signal(signal.SIGINT)
-                proc.communicate(timeout=30)
+                logs[name] = proc.communicate(timeout=30)[0]
     first = next(p for p in plans if p.status == AdvisoryPlan.STATUS_OK)
+    # the bag's forecast and its first states reach the replanner in either order: its first plan
+    # is made with the wind if the forecast came first, calm otherwise (the next replan has it)
+    log = logs["replanner"]
+    first_line = log.index(f"plan {first.plan_id}")
+    with_wind = "wind forecast received" in log[:first_line]
     assert first.journey_id == run.run_id and first.destination_m == pytest.approx(run.arrival_m)
     assert first.scheduled_arrival_time_s == pytest.approx(arrival_s)
     # planned from the state the replanner had then: the bag runs on while the first plan is made
@@ -383,13 +389,15 @@ def test_a_bundled_measured_run_replayed_through_the_nodes_gets_plans_and_advice
     assert 0.0 <= t_plan < 120.0 and run.departure_m - 5.0 <= first.planned_from_position_m < run.departure_m + 5000.0
     v_plan = float(np.interp(t_plan, run.state_t_s, run.speed_mps))
     s_plan = first.planned_from_position_m
-    direct = replan(JourneyProblem(Simulator(line, train, run.wind), s_plan, run.arrival_m, arrival_s,
+    direct = replan(JourneyProblem(Simulator(line, train, run.wind if with_wind else None), s_plan, run.arrival_m,
+                                   arrival_s,
                                    start_speed_mps=v_plan, start_time_s=first.planned_from_time_s,
                                    segment_origin_m=run.departure_m), None, budget_s=20.0, settings=settings)
     assert direct.status == "ok"
     assert first.max_overspeed_mps <= 0.5 / 3.6
     assert abs(first.arrival_time_error_s) <= 10.0
-    assert first.predicted_energy_j == pytest.approx(direct.plan.energy_j, rel=0.03)
+    assert first.predicted_energy_j == pytest.approx(direct.plan.energy_j, rel=0.03), \
+        (with_wind, first.replan_wall_s, t_plan, v_plan)
     moving = [a for a in advice if a.speed_mps > 1.0 and a.plan_id]
     assert moving and all(-1.0 <= a.u <= 1.0 and math.isfinite(a.time_ahead_s) for a in moving)
     assert all(a.target_speed_mps > 0.0 for a in moving)
