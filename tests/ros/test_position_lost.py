@@ -13,7 +13,6 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import QoSProfile  # noqa: E402
 from ros_support import BIN, PARAMS, Probe, env_for, start_bridge  # noqa: E402
@@ -33,16 +32,12 @@ CLOCK_START_S = 1000.0
 DEPARTURE_S = 100_000.0      # the train waits at the origin: its first plan departs then (feasible)
 
 
-class ClockSource:
+class ClockSource(Probe):
     """/clock from its own context and node, advancing CLOCK_STEP_S every CLOCK_PERIOD_S of wall
     time in its own thread, whatever the rest of the test does."""
 
     def __init__(self, domain: int, start_s: float):
-        self.ctx = rclpy.context.Context()
-        rclpy.init(context=self.ctx, domain_id=domain)
-        self.node = rclpy.create_node("test_clock", context=self.ctx)
-        self.executor = SingleThreadedExecutor(context=self.ctx)
-        self.executor.add_node(self.node)
+        super().__init__(domain, "test_clock")
         self.now_s = start_s
         pub = self.node.create_publisher(Clock, "/clock", QoSProfile(depth=10))
 
@@ -62,9 +57,7 @@ class ClockSource:
     def close(self):
         self.stop.set()
         self.thread.join(timeout=5)
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.ctx)
+        super().close()
 
 
 def replanner_status(msg: DiagnosticArray):
