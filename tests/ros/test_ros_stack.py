@@ -378,10 +378,14 @@ def test_a_bundled_measured_run_replayed_through_the_nodes_gets_plans_and_advice
                 logs[name] = proc.communicate(timeout=30)[0]
     first = next(p for p in plans if p.status == AdvisoryPlan.STATUS_OK)
     # the bag's forecast and its first states reach the replanner in either order: its first plan
-    # is made with the wind if the forecast came first, calm otherwise (the next replan has it)
-    log = logs["replanner"]
-    first_line = log.index(f"plan {first.plan_id}")
-    with_wind = "wind forecast received" in log[:first_line]
+    # is made with the wind if the forecast came before the replan began, calm otherwise (the next
+    # replan has it). A log line's stamp is when it was written: the plan's when the replan ended.
+    def stamp_of(text: str) -> float:
+        line = next(x for x in logs["replanner"].splitlines() if text in x)
+        return float(re.search(r"\[(\d+\.\d+)\]", line).group(1))
+
+    began = stamp_of(f"plan {first.plan_id}") - first.replan_wall_s
+    with_wind = "wind forecast received" in logs["replanner"] and stamp_of("wind forecast received") < began
     assert first.journey_id == run.run_id and first.destination_m == pytest.approx(run.arrival_m)
     assert first.scheduled_arrival_time_s == pytest.approx(arrival_s)
     # planned from the state the replanner had then: the bag runs on while the first plan is made
