@@ -26,6 +26,7 @@ from train_advisory.planning.minimum_time import minimum_time_run
 from train_advisory.planning.optimizer import OptimizerSettings, SearchStage, optimize
 from train_advisory.planning.plan import Plan
 from train_advisory.planning.problem import JourneyProblem
+from train_advisory.sim.simulator import Trajectory
 
 # a short search around the warm start: the previous plan is already near the optimum, and
 # driveable: its phase switching points and levels are what is searched (no free CMA-ES stages,
@@ -36,6 +37,8 @@ FREE_REPLAN_STAGES = (SearchStage(10, 0.03, False, 60), SearchStage(2, 0.015, Tr
 
 
 PUNCTUALITY_MISSED = "the plan misses a punctuality tolerance"   # a degraded result's reason
+# the share of a replan's budget the warm search may take (the rest: building and checking the plan)
+SEARCH_SHARE = 0.85
 
 
 class PlanStatus(StrEnum):
@@ -69,6 +72,26 @@ class OngoingPhase(NamedTuple):
     elapsed_s: float    # how long it has been driven
 
 
+class ContinuationRun(NamedTuple):
+    u: np.ndarray              # the command as run (its stop adapted)
+    trajectory: Trajectory
+
+
+def continuation_run(problem: JourneyProblem, u: np.ndarray) -> ContinuationRun:
+    """The previous plan's continuation ``u`` as the driver goes on with it: its stop moved to the
+    destination over the last segments (as every planned run's is: from another state the plan's
+    own stop lands metres off), run until the schedule's tolerance is up (a continuation a second
+    or two late is still on time)."""
+    limit = problem.arrival_time_s + problem.tolerances.arrival_time_s
+    batch = problem.sim.run_batch(np.asarray(u, dtype=float)[None, :], segment_start_m=problem.segment_start_m,
+                                  segment_length_m=problem.segment_length_m, start_m=problem.start_m,
+                                  start_speed_mps=problem.start_speed_mps, start_time_s=problem.start_time_s,
+                                  time_limit_s=limit, stop_at_m=problem.destination_m,
+                                  adapt_segments=problem.adapt_segments)
+    adapted = batch.commands[0].copy()
+    return ContinuationRun(adapted, problem.simulate(adapted, time_limit_s=limit))
+
+
 def ongoing_phase(previous: Plan, position_m: float) -> OngoingPhase | None:
     """The previous plan's phase at ``position_m`` and how long it has been driven there (its
     planned time at the position less its planned start): the phase the driver is in when a
@@ -90,7 +113,7 @@ def replan(problem: JourneyProblem, previous: Plan | None = None, *, budget_s: f
     t0 = time.perf_counter()
     tol = problem.tolerances
     evaluations = 0
-    u_best, warm = None, False
+    u_best, warm, kept, kept_u = None, False, None, None
     ongoing = ongoing_phase(previous, problem.start_m) if previous is not None else None
     if ongoing is not None and settings.driveability is not None:
         settings = dataclasses.replace(settings, driveability=settings.driveability.continuing(*ongoing))
@@ -101,18 +124,21 @@ def replan(problem: JourneyProblem, previous: Plan | None = None, *, budget_s: f
 
     continuation = _warm_start(problem, previous) if previous is not None else None
     if continuation is not None:
-        # the previous plan from here; if the train drifted, the augmented Lagrangian pulls it back
-        result = optimize(problem, budgeted(0.7 * budget_s), executor=executor, start_u=continuation)
-        evaluations += result.evaluations
-        kept = problem.simulate(continuation)
+        # the previous plan from here, judged first (one run): on time within the schedule's
+        # tolerance, it is the plan the search must beat, and the search gets what is left of the
+        # budget; if the train drifted, the augmented Lagrangian pulls it back
+        kept_u, kept = continuation_run(problem, continuation)
         kept_on_time = problem.trajectory_residuals(kept).feasible
+        result = optimize(problem, budgeted(SEARCH_SHARE * budget_s - (time.perf_counter() - t0)),
+                          executor=executor, start_u=kept_u)
+        evaluations += result.evaluations
         if kept_on_time and (not result.residuals.feasible or previous_is_better(
                 kept.net_energy_j, kept.arrival_time_s if kept.status == "stopped" else math.inf,
                 result.trajectory.net_energy_j, problem.aim_arrival_s)):
             # the plan the driver follows is still on time (within the schedule's tolerance, if not
             # the reserve) and the search found nothing better in its time (a loaded computer), or
             # something worse (a phase merged under the rule): it goes on
-            u_best, warm = continuation, True
+            u_best, warm = kept_u, True
         elif result.residuals.feasible:
             u_best, warm = result.u, True
     if u_best is None:
@@ -141,7 +167,7 @@ def replan(problem: JourneyProblem, previous: Plan | None = None, *, budget_s: f
             evaluations += result.evaluations
             if result.residuals.feasible:
                 u_best = result.u
-    plan = Plan.from_command(problem, u_best)
+    plan = Plan.from_command(problem, u_best, kept if u_best is kept_u else None)
     wall = time.perf_counter() - t0
     if plan.residuals.max_overspeed_mps > tol.overspeed_mps:
         return ReplanResult(PlanStatus.DEGRADED, None, "the replanned command exceeds the speed limit; not returned",

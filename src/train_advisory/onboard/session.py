@@ -254,6 +254,12 @@ class ReplanSession:
         with self._lock:
             return self._energy_j
 
+    @property
+    def last_replan_wall_s(self) -> float:
+        """How long the latest replan took (wall-clock s; 0 before the first)."""
+        with self._lock:
+            return self._last_replan_wall_s
+
     def replan_count(self, status: PlanStatus) -> int:
         """Replans that returned ``status`` (whether their plan was installed or not)."""
         with self._lock:

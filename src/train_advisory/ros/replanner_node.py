@@ -109,7 +109,8 @@ PARAMS = {
     "stale_after_s": ParameterSpec(3.0, "train state older than this (clock s) is stale", low=0.05),
     "time_reserve_s": ParameterSpec(3.0, "plans aim to arrive this early (at most 5 % of the running time left), s; "
                                          "under the arrival tolerance (5 s)", low=0.0, high=4.9),
-    "advice_period_s": ParameterSpec(0.5, "advice publication period, clock s", low=0.01, high=60.0),
+    "advice_period_s": ParameterSpec(0.5, "replan decisions this often, and the advice when no train state comes "
+                                          "(it follows each state), clock s", low=0.01, high=60.0),
     "settings_file": ParameterSpec("", "optimiser settings of the first plan (default config/optimizer.yaml)",
                                    check=_file_exists),
     "clock_jump_back_s": ParameterSpec(1.0, "the clock stepping back by more is a clock fault, s", low=0.01,
@@ -197,6 +198,8 @@ class ReplannerNode(Node):
         self.create_timer(1.0, self.publish_diagnostics, callback_group=timers, clock=wall)
         self.turns = 0
         self.last_wind: WindProfile | None = None
+        self.advised_on_state = False   # an advice followed a state since the last tick
+        self.turn_waiting: Journey | None = None   # a journey the other way, taken once the train has arrived
         self.get_logger().info(f"replanning {journey.journey_id}: {route.origin_chainage_m:g} -> "
                                f"{route.destination_chainage_m:g} m, arrival at {target.arrival_s:g} s")
         # the worker's first job, once the node is whole: load (or compile) the engine; until it is
@@ -219,6 +222,14 @@ class ReplannerNode(Node):
                                              clock_s=self.now_s())
         if not verdict.accepted:
             self.get_logger().warning(f"rejected {TOPIC_STATE}: {verdict.reason}", throttle_duration_sec=2.0)
+            return
+        # the advice follows each state (no timer between them); the tick advises only when states stop
+        self.publish_advice(self.now_s())
+        self.advised_on_state = True
+        waiting = self.turn_waiting
+        if waiting is not None and leg is self.leg and leg.session.arrived():
+            self.turn_waiting = None
+            self.turn(waiting)
 
     def on_energy(self, msg: EnergyMeter):
         self.session.receive_energy(msg.consumed_j, msg.regenerated_j)
@@ -233,10 +244,14 @@ class ReplannerNode(Node):
 
     def on_journey(self, msg: Journey):
         if wrong_direction(msg, self.chainage) and self.session.arrived():
+            self.turn_waiting = None
             self.turn(msg)
             return
         before = self.session.pending_journey
         why = wrong_direction(msg, self.chainage)
+        # a journey the other way is taken once the train has arrived: its last states may still
+        # be on their way (the simulated train publishes the next journey as it stops)
+        self.turn_waiting = msg if why else None
         try:
             target = None if why else journey_target(msg, self.chainage)
         except InputError as exc:
@@ -348,8 +363,11 @@ class ReplannerNode(Node):
         leg = self.leg
         decision = leg.session.next_replan(now, busy=self.job is not None and not self.job.done())
         if decision.request is not None:
-            self.job = self.pool.submit(self.replan_job, leg, decision.request)
-        self.publish_advice(now)
+            # with the meter now, the log says what the journey will have cost in all
+            self.job = self.pool.submit(self.replan_job, leg, decision.request, leg.session.consumed_energy_j)
+        if not self.advised_on_state:   # no state since the last tick: the advice says how old it is
+            self.publish_advice(now)
+        self.advised_on_state = False
 
     def tick_until_planned(self):
         # on the wall clock while there is no plan, or a new journey waits for its first plan:
@@ -357,7 +375,7 @@ class ReplannerNode(Node):
         if not self.session.has_plan or self.session.pending_journey is not None:
             self.tick()
 
-    def replan_job(self, leg: Leg, request: ReplanRequest):
+    def replan_job(self, leg: Leg, request: ReplanRequest, used_j: float = 0.0):
         outcome = leg.session.run_replan(request)
         if leg is not self.leg:
             return   # the train turned meanwhile: that leg's plans are no longer published
@@ -368,7 +386,8 @@ class ReplannerNode(Node):
                 self.get_logger().info(
                     f"plan {outcome.plan_id} ({request.reason}, {outcome.status}{why}): from "
                     f"{leg.chainage.chainage_m(plan.origin_m):.0f} m at {plan.start_time_s:.1f} s, "
-                    f"{j_to_kwh(plan.energy_j):.1f} kWh to the stop")
+                    f"{j_to_kwh(plan.energy_j):.1f} kWh to the stop (about {j_to_kwh(used_j + plan.energy_j):.1f} "
+                    f"kWh the journey), in {leg.session.last_replan_wall_s:.2f} s")
             self.publish_plan()
             self.publish_advice(self.now_s())
         elif outcome.kind is ReplanOutcomeKind.DEGRADED:   # no more often than the installed plans' lines

@@ -44,7 +44,7 @@ from train_advisory.ros.common import (
     to_stamp,
 )
 from train_advisory.sim import kernel
-from train_advisory.sim.driver import AdviceFollower
+from train_advisory.sim.driver import AdviceFollower, ShownPlan
 from train_advisory.sim.simulator import Simulator
 from train_advisory.units import j_to_kwh
 
@@ -58,7 +58,8 @@ PARAMS = {
     "dt_s": ParameterSpec(0.5, "integration step, simulated s", low=0.01, high=2.0),
     "state_every_steps": ParameterSpec(1, "publish /train/state every N steps"),
     "energy_period_s": ParameterSpec(1.0, "publish /train/energy every this many simulated s", low=0.1),
-    "advice_timeout_s": ParameterSpec(5.0, "coast when the last advice is older (simulated s)", low=0.1),
+    "advice_timeout_s": ParameterSpec(1.5, "drive by the plan shown (or coast, without one) when the last advice is "
+                                           "older (simulated s)", low=0.1),
     "speed_gain_per_mps": ParameterSpec(0.1, "driver: u = advised u + gain (target speed - speed, outside the "
                                              "band)", low=0.0, high=10.0),
     "reaction_delay_s": ParameterSpec(0.0, "driver: acts on an advice this long after it is shown, simulated s "
@@ -159,9 +160,21 @@ class SimulatedTrainNode(Node):
         self.max_over = 0.0
         self.planned_energy_j = math.nan
         self.start_wall = time.monotonic()
+        self.shown_plan: ShownPlan | None = None   # the latest plan of this journey (/advisory/plan)
+        self.late_advice_steps = 0   # steps driven by the plan shown, the advice being late
+        self.coasted_steps = 0       # steps coasted with neither a recent advice nor a plan
 
     def on_plan(self, msg: AdvisoryPlan):
         self.plan_journeys[msg.plan_id] = msg.journey_id
+        if msg.journey_id != self.leg.journey.journey_id or not msg.u:
+            return
+        try:   # the display's profile ahead, in run positions, for when the advice is late
+            pos = self.chainage.position_m
+            self.shown_plan = ShownPlan(np.asarray(pos(np.asarray(msg.segment_start_m, dtype=float)), dtype=float),
+                                        np.asarray(pos(np.asarray(msg.segment_end_m, dtype=float)), dtype=float),
+                                        np.asarray(msg.u, dtype=float), np.asarray(msg.planned_speed_mps, dtype=float))
+        except ValueError as exc:
+            self.get_logger().warning(f"{TOPIC_PLAN} {msg.plan_id!r} not shown: {exc}", throttle_duration_sec=5.0)
 
     def on_advice(self, msg: Advice):
         if msg.status in (Advice.STATUS_NONE,) or not math.isfinite(msg.u):
@@ -206,9 +219,17 @@ class SimulatedTrainNode(Node):
             self.publish()
             return
         # a driver follows the advised command a reaction time late, correcting towards the advised
-        # speed when off it by more than the band; coasts when the advice stops
+        # speed when off it by more than the band; when the advice is late, the plan on the display
+        # at the train's position; coasts with neither
         u = 0.0
-        if self.t - self.advice_t <= self.p["advice_timeout_s"]:
+        if self.t - self.advice_t > self.p["advice_timeout_s"]:
+            if self.shown_plan is not None:
+                a = self.shown_plan.advice_at(self.t, float(self.x[kernel.I_S]))
+                self.driver.show(a.time_s, a.u, a.target_speed_mps)
+                self.late_advice_steps += 1
+            else:
+                self.coasted_steps += 1
+        if self.t - self.advice_t <= self.p["advice_timeout_s"] or self.shown_plan is not None:
             u = self.driver.command(self.t, float(self.x[kernel.I_V])) or 0.0
         stopping = self.stopping_command()
         if stopping is not None:
@@ -263,6 +284,9 @@ class SimulatedTrainNode(Node):
             "planned_energy_j": self.planned_energy_j if math.isfinite(self.planned_energy_j) else None,
             "driver": {"reaction_delay_s": self.driver.reaction_delay_s, "speed_band_mps": self.driver.speed_band_mps,
                        "speed_gain_per_mps": self.driver.speed_gain_per_mps},
+            # control steps (dt_s each) driven by the plan shown because the advice was late, and
+            # coasted with neither advice nor plan: the closed loop's losses to a late advisor
+            "late_advice_steps": self.late_advice_steps, "coasted_steps": self.coasted_steps,
         }
         wall = time.monotonic() - self.start_wall
         summary["wall_s"] = wall

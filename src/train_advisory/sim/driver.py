@@ -9,6 +9,10 @@ of the speed error outside ``speed_band_mps``. With no delay and no band it is t
 demo is judged with by default (config/nodes.yaml); ``benchmarks/bench_closed_loop.py`` runs the
 closed loop with a person's values too (1 s, 0.5 m/s), against which the plans do not yet keep
 their promise (docs/node-stack.md).
+
+The display shows the plan ahead as well as the advice: when the advice is late (the advisor
+busy), a driver keeps to the plan shown at the train's position (:class:`ShownPlan`) rather than
+stop driving.
 """
 
 from __future__ import annotations
@@ -16,6 +20,8 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+
+import numpy as np
 
 
 @dataclass(frozen=True)
@@ -70,3 +76,26 @@ class AdviceFollower:
     def clear(self) -> None:
         """Forget every advice shown (a new journey)."""
         self._shown.clear()
+
+
+@dataclass(frozen=True)
+class ShownPlan:
+    """The plan on the display, in run positions: each segment's start and end, its command and
+    the planned speed at its start (as ``/advisory/plan`` carries them)."""
+
+    start_m: np.ndarray
+    end_m: np.ndarray
+    u: np.ndarray
+    speed_mps: np.ndarray
+
+    def __post_init__(self):
+        n = len(self.u)
+        if n == 0 or any(len(a) != n for a in (self.start_m, self.end_m, self.speed_mps)):
+            raise ValueError(f"a shown plan needs as many segment starts, ends and speeds as commands ({n} > 0)")
+
+    def advice_at(self, time_s: float, position_m: float) -> ShownAdvice:
+        """What the plan advises at ``position_m``: the command of the segment the train is in and
+        the planned speed there (linear between the segments' starts), as shown at ``time_s``."""
+        k = int(np.clip(np.searchsorted(self.end_m, position_m, side="right"), 0, len(self.u) - 1))
+        target = float(np.interp(position_m, self.start_m, self.speed_mps))
+        return ShownAdvice(time_s, float(np.clip(self.u[k], -1.0, 1.0)), target)
