@@ -50,6 +50,12 @@ def bundled_path(relative: str | Path) -> Path | None:
     return path if path.exists() else None
 
 
+def calibration_report_path() -> Path:
+    """The bundled calibration report of the bundled train (``config/calibration/report.json``:
+    the parameter uncertainty ``optimize --calibration bundled`` reads)."""
+    return config_dir() / "calibration" / "report.json"
+
+
 def _find(kind: str, item_id: str) -> Path:
     path = config_dir() / kind / f"{item_id}.yaml"
     if not path.is_file():
