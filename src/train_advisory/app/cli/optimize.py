@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -28,10 +29,18 @@ from train_advisory.planning import figures
 from train_advisory.planning.executors import make_executor
 from train_advisory.planning.measured import MeasuredJourney, measured_journey
 from train_advisory.planning.multi_stop import assemble, plan_legs
+from train_advisory.planning.on_time import DEFAULT_DRAWS, monte_carlo, optimize_on_time
 from train_advisory.planning.optimizer import OptimizerSettings, optimize
 from train_advisory.planning.plan import Plan, write_plan_csv
 from train_advisory.planning.problem import JourneyProblem
 from train_advisory.planning.timetable import resolve_running_time, timetable_run
+from train_advisory.planning.uncertainty import (
+    MAX_DRAWS,
+    MAX_REACTION_DELAY_S,
+    DriverModel,
+    ParameterUncertainty,
+    draw,
+)
 from train_advisory.sim.simulator import Simulator, concatenate
 from train_advisory.units import j_to_kwh, mps_to_kmh
 
@@ -58,8 +67,38 @@ def add_parser(sub) -> None:
     p.add_argument("--progress", action="store_true", help="show the progress bar even when not on a terminal")
     p.add_argument("--against", metavar="BAG", help="a measured run (rosbag2 folder or MCAP file): plan its journey "
                                                    "on its recorded running time and compare with its meter")
+    p.add_argument("--calibration", metavar="REPORT", help="calibrate's report.json (or 'bundled': "
+                                                           "config/calibration/report.json, the bundled train's): "
+                                                           "a Monte Carlo of the plan under its parameter "
+                                                           "uncertainty and a driver gives on_time_probability")
+    p.add_argument("--on-time-probability", type=float, metavar="P",
+                   help="the least-energy plan on time with probability >= P (0 < P < 1) in that Monte Carlo, "
+                        "by the time reserve; needs --calibration")
+    p.add_argument("--on-time-draws", type=int, default=DEFAULT_DRAWS,
+                   help=f"draws of the Monte Carlo (default {DEFAULT_DRAWS})")
+    p.add_argument("--reaction-delay", type=float, default=DriverModel().reaction_delay_s,
+                   help="the driver's mean reaction delay, s (each draw's uniform on [0, 2x]; default 1)")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=run)
+
+
+def _uncertainty(args) -> ParameterUncertainty | None:
+    """The parameter uncertainty ``--calibration`` names (None without it), after the checks of
+    the on-time options."""
+    p = args.on_time_probability
+    if p is not None:
+        if not (math.isfinite(p) and 0.0 < p < 1.0):
+            raise InputError("--on-time-probability", None, f"must be within (0, 1), got {p:g}")
+        if args.calibration is None:
+            raise InputError("--on-time-probability", None, "needs --calibration REPORT (the parameter uncertainty "
+                                                            "to draw from)")
+    if args.calibration is None:
+        return None
+    check_option("--reaction-delay", args.reaction_delay, 0.0, MAX_REACTION_DELAY_S, "s")
+    if not 1 <= args.on_time_draws <= MAX_DRAWS:
+        raise InputError("--on-time-draws", None, f"must be from 1 to {MAX_DRAWS}, got {args.on_time_draws}")
+    path = resources.calibration_report_path() if args.calibration == "bundled" else Path(args.calibration)
+    return ParameterUncertainty.load(path)
 
 
 def _settings(args) -> OptimizerSettings:
@@ -79,6 +118,9 @@ def run(args) -> int:
 
 def _run_legs(args) -> int:
     """A TTOBench journey (stops with windows, timing points): planned leg by leg."""
+    if args.calibration is not None or args.on_time_probability is not None:
+        raise InputError("--calibration" if args.calibration is not None else "--on-time-probability", None,
+                         "not available for a TTOBench journey (planned leg by leg)")
     journey = load_ttobench_journey(args.journey)
     if args.line:
         line = load_line_file(args.line)
@@ -197,6 +239,7 @@ def _run(args) -> int:
     settings = _settings(args)
     if args.seed is not None:
         settings = dataclasses.replace(settings, seed=args.seed)
+    uncertainty = _uncertainty(args)
     problem = JourneyProblem(sim, origin, destination, running_time, segment_length_m=args.segment_length)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -214,11 +257,25 @@ def _run(args) -> int:
         where = f"stage {rec.stage + 1}/{len(settings.stages)}" if rec.stage < len(settings.stages) else "phase search"
         bar.update(min(count["n"], total_iterations), f"{where} best {best}")
 
+    on_time = None
     try:
         result = optimize(problem, settings, executor=executor, progress=progress)
+        if uncertainty is not None:
+            draws = draw(uncertainty, sim.train, args.on_time_draws, seed=settings.seed,
+                         driver=DriverModel(reaction_delay_s=args.reaction_delay))
+            if args.on_time_probability is not None:
+                on_time = optimize_on_time(problem, settings, draws, args.on_time_probability, executor=executor,
+                                           deterministic=result)
+            else:
+                mc = monte_carlo(problem, result.u, draws, plan_trajectory=result.trajectory)
     finally:
         bar.close()
         executor.close()
+    if on_time is not None:
+        if not on_time.met:
+            raise InputError("--on-time-probability", None, f"{args.on_time_probability:g} cannot be met: "
+                                                            f"{on_time.reason}")
+        problem, result, mc = on_time.problem, on_time.result, on_time.on_time
     plan = Plan.from_command(problem, result.u, result.trajectory)
     baseline = timetable_run(sim, origin, destination, running_time)
     extra = {
@@ -237,6 +294,19 @@ def _run(args) -> int:
         if result.free_energy_kwh is not None:
             extra.update(free_energy_kwh=round(result.free_energy_kwh, 3),
                          driveability_cost_pct=round(result.driveability_cost_pct, 3))
+    if uncertainty is not None:   # the plan's Monte Carlo (docs/optimiser.md, "On time with a known probability")
+        extra.update(on_time_probability=round(mc.on_time_probability, 4), on_time_draws=mc.draws)
+        if on_time is not None:
+            extra.update(on_time_target=args.on_time_probability, time_reserve_s=round(on_time.time_reserve_s, 3),
+                         reserve_cost_kwh=round(on_time.reserve_cost_kwh, 3),
+                         reserve_cost_pct=round(on_time.reserve_cost_pct, 3),
+                         deterministic_energy_kwh=round(on_time.deterministic.energy_kwh, 3),
+                         deterministic_on_time_probability=round(on_time.deterministic_on_time.on_time_probability, 4),
+                         reserve_steps=[{"time_reserve_s": round(st.time_reserve_s, 3),
+                                         "energy_kwh": round(st.energy_kwh, 3),
+                                         "on_time_probability": round(st.on_time_probability, 4)}
+                                        for st in on_time.steps])
+        extra.update({k: v for k, v in mc.summary().items() if k not in extra})
     runs = {"optimised": plan.trajectory, "baseline (timetable driving)": baseline.trajectory}
     if measured is not None:   # the paper's comparison: the plan against the measured driving, same time
         extra.update(measured_run=measured.run.run_id,
@@ -279,6 +349,20 @@ def _run(args) -> int:
                 f"({result.free_energy_kwh:.1f} kWh)") if result.free_energy_kwh is not None else ""
         print(f"phases: {len(d.phases)}, {d.changes_per_min:.2f} changes a minute, {100 * d.short_share:.0f} % "
               f"under the minimum phase -> {'driveable' if d.meets_rule else 'NOT driveable'}{cost}")
+    if uncertainty is not None:
+        q = mc.arrival_error_quantiles_s
+        print(f"on time: {100 * mc.on_time_probability:.1f} % of {mc.draws} draws (arrival error {q.p05:+.1f} to "
+              f"{q.p95:+.1f} s for 90 % of them, {mc.wall_s:.1f} s)" + (
+                  f"; time reserve {on_time.time_reserve_s:.2f} s for {100 * args.on_time_probability:g} %, "
+                  f"{on_time.reserve_cost_kwh:+.2f} kWh ({on_time.reserve_cost_pct:+.2f} %) against the "
+                  f"deterministic plan ({100 * on_time.deterministic_on_time.on_time_probability:.1f} % on time)"
+                  if on_time is not None else ""))
+        far = uncertainty.far_from(sim.train)
+        if far:
+            print("note: the draws are centred on the planning train, which is not the calibrated one: "
+                  + ", ".join(f"{n} {z:+.0f} std" for n, z in far[:3])
+                  + " from the report's values (plan with the calibrated train file for a centre that belongs "
+                    "to the spread)")
     print(f"wrote {out / 'plan.json'}, plan.csv and 3 figures ({result.evaluations} evaluations, "
           f"{result.wall_s:.1f} s)")
     return 0 if r.feasible else 1
