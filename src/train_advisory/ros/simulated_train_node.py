@@ -3,7 +3,11 @@
 It integrates the model (the same RK4 step as the simulator) with the advised ``u`` held over
 each step — applied a reaction time late and corrected, as a driver would, towards the advised
 speed when off it by more than a band (``sim/driver.py``) — and publishes ``/clock``,
-``/train/state`` and ``/train/energy``. It waits at the origin, clock stopped, until the first
+``/train/state`` and ``/train/energy``. The advice is rendered as a display with the train's own
+position renders it: from the plan it names (``/advisory/plan``) at the position the train is at
+now, not the one the replanner advised for (at x10 a busy computer's 100 ms are a second of
+driving); when the advice stops for ``advice_timeout_s``, from the plan shown last (the steps are
+counted in the summary: ``late_advice_steps``). It waits at the origin, clock stopped, until the first
 plan's advice arrives; when it has come to a stand at the destination it writes a JSON summary
 (if asked) and exits. Over the last ``stop_zone_m`` it stops at the platform by sight.
 
@@ -161,6 +165,8 @@ class SimulatedTrainNode(Node):
         self.planned_energy_j = math.nan
         self.start_wall = time.monotonic()
         self.shown_plan: ShownPlan | None = None   # the latest plan of this journey (/advisory/plan)
+        self.shown_plan_id = ""
+        self.advice_plan_id = ""     # the plan the latest advice was given from
         self.late_advice_steps = 0   # steps driven by the plan shown, the advice being late
         self.coasted_steps = 0       # steps coasted with neither a recent advice nor a plan
 
@@ -170,6 +176,7 @@ class SimulatedTrainNode(Node):
             return
         try:   # the display's profile ahead, in run positions, for when the advice is late
             pos = self.chainage.position_m
+            self.shown_plan_id = msg.plan_id
             self.shown_plan = ShownPlan(np.asarray(pos(np.asarray(msg.segment_start_m, dtype=float)), dtype=float),
                                         np.asarray(pos(np.asarray(msg.segment_end_m, dtype=float)), dtype=float),
                                         np.asarray(msg.u, dtype=float), np.asarray(msg.planned_speed_mps, dtype=float))
@@ -190,6 +197,7 @@ class SimulatedTrainNode(Node):
         self.driver.show(self.t, float(np.clip(msg.u, -1.0, 1.0)),
                          float(msg.target_speed_mps) if math.isfinite(msg.target_speed_mps) else 0.0)
         self.advice_t = self.t
+        self.advice_plan_id = msg.plan_id
         self.started = True
 
     def publish(self):
@@ -219,17 +227,21 @@ class SimulatedTrainNode(Node):
             self.publish()
             return
         # a driver follows the advised command a reaction time late, correcting towards the advised
-        # speed when off it by more than the band; when the advice is late, the plan on the display
-        # at the train's position; coasts with neither
+        # speed when off it by more than the band. The display renders the advice of the plan it
+        # shows at the train's own position (as an onboard unit does: an advice message is for a
+        # position the train has left since, by seconds at x10 on a busy computer); when the advice
+        # stops, the plan shown last; with neither, the driver coasts
         u = 0.0
-        if self.t - self.advice_t > self.p["advice_timeout_s"]:
+        fresh = self.t - self.advice_t <= self.p["advice_timeout_s"]
+        if self.shown_plan is not None and (not fresh or self.shown_plan_id == self.advice_plan_id):
+            a = self.shown_plan.advice_at(self.t, float(self.x[kernel.I_S]))
+            self.driver.show(a.time_s, a.u, a.target_speed_mps)
+        if not fresh:
             if self.shown_plan is not None:
-                a = self.shown_plan.advice_at(self.t, float(self.x[kernel.I_S]))
-                self.driver.show(a.time_s, a.u, a.target_speed_mps)
                 self.late_advice_steps += 1
             else:
                 self.coasted_steps += 1
-        if self.t - self.advice_t <= self.p["advice_timeout_s"] or self.shown_plan is not None:
+        if fresh or self.shown_plan is not None:
             u = self.driver.command(self.t, float(self.x[kernel.I_V])) or 0.0
         stopping = self.stopping_command()
         if stopping is not None:
