@@ -66,6 +66,8 @@ def demo(journey: Path, rate: float, params: list[str], loaded: bool) -> dict:
             "execution_loss_pct": round(s["execution_loss_pct"], 2),
             "replans_over_budget": proc.stderr.count("over its"),
             "replans_missing_punctuality": proc.stderr.count("misses a punctuality tolerance"),
+            # control steps (0.5 simulated s) driven by the plan shown because no advice came in 1.5 s
+            "late_advice_steps": s.get("late_advice_steps"),
             "wall_s": round(time.monotonic() - start, 1)}
 
 

@@ -22,6 +22,7 @@ DISPLAY_JS = ("JSON.stringify({conn: document.getElementById('connection').textC
               " speed: document.getElementById('speed').textContent,"
               " action: document.getElementById('action').textContent,"
               " ahead: document.getElementById('ahead').textContent,"
+              " forecast: document.getElementById('forecast').textContent,"
               " status: document.getElementById('plan-status').textContent,"
               " banner: document.getElementById('banner').className,"
               " journey: document.getElementById('journey').textContent})")

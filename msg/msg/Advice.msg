@@ -19,3 +19,5 @@ string next_action             # the plan's next phase: accelerate / hold / coas
 float64 next_action_position_m # where it begins (the line's chainage); NaN with none
 float64 next_action_distance_m # how far ahead, m
 float64 next_target_speed_mps  # the speed it holds (hold) or reaches at its end
+float64 predicted_arrival_error_s # the arrival the plan and the train's place on it predict, less the scheduled one (+ late); NaN without a plan
+float64 on_time_probability    # of the latest plan judged against the calibration's uncertainty (replanner calibration_file); NaN without one

@@ -609,6 +609,44 @@ def test_advice_follows_the_plan_and_turns_stale(bundled, plans):
     assert session.advice(t + 3.01).status is PlanStatus.STALE
 
 
+def test_the_predicted_arrival_is_the_plan_s_less_the_time_the_train_is_ahead(bundled, plans):
+    plan = plans["good"]
+    session = with_plan(bundled, plans)
+    # waiting at the origin, 10 s before the departure: as late as the plan
+    assert session.advice(90.0).predicted_arrival_error_s == pytest.approx(plan.residuals.arrival_time_error_s)
+    for late_s in (-3.0, 0.0, 2.0):
+        on_plan(session, plan, 55_000.0, late_s=late_s)
+        a = session.advice(plan.time_at(55_000.0) + late_s)
+        assert a.predicted_arrival_error_s == pytest.approx(plan.residuals.arrival_time_error_s + late_s)
+    assert math.isnan(a.on_time_probability)    # no calibration configured: nothing judged
+
+
+def test_with_a_calibration_each_plan_is_judged_for_punctuality_and_the_advice_says_how_likely(bundled):
+    from train_advisory.io import resources
+    from train_advisory.onboard.session_types import OnTimeCheck
+    from train_advisory.planning.on_time import plan_on_time_probability
+    from train_advisory.planning.uncertainty import ParameterUncertainty
+
+    check = OnTimeCheck(ParameterUncertainty.load(resources.calibration_report_path()), draws=100, period_s=60.0)
+    session = session_on(bundled["sim"], settings=dataclasses.replace(SETTINGS, on_time=check))
+    assert session.on_time is None and session.diagnostics(60.0).values["on_time_probability"] == ""
+    session.receive_state(JOURNEY.origin_m, 0.0, 60.0)
+    request = first_request(session, 60.0)
+    outcome = session.run_replan(request)
+    assert outcome.installed
+    est = session.on_time
+    assert est is not None and est.plan_id == outcome.plan_id and est.draws == 100
+    # the same draws judged again, outside the session: the same probability
+    again = plan_on_time_probability(session.problem_for(request), session.plan, check.uncertainty, draws=100)
+    assert est.probability == again.on_time_probability and 0.0 <= est.probability <= 1.0
+    assert session.advice(60.0).on_time_probability == est.probability
+    values = session.diagnostics(60.0).values
+    assert values["on_time_probability"] == f"{est.probability:.3f}" and values["on_time_plan_id"] == est.plan_id
+    # a replan within the period keeps the estimate (of the plan before); after it, a new one
+    later = dataclasses.replace(request, previous=session.plan)
+    assert session.run_replan(later).installed and session.on_time == est
+
+
 def test_the_predicted_energy_is_what_the_plan_has_left(bundled, plans):
     plan = plans["good"]
     session = with_plan(bundled, plans)

@@ -233,7 +233,8 @@ def test_the_driver_display_connects_and_follows_the_train_in_chromium(bridge, t
         def shows(i, **kw):
             a = Advice(plan_id="p1", status=kw.get("status", Advice.STATUS_OK), action=kw.get("action", "coast"),
                        u=0.0, position_m=60_000.0 + 50.0 * i, speed_mps=70.0 + 0.5 * i, target_speed_mps=72.0,
-                       time_ahead_s=-4.0, consumed_energy_j=3.6e6 * i, predicted_energy_j=800 * 3.6e6)
+                       time_ahead_s=-4.0, consumed_energy_j=3.6e6 * i, predicted_energy_j=800 * 3.6e6,
+                       predicted_arrival_error_s=3.2, on_time_probability=0.92)
             pub_advice.publish(a)
             probe.executor.spin_once(timeout_sec=0.25)
             v = browser.display()
@@ -254,6 +255,7 @@ def test_the_driver_display_connects_and_follows_the_train_in_chromium(bridge, t
             i += 1
         assert float(v["speed"]) > first, (first, v)
         assert v["action"] == "COAST" and v["status"] == "PLAN OK" and "behind" in v["ahead"]
+        assert v["forecast"] == "arrives 3 s late, 92 % on time", v
         assert "hidden" in v["banner"]
         shot = browser.call("Page.captureScreenshot", format="png")["data"]
         (tmp_path / "dmi.png").write_bytes(base64.b64decode(shot))

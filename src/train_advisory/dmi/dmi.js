@@ -84,6 +84,18 @@ function nextText(a) {
 }
 state.nextText = nextText;
 
+// The arrival the plan and the train's place on it predict ("arrives 3 s late"), and how likely the
+// plan is on time when the replanner judges it against a calibration ("92 % on time").
+function forecastText(a) {
+  const late = a.predicted_arrival_error_s;
+  if (!Number.isFinite(late)) return "–";
+  const when = Math.abs(late) < 0.5 ? "arrives on time"
+    : `arrives ${Math.abs(late).toFixed(0)} s ${late > 0 ? "late" : "early"}`;
+  const p = a.on_time_probability;
+  return Number.isFinite(p) ? `${when}, ${Math.round(p * 100)} % on time` : when;
+}
+state.forecastText = forecastText;
+
 function onAdvice(a) {
   state.advice = a;
   state.lastAdvice = Date.now();
@@ -92,6 +104,7 @@ function onAdvice(a) {
   const ahead = a.time_ahead_s;
   $("ahead").textContent = !Number.isFinite(ahead) ? "–" : Math.abs(ahead) < 0.5 ? "on time"
     : (ahead >= 0 ? "+" : "−") + Math.abs(ahead).toFixed(0) + " s " + (ahead >= 0 ? "ahead" : "behind");
+  $("forecast").textContent = forecastText(a);
   $("position").textContent = fmt(a.position_m / 1000, 2);
   $("consumed").textContent = fmt(a.consumed_energy_j / J_PER_KWH, 1);
   $("predicted").textContent = fmt(a.predicted_energy_j / J_PER_KWH, 1);

@@ -29,6 +29,7 @@ class Advice:
     next_action: str = "none"          # the plan's next phase ("none": the train is in the last one)
     next_change_m: float = math.nan    # where it begins (run position)
     next_target_speed_mps: float = math.nan
+    predicted_arrival_error_s: float = math.nan   # the plan's arrival less the schedule, less time_ahead_s
 
 
 def action_for(u: float, speed_mps: float, target_speed_mps: float) -> str:
@@ -49,11 +50,15 @@ def advice(plan: Plan | None, position_m: float, speed_mps: float, time_s: float
     u = plan.u_at(position_m)
     target = plan.speed_at(position_m)
     ahead = plan.time_at(position_m) - time_s
+    # the train arrives as late as the plan does, and as much later as it is behind the plan (a
+    # train waiting at the origin for the plan's departure is not ahead of it)
+    waiting = speed_mps == 0.0 and abs(position_m - plan.origin_m) < 1.0 and time_s <= plan.start_time_s
+    late = plan.residuals.arrival_time_error_s - (0.0 if waiting else ahead)
     nxt = plan.next_phase_change(position_m)
     if nxt is None:
-        return Advice(action_for(u, speed_mps, target), u, target, ahead)
+        return Advice(action_for(u, speed_mps, target), u, target, ahead, predicted_arrival_error_s=late)
     return Advice(action_for(u, speed_mps, target), u, target, ahead, PHASE_ACTIONS[nxt.kind], nxt.start_m,
-                  nxt.target_speed_mps)
+                  nxt.target_speed_mps, late)
 
 
 @dataclass(frozen=True)

@@ -49,6 +49,7 @@ from train_advisory.onboard.session_types import (
     InputKind,
     InputVerdict,
     JourneyTarget,
+    OnTimeEstimate,
     PlanOutput,
     RejectionTally,
     ReplanDecision,
@@ -60,6 +61,7 @@ from train_advisory.onboard.session_types import (
     TrainSample,
 )
 from train_advisory.planning.minimum_time import minimum_time_run
+from train_advisory.planning.on_time import plan_on_time_probability
 from train_advisory.planning.plan import Plan
 from train_advisory.planning.problem import JourneyProblem, Tolerances
 from train_advisory.planning.warm_up import WarmUpReport, warm_up
@@ -145,6 +147,7 @@ class ReplanSession:
         self._clock_jumps = 0
         self._last_clock_jump: ClockJump | None = None
         self._fresh_plan_due = False     # after a clock jump until a plan on the new clock is installed
+        self._on_time: OnTimeEstimate | None = None   # the latest plan judged (settings.on_time)
 
     # -- start-up -------------------------------------------------------------------------------
     def prepare(self) -> WarmUpReport:
@@ -571,7 +574,35 @@ class ReplanSession:
                             **({"settings": settings} if settings is not None else {}))
         except Exception as exc:  # noqa: BLE001 - a replan must never take the replanner down
             return self.fail(request, f"replan failed: {exc}")
-        return self.install(request, result)
+        outcome = self.install(request, result)
+        if outcome.installed:
+            self._judge_on_time(problem, result.plan, outcome.plan_id)
+        return outcome
+
+    def _judge_on_time(self, problem: JourneyProblem, plan: Plan, plan_id: str) -> None:
+        """The installed plan's on-time probability (settings.on_time; blocking, without the lock
+        held: 500 draws take about 0.5-1.5 s from the origin of the default journey), unless the
+        latest estimate is younger than its period. A failure keeps the last estimate."""
+        check = self.settings.on_time
+        with self._lock:
+            last = self._on_time
+        if check is None or (last is not None and problem.start_time_s - last.time_s < check.period_s):
+            return
+        try:
+            mc = plan_on_time_probability(problem, plan, check.uncertainty, draws=check.draws, seed=check.seed,
+                                          driver=check.driver)
+        except Exception:  # noqa: BLE001 - the estimate is advisory: without one the advice says NaN
+            return
+        q = mc.arrival_error_quantiles_s
+        with self._lock:
+            self._on_time = OnTimeEstimate(plan_id, problem.start_time_s, mc.on_time_probability, mc.draws,
+                                           q.p05, q.p95, mc.wall_s)
+
+    @property
+    def on_time(self) -> OnTimeEstimate | None:
+        """The latest on-time estimate (None without settings.on_time, or before the first)."""
+        with self._lock:
+            return self._on_time
 
     def install(self, request: ReplanRequest, result: ReplanResult) -> ReplanOutcome:
         """Install a replan's result, for the journey it was made for only:
@@ -592,6 +623,7 @@ class ReplanSession:
                     self._pending = None
                     self._journey, self._journey_generation = pending.journey, pending.token
                     self._journey_notice = ""
+                    self._on_time = None   # the old journey's estimate says nothing of the new one
                     return self._install_locked(result)
                 why = f"its first plan is not valid ({result.status}: {result.reason or 'no plan'})"
                 self._reject_pending(why)
@@ -643,7 +675,7 @@ class ReplanSession:
         """The advice for the latest sample at clock time ``now_s``."""
         with self._lock:
             sample, plan, status, plan_id = self._sample, self._plan, self._status, self._plan_id
-            energy_j = self._energy_j
+            energy_j, on_time = self._energy_j, self._on_time
         if sample is None:
             return AdviceOutput(plan_id, PlanStatus.STALE if plan is not None else PlanStatus.NONE, "none", 0.0,
                                 0.0, 0.0, 0.0, 0.0, energy_j, None)
@@ -653,7 +685,8 @@ class ReplanSession:
         return AdviceOutput(plan_id, PlanStatus.STALE if stale else status, a.action, a.u, s, v,
                             a.target_speed_mps, a.time_ahead_s, energy_j,
                             advisor.remaining_energy_j(plan, s) if plan is not None else None,
-                            a.next_action, a.next_change_m, a.next_target_speed_mps)
+                            a.next_action, a.next_change_m, a.next_target_speed_mps, a.predicted_arrival_error_s,
+                            on_time.probability if on_time is not None else math.nan)
 
     def plan_output(self) -> PlanOutput:
         with self._lock:
@@ -674,6 +707,7 @@ class ReplanSession:
             journey, pending, notice = self._journey, self._pending, self._journey_notice
             ready = self._ready
             jumps, jump, fresh_due = self._clock_jumps, self._last_clock_jump, self._fresh_plan_due
+            on_time = self._on_time
         age = (now_s - sample.time_s) if sample is not None else math.inf
         level, message = DiagnosticLevel.OK, f"plan {status}"
         if status in (PlanStatus.DEGRADED, PlanStatus.INFEASIBLE, PlanStatus.NONE):
@@ -705,5 +739,11 @@ class ReplanSession:
             "compiled_at_start": str(ready.compiled) if ready is not None else "",
             "clock_jumps": str(jumps),
             "last_clock_jump": jump.describe() if jump is not None else "",
+            # the latest plan judged for punctuality (settings.on_time); "" without one
+            "on_time_probability": f"{on_time.probability:.3f}" if on_time is not None else "",
+            "on_time_plan_id": on_time.plan_id if on_time is not None else "",
+            "on_time_draws": str(on_time.draws) if on_time is not None else "",
+            "on_time_arrival_error_s": (f"{on_time.arrival_error_p05_s:+.1f}..{on_time.arrival_error_p95_s:+.1f}"
+                                        if on_time is not None else ""),
         }
         return DiagnosticsSnapshot(level, message, values)

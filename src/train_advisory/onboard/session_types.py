@@ -20,6 +20,7 @@ from train_advisory.onboard.replan import PlanStatus
 from train_advisory.planning.optimizer import OptimizerSettings
 from train_advisory.planning.plan import Plan
 from train_advisory.planning.problem import Tolerances
+from train_advisory.planning.uncertainty import DriverModel, ParameterUncertainty
 from train_advisory.sim.simulator import Simulator
 
 __all__ = [
@@ -130,6 +131,34 @@ class SessionSettings:
     # the reserve is still on time.
     time_reserve_s: float = 3.0
     time_reserve_fraction: float = 0.05
+    # with a calibration's parameter uncertainty: the on-time probability of the installed plans
+    on_time: OnTimeCheck | None = None
+
+
+@dataclass(frozen=True)
+class OnTimeCheck:
+    """How the session judges its plans' punctuality: a Monte Carlo of each installed plan over
+    ``draws`` trains drawn from ``uncertainty`` and a ``driver`` (planning/on_time.py), at most
+    once every ``period_s`` clock seconds (the last estimate is shown meanwhile)."""
+
+    uncertainty: ParameterUncertainty
+    draws: int = 500
+    driver: DriverModel = DriverModel()
+    period_s: float = 60.0
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class OnTimeEstimate:
+    """The on-time probability of plan ``plan_id``, from a plan made at clock ``time_s``."""
+
+    plan_id: str
+    time_s: float
+    probability: float
+    draws: int
+    arrival_error_p05_s: float
+    arrival_error_p95_s: float
+    wall_s: float
 
 
 # -- replanning -----------------------------------------------------------------------------------
@@ -223,6 +252,9 @@ class AdviceOutput:
     next_action: str = "none"          # the plan's next phase and where it begins (run position)
     next_change_m: float = math.nan
     next_target_speed_mps: float = math.nan
+    # the arrival the plan and the train's place on it predict, less the scheduled one (+ late); NaN without a plan
+    predicted_arrival_error_s: float = math.nan
+    on_time_probability: float = math.nan   # of the latest plan judged (OnTimeCheck); NaN without one
 
 
 @dataclass(frozen=True)

@@ -3,8 +3,11 @@
 The rules (input validation, when to replan, which plan to keep, the advice) are the
 :class:`~train_advisory.onboard.session.ReplanSession`'s; this node translates messages to
 session calls and the session's results to messages, and runs the timers and the worker.
-Replans run in a worker thread (the numba kernel releases the GIL), so the input callbacks are
-never blocked: periodically, and when the train drifts from the plan. A failed or over-budget
+The advice follows each train state it takes (a timer gives it only while no state comes, so that
+it turns stale). Replans run in a worker thread (the numba kernel releases the GIL), so the input
+callbacks are never blocked: periodically, and when the train drifts from the plan. With a
+``calibration_file``, each installed plan's on-time probability is judged in the worker too
+(``on_time_probability`` in the advice and ``/diagnostics``). A failed or over-budget
 replan keeps the last valid plan, marked degraded; a plan over the speed limit is never
 published; stale inputs are flagged. A journey on ``/journey`` is checked by the session: a bad
 one is logged, counted in ``/diagnostics`` (``rejected_journeys``, ``journey_notice``, which the
@@ -57,11 +60,13 @@ from train_advisory.onboard.session_types import (
     DiagnosticLevel,
     InputKind,
     JourneyTarget,
+    OnTimeCheck,
     ReplanOutcomeKind,
     ReplanRequest,
     SessionSettings,
 )
 from train_advisory.planning.optimizer import OptimizerSettings
+from train_advisory.planning.uncertainty import ParameterUncertainty
 from train_advisory.ros.common import (
     LATCHED,
     STREAM,
@@ -119,6 +124,11 @@ PARAMS = {
                                                  "busy node skips /clock messages: steps of seconds are normal)",
                                           low=1.0, high=86400.0),
     "worker_threads": ParameterSpec(1, "numba threads for replans (leave cores to the rest of the stack)"),
+    "calibration_file": ParameterSpec("", "calibrate's report.json: judge each plan's on-time probability against "
+                                          "its parameter uncertainty (\"\": not judged; \"bundled\": the bundled "
+                                          "report)", check=lambda v: None if v in ("", "bundled") else _file_exists(v)),
+    "on_time_draws": ParameterSpec(500, "drawn trains per on-time judgement", low=10, high=100000),
+    "on_time_period_s": ParameterSpec(60.0, "judge a plan's punctuality at most this often, clock s", low=0.0),
 }
 
 
@@ -155,7 +165,7 @@ class ReplannerNode(Node):
             replan_budget_s=self.p["replan_budget_s"], replan_period_s=self.p["replan_period_s"],
             drift=DriftThresholds(self.p["drift_time_s"], self.p["drift_speed_mps"]),
             stale_after_s=self.p["stale_after_s"], max_stamp_lead_s=self.p["clock_jump_forward_s"],
-            time_reserve_s=self.p["time_reserve_s"],
+            time_reserve_s=self.p["time_reserve_s"], on_time=self.on_time_check(),
             first_plan_settings=OptimizerSettings.load(self.p["settings_file"]
                                                        or bundled.config_dir() / "optimizer.yaml"))
         sim = Simulator(line, train)
@@ -205,6 +215,15 @@ class ReplannerNode(Node):
         # the worker's first job, once the node is whole: load (or compile) the engine; until it is
         # done the session decides no replan (the timers find it busy, then not ready)
         self.job = self.pool.submit(self.prepare)
+
+    def on_time_check(self) -> OnTimeCheck | None:
+        """The on-time judgement of the plans, from ``calibration_file`` (None without one)."""
+        path = self.p["calibration_file"]
+        if not path:
+            return None
+        report = bundled.calibration_report_path() if path == "bundled" else path
+        return OnTimeCheck(ParameterUncertainty.load(report), draws=int(self.p["on_time_draws"]),
+                           period_s=self.p["on_time_period_s"])
 
     @property
     def session(self) -> ReplanSession:
@@ -453,6 +472,7 @@ class ReplannerNode(Node):
         msg.next_action_position_m = float(leg.chainage.chainage_m(a.next_change_m))
         msg.next_action_distance_m = a.next_change_m - a.position_m
         msg.next_target_speed_mps = a.next_target_speed_mps
+        msg.predicted_arrival_error_s, msg.on_time_probability = a.predicted_arrival_error_s, a.on_time_probability
         self.pub_advice.publish(msg)
 
     def publish_diagnostics(self):
