@@ -7,8 +7,8 @@ Prints one JSON object.
 - replan latency: ``replan_wall_s`` of every plan the replanner publishes while the simulated
   train drives the default journey at 10x (the first plan, with its larger budget, apart).
 - state-to-advice: a test node publishes a TrainState (wall-clock stamps) to a second replanner
-  and times the first Advice at that position; advice goes out every ``advice_period_s`` (0.5 s)
-  and after each replan, so the latency is spread over that period (samples at random phases).
+  and times the first Advice at that position (the replanner advises after each state it takes;
+  samples at random phases of its 0.5 s timer). Target: p95 at most 0.1 s.
 - RSS: the sum over the stack's processes (wind, replanner, simulated train, bridge) from /proc.
 - fan-out: C websocket clients subscribe to /advisory/advice through the bridge while a node
   publishes it at 50 Hz; messages per second delivered in total, and the share each client got.

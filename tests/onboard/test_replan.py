@@ -25,3 +25,50 @@ def test_winning_the_reserve_back_is_worth_a_little_energy_not_a_lot():
     assert not previous_is_better(-90 * KWH, late, -95 * KWH, aim_arrival_s=1137.0)
     # a continuation that does not stop has no arrival: only a much dearer search loses to it
     assert not previous_is_better(500 * KWH, math.inf, 500.5 * KWH, aim_arrival_s=1137.0)
+
+
+def test_a_continuation_off_the_plan_is_run_with_its_stop_adapted_and_judged_to_the_tolerance(bundled):
+    """From a state 20 m short of where the plan has the train, 3.5 s late, the plan's own command
+    is still moving when its run ends at the scheduled arrival; run as the
+    driver goes on with it (the stop adapted, until the tolerance is up) it is on time, and a replan
+    without the time to search keeps it rather than fall back to timetable driving."""
+    import numpy as np
+
+    from train_advisory.onboard.replan import PlanStatus, _warm_start, continuation_run, replan
+    from train_advisory.planning.feasible_start import feasible_start
+    from train_advisory.planning.plan import Plan
+    from train_advisory.planning.problem import JourneyProblem
+
+    sim = bundled["sim"]
+    first = JourneyProblem(sim, 51_900.0, 60_000.0, 400.0, start_time_s=100.0, segment_origin_m=51_900.0)
+    plan = Plan.from_command(first, feasible_start(first).u)
+    s = 56_000.0 - 20.0
+    late = JourneyProblem(sim, s, 60_000.0, 400.0, start_speed_mps=plan.speed_at(56_000.0),
+                          start_time_s=plan.time_at(s) + 3.5, segment_origin_m=51_900.0)
+    u = _warm_start(late, plan)
+    plain = late.trajectory_residuals(late.simulate(u))
+    assert not plain.feasible and plain.final_speed_mps > 0.5
+    run = continuation_run(late, u)
+    r = late.trajectory_residuals(run.trajectory)
+    assert r.feasible and 0.0 < r.arrival_time_error_s < 5.0, r
+    assert np.any(run.u != u)          # the last segments' command moved the stop
+    result = replan(late, plan, budget_s=0.0)   # no time to search: the continuation, not the fallback
+    assert result.warm_start_used and result.plan is not None and result.plan.residuals.feasible
+    assert np.array_equal(result.plan.u, run.u)
+    assert result.status is PlanStatus.DEGRADED and "over its 0.00 s budget" in result.reason, result.reason
+
+
+def test_the_plan_on_the_display_advises_by_the_train_s_own_position():
+    import numpy as np
+    import pytest
+
+    from train_advisory.sim.driver import ShownPlan
+
+    shown = ShownPlan(np.array([0.0, 200.0, 400.0]), np.array([200.0, 400.0, 600.0]), np.array([1.0, 0.0, -2.0]),
+                      np.array([0.0, 20.0, 30.0]))
+    assert shown.advice_at(5.0, 150.0).u == 1.0 and shown.advice_at(5.0, 250.0).u == 0.0
+    assert shown.advice_at(5.0, 500.0).u == -1.0                  # clipped to the command's range
+    assert shown.advice_at(5.0, 300.0).target_speed_mps == pytest.approx(25.0)
+    assert shown.advice_at(5.0, 900.0).u == -1.0 and shown.advice_at(5.0, 300.0).time_s == 5.0
+    with pytest.raises(ValueError, match="as many segment starts"):
+        ShownPlan(np.array([0.0]), np.array([200.0, 400.0]), np.array([1.0]), np.array([0.0]))

@@ -123,7 +123,8 @@ PARAMS = {
     "clock_jump_forward_s": ParameterSpec(300.0, "the clock stepping forward by more is a clock fault, s (a "
                                                  "busy node skips /clock messages: steps of seconds are normal)",
                                           low=1.0, high=86400.0),
-    "worker_threads": ParameterSpec(1, "numba threads for replans (leave cores to the rest of the stack)"),
+    "worker_threads": ParameterSpec(1, "numba threads for replans of a running train (leave cores to the rest of "
+                                       "the stack; a first plan for a standing train takes them all)"),
     "calibration_file": ParameterSpec("", "calibrate's report.json: judge each plan's on-time probability against "
                                           "its parameter uncertainty (\"\": not judged; \"bundled\": the bundled "
                                           "report)", check=lambda v: None if v in ("", "bundled") else _file_exists(v)),
@@ -171,10 +172,9 @@ class ReplannerNode(Node):
         sim = Simulator(line, train)
         self.simulators = {route.direction: sim}   # per direction of travel (the other one built when ready)
         self.leg = Leg(ReplanSession(sim, target, settings, source=journey.source), chainage)
+        self.worker_threads = max(1, min(int(self.p["worker_threads"]), numba.config.NUMBA_NUM_THREADS))
         self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="replan",
-                                       initializer=numba.set_num_threads,
-                                       initargs=(max(1, min(int(self.p["worker_threads"]),
-                                                            numba.config.NUMBA_NUM_THREADS)),))
+                                       initializer=numba.set_num_threads, initargs=(self.worker_threads,))
         self.job: Future | None = None   # the job in flight (only the timers' group touches it)
         self.late_compilations = 0      # functions numba compiled after prepare() (0: the warm-up covers all)
         self.stop_watching = lambda: None
@@ -395,7 +395,14 @@ class ReplannerNode(Node):
             self.tick()
 
     def replan_job(self, leg: Leg, request: ReplanRequest, used_j: float = 0.0):
-        outcome = leg.session.run_replan(request)
+        # a first plan for a train standing still (at the origin, waiting for it) takes every core;
+        # replans of a running train leave the others to the rest of the stack
+        standing_first = request.previous is None and request.sample.speed_mps == 0.0
+        numba.set_num_threads(numba.config.NUMBA_NUM_THREADS if standing_first else self.worker_threads)
+        try:
+            outcome = leg.session.run_replan(request)
+        finally:
+            numba.set_num_threads(self.worker_threads)
         if leg is not self.leg:
             return   # the train turned meanwhile: that leg's plans are no longer published
         if outcome.kind is ReplanOutcomeKind.INSTALLED:

@@ -70,7 +70,9 @@ PARAMS = {
                                            "(a person: about 1)", low=0.0, high=10.0),
     "speed_band_mps": ParameterSpec(0.0, "driver: corrects the speed only when off the advised one by more, m/s "
                                          "(a person: about 0.5)", low=0.0, high=5.0),
-    "stop_decel_mps2": ParameterSpec(0.8, "driver's stopping deceleration at the platform, m/s^2",
+    # a service braking no gentler than the plans' own last braking (about 0.9 m/s^2 on the bundled
+    # train): else the stop by sight begins hundreds of metres before the plan's and costs seconds
+    "stop_decel_mps2": ParameterSpec(1.0, "driver's stopping deceleration at the platform, m/s^2",
                                      low=0.05, high=1.5),
     "stop_zone_m": ParameterSpec(150.0, "driver stops by sight over this last distance, m", low=0.0),
     "summary_file": ParameterSpec("", "write a JSON summary here on arrival"),
