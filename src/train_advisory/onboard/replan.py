@@ -141,6 +141,13 @@ def replan(problem: JourneyProblem, previous: Plan | None = None, *, budget_s: f
             u_best, warm = kept_u, True
         elif result.residuals.feasible:
             u_best, warm = result.u, True
+    elif previous is None:
+        # a first plan: the optimiser's own start (the reference's phases under a driveability
+        # rule; a given start would skip them, and the plan costs about 1 % more on the default journey)
+        result = optimize(problem, budgeted(SEARCH_SHARE * budget_s), executor=executor)
+        evaluations += result.evaluations
+        if result.residuals.feasible:
+            u_best = result.u
     if u_best is None:
         # the fallback: timetable driving from here (feasible by construction), and for a train
         # late (early) on the previous plan, that plan with a power (coasting) phase first
