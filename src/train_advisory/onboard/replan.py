@@ -144,10 +144,14 @@ def replan(problem: JourneyProblem, previous: Plan | None = None, *, budget_s: f
     elif previous is None:
         # a first plan: the optimiser's own start (the reference's phases under a driveability
         # rule; a given start would skip them, and the plan costs about 1 % more on the default journey)
-        result = optimize(problem, budgeted(SEARCH_SHARE * budget_s), executor=executor)
-        evaluations += result.evaluations
-        if result.residuals.feasible:
-            u_best = result.u
+        try:
+            result = optimize(problem, budgeted(SEARCH_SHARE * budget_s), executor=executor)
+        except InputError:
+            result = None   # the schedule cannot be met: the fallback says why and gives the fastest plan
+        if result is not None:
+            evaluations += result.evaluations
+            if result.residuals.feasible:
+                u_best = result.u
     if u_best is None:
         # the fallback: timetable driving from here (feasible by construction), and for a train
         # late (early) on the previous plan, that plan with a power (coasting) phase first
