@@ -531,4 +531,9 @@ def wrong_direction(msg: Journey, chainage: Chainage) -> str | None:
 
 
 def main() -> int:
-    return spin_node(ReplannerNode)
+    # one executor thread: the replans have their own worker, and every callback is short. rclpy's
+    # multi-threaded executor spins at full speed while a ready callback's group is busy (a state
+    # arriving while the last one is advised): measured in the demo, its loop took a whole core,
+    # the advice reached the train 1.5 s (simulated) late a third of the time and most replans ran
+    # over their budget; on one thread, no advice was late and no replan over budget
+    return spin_node(ReplannerNode, threads=1)
