@@ -2,17 +2,21 @@
 on its arrival error and its execution loss (the first plan's promised saving less the achieved
 one, points). Real processes over DDS (ROS_DOMAIN_ID 79). Prints one JSON object.
 
-    .venv/bin/python benchmarks/bench_closed_loop.py [--runs 3] [--loaded-runs 1] [--rate 10]
+    .venv/bin/python benchmarks/bench_closed_loop.py [--runs 3] [--controller-runs 1] [--no-lead-runs 1]
+                                                     [--loaded-runs 1] [--rate 10]
 
-Per journey: ``--runs`` quiet runs with the demo's driver (config/nodes.yaml: a controller, no
-reaction delay, no band), ``--person-runs`` with a person's (a 1 s reaction delay, a 0.5 m/s
-speed-holding band), and ``--loaded-runs`` with the demo's driver while another process keeps one
-core busy. The loss per cause, from the medians: ``person`` (a person's runs less the
-controller's) and ``replanning_and_the_rest`` (what the controller still loses: replans that did
-not get through at x10, the stop by sight, the model's and the engine's differences), and what the
-time reserve costs the promise (the first plan without the reserve less the one with it, planned
-offline on the same engine). Targets: loss at most 0.5 points and arrival within 5 s
-in every quiet run, loss at most 1.0 point loaded.
+Per journey: ``--runs`` quiet runs with the demo's driver (config/nodes.yaml: a person, a 1 s
+reaction delay and a 0.5 m/s speed-holding band, shown each change of phase 1 s before its point by
+the replanner's ``advice_lead_s``), ``--controller-runs`` with a controller (no delay, no band),
+``--no-lead-runs`` with the person shown each change at its point (``advice_lead_s`` 0), and
+``--loaded-runs`` with the demo's driver while another process keeps one core busy. The loss per
+cause, from the medians: ``reaction_and_band`` (the person's runs less the controller's),
+``without_the_lead`` (what the person would lose more if each change were shown at its point),
+``replanning_and_the_rest`` (what the controller still loses: replans that did not get through at
+x10, the stop by sight, the 0.5 s control period, the model's and the engine's differences), and
+what the time reserve costs the promise (the first plan without the reserve less the one with it,
+planned offline on the same engine). Targets: loss at most 0.5 points and arrival within 5 s in
+every quiet run, loss at most 1.0 point loaded.
 """
 
 from __future__ import annotations
@@ -31,7 +35,8 @@ BIN = Path(sys.executable).parent
 ROOT = Path(__file__).resolve().parents[1]
 JOURNEYS = {"default": ROOT / "config/journeys/besancon_belfort.yaml",
             "return": ROOT / "config/journeys/belfort_besancon.yaml"}
-PERSON = ["simulated_train.reaction_delay_s:=1.0", "simulated_train.speed_band_mps:=0.5"]
+CONTROLLER = ["simulated_train.reaction_delay_s:=0.0", "simulated_train.speed_band_mps:=0.0"]
+NO_LEAD = ["replanner.advice_lead_s:=0.0"]
 
 
 def busy(stop_at: float) -> None:
@@ -96,10 +101,15 @@ def median(runs: list[dict], key: str) -> float | None:
     return round(statistics.median(values), 2) if values else None
 
 
+def difference(loss: dict, a: str, b: str) -> float | None:
+    return None if loss[a] is None or loss[b] is None else round(loss[a] - loss[b], 2)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=3)
-    ap.add_argument("--person-runs", type=int, default=1)
+    ap.add_argument("--controller-runs", type=int, default=1)
+    ap.add_argument("--no-lead-runs", type=int, default=1)
     ap.add_argument("--loaded-runs", type=int, default=1)
     ap.add_argument("--rate", type=float, default=10.0)
     ap.add_argument("--journeys", default="default,return")
@@ -109,9 +119,12 @@ def main() -> int:
     for name in args.journeys.split(","):
         journey = JOURNEYS[name]
         quiet = [demo(journey, args.rate, [], False) for _ in range(args.runs)]
-        person = [demo(journey, args.rate, PERSON, False) for _ in range(args.person_runs)]
+        controller = [demo(journey, args.rate, CONTROLLER, False) for _ in range(args.controller_runs)]
+        no_lead = [demo(journey, args.rate, NO_LEAD, False) for _ in range(args.no_lead_runs)]
         loaded = [demo(journey, args.rate, [], True) for _ in range(args.loaded_runs)]
-        loss_controller, loss_person = median(quiet, "execution_loss_pct"), median(person, "execution_loss_pct")
+        loss = {kind: median(runs, "execution_loss_pct")
+                for kind, runs in (("person", quiet), ("controller", controller), ("no_lead", no_lead))}
+
         targets = {
             "quiet_loss_at_most_0.5": all(r.get("execution_loss_pct", 99.0) <= 0.5 for r in quiet),
             "quiet_arrival_within_5_s": all(abs(r.get("arrival_time_error_s", 99.0)) <= 5.0 for r in quiet),
@@ -119,11 +132,10 @@ def main() -> int:
         }
         ok = ok and all(targets.values())
         out["journeys"][name] = {
-            "quiet": quiet, "person_driving": person, "one_core_loaded": loaded,
-            "loss_per_cause_points": {
-                "person": None if loss_person is None or loss_controller is None
-                else round(loss_person - loss_controller, 2),
-                "replanning_and_the_rest": loss_controller},
+            "quiet": quiet, "controller": controller, "no_advice_lead": no_lead, "one_core_loaded": loaded,
+            "loss_per_cause_points": {"reaction_and_band": difference(loss, "person", "controller"),
+                                      "without_the_lead": difference(loss, "no_lead", "person"),
+                                      "replanning_and_the_rest": loss["controller"]},
             "time_reserve": reserve_cost_pct(journey, 3.0),
             "targets": targets}
     out["targets_met"] = ok

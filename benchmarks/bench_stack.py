@@ -24,6 +24,7 @@ import socket
 import statistics
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -34,6 +35,7 @@ BIN = Path(sys.executable).parent
 ROOT = Path(__file__).resolve().parents[1]
 PARAMS = str(ROOT / "config" / "nodes.yaml")
 DOMAIN = 77
+ORIGIN_M = 51_900.0   # the default journey's origin on the line's chainage
 ENV = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_DOMAIN_ID": str(DOMAIN)}
 
 
@@ -61,8 +63,14 @@ def rss_mb(pid: int) -> float:
     return total
 
 
+LOG_DIR = Path(tempfile.mkdtemp(prefix="bench_stack_"))
+
+
 def start(cmd: list[str]) -> subprocess.Popen:
-    return subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    """A node process; its log in LOG_DIR (named by the executable and the start order)."""
+    log = LOG_DIR / f"{len(list(LOG_DIR.iterdir())):02d}_{Path(cmd[0]).name}.log"
+    with log.open("wb") as f:
+        return subprocess.Popen(cmd, env=ENV, stdout=f, stderr=subprocess.STDOUT)
 
 
 def stop(procs) -> None:
@@ -78,6 +86,38 @@ def stop(procs) -> None:
             p.kill()
 
 
+def first_plan_after_journey(node, spin_for, count: int) -> list[dict]:
+    """Send the default journey (a new journey_id each time, departing in an hour on the wall
+    clock) to the replanner on ``/journey`` and time the first plan published for it."""
+    from train_advisory_msgs.msg import AdvisoryPlan, Journey
+
+    from train_advisory.io import resources
+    from train_advisory.ros.common import LATCHED
+
+    j, line, _ = resources.journey_setup()
+    route = j.route(line)
+    plans: list = []
+    node.create_subscription(AdvisoryPlan, "/advisory/plan", lambda m: plans.append((time.monotonic(), m)), LATCHED)
+    pub = node.create_publisher(Journey, "/journey", LATCHED)
+    spin_for(30.0, lambda: pub.get_subscription_count() > 0)
+    runs = []
+    for k in range(count):
+        journey_id = f"bench_first_plan_{k}"
+        departure = time.time() + 3600.0
+        t0 = time.monotonic()
+        pub.publish(Journey(journey_id=journey_id, line_id=j.line_id, train_id=j.train_id,
+                            origin_m=route.origin_m, destination_m=route.destination_m, departure_time_s=departure,
+                            scheduled_arrival_time_s=departure + j.scheduled_running_time_s))
+        spin_for(30.0, lambda journey_id=journey_id: any(m.journey_id == journey_id for _, m in plans))
+        got = [(t, m) for t, m in plans if m.journey_id == journey_id]
+        if got:
+            t, m = got[0]
+            runs.append({"journey_id": journey_id, "received_s": round(t - t0, 3),
+                         "replan_wall_s": round(m.replan_wall_s, 3), "status": int(m.status)})
+        spin_for(2.0)
+    return runs
+
+
 def pct(xs, q):
     return round(float(np.percentile(xs, q)), 4) if len(xs) else None
 
@@ -86,6 +126,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=60.0, help="closed-loop run time for replan latency and RSS")
     ap.add_argument("--clients", default="1,10,50")
+    ap.add_argument("--journeys", type=int, default=5, help="journeys sent to a ready replanner (first-plan time)")
     args = ap.parse_args()
 
     import rclpy
@@ -126,7 +167,7 @@ def main() -> None:
         stop(procs)
     walls = [p.replan_wall_s for p in plans if p.replan_wall_s > 0]
     first, later = walls[:1], walls[1:]
-    out["replan_in_node"] = {"plans": len(walls), "first_plan_s": round(first[0], 3) if first else None,
+    out["replan_in_node"] = {"plans": len(walls), "first_plan_at_stack_start_s": round(first[0], 3) if first else None,
                              "p50_s": pct(later, 50), "p95_s": pct(later, 95), "sim_rate": 10.0}
     out["stack_rss_mb"] = {"median": round(statistics.median(rss), 1) if rss else None,
                            "max": round(max(rss), 1) if rss else None, "processes": len(procs)}
@@ -140,8 +181,19 @@ def main() -> None:
     lat = []
     rng = np.random.default_rng(1)
     try:
+        # a train standing at the origin (the replanner plans for a train it has a state of)
+        def standing():
+            msg = TrainState(position_m=ORIGIN_M, speed_mps=0.0)
+            msg.header.stamp = to_stamp(time.time())
+            pub.publish(msg)
+
+        standing_timer = node.create_timer(0.5, standing)
         spin_for(60.0, lambda: "a" in latest and latest["a"].plan_id != "")
-        s = 51_900.0
+        # then a journey sent to the ready replanner: the wall time until its first plan is published
+        # (what a train standing at the origin waits for), and the plan's own replan_wall_s
+        first_plans = first_plan_after_journey(node, spin_for, args.journeys)
+        node.destroy_timer(standing_timer)
+        s = ORIGIN_M
         for k in range(40):
             s += 7.0
             msg = TrainState(position_m=s, speed_mps=0.0 if k == 0 else 7.0)
@@ -154,6 +206,10 @@ def main() -> None:
             spin_for(float(rng.uniform(0.0, 0.5)))   # do not lock onto the advice timer's phase
     finally:
         stop([repl])
+    out["first_plan_after_journey_s"] = {
+        "journeys": len(first_plans), "median": pct([f["received_s"] for f in first_plans], 50),
+        "max": round(max(f["received_s"] for f in first_plans), 3) if first_plans else None,
+        "replan_wall_median": pct([f["replan_wall_s"] for f in first_plans], 50), "runs": first_plans}
     out["state_to_advice_s"] = {"samples": len(lat), "p50": pct(lat, 50), "p95": pct(lat, 95),
                                 "advice_period_s": 0.5}
 
@@ -214,6 +270,7 @@ def main() -> None:
     out["rosbridge_fan_out"] = fan
     node.destroy_node()
     rclpy.try_shutdown()
+    out["node_logs"] = str(LOG_DIR)
     print(json.dumps(out, indent=2))
 
 

@@ -16,6 +16,7 @@ replanner:
     clock_jump_back_s: 1.0    # the clock stepping back by more is a clock fault (a bag replayed in a loop)
     clock_jump_forward_s: 300.0   # forward by more (a busy node skips /clock messages: seconds are normal)
     advice_period_s: 0.5      # replan decisions this often; the advice follows each train state
+    advice_lead_s: 1.0        # a change of phase is advised this long before its point (a driver's reaction; 0: at once)
     calibration_file: ""      # calibrate's report.json (or bundled): each plan's on-time probability in the advice
     on_time_draws: 500
     on_time_period_s: 60.0
@@ -26,8 +27,8 @@ simulated_train:
     rate: 10.0                # simulated seconds per wall second
     dt_s: 0.5
     speed_gain_per_mps: 0.1
-    reaction_delay_s: 0.0     # the driver acts on an advice this long after it is shown (simulated s; a person: 1)
-    speed_band_mps: 0.0       # and corrects the speed only when off the advised one by more (a person: 0.5)
+    reaction_delay_s: 1.0     # a person acts on an advice this long after it is shown (simulated s; 0: a controller)
+    speed_band_mps: 0.5       # and corrects the speed only when off the advised one by more (0: a controller)
     advice_timeout_s: 1.5     # no advice for longer (simulated s): the driver keeps to the plan shown last
     exit_on_arrival: true
 recorder:

@@ -19,6 +19,7 @@ stages:
 # independent reference DP's run under the same rule on this grid (planning/reference/; about a
 # second on the coarse grid), and the free stages above run only when that gives no feasible
 # driveable command; null: the free stages first, then the search from their command and from the
-# feasible start. restarts: searches from each start (other seeds).
+# feasible start. restarts: searches from each start (other seeds). stall_iterations: a search
+# also ends when its best feasible energy has not fallen by 0.01 % in that many iterations (null: off).
 driveability: {min_phase_s: 10.0, max_short_share: 0.1, max_changes_per_min: 1.0, max_iterations: 150, restarts: 1,
-               reference_start: coarse}
+               stall_iterations: 40, reference_start: coarse}

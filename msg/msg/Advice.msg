@@ -21,3 +21,4 @@ float64 next_action_distance_m # how far ahead, m
 float64 next_target_speed_mps  # the speed it holds (hold) or reaches at its end
 float64 predicted_arrival_error_s # the arrival the plan and the train's place on it predict, less the scheduled one (+ late); NaN without a plan
 float64 on_time_probability    # of the latest plan judged against the calibration's uncertainty (replanner calibration_file); NaN without one
+float64 lead_s                 # action and u are the plan's where the train will be in lead_s at its speed: a change is shown a driver's reaction time before its point (replanner advice_lead_s; 0: at once)

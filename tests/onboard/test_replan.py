@@ -68,7 +68,38 @@ def test_the_plan_on_the_display_advises_by_the_train_s_own_position():
                       np.array([0.0, 20.0, 30.0]))
     assert shown.advice_at(5.0, 150.0).u == 1.0 and shown.advice_at(5.0, 250.0).u == 0.0
     assert shown.advice_at(5.0, 500.0).u == -1.0                  # clipped to the command's range
-    assert shown.advice_at(5.0, 300.0).target_speed_mps == pytest.approx(25.0)
+    # the speed's square is linear between the points (the midpoint of 20 and 30 m/s: 25.5, not 25)
+    assert shown.advice_at(5.0, 300.0).target_speed_mps == pytest.approx(650.0 ** 0.5)
     assert shown.advice_at(5.0, 900.0).u == -1.0 and shown.advice_at(5.0, 300.0).time_s == 5.0
+    # a change shown lead_m before its point: the command of the segment ahead, the speed of here
+    assert shown.advice_at(5.0, 190.0, lead_m=15.0).u == 0.0 and shown.advice_at(5.0, 190.0, lead_m=5.0).u == 1.0
+    assert shown.advice_at(5.0, 190.0, lead_m=15.0).target_speed_mps == shown.advice_at(5.0, 190.0).target_speed_mps
+    # without an end speed the last segment holds its start's speed; with one it slows to it
+    assert shown.speed_at(500.0) == pytest.approx(30.0)
+    stopping = ShownPlan(shown.start_m, shown.end_m, shown.u, shown.speed_mps, end_speed_mps=0.0)
+    assert stopping.speed_at(500.0) == pytest.approx(450.0 ** 0.5) and stopping.speed_at(600.0) == 0.0
     with pytest.raises(ValueError, match="as many segment starts"):
         ShownPlan(np.array([0.0]), np.array([200.0, 400.0]), np.array([1.0]), np.array([0.0]))
+    for bad in (float("nan"), -1.0, float("inf")):
+        with pytest.raises(ValueError, match="end speed must be a finite number >= 0"):
+            ShownPlan(shown.start_m, shown.end_m, shown.u, shown.speed_mps, end_speed_mps=bad)
+
+
+def test_the_shown_speed_follows_a_braking_curve_where_a_chord_would_hold_the_driver_back():
+    """Under a constant deceleration the speed's square falls linearly with distance: the shown
+    speed is exact there at any point between the segment starts, where linear interpolation of
+    the speed (the chord) lies up to 0.66 m/s under it on 200 m segments from 30 m/s."""
+    import numpy as np
+    import pytest
+
+    from train_advisory.sim.driver import ShownPlan
+
+    decel, v0, length = 0.9, 30.0, 200.0
+    starts = np.arange(0.0, v0 ** 2 / (2 * decel), length)
+    speeds = np.sqrt(np.maximum(v0 ** 2 - 2 * decel * starts, 0.0))
+    shown = ShownPlan(starts, starts + length, np.full(len(starts), -0.5), speeds, end_speed_mps=0.0)
+    x = np.linspace(0.0, starts[-1], 301)
+    exact = np.sqrt(v0 ** 2 - 2 * decel * x)
+    assert [shown.speed_at(float(p)) for p in x] == pytest.approx(exact.tolist(), abs=1e-9)
+    chord = np.interp(x, starts, speeds)
+    assert np.max(exact - chord) > 0.6   # what the display showed before

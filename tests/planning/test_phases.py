@@ -93,6 +93,26 @@ def test_the_plan_carries_its_phases_and_the_advice_names_the_next_one(driveable
     assert last.next_action == "none" and np.isnan(last.next_change_m)
 
 
+def test_the_advice_shows_a_change_its_lead_before_the_point_and_then_names_the_one_after(driveable):
+    """With ``lead_s`` the advised command is the plan's where the train will be that long from now
+    at its speed: a second before the second phase begins, the advice already says it (and names
+    the third as next); the planned speed and the time ahead stay those of the train's position."""
+    problem, result = driveable
+    plan = Plan.from_command(problem, result.u, result.trajectory)
+    first, second, third = plan.phases[:3]
+    v = plan.speed_at(second.start_m)
+    here = second.start_m - 0.5 * v        # half a second before the change at the train's speed
+    at_once = advice(plan, here, v, plan.time_at(here))
+    led = advice(plan, here, v, plan.time_at(here), lead_s=1.0)
+    action = {"power": "accelerate", "hold": "hold", "coast": "coast", "brake": "brake"}
+    assert at_once.u == plan.u_at(here) and at_once.next_change_m == pytest.approx(second.start_m)
+    assert led.u == plan.u_at(second.start_m + 0.5 * v) != at_once.u
+    assert led.next_change_m == pytest.approx(third.start_m) and led.next_action == action[third.kind]
+    assert led.target_speed_mps == at_once.target_speed_mps and led.time_ahead_s == at_once.time_ahead_s
+    # a standing train is shown its own position's command, whatever the lead
+    assert advice(plan, first.start_m, 0.0, 0.0, lead_s=5.0).u == plan.u_at(first.start_m)
+
+
 def test_merging_turns_a_flickering_command_into_long_phases(bundled):
     problem = JourneyProblem(bundled["sim"], bundled["origin_m"], bundled["origin_m"] + 30_000.0, 520.0)
     n = problem.n_segments
@@ -131,6 +151,9 @@ def test_the_fast_verdict_agrees_with_the_phases(bundled):
     ({"max_iterations": 0}, "driveability.max_iterations", "must be >= 1"),
     ({"min_phase": 10}, "driveability", "min_phase"),
     ({"reference_start": "finest"}, "driveability.reference_start", "must be one of coarse, medium, fine or null"),
+    ({"stall_iterations": 0}, "driveability.stall_iterations", "must be >= 1"),
+    ({"stall_iterations": 2.5}, "driveability.stall_iterations", "must be an integer"),
+    ({"stall_iterations": "never"}, "driveability.stall_iterations", "must be an integer"),
 ])
 def test_a_bad_driveability_section_is_named(tmp_path, section, field, fragment):
     import yaml
@@ -150,3 +173,21 @@ def test_without_the_section_the_free_command_is_the_plan(tmp_path):
     path = tmp_path / "optimizer.yaml"
     path.write_text(yaml.safe_dump(data))
     assert OptimizerSettings.load(path).driveability is None
+
+
+def test_a_stalled_phase_search_ends_early_with_the_plan_it_would_have_kept(driveable):
+    """The bundled settings end a phase search 40 iterations after its last gain of 0.01 %: on the
+    default journey it finds its plan within about 50 of its 150 iterations, so it stops well
+    before them with the same energy; without the stall it runs them all. A fresh plan for the
+    replanner (``start_when_needed``) skips the timetable start the search from the reference does
+    not need, and finds the same plan."""
+    problem, stalled = driveable
+    assert SETTINGS.phase_stall_iterations == 40
+    full = optimize(problem, dataclasses.replace(SETTINGS, phase_stall_iterations=None))
+    assert len(full.history) == SETTINGS.phase_iterations
+    assert len(stalled.history) < SETTINGS.phase_iterations
+    assert stalled.energy_kwh <= full.energy_kwh * (1.0 + 1e-4)
+    fast = optimize(problem, SETTINGS, start_when_needed=True)
+    assert fast.start is None and np.isnan(fast.start_energy_kwh) and stalled.start is not None
+    assert fast.energy_kwh == pytest.approx(stalled.energy_kwh, rel=1e-9)
+    assert fast.evaluations == stalled.evaluations - 1   # the start's one run

@@ -73,8 +73,10 @@ def test_demo_closed_loop_arrives_on_time_with_less_energy_and_the_display_follo
     # what the first plan promised, against the same baseline, and what the execution lost of it
     assert 0.0 < summary["planned_energy_kwh"] < summary["baseline_energy_kwh"], summary
     assert summary["execution_loss_pct"] == pytest.approx(summary["planned_saving_pct"] - summary["saving_pct"])
-    # judged with the driver of config/nodes.yaml (a controller: no reaction delay, no band), and says so
-    assert summary["driver"] == {"reaction_delay_s": 0.0, "speed_band_mps": 0.0, "speed_gain_per_mps": 0.1}
+    # judged with the driver of config/nodes.yaml (a person: a 1 s reaction delay, a 0.5 m/s band)
+    # shown each change 1 s before its point (the replanner's advice_lead_s), and says so
+    assert summary["driver"] == {"reaction_delay_s": 1.0, "speed_band_mps": 0.5, "speed_gain_per_mps": 0.1}
+    assert summary["advice_lead_s"] == 1.0
 
 
 def start_replanner_stack(tmp_path, domain: int):
@@ -517,6 +519,7 @@ def test_a_nan_journey_during_a_running_stack_is_rejected_and_the_train_keeps_it
         assert len(advice) >= 5
         assert all(a.plan_id == plan.plan_id and a.status != Advice.STATUS_NONE and a.action != "none"
                    for a in advice), [(a.plan_id, a.status, a.action) for a in advice]
+        assert all(a.lead_s == 1.0 for a in advice)   # config/nodes.yaml's advice_lead_s, carried to the display
         assert advice[-1].position_m > advice[0].position_m          # the train drives on
         assert plans[-1].plan_id == plan.plan_id and plans[-1].journey_id == "besancon_belfort"
         # a restarted replanner gets the latched journey again: rejected again, and it plans its own

@@ -60,3 +60,10 @@ def test_a_clock_going_back_drops_what_was_shown_after_it_and_clear_forgets_all(
 def test_a_bad_driver_setting_is_refused_by_name(name, value):
     with pytest.raises(ValueError, match=name):
         AdviceFollower(**{name: value})
+
+
+@pytest.mark.parametrize("lead_s, shown", [(1.0, 1.0), (0.0, 0.0), (10.0, 10.0), (-1.0, 0.0), (math.nan, 0.0),
+                                           (math.inf, 0.0), (10.5, 0.0), ("1", 1.0), ("soon", 0.0), (None, 0.0)])
+def test_an_advice_lead_that_is_not_a_number_in_range_shows_the_change_at_its_point(lead_s, shown):
+    from train_advisory.sim.driver import shown_lead_s
+    assert shown_lead_s(lead_s) == shown

@@ -44,17 +44,22 @@ def action_for(u: float, speed_mps: float, target_speed_mps: float) -> str:
     return "hold"
 
 
-def advice(plan: Plan | None, position_m: float, speed_mps: float, time_s: float) -> Advice:
+def advice(plan: Plan | None, position_m: float, speed_mps: float, time_s: float, lead_s: float = 0.0) -> Advice:
+    """What the driver is advised at a train state: the plan's command and action where the train
+    will be in ``lead_s`` at its speed (a change of phase is shown that long before its point, so a
+    person's reaction falls on it; 0: at the train's position), and the next change after that;
+    the planned speed, the time ahead of the plan and the predicted arrival at the train's position."""
     if plan is None:
         return Advice("none", 0.0, 0.0, 0.0)
-    u = plan.u_at(position_m)
+    shown_m = position_m + max(speed_mps, 0.0) * max(lead_s, 0.0)
+    u = plan.u_at(shown_m)
     target = plan.speed_at(position_m)
     ahead = plan.time_at(position_m) - time_s
     # the train arrives as late as the plan does, and as much later as it is behind the plan (a
     # train waiting at the origin for the plan's departure is not ahead of it)
     waiting = speed_mps == 0.0 and abs(position_m - plan.origin_m) < 1.0 and time_s <= plan.start_time_s
     late = plan.residuals.arrival_time_error_s - (0.0 if waiting else ahead)
-    nxt = plan.next_phase_change(position_m)
+    nxt = plan.next_phase_change(shown_m)
     if nxt is None:
         return Advice(action_for(u, speed_mps, target), u, target, ahead, predicted_arrival_error_s=late)
     return Advice(action_for(u, speed_mps, target), u, target, ahead, PHASE_ACTIONS[nxt.kind], nxt.start_m,

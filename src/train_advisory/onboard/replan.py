@@ -143,9 +143,10 @@ def replan(problem: JourneyProblem, previous: Plan | None = None, *, budget_s: f
             u_best, warm = result.u, True
     elif previous is None:
         # a first plan: the optimiser's own start (the reference's phases under a driveability
-        # rule; a given start would skip them, and the plan costs about 1 % more on the default journey)
+        # rule; a given start would skip them, and the plan costs about 1 % more on the default
+        # journey), the timetable start made only if the reference's phases give no plan
         try:
-            result = optimize(problem, budgeted(SEARCH_SHARE * budget_s), executor=executor)
+            result = optimize(problem, budgeted(SEARCH_SHARE * budget_s), executor=executor, start_when_needed=True)
         except InputError:
             result = None   # the schedule cannot be met: the fallback says why and gives the fastest plan
         if result is not None:

@@ -680,7 +680,7 @@ class ReplanSession:
             return AdviceOutput(plan_id, PlanStatus.STALE if plan is not None else PlanStatus.NONE, "none", 0.0,
                                 0.0, 0.0, 0.0, 0.0, energy_j, None)
         s, v = sample.position_m, sample.speed_mps
-        a = advisor.advice(plan, s, v, sample.time_s)
+        a = advisor.advice(plan, s, v, sample.time_s, self.settings.advice_lead_s)
         stale = now_s - sample.time_s > self.settings.stale_after_s
         return AdviceOutput(plan_id, PlanStatus.STALE if stale else status, a.action, a.u, s, v,
                             a.target_speed_mps, a.time_ahead_s, energy_j,

@@ -124,6 +124,9 @@ class SessionSettings:
     max_position_jump_back_m: float = 5.0    # odometry may step back this much, not more
     max_stamp_lead_s: float = 300.0          # a state stamped further ahead of the clock is refused
     at_origin_within_m: float = 1.0          # standing this close to the origin = waiting to depart
+    # the advised command is the plan's where the train will be this long from now (clock s): a
+    # person acts on a change about a second after it is shown, and so on its point (0: at once)
+    advice_lead_s: float = 0.0
     # plans aim to arrive this much before the scheduled arrival (at most ``time_reserve_fraction``
     # of the running time left; JourneyProblem.time_reserve_s): what the driver loses to the plan
     # (a late reaction, a gentler stop by sight at the platform, a replan that did not get through)

@@ -15,6 +15,7 @@ within half the problem's tolerances); the start is feasible, so there always is
 
 from __future__ import annotations
 
+import math
 import time
 import warnings
 from collections.abc import Callable
@@ -64,6 +65,7 @@ class OptimizerSettings:
     driveability: DriveabilityRule | None = None
     phase_iterations: int = 150         # CMA-ES iterations of that search
     phase_restarts: int = 1             # searches from each start (other seeds)
+    phase_stall_iterations: int | None = None   # a search ends after this many iterations without gain
     # a start for that search: the independent reference's DP under the same rule, on this grid
     # ("coarse", "medium", "fine"; planning/reference/problem.py); None: no such start
     reference_start: str | None = None
@@ -86,7 +88,7 @@ class OptimizerSettings:
                                    diagonal=s.boolean("diagonal"),
                                    max_iterations=s.integer("max_iterations", minimum=1))
                        for s in top.sections("stages", STAGE_KEYS, nonempty=True, what="stages"))
-        rule, iterations, restarts = None, default.phase_iterations, default.phase_restarts
+        rule, iterations, restarts, stall = None, default.phase_iterations, default.phase_restarts, None
         reference_start = None
         if top.has("driveability"):
             d = top.section("driveability", DRIVEABILITY_KEYS)
@@ -97,6 +99,9 @@ class OptimizerSettings:
                 max_changes_per_min=d.number("max_changes_per_min", base.max_changes_per_min, minimum=0.0,
                                              exclusive=True))
             iterations = d.integer("max_iterations", iterations, minimum=1)
+            stall = d.raw("stall_iterations", None)
+            if stall is not None:
+                stall = d.integer("stall_iterations", minimum=1)
             restarts = d.integer("restarts", restarts, minimum=1)
             reference_start = d.raw("reference_start", None)
             if reference_start is not None and reference_start not in GRIDS:
@@ -107,12 +112,12 @@ class OptimizerSettings:
             tol_sigma=top.number("tol_sigma", default.tol_sigma, minimum=0.0, exclusive=True),
             time_budget_s=top.number("time_budget_s", None, minimum=0.0, exclusive=True),
             seed=top.integer("seed", default.seed, minimum=0), driveability=rule, phase_iterations=iterations,
-            phase_restarts=restarts, reference_start=reference_start)
+            phase_restarts=restarts, phase_stall_iterations=stall, reference_start=reference_start)
 
 
 SETTINGS_KEYS = {"popsize", "tol_sigma", "time_budget_s", "seed", "stages", "driveability"}
 DRIVEABILITY_KEYS = {"min_phase_s", "max_short_share", "max_changes_per_min", "max_iterations", "restarts",
-                     "reference_start"}
+                     "stall_iterations", "reference_start"}
 STAGE_KEYS = {"block_segments", "sigma0", "diagonal", "max_iterations"}
 
 
@@ -179,7 +184,7 @@ def _expand(x: np.ndarray, block: int, n: int) -> np.ndarray:
 
 
 def optimize(problem: JourneyProblem, settings: OptimizerSettings, *, executor=None,
-             start_u: np.ndarray | None = None,
+             start_u: np.ndarray | None = None, start_when_needed: bool = False,
              progress: Callable[[IterationRecord], None] | None = None) -> OptimizationResult:
     """The least-energy feasible command for ``problem``, from ``start_u`` (a previous plan's
     command) or from the feasible start.
@@ -189,12 +194,28 @@ def optimize(problem: JourneyProblem, settings: OptimizerSettings, *, executor=N
     no feasible driveable command, or does not apply (a given ``start_u``, no rule or no
     ``reference_start``), the free CMA-ES stages run (:func:`_free_stages`), followed under a rule
     by the phase search from their command (:func:`_driveable_search`). The result is built in one
-    place (:func:`_result`). ``progress`` is called with every iteration's record."""
-    run = _begin(problem, settings, executor, start_u, progress)
+    place (:func:`_result`). ``progress`` is called with every iteration's record.
+
+    ``start_when_needed``: the feasible start (timetable driving, 0.4 s of the 2.4 s a fresh plan
+    of the default journey takes) is made only when the search from the reference does not give
+    the plan; the result's ``start`` is then None and its ``start_energy_kwh`` NaN (the
+    replanner's first plan, which must come fast; the CLI reports the start)."""
     reference_applies = settings.driveability is not None and settings.reference_start is not None \
         and start_u is None
-    if reference_applies and _search_from_reference(run):
-        return _result(run, free_energy_kwh=None)
+    if reference_applies and start_when_needed:
+        run = _Run(problem, settings, executor or KernelThreads(), progress, time.perf_counter(), None,
+                   start_energy_kwh=math.nan, u_best=np.zeros(problem.n_segments), f_best_kwh=math.inf, evaluations=0)
+        if _search_from_reference(run):
+            return _result(run, free_energy_kwh=None)
+        # no driveable plan from the reference: the feasible start after all, the search spent so far kept
+        spent = _begin(problem, settings, run.executor, None, progress)
+        spent.t_start_s, spent.history, spent.evaluations = run.t_start_s, run.history, \
+            spent.evaluations + run.evaluations
+        run = spent
+    else:
+        run = _begin(problem, settings, executor, start_u, progress)
+        if reference_applies and _search_from_reference(run):
+            return _result(run, free_energy_kwh=None)
     _free_stages(run)
     free_energy_kwh = _driveable_search(run) if settings.driveability is not None else None
     return _result(run, free_energy_kwh)
@@ -274,6 +295,7 @@ def _phase_search(run: _Run, u_from: np.ndarray, *, extra_starts: tuple[np.ndarr
     found = driveable_command(run.problem, u_from, settings.driveability, extra_starts=extra_starts,
                               restarts=settings.phase_restarts, executor=run.executor,
                               max_iterations=settings.phase_iterations, seed=settings.seed,
+                              stall_iterations=settings.phase_stall_iterations,
                               time_budget_s=time_budget_s, progress=_phase_search_progress(run))
     run.evaluations += found.evaluations
     return found

@@ -145,6 +145,7 @@ def command_of(kinds: list[str], starts: np.ndarray, levels: np.ndarray, n: int)
 
 
 KEPT_SIGMA_FACTOR = 0.2   # the initial step of a search from a start that already met the rule, relative
+STALL_RELATIVE = 1e-4   # a stall: the best feasible energy fell by less than 0.01 %
 
 
 def merge_short_phases(problem: JourneyProblem, u: np.ndarray, rule: DriveabilityRule,
@@ -255,13 +256,15 @@ def driveable_command(problem: JourneyProblem, u_free: np.ndarray, rule: Driveab
                       extra_starts: tuple[np.ndarray, ...] = (), restarts: int = 1, executor=None,
                       max_iterations: int = 150, seed: int = 1, time_budget_s: float | None = None,
                       switch_scale: float = 3.0, level_scale: float = 0.1, sigma0: float = 0.5,
-                      progress=None) -> DriveableResult:
+                      stall_iterations: int | None = None, progress=None) -> DriveableResult:
     """The cheapest driveable command found from ``u_free`` (the unconstrained optimum) and the
     ``extra_starts`` (e.g. the feasible start: timetable driving, driveable by construction),
     each merged, then searched ``restarts`` times (seeds ``seed``, ``seed + 1``, ...); see the
     module docstring. ``feasible`` is False when no candidate met both the problem's
     constraints and the rule (the first merged start is returned then). ``progress(sigma, energy_kwh,
-    constraints, best_kwh)`` is called after every CMA-ES iteration (the population's values)."""
+    constraints, best_kwh)`` is called after every CMA-ES iteration (the population's values).
+    ``stall_iterations``: a search also ends when its best feasible energy has not fallen by
+    :data:`STALL_RELATIVE` in that many iterations (None: only ``max_iterations`` and the step size)."""
     from train_advisory.planning.executors import KernelThreads
     t0 = time.perf_counter()
     executor = executor or KernelThreads()
@@ -287,7 +290,7 @@ def driveable_command(problem: JourneyProblem, u_free: np.ndarray, rule: Driveab
             break
         # an equal share of what is left for each search still to run
         search.run(start, run_seed, max_iterations, None if left is None else left / (len(runs) - k),
-                   switch_scale, level_scale, run_sigma0)
+                   switch_scale, level_scale, run_sigma0, stall_iterations)
     traj = problem.simulate(search.best_u)
     d = assess(phases_of(problem, search.best_u, traj), rule)
     feasible = bool(np.isfinite(search.best_e)) and d.meets_rule
@@ -329,8 +332,11 @@ class _PhaseSearch:
         return energy, G, rule_ok
 
     def run(self, start: np.ndarray, seed: int, max_iterations: int, budget_s: float | None, switch_scale: float,
-            level_scale: float, sigma0: float) -> None:
+            level_scale: float, sigma0: float, stall_iterations: int | None = None) -> None:
         t0 = time.perf_counter()
+        # stagnation: this run's best feasible energy (the rule unchecked: a signal, not a result)
+        # and the iteration it last fell by STALL_RELATIVE
+        run_best, improved_at = np.inf, 0
         phases = phases_of(self.problem, start)
         space = _PhaseSpace([p.kind for p in phases], np.array([p.first_segment for p in phases]), start)
         if space.dim < 2:
@@ -340,10 +346,16 @@ class _PhaseSearch:
         es = cma.CMAEvolutionStrategy(np.zeros(space.dim), sigma0,
                                       {"seed": seed, "verbose": -9, "verb_log": 0, "tolx": 0, "tolfun": 0,
                                        "tolflatfitness": 10**9, "tolstagnation": 10**9, "maxiter": max_iterations})
-        for _ in range(max_iterations):
+        for iteration in range(max_iterations):
             X = np.array(es.ask())
             U = np.array([space.command(x, switch_scale, level_scale) for x in X])
             energy, G, rule_ok = self.consider(U)
+            feasible = np.all(G <= 0.0, axis=1) & rule_ok
+            if np.any(feasible):
+                best_now = float(np.min(energy[feasible]))
+                if best_now < run_best - STALL_RELATIVE * abs(run_best if np.isfinite(run_best) else best_now):
+                    improved_at = iteration
+                run_best = min(run_best, best_now)
             for x, e, g, ok in zip(X, energy, G, rule_ok):
                 cache[x.tobytes()] = (float(e) * self.scale, np.append(g, 0.0 if ok else 1.0))
             with warnings.catch_warnings():
@@ -353,4 +365,6 @@ class _PhaseSearch:
             if self.progress is not None:
                 self.progress(float(es.sigma), energy, G, self.best_e)
             if es.sigma < 1e-3 or (budget_s is not None and time.perf_counter() - t0 > budget_s):
+                break
+            if stall_iterations is not None and iteration - improved_at >= stall_iterations:
                 break

@@ -114,6 +114,9 @@ PARAMS = {
     "stale_after_s": ParameterSpec(3.0, "train state older than this (clock s) is stale", low=0.05),
     "time_reserve_s": ParameterSpec(3.0, "plans aim to arrive this early (at most 5 % of the running time left), s; "
                                          "under the arrival tolerance (5 s)", low=0.0, high=4.9),
+    "advice_lead_s": ParameterSpec(1.0, "the advised command is the plan's where the train will be this long from "
+                                        "now: a change is shown a driver's reaction time before its point, clock s "
+                                        "(0: at once, for a controller)", low=0.0, high=10.0),
     "advice_period_s": ParameterSpec(0.5, "replan decisions this often, and the advice when no train state comes "
                                           "(it follows each state), clock s", low=0.01, high=60.0),
     "settings_file": ParameterSpec("", "optimiser settings of the first plan (default config/optimizer.yaml)",
@@ -167,6 +170,7 @@ class ReplannerNode(Node):
             drift=DriftThresholds(self.p["drift_time_s"], self.p["drift_speed_mps"]),
             stale_after_s=self.p["stale_after_s"], max_stamp_lead_s=self.p["clock_jump_forward_s"],
             time_reserve_s=self.p["time_reserve_s"], on_time=self.on_time_check(),
+            advice_lead_s=self.p["advice_lead_s"],
             first_plan_settings=OptimizerSettings.load(self.p["settings_file"]
                                                        or bundled.config_dir() / "optimizer.yaml"))
         sim = Simulator(line, train)
@@ -175,7 +179,7 @@ class ReplannerNode(Node):
         self.worker_threads = max(1, min(int(self.p["worker_threads"]), numba.config.NUMBA_NUM_THREADS))
         self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="replan",
                                        initializer=numba.set_num_threads, initargs=(self.worker_threads,))
-        self.job: Future | None = None   # the job in flight (only the timers' group touches it)
+        self.job: Future | None = None   # the job in flight (touched from the executor's one thread only)
         self.late_compilations = 0      # functions numba compiled after prepare() (0: the warm-up covers all)
         self.stop_watching = lambda: None
         self.publishing = threading.Lock()   # a plan is taken and published in one go: the latched
@@ -245,6 +249,7 @@ class ReplannerNode(Node):
         # the advice follows each state (no timer between them); the tick advises only when states stop
         self.publish_advice(self.now_s())
         self.advised_on_state = True
+        self.first_plan_now()
         waiting = self.turn_waiting
         if waiting is not None and leg is self.leg and leg.session.arrived():
             self.turn_waiting = None
@@ -291,6 +296,7 @@ class ReplannerNode(Node):
                                f"{msg.scheduled_arrival_time_s:g} s; journey {self.session.journey.journey_id} "
                                f"and its plan kept until its first plan is valid")
         self.publish_plan()
+        self.first_plan_now()
 
     def on_clock_jump(self, jump: TimeJump):
         """rcl's jump callback (inside the clock's update: quick, no logging or publishing here)."""
@@ -350,6 +356,7 @@ class ReplannerNode(Node):
                                f"{old.session.journey.journey_id} ended")
         self.publish_plan()
         self.publish_diagnostics()
+        self.first_plan_now()
 
     # -- replanning -------------------------------------------------------------------------------
     def prepare(self):
@@ -379,14 +386,23 @@ class ReplannerNode(Node):
         self.check_system_clock()
         self.report_clock_jumps()
         now = self.now_s()
+        self.replan_if_due(now)
+        if not self.advised_on_state:   # no state since the last tick: the advice says how old it is
+            self.publish_advice(now)
+        self.advised_on_state = False
+
+    def replan_if_due(self, now: float):
         leg = self.leg
         decision = leg.session.next_replan(now, busy=self.job is not None and not self.job.done())
         if decision.request is not None:
             # with the meter now, the log says what the journey will have cost in all
             self.job = self.pool.submit(self.replan_job, leg, decision.request, leg.session.consumed_energy_j)
-        if not self.advised_on_state:   # no state since the last tick: the advice says how old it is
-            self.publish_advice(now)
-        self.advised_on_state = False
+
+    def first_plan_now(self):
+        """A first plan due (a new journey, a new leg, the first state) starts at once, not at the
+        next tick: a train standing at the origin waits for it."""
+        if not self.session.has_plan or self.session.pending_journey is not None:
+            self.replan_if_due(self.now_s())
 
     def tick_until_planned(self):
         # on the wall clock while there is no plan, or a new journey waits for its first plan:
@@ -480,6 +496,7 @@ class ReplannerNode(Node):
         msg.next_action_distance_m = a.next_change_m - a.position_m
         msg.next_target_speed_mps = a.next_target_speed_mps
         msg.predicted_arrival_error_s, msg.on_time_probability = a.predicted_arrival_error_s, a.on_time_probability
+        msg.lead_s = self.settings.advice_lead_s
         self.pub_advice.publish(msg)
 
     def publish_diagnostics(self):

@@ -48,7 +48,7 @@ from train_advisory.ros.common import (
     to_stamp,
 )
 from train_advisory.sim import kernel
-from train_advisory.sim.driver import AdviceFollower, ShownPlan
+from train_advisory.sim.driver import AdviceFollower, ShownPlan, shown_lead_s
 from train_advisory.sim.simulator import Simulator
 from train_advisory.units import j_to_kwh
 
@@ -66,10 +66,10 @@ PARAMS = {
                                            "older (simulated s)", low=0.1),
     "speed_gain_per_mps": ParameterSpec(0.1, "driver: u = advised u + gain (target speed - speed, outside the "
                                              "band)", low=0.0, high=10.0),
-    "reaction_delay_s": ParameterSpec(0.0, "driver: acts on an advice this long after it is shown, simulated s "
-                                           "(a person: about 1)", low=0.0, high=10.0),
-    "speed_band_mps": ParameterSpec(0.0, "driver: corrects the speed only when off the advised one by more, m/s "
-                                         "(a person: about 0.5)", low=0.0, high=5.0),
+    "reaction_delay_s": ParameterSpec(1.0, "driver: acts on an advice this long after it is shown, simulated s "
+                                           "(a person: about 1; 0: a controller)", low=0.0, high=10.0),
+    "speed_band_mps": ParameterSpec(0.5, "driver: corrects the speed only when off the advised one by more, m/s "
+                                         "(a person: about 0.5; 0: a controller)", low=0.0, high=5.0),
     # a service braking no gentler than the plans' own last braking (about 0.9 m/s^2 on the bundled
     # train): else the stop by sight begins hundreds of metres before the plan's and costs seconds
     "stop_decel_mps2": ParameterSpec(1.0, "driver's stopping deceleration at the platform, m/s^2",
@@ -169,6 +169,7 @@ class SimulatedTrainNode(Node):
         self.shown_plan: ShownPlan | None = None   # the latest plan of this journey (/advisory/plan)
         self.shown_plan_id = ""
         self.advice_plan_id = ""     # the plan the latest advice was given from
+        self.advice_lead_s = 0.0     # and how far ahead its command was the plan's (Advice.lead_s, clock s)
         self.late_advice_steps = 0   # steps driven by the plan shown, the advice being late
         self.coasted_steps = 0       # steps coasted with neither a recent advice nor a plan
 
@@ -181,7 +182,9 @@ class SimulatedTrainNode(Node):
             self.shown_plan_id = msg.plan_id
             self.shown_plan = ShownPlan(np.asarray(pos(np.asarray(msg.segment_start_m, dtype=float)), dtype=float),
                                         np.asarray(pos(np.asarray(msg.segment_end_m, dtype=float)), dtype=float),
-                                        np.asarray(msg.u, dtype=float), np.asarray(msg.planned_speed_mps, dtype=float))
+                                        np.asarray(msg.u, dtype=float), np.asarray(msg.planned_speed_mps, dtype=float),
+                                        end_speed_mps=float(msg.final_speed_mps)
+                                        if math.isfinite(msg.final_speed_mps) and msg.final_speed_mps >= 0.0 else None)
         except ValueError as exc:
             self.get_logger().warning(f"{TOPIC_PLAN} {msg.plan_id!r} not shown: {exc}", throttle_duration_sec=5.0)
 
@@ -200,6 +203,8 @@ class SimulatedTrainNode(Node):
                          float(msg.target_speed_mps) if math.isfinite(msg.target_speed_mps) else 0.0)
         self.advice_t = self.t
         self.advice_plan_id = msg.plan_id
+        # the display shows the plan's command this long ahead, as the advice does
+        self.advice_lead_s = shown_lead_s(msg.lead_s)
         self.started = True
 
     def publish(self):
@@ -236,7 +241,8 @@ class SimulatedTrainNode(Node):
         u = 0.0
         fresh = self.t - self.advice_t <= self.p["advice_timeout_s"]
         if self.shown_plan is not None and (not fresh or self.shown_plan_id == self.advice_plan_id):
-            a = self.shown_plan.advice_at(self.t, float(self.x[kernel.I_S]))
+            a = self.shown_plan.advice_at(self.t, float(self.x[kernel.I_S]),
+                                          lead_m=float(self.x[kernel.I_V]) * self.advice_lead_s)
             self.driver.show(a.time_s, a.u, a.target_speed_mps)
         if not fresh:
             if self.shown_plan is not None:
@@ -298,6 +304,7 @@ class SimulatedTrainNode(Node):
             "planned_energy_j": self.planned_energy_j if math.isfinite(self.planned_energy_j) else None,
             "driver": {"reaction_delay_s": self.driver.reaction_delay_s, "speed_band_mps": self.driver.speed_band_mps,
                        "speed_gain_per_mps": self.driver.speed_gain_per_mps},
+            "advice_lead_s": self.advice_lead_s,   # how long before its point the advice showed a change
             # control steps (dt_s each) driven by the plan shown because the advice was late, and
             # coasted with neither advice nor plan: the closed loop's losses to a late advisor
             "late_advice_steps": self.late_advice_steps, "coasted_steps": self.coasted_steps,

@@ -5,14 +5,17 @@ within a band rather than to the decimal: the advised command ``u`` is applied a
 late, corrected towards the advised speed *now on the display* (the latest shown: the speedometer
 and the target are read continuously; a target a second old would be a second of acceleration off,
 and the correction would fight every change of phase) by ``speed_gain_per_mps`` only for the part
-of the speed error outside ``speed_band_mps``. With no delay and no band it is the controller the
-demo is judged with by default (config/nodes.yaml); ``benchmarks/bench_closed_loop.py`` runs the
-closed loop with a person's values too (1 s, 0.5 m/s), against which the plans do not yet keep
-their promise (docs/node-stack.md).
+of the speed error outside ``speed_band_mps``. The demo's driver is such a person (config/nodes.yaml:
+1 s, 0.5 m/s); with no delay and no band it is a controller (``benchmarks/bench_closed_loop.py``
+runs both).
 
 The display shows the plan ahead as well as the advice: when the advice is late (the advisor
 busy), a driver keeps to the plan shown at the train's position (:class:`ShownPlan`) rather than
-stop driving.
+stop driving. Like the advice, the display shows a change of phase ``lead_s`` before its point
+(the replanner's ``advice_lead_s``, carried in ``Advice.lead_s``), so that a person's reaction
+falls on the point; and it shows the planned speed with its square linear between the plan's
+points, not the speed (a chord under the curve wherever the train accelerates or brakes, which held
+the driver back: 5 s late on the default journey).
 """
 
 from __future__ import annotations
@@ -78,24 +81,56 @@ class AdviceFollower:
         self._shown.clear()
 
 
+MAX_LEAD_S = 10.0   # the replanner's advice_lead_s is at most this
+
+
+def shown_lead_s(lead_s: float) -> float:
+    """How far ahead (s at the train's speed) the display shows the plan's command, from an
+    advice's ``lead_s``: a value that is not a number in [0, MAX_LEAD_S] (a hostile or broken
+    message) counts as 0, the change shown at its point."""
+    try:
+        value = float(lead_s)
+    except (TypeError, ValueError):
+        return 0.0
+    return value if math.isfinite(value) and 0.0 <= value <= MAX_LEAD_S else 0.0
+
+
 @dataclass(frozen=True)
 class ShownPlan:
     """The plan on the display, in run positions: each segment's start and end, its command and
-    the planned speed at its start (as ``/advisory/plan`` carries them)."""
+    the planned speed at its start, and the speed at the last segment's end (as ``/advisory/plan``
+    carries them: ``final_speed_mps``; None: the last start's speed)."""
 
     start_m: np.ndarray
     end_m: np.ndarray
     u: np.ndarray
     speed_mps: np.ndarray
+    end_speed_mps: float | None = None
 
     def __post_init__(self):
         n = len(self.u)
         if n == 0 or any(len(a) != n for a in (self.start_m, self.end_m, self.speed_mps)):
             raise ValueError(f"a shown plan needs as many segment starts, ends and speeds as commands ({n} > 0)")
+        if self.end_speed_mps is not None and not (math.isfinite(self.end_speed_mps) and self.end_speed_mps >= 0.0):
+            raise ValueError(f"a shown plan's end speed must be a finite number >= 0, got {self.end_speed_mps!r}")
 
-    def advice_at(self, time_s: float, position_m: float) -> ShownAdvice:
-        """What the plan advises at ``position_m``: the command of the segment the train is in and
-        the planned speed there (linear between the segments' starts), as shown at ``time_s``."""
-        k = int(np.clip(np.searchsorted(self.end_m, position_m, side="right"), 0, len(self.u) - 1))
-        target = float(np.interp(position_m, self.start_m, self.speed_mps))
-        return ShownAdvice(time_s, float(np.clip(self.u[k], -1.0, 1.0)), target)
+    @property
+    def _speed_points(self) -> tuple[np.ndarray, np.ndarray]:
+        end = self.speed_mps[-1] if self.end_speed_mps is None else self.end_speed_mps
+        return np.append(self.start_m, self.end_m[-1]), np.append(self.speed_mps, end) ** 2
+
+    def speed_at(self, position_m: float) -> float:
+        """The planned speed at ``position_m``: its square linear between the points the plan gives
+        (exact under a constant force, where the kinetic energy changes linearly with distance).
+        Linear in speed, the chord lies under the planned curve wherever the train accelerates or
+        brakes, and a driver holding to it is held back: 5 s late in a journey of the default train."""
+        at_m, v2 = self._speed_points
+        return float(math.sqrt(max(float(np.interp(position_m, at_m, v2)), 0.0)))
+
+    def advice_at(self, time_s: float, position_m: float, lead_m: float = 0.0) -> ShownAdvice:
+        """What the plan advises at ``position_m``, as shown at ``time_s``: the command of the
+        segment the train will be in ``lead_m`` ahead (a change is shown that far before its point,
+        for the driver's reaction) and the planned speed here (:meth:`speed_at`)."""
+        ahead = position_m + max(lead_m, 0.0)
+        k = int(np.clip(np.searchsorted(self.end_m, ahead, side="right"), 0, len(self.u) - 1))
+        return ShownAdvice(time_s, float(np.clip(self.u[k], -1.0, 1.0)), self.speed_at(position_m))
