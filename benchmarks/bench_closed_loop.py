@@ -105,26 +105,19 @@ def difference(loss: dict, a: str, b: str) -> float | None:
     return None if loss[a] is None or loss[b] is None else round(loss[a] - loss[b], 2)
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=3)
-    ap.add_argument("--controller-runs", type=int, default=1)
-    ap.add_argument("--no-lead-runs", type=int, default=1)
-    ap.add_argument("--loaded-runs", type=int, default=1)
-    ap.add_argument("--rate", type=float, default=10.0)
-    ap.add_argument("--journeys", default="default,return")
-    args = ap.parse_args()
-    out: dict = {"date": time.strftime("%Y-%m-%d"), "rate": args.rate, "journeys": {}}
+def measure(journeys: list[str], runs: int = 3, controller_runs: int = 1, no_lead_runs: int = 1,
+            loaded_runs: int = 1, rate: float = 10.0) -> dict:
+    """Every run of each kind per journey, the loss per cause and the targets (the module docstring)."""
+    out: dict = {"date": time.strftime("%Y-%m-%d"), "rate": rate, "journeys": {}}
     ok = True
-    for name in args.journeys.split(","):
+    for name in journeys:
         journey = JOURNEYS[name]
-        quiet = [demo(journey, args.rate, [], False) for _ in range(args.runs)]
-        controller = [demo(journey, args.rate, CONTROLLER, False) for _ in range(args.controller_runs)]
-        no_lead = [demo(journey, args.rate, NO_LEAD, False) for _ in range(args.no_lead_runs)]
-        loaded = [demo(journey, args.rate, [], True) for _ in range(args.loaded_runs)]
-        loss = {kind: median(runs, "execution_loss_pct")
-                for kind, runs in (("person", quiet), ("controller", controller), ("no_lead", no_lead))}
-
+        quiet = [demo(journey, rate, [], False) for _ in range(runs)]
+        controller = [demo(journey, rate, CONTROLLER, False) for _ in range(controller_runs)]
+        no_lead = [demo(journey, rate, NO_LEAD, False) for _ in range(no_lead_runs)]
+        loaded = [demo(journey, rate, [], True) for _ in range(loaded_runs)]
+        loss = {kind: median(r, "execution_loss_pct")
+                for kind, r in (("person", quiet), ("controller", controller), ("no_lead", no_lead))}
         targets = {
             "quiet_loss_at_most_0.5": all(r.get("execution_loss_pct", 99.0) <= 0.5 for r in quiet),
             "quiet_arrival_within_5_s": all(abs(r.get("arrival_time_error_s", 99.0)) <= 5.0 for r in quiet),
@@ -139,7 +132,20 @@ def main() -> int:
             "time_reserve": reserve_cost_pct(journey, 3.0),
             "targets": targets}
     out["targets_met"] = ok
-    print(json.dumps(out, indent=2))
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--controller-runs", type=int, default=1)
+    ap.add_argument("--no-lead-runs", type=int, default=1)
+    ap.add_argument("--loaded-runs", type=int, default=1)
+    ap.add_argument("--rate", type=float, default=10.0)
+    ap.add_argument("--journeys", default="default,return")
+    args = ap.parse_args()
+    print(json.dumps(measure(args.journeys.split(","), args.runs, args.controller_runs, args.no_lead_runs,
+                             args.loaded_runs, args.rate), indent=2))
     return 0
 
 

@@ -12,6 +12,10 @@ Prints one JSON object.
 - RSS: the sum over the stack's processes (wind, replanner, simulated train, bridge) from /proc.
 - fan-out: C websocket clients subscribe to /advisory/advice through the bridge while a node
   publishes it at 50 Hz; messages per second delivered in total, and the share each client got.
+- first plan: the default journey sent (``--journeys`` times, a new id each) to a ready replanner
+  with a train standing at the origin; the wall time until its plan is published.
+- execution loss: ``--closed-loop-runs`` whole ``demo`` runs per journey with the demo's driver and
+  with a controller (``bench_closed_loop.py``): the loss per run and per cause.
 """
 
 from __future__ import annotations
@@ -127,6 +131,9 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=60.0, help="closed-loop run time for replan latency and RSS")
     ap.add_argument("--clients", default="1,10,50")
     ap.add_argument("--journeys", type=int, default=5, help="journeys sent to a ready replanner (first-plan time)")
+    ap.add_argument("--closed-loop-runs", type=int, default=1,
+                    help="demo runs per journey and driver for the execution loss per run and per cause "
+                         "(bench_closed_loop.py's; 0: none)")
     args = ap.parse_args()
 
     import rclpy
@@ -270,6 +277,19 @@ def main() -> None:
     out["rosbridge_fan_out"] = fan
     node.destroy_node()
     rclpy.try_shutdown()
+    if args.closed_loop_runs > 0:
+        # the execution loss per run and per cause: the default journey and its return, the demo's
+        # driver (a person) and a controller, each a whole demo (bench_closed_loop.py)
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from bench_closed_loop import measure
+        loop = measure(["default", "return"], runs=args.closed_loop_runs, controller_runs=args.closed_loop_runs,
+                       no_lead_runs=0, loaded_runs=0)
+        out["execution_loss"] = {
+            name: {"runs_points": [r.get("execution_loss_pct") for r in j["quiet"]],
+                   "controller_runs_points": [r.get("execution_loss_pct") for r in j["controller"]],
+                   "per_cause_points": {k: v for k, v in j["loss_per_cause_points"].items() if v is not None},
+                   "arrival_time_error_s": [r.get("arrival_time_error_s") for r in j["quiet"]]}
+            for name, j in loop["journeys"].items()}
     out["node_logs"] = str(LOG_DIR)
     print(json.dumps(out, indent=2))
 
