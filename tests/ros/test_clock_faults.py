@@ -104,11 +104,15 @@ def test_the_ros_clock_jumping_back_and_forward_never_wedges_the_replanner_nor_i
         assert "/clock jumped back" in watch.diag[-1]["last_clock_jump"], watch.diag[-1]
         # the states on the new clock are taken (not refused as going back in time)
         assert probe.spin_until(lambda: float(watch.diag[-1]["state_age_s"]) < 3.0, 10), watch.diag[-1]
-        # no plan made on the old clock went out after the jump, and the display was told why
-        after, before = watch.plans[back_at:], {p.plan_id for p in watch.plans[:back_at]}
+        # the display was told why, and no plan made on the old clock went out after the replanner
+        # knew of the jump (its first plan message saying so; a replan installed between the test's
+        # step of the clock and the next /clock the replanner reads was made before the jump)
+        told = next((k for k in range(back_at, len(watch.plans)) if "jumped back" in watch.plans[k].status_reason),
+                    None)
+        assert told is not None, [p.status_reason for p in watch.plans[back_at:]]
+        after, before = watch.plans[told:], {p.plan_id for p in watch.plans[:told]}
         assert all(p.planned_from_time_s < 250.0 or p.plan_id in before for p in after), \
             [(p.plan_id, p.planned_from_time_s) for p in after]
-        assert any("jumped back" in p.status_reason for p in after), [p.status_reason for p in after]
         n = len(watch.advice)
         assert probe.spin_until(lambda: len(watch.advice) > n + 4 and watch.advice[-1].status in
                                 (Advice.STATUS_OK, Advice.STATUS_INFEASIBLE), 20), [a.status for a in watch.advice[-5:]]

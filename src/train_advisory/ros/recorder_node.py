@@ -139,4 +139,4 @@ class RecorderNode(Node):
 
 
 def main() -> int:
-    return spin_node(RecorderNode, threads=2)
+    return spin_node(RecorderNode, threads=1)
