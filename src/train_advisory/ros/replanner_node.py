@@ -84,6 +84,7 @@ from train_advisory.ros.common import (
     stamp_s,
     to_stamp,
 )
+from train_advisory.sim.driver import MAX_LEAD_S
 from train_advisory.sim.simulator import Simulator
 from train_advisory.units import j_to_kwh
 
@@ -116,7 +117,7 @@ PARAMS = {
                                          "under the arrival tolerance (5 s)", low=0.0, high=4.9),
     "advice_lead_s": ParameterSpec(1.0, "the advised command is the plan's where the train will be this long from "
                                         "now: a change is shown a driver's reaction time before its point, clock s "
-                                        "(0: at once, for a controller)", low=0.0, high=10.0),
+                                        "(0: at once, for a controller)", low=0.0, high=MAX_LEAD_S),
     "advice_period_s": ParameterSpec(0.5, "replan decisions this often, and the advice when no train state comes "
                                           "(it follows each state), clock s", low=0.01, high=60.0),
     "settings_file": ParameterSpec("", "optimiser settings of the first plan (default config/optimizer.yaml)",
@@ -398,16 +399,19 @@ class ReplannerNode(Node):
             # with the meter now, the log says what the journey will have cost in all
             self.job = self.pool.submit(self.replan_job, leg, decision.request, leg.session.consumed_energy_j)
 
+    def waiting_for_first_plan(self) -> bool:
+        """No plan yet, or a new journey waiting for its first plan."""
+        return not self.session.has_plan or self.session.pending_journey is not None
+
     def first_plan_now(self):
         """A first plan due (a new journey, a new leg, the first state) starts at once, not at the
         next tick: a train standing at the origin waits for it."""
-        if not self.session.has_plan or self.session.pending_journey is not None:
+        if self.waiting_for_first_plan():
             self.replan_if_due(self.now_s())
 
     def tick_until_planned(self):
-        # on the wall clock while there is no plan, or a new journey waits for its first plan:
-        # a simulated clock may stand still meanwhile
-        if not self.session.has_plan or self.session.pending_journey is not None:
+        # on the wall clock while waiting for a first plan: a simulated clock may stand still meanwhile
+        if self.waiting_for_first_plan():
             self.tick()
 
     def replan_job(self, leg: Leg, request: ReplanRequest, used_j: float = 0.0):

@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -114,7 +115,7 @@ class ShownPlan:
         if self.end_speed_mps is not None and not (math.isfinite(self.end_speed_mps) and self.end_speed_mps >= 0.0):
             raise ValueError(f"a shown plan's end speed must be a finite number >= 0, got {self.end_speed_mps!r}")
 
-    @property
+    @cached_property
     def _speed_points(self) -> tuple[np.ndarray, np.ndarray]:
         end = self.speed_mps[-1] if self.end_speed_mps is None else self.end_speed_mps
         return np.append(self.start_m, self.end_m[-1]), np.append(self.speed_mps, end) ** 2
