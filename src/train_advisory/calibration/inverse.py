@@ -29,7 +29,8 @@ import numpy as np
 from train_advisory._jit import jit, jit_inline
 from train_advisory.io.measured_run import MeasuredRun
 from train_advisory.model.forces import brake_split_n
-from train_advisory.sim.kernel import ebrake_capacity_n, pantograph_power_w, resistance_at, traction_capacity_n
+from train_advisory.model.track_profile import cell_at, load_cell
+from train_advisory.sim.kernel import brake_capacity_n, pantograph_power_w, resistance_n, traction_capacity_n
 from train_advisory.sim.simulator import Simulator, Trajectory
 
 DT_S = 0.5                 # the paper's integration step, also the reconstruction grid
@@ -112,16 +113,18 @@ def _needed_forces(p, fx, cells, s, v, a):
     speed = v if v > 0.0 else 0.0
     if speed <= STANDING_MPS and a <= 0.0:
         return 0.0, 0.0, 0.0, 0.0, 0.0
-    resist, weight = resistance_at(p, fx, cells, s, speed)
+    cell = load_cell(cells, cell_at(cells, s))
+    resist, weight = resistance_n(p, fx, cell, s, speed)
     need = p.mass_kg * p.rotating_mass_factor * a + resist - weight
     if need > 0.0:
         # not capped: noise on a train at full traction would bias the energy low
-        cap = traction_capacity_n(p, fx, speed)
+        cap = traction_capacity_n(p, fx, cell, speed)
+        if cap <= 0.0:      # no traction here (a neutral section): all of it is shortfall
+            return 1.0, 0.0, 0.0, 0.0, need
         if need > cap:
             return 1.0, need, 0.0, 0.0, need - cap
         return need / cap, need, 0.0, 0.0, 0.0
-    e_cap = ebrake_capacity_n(p, speed)
-    total = e_cap + p.pneumatic_max_force_n
+    e_cap, total = brake_capacity_n(p, cell, speed)
     demand = -need if -need < total else total
     ebrake, pbrake = brake_split_n(demand, e_cap)
     return -demand / total, 0.0, ebrake, pbrake, 0.0
@@ -136,7 +139,8 @@ def reconstruct(p, fx, cells, s, v, a, out):
         out[i, I_TRACTION] = traction
         out[i, I_EBRAKE] = ebrake
         out[i, I_PBRAKE] = pbrake
-        out[i, I_POWER] = pantograph_power_w(p, fx, traction, ebrake, v[i] if v[i] > 0.0 else 0.0)
+        cell = load_cell(cells, cell_at(cells, s[i]))
+        out[i, I_POWER] = pantograph_power_w(p, fx, cell, traction, ebrake, v[i] if v[i] > 0.0 else 0.0)
         out[i, I_SHORTFALL] = short
 
 
@@ -151,7 +155,8 @@ def net_energy_at(p, fx, cells, s, v, a, dt, idx, frac, out):
     m = idx.shape[0]
     for i in range(s.shape[0]):
         _, traction, ebrake, _, _ = _needed_forces(p, fx, cells, s[i], v[i], a[i])
-        power = pantograph_power_w(p, fx, traction, ebrake, v[i] if v[i] > 0.0 else 0.0)
+        power = pantograph_power_w(p, fx, load_cell(cells, cell_at(cells, s[i])), traction, ebrake,
+                                   v[i] if v[i] > 0.0 else 0.0)
         if i > 0:
             step = 0.5 * (power + prev) * dt
             while k < m and idx[k] == i - 1:

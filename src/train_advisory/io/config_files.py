@@ -15,6 +15,7 @@ import numpy as np
 from train_advisory.io.atomic import write_text
 from train_advisory.io.checker import Checker, dump_yaml_text, read_input
 from train_advisory.model.line import MAX_LINE_LENGTH_M, CurveSection, Line, Station, StepProfile, Tunnel
+from train_advisory.model.zones import MAX_ZONES, LineZones, PowerLimit, Span
 from train_advisory.model.train import (
     MAX_CARS,
     MAX_TRAIN_LENGTH_M,
@@ -70,7 +71,26 @@ def _interval_rows(check: Checker, rows: list, key: str, length_m: float):
 
 
 LINE_KEYS = {"line_id", "name", "length_m", "gradients", "curves", "speed_limits", "tunnels", "stations",
-             "start_altitude_m"}
+             "start_altitude_m", "neutral_sections", "regeneration_off", "power_limits"}
+
+
+def _line_zones(check: Checker, data: dict, length_m: float) -> LineZones:
+    """The line's neutral sections, regeneration-off zones and power limits (chainage, m; kW)."""
+    spans = {}
+    for key in ("neutral_sections", "regeneration_off"):
+        rows = check.rows(data.get(key) or [], key, (2,), False)
+        spans[key] = tuple(Span(a, b) for a, b, _ in _interval_rows(check, rows, key, length_m))
+        if len(spans[key]) > MAX_ZONES:
+            check.fail(key, f"{len(spans[key])} rows: at most {MAX_ZONES}")
+    limits = []
+    rows = check.rows(data.get("power_limits") or [], "power_limits", (3,), False)
+    for i, (a, b, rest) in enumerate(_interval_rows(check, rows, "power_limits", length_m)):
+        kw = check.number(rest[0], f"power_limits[{i}][2] (max_power_kw)", minimum=0.0, exclusive=True)
+        limits.append(PowerLimit(a, b, kw * 1e3))
+    if len(limits) > MAX_ZONES:
+        check.fail("power_limits", f"{len(limits)} rows: at most {MAX_ZONES}")
+    return LineZones(neutral_sections=spans["neutral_sections"], regeneration_off=spans["regeneration_off"],
+                     power_limits=tuple(limits))
 
 
 def load_line(path: str | Path) -> Line:
@@ -131,13 +151,15 @@ def load_line(path: str | Path) -> Line:
         gradients=StepProfile(g_starts, permil_to_ratio(g_permil)),
         speed_limits=StepProfile(l_starts, kmh_to_mps(l_kmh)),
         curves=tuple(curves), tunnels=tuple(tunnels), stations=tuple(stations),
-        start_altitude_m=altitude, source=str(path),
+        start_altitude_m=altitude, source=str(path), zones=_line_zones(check, data, length_m),
     )
 
 
 TRAIN_KEYS = {"train_id", "name", "mass_kg", "rotating_mass_factor", "length_m", "cars", "davis", "traction",
               "electric_brake", "pneumatic_brake", "efficiency", "aux_power_w", "curve_resistance_k_m",
-              "max_speed_kmh", "tunnel_resistance", "efficiency_corrections", "effects"}
+              "max_speed_kmh", "tunnel_resistance", "efficiency_corrections", "effects", "pantograph_offsets_m",
+              "adhesive_mass_kg"}
+MAX_PANTOGRAPHS = 8
 
 # effects: key -> (minimum, maximum) accepted; None = unbounded on that side. Units in the names.
 EFFECT_KEYS = {
@@ -220,12 +242,24 @@ def load_train(path: str | Path) -> Train:
                 check.number(corr[k], f"efficiency_corrections.{k}", minimum=0.0, exclusive=True)
                 for k in ("traction", "recovery"))
     effects = _load_effects(data.get("effects") or {}, check, mass)
+    offsets = []
+    raw_offsets = data.get("pantograph_offsets_m")
+    if raw_offsets is not None:
+        if not isinstance(raw_offsets, list) or not raw_offsets or len(raw_offsets) > MAX_PANTOGRAPHS:
+            check.fail("pantograph_offsets_m", f"must be a list of 1 to {MAX_PANTOGRAPHS} distances from the head (m), "
+                                               f"got {raw_offsets!r}")
+        for i, value in enumerate(raw_offsets):
+            offsets.append(check.number(value, f"pantograph_offsets_m[{i}]", minimum=0.0, maximum=length))
+    adhesive = data.get("adhesive_mass_kg")
+    if adhesive is not None:
+        adhesive = check.number(adhesive, "adhesive_mass_kg", minimum=0.0, exclusive=True, maximum=mass)
     return Train(
         train_id=train_id, name=str(name), mass_kg=mass, rotating_mass_factor=k_corr, length_m=length, cars=cars,
         davis=davis, traction=traction, electric_brake=ebrake, pneumatic_brake_force_n=pneumatic,
         traction_efficiency=eta_t, recovery_efficiency=eta_r, aux_power_w=aux, curve_resistance_k_m=k_curve,
         max_speed_mps=vmax_mps, tunnel_resistance=tuple(tunnel), traction_efficiency_factor=f_t,
         recovery_efficiency_factor=f_r, effects=effects, source=str(path),
+        pantograph_offsets_m=tuple(sorted(offsets)), adhesive_mass_kg=adhesive,
     )
 
 
@@ -267,6 +301,10 @@ def train_to_dict(train: Train) -> dict:
     if (train.traction_efficiency_factor, train.recovery_efficiency_factor) != (1.0, 1.0):
         out["efficiency_corrections"] = {"traction": train.traction_efficiency_factor,
                                          "recovery": train.recovery_efficiency_factor}
+    if train.pantograph_offsets_m:
+        out["pantograph_offsets_m"] = [float(o) for o in train.pantograph_offsets_m]
+    if train.adhesive_mass_kg is not None:
+        out["adhesive_mass_kg"] = float(train.adhesive_mass_kg)
     effects = train.effects.non_neutral()
     if effects:
         out["effects"] = {k: float(v) for k, v in effects.items()}

@@ -64,3 +64,31 @@ def electric_power_w(traction_power_w, electric_brake_power_w, aux_power_w,
         if power < -regen_max_power_w:   # what goes to the catenary, not what the brake regenerates
             power = -regen_max_power_w
     return power
+
+
+def traction_power_for_pantograph_w(train, pantograph_limit_w: float) -> float:
+    """The most mechanical traction power ``P_T`` whose pantograph power ``P_T / eta_T(P_T) +
+    P_aux (+ the auxiliaries that follow traction)`` stays within ``pantograph_limit_w`` (a power
+    limit of the line, :mod:`train_advisory.model.zones`), found by bisection (the drawn power
+    rises with ``P_T``); 0 when the auxiliaries alone reach the limit, the train's own maximum
+    when the limit never binds. Plain Python: it runs once per zone when a track profile is built.
+    The speed term of ``eta_T`` (``ModelEffects.traction_efficiency_per_mps``) is left out."""
+    eff, fx = train.traction_efficiency, train.effects
+
+    def drawn(p_t: float) -> float:
+        eta = traction_efficiency.py_func(eff.slope_per_w, eff.intercept, train.traction_efficiency_factor, p_t)
+        return train.aux_power_w + (p_t / eta + fx.aux_per_traction_power * p_t if p_t > 0.0 else 0.0)
+
+    top = train.traction.max_power_w
+    if drawn(top) <= pantograph_limit_w:
+        return top
+    if drawn(0.0) >= pantograph_limit_w:
+        return 0.0
+    lo, hi = 0.0, top
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if drawn(mid) <= pantograph_limit_w:
+            lo = mid
+        else:
+            hi = mid
+    return lo

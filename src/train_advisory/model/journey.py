@@ -9,8 +9,22 @@ import numpy as np
 
 from train_advisory.errors import InputError
 from train_advisory.model.line import Direction, Line, SpeedRestriction
+from train_advisory.model.zones import MAX_ADHESION, LowAdhesion, check_spans
 
 MAX_RUNNING_TIME_S = 24 * 3600.0   # a scheduled running time (the files, the command line)
+# a passing window is passed without stopping: at least this speed at its position (10 km/h)
+PASSING_MIN_SPEED_MPS = 10.0 / 3.6
+MAX_PASSING_WINDOWS = 100
+
+
+@dataclass(frozen=True)
+class PassingWindow:
+    """Pass ``position_m`` (the line's chainage) between ``earliest_s`` and ``latest_s`` after
+    departure (either may be None), without stopping: a train ahead, a junction slot."""
+
+    position_m: float
+    earliest_s: float | None = None
+    latest_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -38,10 +52,12 @@ class Route:
 
 def route_between(line: Line, origin: str | float, destination: str | float, source: str = "journey",
                   field: str | None = "to", restrictions: tuple[SpeedRestriction, ...] = (),
-                  restrictions_field: str = "temporary_speed_restrictions") -> Route:
+                  restrictions_field: str = "temporary_speed_restrictions",
+                  low_adhesion: tuple[LowAdhesion, ...] = ()) -> Route:
     """The route from ``origin`` to ``destination`` (stations or chainages in metres) on ``line``,
     in whichever direction they lie: towards decreasing chainage the line is mirrored. The
-    temporary speed ``restrictions`` (chainage) lower the line's limits first."""
+    temporary speed ``restrictions`` (chainage) lower the line's limits first; the
+    ``low_adhesion`` stretches (chainage) join the line's zones."""
     to_chainage = line.chainage.chainage_m
     o, d = float(to_chainage(line.resolve_position(origin))), float(to_chainage(line.resolve_position(destination)))
     if d == o:
@@ -52,7 +68,14 @@ def route_between(line: Line, origin: str | float, destination: str | float, sou
             raise InputError(source, f"{restrictions_field}[{i}]",
                              f"{r.start_m:g} to {r.end_m:g} m is not a stretch of the line (0 to {base.length_m:g} m, "
                              "start_m < end_m)")
-    travelled = base.with_restrictions(tuple(restrictions)).in_direction(Direction.of(o, d))
+    problem = check_spans(sorted(low_adhesion, key=lambda z: z.start_m), base.length_m, "low_adhesion")
+    if problem is not None:
+        raise InputError(source, "low_adhesion", problem)
+    for i, z in enumerate(low_adhesion):
+        if not (0.0 < z.adhesion <= MAX_ADHESION):
+            raise InputError(source, f"low_adhesion[{i}].adhesion", f"{z.adhesion!r} is outside (0, {MAX_ADHESION}]")
+    travelled = base.with_restrictions(tuple(restrictions)).with_low_adhesion(tuple(low_adhesion)) \
+        .in_direction(Direction.of(o, d))
     return Route(travelled, float(travelled.chainage.position_m(o)), float(travelled.chainage.position_m(d)))
 
 
@@ -67,13 +90,51 @@ class Journey:
     source: str = ""
     # temporary speed restrictions on the way, in the line's chainage
     restrictions: tuple[SpeedRestriction, ...] = ()
+    # low-adhesion stretches (leaf fall; chainage) and passing windows (chainage, times after departure)
+    low_adhesion: tuple[LowAdhesion, ...] = ()
+    passing_windows: tuple[PassingWindow, ...] = ()
 
     def route(self, line: Line) -> Route:
         """The journey's route on ``line``: towards increasing or decreasing chainage, whichever
         way its destination lies."""
         if line.line_id != self.line_id:
             raise InputError(self.source, "line_id", f"journey is on {self.line_id!r}, not on {line.line_id!r}")
-        return route_between(line, self.origin, self.destination, self.source or "journey", "to", self.restrictions)
+        return route_between(line, self.origin, self.destination, self.source or "journey", "to", self.restrictions,
+                             low_adhesion=self.low_adhesion)
+
+    def timing_windows(self, route: Route, departure_s: float = 0.0) -> tuple[TimingWindow, ...]:
+        """The passing windows as timing windows of the route (run positions, clock times from
+        ``departure_s``), sorted by position; each must lie strictly between origin and destination."""
+        return passing_timing_windows(self.passing_windows, route, departure_s, self.source or "journey")
+
+
+def passing_timing_windows(windows, route: Route, departure_s: float, source: str,
+                           field: str = "passing_windows") -> tuple[TimingWindow, ...]:
+    """Passing windows (chainage, seconds after departure) as the route's timing windows (run
+    positions, clock times), passed at :data:`PASSING_MIN_SPEED_MPS` or more; an InputError
+    naming ``field[i]`` for a window off the route or with its times reversed."""
+    out = []
+    for i, w in enumerate(windows):
+        times = [x for x in (w.earliest_s, w.latest_s) if x is not None]
+        if not all(np.isfinite(x) and x >= 0.0 for x in times + [w.position_m]):
+            raise InputError(source, f"{field}[{i}]", "position and times must be finite and >= 0")
+        if w.earliest_s is not None and w.latest_s is not None and w.latest_s < w.earliest_s:
+            raise InputError(source, f"{field}[{i}]", f"latest_s {w.latest_s:g} is before earliest_s {w.earliest_s:g}")
+        if not times:
+            raise InputError(source, f"{field}[{i}]", "gives neither earliest_s nor latest_s")
+        run_m = float(route.line.chainage.position_m(w.position_m))
+        if not route.origin_m < run_m < route.destination_m:
+            raise InputError(source, f"{field}[{i}].position_m",
+                             f"{w.position_m:g} m is not between the origin ({route.origin_chainage_m:g} m) and the "
+                             f"destination ({route.destination_chainage_m:g} m)")
+        out.append(TimingWindow(run_m, None if w.earliest_s is None else departure_s + w.earliest_s,
+                                None if w.latest_s is None else departure_s + w.latest_s,
+                                min_speed_mps=PASSING_MIN_SPEED_MPS))
+    out.sort(key=lambda w: w.position_m)
+    for a, b in zip(out, out[1:]):
+        if b.position_m - a.position_m < 1.0:
+            raise InputError(source, field, f"two windows at the same place ({route.line.chainage.chainage_m(a.position_m):g} m)")
+    return tuple(out)
 
 @dataclass(frozen=True)
 class TimingWindow:

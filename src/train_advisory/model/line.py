@@ -21,6 +21,7 @@ from enum import IntEnum
 import numpy as np
 
 from train_advisory.errors import InputError
+from train_advisory.model.zones import LineZones, LowAdhesion
 
 # Bounds on what a line may be, checked where lines come in (the file loaders, the simulator): the
 # longest lines in service are some 2,000 km, a journey between two stops far less; every profile
@@ -165,6 +166,9 @@ class Line:
     # as travelled: INCREASING when positions are the line's chainage (the line as its file
     # describes it), DECREASING when this is the line seen by a train running the other way
     direction: Direction = Direction.INCREASING
+    # neutral sections, regeneration-off zones, power limits and low-adhesion stretches (run
+    # positions of this line as travelled; model/zones.py)
+    zones: LineZones = LineZones()
 
     @property
     def chainage(self) -> Chainage:
@@ -186,6 +190,14 @@ class Line:
         keep = np.concatenate([[True], np.diff(values) != 0.0])    # merge equal neighbours
         return replace(self, speed_limits=StepProfile(starts[keep], values[keep]))
 
+    def with_low_adhesion(self, stretches: tuple[LowAdhesion, ...] | list[LowAdhesion]) -> Line:
+        """This line with the journey's low-adhesion stretches (positions of this line; the line's
+        own kept). Itself when there is none."""
+        if not stretches:
+            return self
+        merged = tuple(sorted(self.zones.low_adhesion + tuple(stretches), key=lambda z: z.start_m))
+        return replace(self, zones=replace(self.zones, low_adhesion=merged))
+
     def in_direction(self, direction: Direction) -> Line:
         """This line as travelled in ``direction`` (itself when it already is)."""
         if Direction(direction) is self.direction:
@@ -203,6 +215,7 @@ class Line:
             stations=tuple(Station(st.name, L - st.position_m) for st in reversed(self.stations)),
             start_altitude_m=float(self.altitude_m(L)),
             direction=Direction(-self.direction),
+            zones=self.zones.mirrored(L),
         )
 
     def curvature_per_m(self, position_m) -> np.ndarray:

@@ -29,6 +29,7 @@ import numpy as np
 
 from train_advisory._jit import jit, jit_inline
 from train_advisory.model.forces import sin_slope
+from train_advisory.model.energy import traction_power_for_pantograph_w
 from train_advisory.model.line import Line
 from train_advisory.model.train import Train
 from train_advisory.model.wind import WindProfile
@@ -52,7 +53,12 @@ WIND1_PER_S = 6           # its slope, (m/s)/m
 TUNNEL_C_N_PER_MPS2 = 7   # extra drag of the cars inside tunnels (constant per cell)
 TUNNEL_FRACTION = 8       # share of the cars inside a tunnel (constant per cell)
 SPEED_LIMIT_MPS = 9       # limit for the whole train (constant per cell)
-N_CELL_COLS = 10
+# the zones of model/zones.py, constant per cell
+TRACTION_POWER_CAP_W = 10  # the most mechanical traction power (a power limit; 0 in a neutral section)
+SUPPLY_ON = 11            # 0 while a pantograph is in a neutral section: no power at the pantograph
+REGEN_ON = 12             # 0 where nothing is recovered (neutral section, regeneration-off zone)
+ADHESION_FORCE_N = 13     # the most traction and braking force (low adhesion; inf elsewhere)
+N_CELL_COLS = 14
 
 
 class TrackTerms(NamedTuple):
@@ -108,6 +114,10 @@ class Cell(NamedTuple):
     tunnel_c_n_per_mps2: float
     tunnel_fraction: float
     speed_limit_mps: float
+    traction_power_cap_w: float
+    supply_on: float
+    regen_on: float
+    adhesion_force_n: float
 
 
 @jit_inline
@@ -115,7 +125,8 @@ def load_cell(cells, i):
     """Cell ``i`` of the table as a :class:`Cell`."""
     return Cell(cells[i, KNOT_M], cells[i + 1, KNOT_M], cells[i, SIN_SLOPE0], cells[i, SIN_SLOPE1],
                 cells[i, CURVATURE0_PER_M], cells[i, CURVATURE1_PER_M2], cells[i, WIND0_MPS], cells[i, WIND1_PER_S],
-                cells[i, TUNNEL_C_N_PER_MPS2], cells[i, TUNNEL_FRACTION], cells[i, SPEED_LIMIT_MPS])
+                cells[i, TUNNEL_C_N_PER_MPS2], cells[i, TUNNEL_FRACTION], cells[i, SPEED_LIMIT_MPS],
+                cells[i, TRACTION_POWER_CAP_W], cells[i, SUPPLY_ON], cells[i, REGEN_ON], cells[i, ADHESION_FORCE_N])
 
 
 @jit_inline
@@ -229,6 +240,61 @@ def _per_car_terms(line: Line, train: Train, wind: WindProfile, head: np.ndarray
     return out / train.cars
 
 
+def _zone_knots(line: Line, train: Train) -> np.ndarray:
+    """Head positions where a zone starts or stops acting on the train (see :func:`_zone_terms`)."""
+    zones = line.zones
+    supply = list(zones.neutral_sections) + list(zones.regeneration_off) + list(zones.power_limits)
+    pts = []
+    for z in supply:
+        if train.pantograph_offsets_m:
+            pts += [z.start_m + o for o in train.pantograph_offsets_m] + [z.end_m + o for o in train.pantograph_offsets_m]
+        else:
+            pts += [z.start_m, z.end_m + train.length_m]
+    for z in zones.low_adhesion:
+        pts += [z.start_m, z.end_m + train.length_m]
+    return np.array(pts, dtype=float)
+
+
+def _overlap(zone, head: np.ndarray, behind_m: float) -> np.ndarray:
+    """Whether ``[head - behind_m, head]`` meets ``zone``'s ``[start_m, end_m)`` (a point when
+    ``behind_m`` is 0)."""
+    return (head >= zone.start_m) & (head - behind_m < zone.end_m)
+
+
+def _zone_terms(line: Line, train: Train, head: np.ndarray) -> np.ndarray:
+    """(traction power cap, supply on, regeneration on, adhesion force) at head positions ``head``.
+
+    A supply zone (neutral section, regeneration-off, power limit) acts while any pantograph is in
+    it (``Train.pantograph_offsets_m``; without them, while any part of the train is); a
+    low-adhesion stretch while any part of the train is on it (the axles are spread along it)."""
+    zones = line.zones
+    out = np.empty((len(head), 4))
+    out[:, 0], out[:, 1], out[:, 2], out[:, 3] = np.inf, 1.0, 1.0, np.inf
+    if not zones:
+        return out
+    probes = [(-o, 0.0) for o in train.pantograph_offsets_m] or [(0.0, train.length_m)]
+
+    def under(zone) -> np.ndarray:
+        hit = np.zeros(len(head), dtype=bool)
+        for shift, behind in probes:
+            hit |= _overlap(zone, head + shift, behind)
+        return hit
+
+    for z in zones.neutral_sections:
+        inside = under(z)
+        out[inside, 0], out[inside, 1], out[inside, 2] = 0.0, 0.0, 0.0
+    for z in zones.regeneration_off:
+        out[under(z), 2] = 0.0
+    for z in zones.power_limits:
+        inside = under(z)
+        out[inside, 0] = np.minimum(out[inside, 0], traction_power_for_pantograph_w(train, z.max_power_w))
+    weight_n = train.adhesive_weight_n
+    for z in zones.low_adhesion:
+        inside = _overlap(z, head, train.length_m)
+        out[inside, 3] = np.minimum(out[inside, 3], z.adhesion * weight_n)
+    return out
+
+
 def build_track_profile(line: Line, train: Train, wind: WindProfile | None = None,
                         step_m: float = TARGET_GRID_STEP_M) -> TrackProfile:
     wind = (wind or WindProfile.calm()).as_travelled(line.chainage)   # wind files are in chainage
@@ -237,7 +303,7 @@ def build_track_profile(line: Line, train: Train, wind: WindProfile | None = Non
     limit_starts = line.speed_limits.starts_m
     limit_ends = np.append(limit_starts[1:], np.inf)
     knots = np.concatenate([(base[:, None] + offsets[None, :]).ravel(), limit_starts, limit_ends[:-1] + train.length_m,
-                            [line.length_m]])
+                            [line.length_m], _zone_knots(line, train)])
     knots = np.unique(knots[np.isfinite(knots)])
     keep = np.concatenate([[True], np.diff(knots) > KNOT_MERGE_M])
     knots = knots[keep]
@@ -274,4 +340,8 @@ def build_track_profile(line: Line, train: Train, wind: WindProfile | None = Non
     cells[:-1, TUNNEL_C_N_PER_MPS2], cells[:-1, TUNNEL_FRACTION] = value0[:, 3], value0[:, 4]
     cells[:-1, SPEED_LIMIT_MPS] = limit
     cells[-1, SPEED_LIMIT_MPS] = limit[-1]
+    zone = _zone_terms(line, train, mid)
+    for col, k in ((TRACTION_POWER_CAP_W, 0), (SUPPLY_ON, 1), (REGEN_ON, 2), (ADHESION_FORCE_N, 3)):
+        cells[:-1, col] = zone[:, k]
+        cells[-1, col] = zone[-1, k]
     return TrackProfile(line=line, train_length_m=train.length_m, cars=train.cars, cells=cells, step_m=step_m)

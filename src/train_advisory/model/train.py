@@ -11,6 +11,8 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 
+from train_advisory.units import STANDARD_GRAVITY_MPS2
+
 # Bounds on what a train may be, checked where trains come in (the file loaders, the simulator):
 # the per-car sums are computed car by car, so the number of cars bounds their cost.
 MAX_CARS = 200
@@ -120,6 +122,11 @@ class Train:
     traction_efficiency_factor: float = 1.0
     recovery_efficiency_factor: float = 1.0
     effects: ModelEffects = ModelEffects()
+    # distance of each pantograph from the head (m; a neutral section acts while any is inside);
+    # empty: not given, the whole train's length counts
+    pantograph_offsets_m: tuple[float, ...] = ()
+    # the mass on driven and braked axles, for adhesion limits (None: the whole mass)
+    adhesive_mass_kg: float | None = None
     source: str = field(default="", compare=False)
 
     def replace(self, **changes) -> Train:
@@ -134,6 +141,13 @@ class Train:
     def actual_mass_kg(self) -> float:
         """The mass the physics uses: declared plus the calibrated offset."""
         return self.mass_kg + self.effects.mass_offset_kg
+
+    @property
+    def adhesive_weight_n(self) -> float:
+        """The weight on the axles that drive and brake (``adhesive_mass_kg``, default the whole
+        mass): adhesion times it bounds traction and braking force on a low-adhesion stretch."""
+        mass = self.actual_mass_kg if self.adhesive_mass_kg is None else self.adhesive_mass_kg
+        return mass * STANDARD_GRAVITY_MPS2
 
     def with_effects(self, **changes) -> Train:
         return self.replace(effects=self.effects.replace(**changes))

@@ -30,7 +30,7 @@ from train_advisory.sim.kernel import (
     STEP_STOPPED,
     ebrake_capacity_n,
     load_state,
-    resistance_at,
+    resistance_n,
     step,
     store_state,
 )
@@ -162,12 +162,15 @@ def coast_brake_curve(p, fx, cells, step_m, n, i_start, i_dest, v_brake_mps):
     for i in range(i_dest - 1, i_start - 1, -1):
         v_next = v[i + 1]
         s_next = (i + 1) * step_m
-        resist, weight = resistance_at(p, fx, cells, s_next, v_next)
+        cell = load_cell(cells, cell_at(cells, s_next))
+        resist, weight = resistance_n(p, fx, cell, s_next, v_next)
         force = resist - weight
         if braking:
             e_cap = ebrake_capacity_n(p, v_next)
             if e_cap <= 0.0:
                 e_cap = 0.5 * p.pneumatic_max_force_n
+            if e_cap > cell.adhesion_force_n:     # a low-adhesion stretch
+                e_cap = cell.adhesion_force_n
             force += e_cap
         decel = force / inertia
         if decel < 0.0:

@@ -18,7 +18,8 @@ import numpy as np
 
 from train_advisory._jit import jit
 from train_advisory.errors import InputError
-from train_advisory.sim.kernel import ebrake_capacity_n, resistance_at
+from train_advisory.model.track_profile import cell_at, load_cell
+from train_advisory.sim.kernel import brake_capacity_n, resistance_n
 from train_advisory.sim.simulator import Simulator, SpeedTargetPolicy, Trajectory
 from train_advisory.units import KMH_PER_MPS
 
@@ -39,9 +40,10 @@ def _ceiling(p, fx, cells, step_m, limit, i_start, i_dest, brake_fraction):
     for i in range(i_dest - 1, i_start - 1, -1):
         v_next = v[i + 1]
         s_next = (i + 1) * step_m
-        e_cap = ebrake_capacity_n(p, v_next)
-        resist, weight = resistance_at(p, fx, cells, s_next, v_next)
-        decel = (brake_fraction * (e_cap + p.pneumatic_max_force_n) + resist - weight) / inertia
+        cell = load_cell(cells, cell_at(cells, s_next))
+        total = brake_capacity_n(p, cell, v_next)[1]     # capped on a low-adhesion stretch
+        resist, weight = resistance_n(p, fx, cell, s_next, v_next)
+        decel = (brake_fraction * total + resist - weight) / inertia
         if decel < 0.05:
             decel = 0.05  # a train that cannot brake here: still give a finite curve
         v_back = np.sqrt(v_next * v_next + 2.0 * decel * step_m)

@@ -86,3 +86,28 @@ def resolve_running_time(sim: Simulator, origin_m: float, destination_m: float, 
         raise InputError(source, None, f"{running_time_s:.1f} s is below the minimum running time "
                                        f"{fastest.running_time_s:.1f} s of this journey")
     return RunningTime(float(running_time_s), fastest)
+
+
+def check_passing_windows(windows, fastest, running_time_s: float, source: str, chainage=None,
+                          field: str = "passing_windows", start_time_s: float = 0.0) -> None:
+    """An InputError naming ``field[i]`` for a passing window (:class:`~train_advisory.model.journey.
+    TimingWindow`, run positions, clock times from ``start_time_s``) that no run can meet: its
+    latest time before the fastest run (``fastest``, a minimum-time run from the same start)
+    gets there, or its earliest time so late that the fastest run from there on arrives after
+    ``running_time_s``. ``chainage`` converts positions for the message."""
+    traj = fastest.trajectory
+    arrival = traj.t_s[-1] - traj.t_s[0]
+    for i, w in enumerate(windows):
+        t_fast = float(np.interp(w.position_m, traj.position_m, traj.t_s)) - traj.t_s[0]
+        where = w.position_m if chainage is None else float(chainage.chainage_m(w.position_m))
+        if w.latest_s is not None and w.latest_s - start_time_s < t_fast - 0.5:
+            raise InputError(source, f"{field}[{i}]",
+                             f"cannot be met: the fastest run passes {where:g} m {t_fast:.1f} s after departure, "
+                             f"after its latest_s {w.latest_s - start_time_s:g} s")
+        if w.earliest_s is not None:
+            rest = arrival - t_fast
+            if w.earliest_s - start_time_s + rest > running_time_s + 0.5:
+                raise InputError(source, f"{field}[{i}]",
+                                 f"cannot be met: passing {where:g} m at earliest_s {w.earliest_s - start_time_s:g} s "
+                                 f"leaves {running_time_s - (w.earliest_s - start_time_s):.1f} s to the destination, "
+                                 f"which the fastest run needs {rest:.1f} s for")

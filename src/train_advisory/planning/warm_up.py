@@ -67,8 +67,8 @@ def warm_up_stepper(sim: Simulator, origin_m: float) -> None:
     """The stepper of Python-side drivers (:meth:`Simulator.advance`) and the capacity functions a
     simulated driver's stop uses: what the simulated train needs before its clock starts."""
     sim.advance(sim.new_state(origin_m), 0.5, 1.0)
-    kernel.traction_capacity_n(sim.params, sim.effects, 10.0)
-    kernel.ebrake_capacity_n(sim.params, 10.0)
+    kernel.traction_capacity_at(sim.params, sim.effects, sim.profile.cells, origin_m, 10.0)
+    kernel.brake_capacity_at(sim.params, sim.profile.cells, origin_m, 10.0)
 
 
 def warm_up(sim: Simulator, origin_m: float | None = None, *, reference: bool = True,

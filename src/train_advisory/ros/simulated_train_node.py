@@ -281,11 +281,13 @@ class SimulatedTrainNode(Node):
         p = self.sim.params
         inertia = p.mass_kg * p.rotating_mass_factor
         force = (allowed - v) / dt * inertia + p.davis_a_n  # resistance at creeping speed: A
+        cells = self.sim.profile.cells
         if force >= 0.0:
-            capacity = kernel.traction_capacity_n(p, self.sim.effects, max(v, 0.1))
+            capacity = kernel.traction_capacity_at(p, self.sim.effects, cells, float(s), max(v, 0.1))
         else:
-            e_cap = kernel.ebrake_capacity_n(p, max(v, 0.1))
-            capacity = e_cap + p.pneumatic_max_force_n
+            capacity = kernel.brake_capacity_at(p, cells, float(s), max(v, 0.1))
+        if capacity <= 0.0:       # no traction here (a neutral section): coast
+            return 0.0
         return float(np.clip(force / capacity, -1.0, 1.0))
 
     def arrive(self):

@@ -194,9 +194,15 @@ def speed_limit_at(cells, s):
 
 
 @jit_inline
-def traction_capacity_n(p, fx, v):
-    """The most traction force at speed v: motors (force, power) and adhesion."""
-    cap = capacity_force_n(p.traction_max_force_n, p.traction_max_power_w, v)
+def traction_capacity_n(p, fx, cell, v):
+    """The most traction force at speed v in ``cell``: motors (force, power), the line's power
+    limit (no power in a neutral section) and adhesion (the train's, the stretch's)."""
+    power = p.traction_max_power_w
+    if cell.traction_power_cap_w < power:
+        power = cell.traction_power_cap_w
+    cap = capacity_force_n(p.traction_max_force_n, power, v)
+    if cap > cell.adhesion_force_n:
+        cap = cell.adhesion_force_n
     if fx is not None:
         if cap > fx.adhesion_max_force_n:
             cap = fx.adhesion_max_force_n
@@ -209,16 +215,50 @@ def ebrake_capacity_n(p, v):
 
 
 @jit_inline
-def pantograph_power_w(p, fx, traction_n, ebrake_n, speed):
+def brake_capacity_n(p, cell, v):
+    """(electric brake capacity, total braking capacity) at speed v in ``cell``: the electric
+    brake (force, power) and the pneumatic, the total capped by the stretch's adhesion."""
+    e_cap = ebrake_capacity_n(p, v)
+    total = e_cap + p.pneumatic_max_force_n
+    if total > cell.adhesion_force_n:
+        total = cell.adhesion_force_n
+    return e_cap, total
+
+
+@jit_inline
+def brake_forces_n(p, cell, u, v):
+    """(electric, pneumatic) braking force under a braking command ``u < 0`` at speed v: the
+    demand ``-u`` times the total capacity, the electric brake first."""
+    e_cap, total = brake_capacity_n(p, cell, v)
+    return brake_split_n(-u * total, e_cap)
+
+
+@jit
+def traction_capacity_at(p, fx, cells, s, v):
+    """:func:`traction_capacity_n` at head position ``s`` (finds the cell; for Python callers)."""
+    return traction_capacity_n(p, fx, load_cell(cells, cell_at(cells, s)), v)
+
+
+@jit
+def brake_capacity_at(p, cells, s, v):
+    """The total braking capacity of :func:`brake_capacity_n` at head position ``s``."""
+    return brake_capacity_n(p, load_cell(cells, cell_at(cells, s)), v)[1]
+
+
+@jit_inline
+def pantograph_power_w(p, fx, cell, traction_n, ebrake_n, speed):
     """Electric power at the pantograph for these forces at this speed (+ drawn): the one place
     the engine computes it (``model.energy.electric_power_w``, inlined; a regeneration cap there
-    acts on what is fed to the catenary, after the auxiliaries)."""
+    acts on what is fed to the catenary, after the auxiliaries). In a neutral section nothing
+    flows (``cell.supply_on`` 0); where regeneration is off the electric brake is rheostatic."""
+    regen_n = ebrake_n * cell.regen_on
     if fx is None:
-        return electric_power_w(traction_n * speed, ebrake_n * speed, p.aux_power_w, p.eta_t_a_per_w, p.eta_t_b,
-                                p.eta_t_factor, p.eta_r_c_per_w, p.eta_r_d, p.eta_r_factor)
-    return electric_power_w(traction_n * speed, ebrake_n * speed, p.aux_power_w, p.eta_t_a_per_w,
-                            p.eta_t_b + fx.eta_t_per_mps * speed, p.eta_t_factor, p.eta_r_c_per_w, p.eta_r_d,
-                            p.eta_r_factor, fx.aux_per_traction_power, fx.regen_max_power_w)
+        return cell.supply_on * electric_power_w(traction_n * speed, regen_n * speed, p.aux_power_w, p.eta_t_a_per_w,
+                                                 p.eta_t_b, p.eta_t_factor, p.eta_r_c_per_w, p.eta_r_d, p.eta_r_factor)
+    return cell.supply_on * electric_power_w(traction_n * speed, regen_n * speed, p.aux_power_w, p.eta_t_a_per_w,
+                                             p.eta_t_b + fx.eta_t_per_mps * speed, p.eta_t_factor, p.eta_r_c_per_w,
+                                             p.eta_r_d, p.eta_r_factor, fx.aux_per_traction_power,
+                                             fx.regen_max_power_w)
 
 
 @jit_inline
@@ -236,19 +276,37 @@ def _rhs(p, fx, cell, s, v, u, clamp, works):
     ebrake = 0.0
     pbrake = 0.0
     if u > 0.0:
-        traction = u * traction_capacity_n(p, fx, speed)
+        traction = u * traction_capacity_n(p, fx, cell, speed)
     elif u < 0.0:
-        e_cap = ebrake_capacity_n(p, speed)
-        ebrake, pbrake = brake_split_n(-u * (e_cap + p.pneumatic_max_force_n), e_cap)
+        ebrake, pbrake = brake_forces_n(p, cell, u, speed)
     accel = (traction - ebrake - pbrake - resist + weight) * p.inverse_inertia_per_kg
     if clamp and v <= 0.0 and accel < 0.0:
         accel = 0.0
-    power = pantograph_power_w(p, fx, traction, ebrake, speed)
+    power = pantograph_power_w(p, fx, cell, traction, ebrake, speed)
     if works is None:
         return accel, (speed, accel, 1.0, power if power > 0.0 else 0.0, -power if power < 0.0 else 0.0,
                        0.0, 0.0, 0.0, 0.0, 0.0)
     return accel, (speed, accel, 1.0, power if power > 0.0 else 0.0, -power if power < 0.0 else 0.0,
                    traction * speed, ebrake * speed, pbrake * speed, resist * speed, weight * speed)
+
+
+@jit
+def forces_along(p, fx, cells, s, v, u, out):
+    """The driving forces at each row (s, v, u) of a run into ``out`` (n, 3): traction, electric
+    brake, pneumatic brake (N, >= 0), by the same formulas as the steps (for ``simulate --csv``
+    and the checks that a run obeys the zones)."""
+    for j in range(s.shape[0]):
+        cell = load_cell(cells, cell_at(cells, s[j]))
+        speed = v[j] if v[j] > 0.0 else 0.0
+        out[j, 0] = 0.0
+        out[j, 1] = 0.0
+        out[j, 2] = 0.0
+        if u[j] > 0.0:
+            out[j, 0] = u[j] * traction_capacity_n(p, fx, cell, speed)
+        elif u[j] < 0.0:
+            e, pn = brake_forces_n(p, cell, u[j], speed)
+            out[j, 1] = e
+            out[j, 2] = pn
 
 
 @jit_inline
@@ -390,21 +448,34 @@ def _nearer_kink(best, v0, force_n, power_w, lo, hi):
 
 
 @jit_inline
-def _speed_breakpoint(p, fx, u, v0, v_pred):
+def _speed_breakpoint(p, fx, cell, u, v0, v_pred):
     """The nearest speed between ``v0`` and ``v_pred`` (exclusive of v0) where the forces under
-    command ``u`` have a kink: ``min(F, P/v)`` of traction or electric brake turning from force to
-    power limit, or the brake demand starting to need the pneumatic brake. -1 if none."""
+    command ``u`` in ``cell`` have a kink: ``min(F, P/v)`` of traction or electric brake turning
+    from force to power limit, the brake demand starting to need the pneumatic brake, or (on a
+    low-adhesion stretch) the braking capacity reaching the adhesion cap. -1 if none."""
     lo = v0 if v0 < v_pred else v_pred
     hi = v0 if v0 > v_pred else v_pred
     best = -1.0
     if u > 0.0:
         f = p.traction_max_force_n
+        if cell.adhesion_force_n < f:
+            f = cell.adhesion_force_n
         if fx is not None:
             if fx.adhesion_max_force_n < f:
                 f = fx.adhesion_max_force_n
-        best = _nearer_kink(best, v0, f, p.traction_max_power_w, lo, hi)
+        power = p.traction_max_power_w
+        if cell.traction_power_cap_w < power:
+            power = cell.traction_power_cap_w
+        best = _nearer_kink(best, v0, f, power, lo, hi)
     elif u < 0.0:
         best = _nearer_kink(best, v0, p.ebrake_max_force_n, p.ebrake_max_power_w, lo, hi)
+        adhesion = cell.adhesion_force_n
+        if adhesion < p.ebrake_max_force_n + p.pneumatic_max_force_n:
+            # the total capacity P_D / v + F_pn reaching the cap, and the electric capacity meeting
+            # the capped demand -u F_adh (either may lie outside its regime: a step onto a speed
+            # that is no kink costs one step, no accuracy)
+            best = _nearer_kink(best, v0, adhesion - p.pneumatic_max_force_n, p.ebrake_max_power_w, lo, hi)
+            best = _nearer_kink(best, v0, -u * adhesion, p.ebrake_max_power_w, lo, hi)
         if u > -1.0 and p.pneumatic_max_force_n > 0.0:
             # the electric capacity at which the split changes: -u Fp / (1 + u), below its maximum
             e_split_num = -u * p.pneumatic_max_force_n
@@ -457,7 +528,7 @@ def step(p, fx, cell, u, x, h, s_event, works):
     c = I_T
     delta = h
     v_pred = v0 + a0 * h
-    v_kink = _speed_breakpoint(p, fx, u, v0, v_pred + 0.02 * (v_pred - v0)) if v0 > 0.0 else -1.0
+    v_kink = _speed_breakpoint(p, fx, cell, u, v0, v_pred + 0.02 * (v_pred - v0)) if v0 > 0.0 else -1.0
     # (v_kink - v0) / a0 < 1.2 gap / v0, without dividing (a0 and v_kink - v0 share their sign)
     kink_first = False
     if v_kink > 0.05:
@@ -570,9 +641,10 @@ def _target_u(p, fx, cell, drive, s, v, dt):
     resist, weight = resistance_n(p, fx, cell, s + 0.5 * v * dt, v)
     need = p.mass_kg * p.rotating_mass_factor * accel + resist - weight
     if need >= 0.0:
-        u = need / traction_capacity_n(p, fx, v)
+        capacity = traction_capacity_n(p, fx, cell, v)
+        u = need / capacity if capacity > 0.0 else drive.u_max
     else:
-        u = need / (ebrake_capacity_n(p, v) + p.pneumatic_max_force_n)
+        u = need / brake_capacity_n(p, cell, v)[1]
     if u > drive.u_max:
         u = drive.u_max
     if u < drive.u_min:

@@ -244,6 +244,15 @@ class StepSample:
     steps: int
 
 
+@dataclass(frozen=True)
+class DrivingForces:
+    """The driving forces along a run (N, each >= 0), one value per row of the trajectory."""
+
+    traction_n: np.ndarray
+    electric_brake_n: np.ndarray
+    pneumatic_brake_n: np.ndarray
+
+
 class Simulator:
     """The longitudinal model of one train on one line (and wind), ready to integrate."""
 
@@ -269,6 +278,14 @@ class Simulator:
         train's geometry is unchanged."""
         return Simulator(self.line, train, self.wind, dt_s=self.dt_s, grid_step_m=self.profile.step_m,
                          profile=self.profile)
+
+    def forces(self, traj: Trajectory) -> DrivingForces:
+        """The traction, electric and pneumatic braking force at each row of ``traj`` (its
+        command held from the row on), by the engine's own formulas."""
+        s, v, u = (np.ascontiguousarray(np.asarray(x, dtype=float)) for x in (traj.position_m, traj.speed_mps, traj.u))
+        out = np.zeros((len(s), 3))
+        kernel.forces_along(self.params, self.effects, self.profile.cells, s, v, u, out)
+        return DrivingForces(out[:, 0], out[:, 1], out[:, 2])
 
     def _max_records(self, t_span_s: float, extra: int = 0) -> int:
         return int(np.ceil(t_span_s / self.dt_s)) + self.profile.n_cells + extra + 8

@@ -14,7 +14,7 @@ from train_advisory.io.config_files import load_line, load_train
 from train_advisory.io.formats import load_line_file, load_train_file
 from train_advisory.io.journey_file import MAX_RESTRICTION_KMH, MIN_RESTRICTION_KMH, load_journey
 from train_advisory.io.wind_file import load_wind
-from train_advisory.model.journey import MAX_RUNNING_TIME_S, Route, route_between
+from train_advisory.model.journey import MAX_RUNNING_TIME_S, Route, TimingWindow, route_between
 from train_advisory.model.line import MAX_LINE_LENGTH_M, Line, SpeedRestriction
 from train_advisory.model.train import Train
 from train_advisory.model.wind import WindProfile
@@ -46,6 +46,9 @@ class JourneyRequest:
     origin_m: float
     destination_m: float
     running_time_s: float | None   # None: the arguments name no running time
+    # the journey's passing windows (run positions, seconds after departure), when the arguments
+    # keep its origin and destination
+    timing_points: tuple[TimingWindow, ...] = ()
 
     @property
     def route(self) -> Route:
@@ -75,12 +78,15 @@ def journey_request(args) -> JourneyRequest:
                                                     f"(0 to {line.length_m:g} m)")
     route = route_between(line, origin, destination, "--to" if args.destination is not None else
                           (journey.source or "journey"), None if args.destination is not None else "to",
-                          (journey.restrictions if same_line else ()) + extra)
+                          (journey.restrictions if same_line else ()) + extra,
+                          low_adhesion=journey.low_adhesion if same_line else ())
     running_time = args.running_time
     check_option("--running-time", running_time, 0.0, MAX_RUNNING_TIME_S, "s", low_open=True)
     if running_time is None and same_line and args.origin is None and args.destination is None:
         running_time = journey.scheduled_running_time_s
-    return JourneyRequest(route.line, train, wind, route.origin_m, route.destination_m, running_time)
+    keeps_places = same_line and args.origin is None and args.destination is None
+    windows = journey.timing_windows(route) if keeps_places else ()
+    return JourneyRequest(route.line, train, wind, route.origin_m, route.destination_m, running_time, windows)
 
 
 def parse_restriction(text: str) -> SpeedRestriction:

@@ -33,7 +33,7 @@ from train_advisory.planning.on_time import DEFAULT_DRAWS, monte_carlo, optimize
 from train_advisory.planning.optimizer import OptimizerSettings, optimize
 from train_advisory.planning.plan import Plan, write_plan_csv
 from train_advisory.planning.problem import JourneyProblem
-from train_advisory.planning.timetable import resolve_running_time, timetable_run
+from train_advisory.planning.timetable import check_passing_windows, resolve_running_time, timetable_run
 from train_advisory.planning.uncertainty import (
     MAX_DRAWS,
     MAX_REACTION_DELAY_S,
@@ -240,7 +240,10 @@ def _run(args) -> int:
     if args.seed is not None:
         settings = dataclasses.replace(settings, seed=args.seed)
     uncertainty = _uncertainty(args)
-    problem = JourneyProblem(sim, origin, destination, running_time, segment_length_m=args.segment_length)
+    windows = req.timing_points
+    check_passing_windows(windows, fastest, running_time, args.journey or "journey", req.line.chainage)
+    problem = JourneyProblem(sim, origin, destination, running_time, segment_length_m=args.segment_length,
+                             timing_points=windows)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     executor = make_executor(args.executor)
@@ -260,6 +263,9 @@ def _run(args) -> int:
     on_time = None
     try:
         result = optimize(problem, settings, executor=executor, progress=progress)
+        unwindowed = None
+        if windows:   # what the passing windows cost: the same journey planned without them
+            unwindowed = optimize(dataclasses.replace(problem, timing_points=()), settings, executor=executor)
         if uncertainty is not None:
             draws = draw(uncertainty, sim.train, args.on_time_draws, seed=settings.seed,
                          driver=DriverModel(reaction_delay_s=args.reaction_delay))
@@ -287,6 +293,15 @@ def _run(args) -> int:
         "optimize_wall_s": round(result.wall_s, 3),
         "executor": executor.name,
     }
+    if windows:
+        t_pass, v_pass = problem.passing(plan.trajectory)
+        extra["passing_windows"] = [
+            {"position_m": round(float(req.line.chainage.chainage_m(w.position_m)), 3), "earliest_s": w.earliest_s,
+             "latest_s": w.latest_s, "passing_time_s": round(float(t), 3), "passing_speed_mps": round(float(v), 3)}
+            for w, t, v in zip(windows, t_pass, v_pass)]
+        if unwindowed is not None and unwindowed.residuals.feasible:
+            extra["without_windows_energy_kwh"] = round(unwindowed.energy_kwh, 3)
+            extra["passing_windows_cost_kwh"] = round(plan.energy_kwh - unwindowed.energy_kwh, 3)
     if result.driveability is not None:   # the driveability rule of the settings, and what it costs
         d = result.driveability
         extra.update(driveable=d.meets_rule, changes_per_min=round(d.changes_per_min, 3),

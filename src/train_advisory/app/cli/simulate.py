@@ -26,7 +26,7 @@ from train_advisory.units import mps_to_kmh
 
 # --csv FILE, one row per recorded step (see docs/usage.md)
 TRAJECTORY_CSV_COLUMNS = ("t_s", "position_m", "speed_mps", "accel_mps2", "u", "power_w", "consumed_j",
-                          "regenerated_j", "speed_limit_mps")
+                          "regenerated_j", "speed_limit_mps", "traction_n", "electric_brake_n", "pneumatic_brake_n")
 
 
 def add_parser(sub) -> None:
@@ -97,11 +97,12 @@ def _run(args) -> int:
 def write_trajectory_csv(path: str, traj: Trajectory, sim: Simulator) -> None:
     """``--csv FILE``: :data:`TRAJECTORY_CSV_COLUMNS`, one row per step of ``traj``; ``position_m``
     is the head's chainage on the line; the speed limit is the whole-train limit at the head's
-    position (``sim.profile``)."""
+    position (``sim.profile``); the forces are the driving forces at the step's start (N)."""
     limit = sim.profile.speed_limit_mps(traj.position_m)
     chainage_m = np.asarray(sim.line.chainage.chainage_m(traj.position_m), dtype=float)
+    forces = sim.forces(traj)
     columns = (traj.t_s, chainage_m, traj.speed_mps, traj.accel_mps2, traj.u, traj.power_w, traj.consumed_j,
-               traj.regenerated_j, limit)
+               traj.regenerated_j, limit, forces.traction_n, forces.electric_brake_n, forces.pneumatic_brake_n)
     # a write error (no permission, a full disk) is an OutputError naming the file: one line, exit 2,
     # the file left as it was
     write_csv(path, TRAJECTORY_CSV_COLUMNS, zip(*(c.tolist() for c in columns)))

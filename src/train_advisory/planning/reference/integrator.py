@@ -135,7 +135,6 @@ def segment(tp, knots, pieces, nodes, node_piece, i0, i1, s0, v0, u, eta, allow_
         v = V_SWITCH_MPS
         if s >= s_end:
             return STALLED, s, v, t, e
-    k1, k2 = kink_speeds(tp, u)
     w = 0.5 * v * v
     i = i0
     while i < i1 and nodes[i + 1] <= s:
@@ -146,6 +145,7 @@ def segment(tp, knots, pieces, nodes, node_piece, i0, i1, s0, v0, u, eta, allow_
         limit = pieces[p, P_LIMIT] if enforce_limit else INF
         if v > limit + 1e-9:
             return OVERSPEED, s, v, t, e
+        k1, k2, k3, k4 = kink_speeds(tp, pieces, p, u)
         while s < x_end:
             h = x_end - s
             a0, _ = accel_power(tp, pieces, p, s, v, u)
@@ -166,8 +166,9 @@ def segment(tp, knots, pieces, nodes, node_piece, i0, i1, s0, v0, u, eta, allow_
             kink = 0.0
             if k1 > 0.0 and (v - k1) * (v1 - k1) < 0.0:
                 kink = k1
-            if k2 > 0.0 and (v - k2) * (v1 - k2) < 0.0 and (kink == 0.0 or abs(k2 - v) < abs(kink - v)):
-                kink = k2
+            for kx in (k2, k3, k4):
+                if kx > 0.0 and (v - kx) * (v1 - kx) < 0.0 and (kink == 0.0 or abs(kx - v) < abs(kink - v)):
+                    kink = kx
             if kink > 0.0:
                 ok_k, s_k, dt_k, de_k = _speed_step(tp, knots, pieces, p, s, v, u, kink - v)
                 if ok_k and s < s_k < x_end:

@@ -26,6 +26,7 @@ the forces have kinks in speed (:func:`kink_speeds`) that it steps onto.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -44,7 +45,10 @@ NO_LIMIT_MPS = 150.0      # the top of the speed grid where neither the line nor
  T_REC_D, T_REC_F, T_AUX, T_CURVE_K, T_TUNNEL_EXTRA, T_WIND_OFFSET, T_AUX_K, T_REGEN_MAX, T_ADHESION,
  T_ETA_V, N_TRAIN) = range(25)
 # one row per piece of track between two breakpoints of the per-car sums
-P_ANCHOR, P_SIN, P_CURV0, P_CURV1, P_WIND0, P_WIND1, P_TUNNEL_C, P_TUNNEL_F, P_LIMIT, N_PIECE = range(10)
+# and the line's zones (model/zones.py): the most mechanical traction power, whether the pantograph
+# has power, whether braking energy is recovered, the most traction or braking force
+(P_ANCHOR, P_SIN, P_CURV0, P_CURV1, P_WIND0, P_WIND1, P_TUNNEL_C, P_TUNNEL_F, P_LIMIT, P_POWER_CAP, P_SUPPLY,
+ P_REGEN, P_ADHESION, N_PIECE) = range(14)
 
 
 class WindAlongRun(NamedTuple):
@@ -143,6 +147,62 @@ def _whole_train_limit(line: Line, train: Train, head: np.ndarray) -> np.ndarray
     return limit
 
 
+def _traction_power_cap_w(train: Train, pantograph_limit_w: float) -> float:
+    """The mechanical traction power P whose drawn power ``P / eta(P) + P_aux + k P`` (eta linear
+    in P, ``eta = (a P + b) f``) equals the limit: the positive root of
+    ``k f a P^2 + (1 + k f b - (L - P_aux) f a) P - (L - P_aux) f b = 0``, within [0, P_T]."""
+    room = pantograph_limit_w - train.aux_power_w
+    if room <= 0.0:
+        return 0.0
+    a, b = train.traction_efficiency.slope_per_w, train.traction_efficiency.intercept
+    f, k = train.traction_efficiency_factor, train.effects.aux_per_traction_power
+    qa, qb, qc = k * f * a, 1.0 + k * f * b - room * f * a, -room * f * b
+    root = -qc / qb if abs(qa) < 1e-30 else (-qb + math.sqrt(qb * qb - 4.0 * qa * qc)) / (2.0 * qa)
+    return float(min(max(root, 0.0), train.traction.max_power_w))
+
+
+def _zone_columns(line: Line, train: Train, head: np.ndarray) -> np.ndarray:
+    """(P_POWER_CAP, P_SUPPLY, P_REGEN, P_ADHESION) at head positions ``head``: a supply zone
+    acts while a pantograph (``pantograph_offsets_m`` behind the head; none given: any point of
+    the train) is inside it, a low-adhesion stretch while any point of the train is on it."""
+    out = np.tile(np.array([np.inf, 1.0, 1.0, np.inf]), (len(head), 1))
+    zones = line.zones
+    pantographs = train.pantograph_offsets_m
+
+    def in_zone(start_m, end_m, whole_train):
+        if pantographs and not whole_train:
+            return np.any([(head - o >= start_m) & (head - o < end_m) for o in pantographs], axis=0)
+        return (head >= start_m) & (head - train.length_m < end_m)
+
+    for z in zones.neutral_sections:
+        m = in_zone(z.start_m, z.end_m, False)
+        out[m, 0] = 0.0
+        out[m, 1] = 0.0
+        out[m, 2] = 0.0
+    for z in zones.regeneration_off:
+        out[in_zone(z.start_m, z.end_m, False), 2] = 0.0
+    for z in zones.power_limits:
+        m = in_zone(z.start_m, z.end_m, False)
+        out[m, 0] = np.minimum(out[m, 0], _traction_power_cap_w(train, z.max_power_w))
+    adhesive_mass = train.mass_kg + train.effects.mass_offset_kg if train.adhesive_mass_kg is None \
+        else train.adhesive_mass_kg
+    for z in zones.low_adhesion:
+        m = in_zone(z.start_m, z.end_m, True)
+        out[m, 3] = np.minimum(out[m, 3], z.adhesion * adhesive_mass * G)
+    return out
+
+
+def _zone_knots(line: Line, train: Train) -> list[float]:
+    pts: list[float] = []
+    shifts = train.pantograph_offsets_m
+    for z in (*line.zones.neutral_sections, *line.zones.regeneration_off, *line.zones.power_limits):
+        pts += [z.start_m + o for o in shifts] + [z.end_m + o for o in shifts] if shifts else \
+            [z.start_m, z.end_m + train.length_m]
+    for z in line.zones.low_adhesion:
+        pts += [z.start_m, z.end_m + train.length_m]
+    return pts
+
+
 def track_pieces(line: Line, train: Train, wind: WindProfile | None) -> TrackPieces:
     """The per-car sums as exact piecewise-linear functions of the head position: the sorted
     breakpoints ``knots`` (where a car centre crosses a gradient change, a curve end, a tunnel
@@ -157,7 +217,7 @@ def track_pieces(line: Line, train: Train, wind: WindProfile | None) -> TrackPie
     base = np.concatenate(base)
     lim_starts = line.speed_limits.starts_m
     knots = np.concatenate([(base[:, None] + offsets[None, :]).ravel(), lim_starts,
-                            lim_starts[1:] + train.length_m])
+                            lim_starts[1:] + train.length_m, np.array(_zone_knots(line, train), dtype=float)])
     knots = np.unique(knots)
     knots = knots[np.concatenate([[True], np.diff(knots) > MERGE_M])]
     lo = np.concatenate([[knots[0] - 2.0], knots])            # each piece's start (a finite stand-in
@@ -177,6 +237,7 @@ def track_pieces(line: Line, train: Train, wind: WindProfile | None) -> TrackPie
     pieces[0, P_WIND0], pieces[-1, P_WIND0] = f1[0, 2], f1[-1, 2]
     pieces[:, P_TUNNEL_C], pieces[:, P_TUNNEL_F] = 0.5 * (f1[:, 3] + f2[:, 3]), 0.5 * (f1[:, 4] + f2[:, 4])
     pieces[:, P_LIMIT] = _whole_train_limit(line, train, 0.5 * (lo + hi))
+    pieces[:, P_POWER_CAP:P_ADHESION + 1] = _zone_columns(line, train, 0.5 * (lo + hi))
     return TrackPieces(knots, pieces)
 
 
@@ -203,16 +264,20 @@ def accel_power(tp, pieces, p, s, v, u):
     f_e = 0.0
     f_p = 0.0
     if u > 0.0:
-        cap = tp[T_FT] if v * tp[T_FT] <= tp[T_PT] else tp[T_PT] / v
-        if cap > tp[T_ADHESION]:
-            cap = tp[T_ADHESION]
+        p_max = min(tp[T_PT], pieces[p, P_POWER_CAP])
+        cap = tp[T_FT] if v * tp[T_FT] <= p_max else p_max / v
+        cap = min(cap, tp[T_ADHESION], pieces[p, P_ADHESION])
         f_t = u * cap
     elif u < 0.0:
         e_cap = tp[T_FE] if v * tp[T_FE] <= tp[T_PE] else tp[T_PE] / v
-        demand = -u * (e_cap + tp[T_FPN])
+        demand = -u * min(e_cap + tp[T_FPN], pieces[p, P_ADHESION])
         f_e = demand if demand < e_cap else e_cap
         f_p = demand - f_e
     accel = (f_t - f_e - f_p - resist + weight) / tp[T_INERTIA]
+    if pieces[p, P_SUPPLY] == 0.0:
+        return accel, 0.0     # a neutral section: nothing at the pantograph
+    if pieces[p, P_REGEN] == 0.0:
+        f_e = 0.0             # rheostatic: the electric brake's energy is not recovered
     power = tp[T_AUX]
     p_t = f_t * v
     if p_t > 0.0:
@@ -230,15 +295,20 @@ def accel_power(tp, pieces, p, s, v, u):
 
 
 @jit
-def kink_speeds(tp, u):
-    """Speeds where the forces under u have a kink (0: none): traction or electric braking
-    turning power-limited, the pneumatic brake starting to act."""
+def kink_speeds(tp, pieces, p, u):
+    """Speeds where the forces under u in piece p have a kink (0: none): traction or electric
+    braking turning power-limited, the pneumatic brake starting to act, and on a low-adhesion
+    piece the braking capacity reaching the adhesion (k3) and the electric brake meeting the
+    capped demand (k4)."""
     k1 = 0.0
     k2 = 0.0
+    k3 = 0.0
+    k4 = 0.0
     if u > 0.0:
-        f_max = tp[T_FT] if tp[T_FT] < tp[T_ADHESION] else tp[T_ADHESION]
-        if f_max > 0.0:
-            k1 = tp[T_PT] / f_max
+        f_max = min(tp[T_FT], tp[T_ADHESION], pieces[p, P_ADHESION])
+        p_max = min(tp[T_PT], pieces[p, P_POWER_CAP])
+        if f_max > 0.0 and p_max > 0.0:
+            k1 = p_max / f_max
     elif u < 0.0:
         if tp[T_FE] > 0.0:
             k1 = tp[T_PE] / tp[T_FE]
@@ -247,5 +317,11 @@ def kink_speeds(tp, u):
             need = -u * tp[T_FPN] / (1.0 + u)
             if need < tp[T_FE]:
                 k2 = tp[T_PE] / need
-    return k1, k2
+        adhesion = pieces[p, P_ADHESION]
+        if adhesion < tp[T_FE] + tp[T_FPN]:
+            # P_D / v + F_pn = F_adh, and P_D / v = -u F_adh
+            if adhesion > tp[T_FPN]:
+                k3 = tp[T_PE] / (adhesion - tp[T_FPN])
+            k4 = tp[T_PE] / (-u * adhesion)
+    return k1, k2, k3, k4
 
