@@ -22,3 +22,8 @@ float64 next_target_speed_mps  # the speed it holds (hold) or reaches at its end
 float64 predicted_arrival_error_s # the arrival the plan and the train's place on it predict, less the scheduled one (+ late); NaN without a plan
 float64 on_time_probability    # of the latest plan judged against the calibration's uncertainty (replanner calibration_file); NaN without one
 float64 lead_s                 # action and u are the plan's where the train will be in lead_s at its speed: a change is shown a driver's reaction time before its point (replanner advice_lead_s; 0: at once)
+string notice                  # what the line imposes on the current or next phase ("coast through the neutral section at km 70.0"); empty: nothing
+float64 next_window_position_m # the next passing window ahead (the line's chainage; Journey.msg timing points); NaN: none
+float64 next_window_earliest_s # its clock times (NaN: unbounded)
+float64 next_window_latest_s
+float64 next_window_planned_s  # when the plan passes it

@@ -110,6 +110,7 @@ function onAdvice(a) {
   $("predicted").textContent = fmt(a.predicted_energy_j / J_PER_KWH, 1);
   setStatus(a.status, state.plan ? state.plan.status_reason : "");
   showRestriction();
+  showZone(a);
   draw();
 }
 
@@ -147,6 +148,35 @@ function showRestriction() {
   el.className = "banner restriction";
   el.textContent = `Speed restriction ${fmt(r.limit_mps * KMH_PER_MPS, 0)} km/h ` +
     (r.distance_m > 0 ? `in ${fmt(r.distance_m / 1000, 1)} km (${where})` : `now, until km ${fmt(r.to_m / 1000, 1)}`);
+}
+
+// What the line imposes (the advice's notice: "coast through the neutral section at km 70.0") and
+// the next passing window (a train ahead, a junction slot): "pass km 95.0 in 2 min 10 s to 2 min 40 s
+// (plan: 2 min 25 s)". Times are clock times; shown from the advice's own stamp.
+function zoneText(a) {
+  const parts = [];
+  if (a && a.notice) parts.push(a.notice.charAt(0).toUpperCase() + a.notice.slice(1));
+  if (a && Number.isFinite(a.next_window_position_m)) {
+    const now = a.header && a.header.stamp ? a.header.stamp.sec + a.header.stamp.nanosec * 1e-9 : NaN;
+    const rel = (t) => {
+      if (!Number.isFinite(t) || !Number.isFinite(now)) return "–";
+      const d = Math.max(t - now, 0);
+      return d >= 60 ? `${Math.floor(d / 60)} min ${Math.round(d % 60)} s` : `${Math.round(d)} s`;
+    };
+    const early = a.next_window_earliest_s, late = a.next_window_latest_s;
+    const span = Number.isFinite(early) && Number.isFinite(late) ? `in ${rel(early)} to ${rel(late)}`
+      : Number.isFinite(late) ? `within ${rel(late)}` : `not before ${rel(early)}`;
+    parts.push(`Pass km ${fmt(a.next_window_position_m / 1000, 1)} ${span} (plan: ${rel(a.next_window_planned_s)})`);
+  }
+  return parts.join(" · ");
+}
+state.zoneText = zoneText;
+
+function showZone(a) {
+  const el = $("zone");
+  const text = zoneText(a);
+  el.className = text ? "banner zone" : "banner zone hidden";
+  el.textContent = text;
 }
 
 function onPlan(p) {

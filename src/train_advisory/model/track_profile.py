@@ -198,6 +198,20 @@ class TrackProfile:
         _terms_at(self.cells, np.ascontiguousarray(s), out)
         return out[:, 5].reshape(np.shape(position_m))
 
+    def unpowered_spans_m(self) -> list[tuple[float, float]]:
+        """The head positions ``[start, end)`` where no power reaches the pantograph (a pantograph
+        in a neutral section), merged: where the driver is told to coast."""
+        off = self.cells[:-1, SUPPLY_ON] == 0.0
+        knots = self.cells[:, KNOT_M]
+        spans: list[tuple[float, float]] = []
+        for i in np.flatnonzero(off):
+            a, b = float(knots[i]), float(knots[i + 1])
+            if spans and abs(spans[-1][1] - a) < 1e-9:
+                spans[-1] = (spans[-1][0], b)
+            else:
+                spans.append((a, b))
+        return spans
+
     def lowest_limit_mps(self, start_m, end_m) -> np.ndarray:
         """The lowest whole-train speed limit over the head positions ``[start_m, end_m)`` (an
         empty or reversed span gives the limit at ``start_m``). Element-wise for arrays of spans,

@@ -30,6 +30,8 @@ class Advice:
     next_change_m: float = math.nan    # where it begins (run position)
     next_target_speed_mps: float = math.nan
     predicted_arrival_error_s: float = math.nan   # the plan's arrival less the schedule, less time_ahead_s
+    # what the line imposes on the current or next phase ("coast through the neutral section at km 70.0")
+    notice: str = ""
 
 
 def action_for(u: float, speed_mps: float, target_speed_mps: float) -> str:
@@ -60,10 +62,15 @@ def advice(plan: Plan | None, position_m: float, speed_mps: float, time_s: float
     waiting = speed_mps == 0.0 and abs(position_m - plan.origin_m) < 1.0 and time_s <= plan.start_time_s
     late = plan.residuals.arrival_time_error_s - (0.0 if waiting else ahead)
     nxt = plan.next_phase_change(shown_m)
+    here = plan.phase_at(shown_m)
+    notice = here.note if here is not None and here.note else (nxt.note if nxt is not None else "")
+    if here is not None and here.note:
+        u = 0.0          # no power at the pantograph (a neutral section): whatever the command, coast
+    action = action_for(u, speed_mps, target)
     if nxt is None:
-        return Advice(action_for(u, speed_mps, target), u, target, ahead, predicted_arrival_error_s=late)
-    return Advice(action_for(u, speed_mps, target), u, target, ahead, PHASE_ACTIONS[nxt.kind], nxt.start_m,
-                  nxt.target_speed_mps, late)
+        return Advice(action, u, target, ahead, predicted_arrival_error_s=late, notice=notice)
+    return Advice(action, u, target, ahead, PHASE_ACTIONS[nxt.kind], nxt.start_m, nxt.target_speed_mps, late,
+                  notice=notice)
 
 
 @dataclass(frozen=True)

@@ -38,6 +38,7 @@ from dataclasses import dataclass
 
 from train_advisory.errors import InputError
 from train_advisory.model.line import SpeedRestriction
+from train_advisory.model.zones import LowAdhesion
 from train_advisory.model.wind import WindProfile
 from train_advisory.onboard import advice as advisor
 from train_advisory.onboard.replan import PlanStatus, ReplanResult, replan
@@ -189,20 +190,23 @@ class ReplanSession:
     def sim(self) -> Simulator:
         """The simulator of the current journey (its restrictions on the line, the latest wind)."""
         with self._lock:
-            return self._sim_for_locked(self._journey.restrictions)
+            return self._sim_for_locked(self._journey.restrictions, self._journey.low_adhesion)
 
-    def _sim_for_locked(self, restrictions: tuple[SpeedRestriction, ...]) -> Simulator:
+    def _sim_for_locked(self, restrictions: tuple[SpeedRestriction, ...],
+                        low_adhesion: tuple[LowAdhesion, ...] = ()) -> Simulator:
         """The simulator a journey is planned on: the line with the journey's temporary speed
-        ``restrictions`` (one per set of restrictions, built once per wind forecast). The caller
-        holds the lock; building one tabulates a track profile (tens of milliseconds)."""
-        if not restrictions:
+        ``restrictions`` and ``low_adhesion`` stretches (one per set of them, built once per wind
+        forecast). The caller holds the lock; building one tabulates a track profile (tens of
+        milliseconds)."""
+        if not restrictions and not low_adhesion:
             return self._sim
-        sim = self._restricted.get(restrictions)
+        key = (restrictions, low_adhesion)
+        sim = self._restricted.get(key)
         if sim is None:
             base = self._sim
-            sim = Simulator(base.line.with_restrictions(restrictions), base.train, base.wind,
-                            dt_s=base.dt_s, grid_step_m=base.profile.step_m)
-            self._restricted[restrictions] = sim
+            sim = Simulator(base.line.with_restrictions(restrictions).with_low_adhesion(low_adhesion), base.train,
+                            base.wind, dt_s=base.dt_s, grid_step_m=base.profile.step_m)
+            self._restricted[key] = sim
         return sim
 
     @property
@@ -366,18 +370,19 @@ class ReplanSession:
         return InputVerdict(True)
 
     def minimum_running_time_s(self, origin_m: float, destination_m: float,
-                               restrictions: tuple[SpeedRestriction, ...] = ()) -> float:
+                               restrictions: tuple[SpeedRestriction, ...] = (),
+                               low_adhesion: tuple[LowAdhesion, ...] = ()) -> float:
         """The minimum-time run's running time from a standstill at ``origin_m`` to a stop at
-        ``destination_m`` under ``restrictions`` (cached until the wind forecast changes).
-        Raises :class:`InputError` when there is no such run."""
-        key = (tuple(restrictions), float(origin_m), float(destination_m))
+        ``destination_m`` under ``restrictions`` and ``low_adhesion`` (cached until the wind
+        forecast changes). Raises :class:`InputError` when there is no such run."""
+        key = (tuple(restrictions), tuple(low_adhesion), float(origin_m), float(destination_m))
         with self._lock:
             cached = self._min_time_s.get(key)
             base = self._sim
-            sim = self._sim_for_locked(key[0])
+            sim = self._sim_for_locked(key[0], key[1])
         if cached is not None:
             return cached
-        t_min = minimum_time_run(sim, key[1], key[2]).running_time_s   # outside the lock: a simulation
+        t_min = minimum_time_run(sim, key[2], key[3]).running_time_s   # outside the lock: a simulation
         with self._lock:
             if base is self._sim:
                 self._min_time_s[key] = t_min
@@ -397,7 +402,8 @@ class ReplanSession:
             if given and given != runs:
                 return f"{name} {given!r} is not the {what} this stack runs ({runs!r})"
         try:
-            t_min = self.minimum_running_time_s(journey.origin_m, journey.destination_m, journey.restrictions)
+            t_min = self.minimum_running_time_s(journey.origin_m, journey.destination_m, journey.restrictions,
+                                                journey.low_adhesion)
         except InputError as exc:
             return f"no run from {journey.origin_m:g} to {journey.destination_m:g} m: {exc.problem}"
         running = journey.arrival_s - journey.departure_s
@@ -422,7 +428,8 @@ class ReplanSession:
                 return InputVerdict(True, "already the current journey")
             if pending is not None and journey == pending.journey:
                 return InputVerdict(True, "already pending")
-        if dataclasses.replace(journey, restrictions=current.restrictions) == current:
+        if dataclasses.replace(journey, restrictions=current.restrictions, low_adhesion=current.low_adhesion,
+                               timing_points=current.timing_points) == current:
             return self._change_restrictions(journey, sim)
         why = self._journey_problem(journey, sim, require_ids=True)   # unlocked: may simulate a minimum-time run
         if not why and sample is not None:
@@ -459,8 +466,9 @@ class ReplanSession:
             self._journey, self._journey_generation = journey, self._last_token
             self._journey_notice = ""
             self._last_replan_clock_s = -math.inf
-            reason = (f"temporary speed restrictions changed ({len(journey.restrictions)} in force): replanning; "
-                      "the plan shown was made before")
+            reason = (f"line conditions changed ({len(journey.restrictions)} temporary speed restrictions, "
+                      f"{len(journey.low_adhesion)} low-adhesion stretches, {len(journey.timing_points)} passing "
+                      "windows): replanning; the plan shown was made before")
             if self._plan is not None:
                 self._status, self._reason = PlanStatus.DEGRADED, reason
         return InputVerdict(True, reason)
@@ -519,7 +527,7 @@ class ReplanSession:
                     self._last_replan_clock_s = now_s
                     return ReplanDecision(ReplanReason.NO_PLAN, ReplanRequest(
                         ReplanReason.NO_PLAN, sample, None, pending.journey,
-                        self._sim_for_locked(pending.journey.restrictions), pending.token, self._clock_epoch))
+                        self._sim_for_locked(pending.journey.restrictions, pending.journey.low_adhesion), pending.token, self._clock_epoch))
             if sample.position_m >= self._journey.destination_m - self.settings.arriving_within_m:
                 return ReplanDecision(ReplanReason.ARRIVING)
             if plan is None:
@@ -541,7 +549,7 @@ class ReplanSession:
                 return ReplanDecision(ReplanReason.BUSY)
             self._last_replan_clock_s = now_s
             return ReplanDecision(reason, ReplanRequest(reason, sample, plan, self._journey,
-                                                        self._sim_for_locked(self._journey.restrictions),
+                                                        self._sim_for_locked(self._journey.restrictions, self._journey.low_adhesion),
                                                         self._journey_generation, self._clock_epoch))
 
     def problem_for(self, request: ReplanRequest) -> JourneyProblem:
@@ -554,7 +562,8 @@ class ReplanSession:
                               time_reserve_s=self.time_reserve_s(j, start_s), start_speed_mps=sample.speed_mps,
                               start_time_s=start_s,
                               segment_length_m=self.settings.segment_length_m, segment_origin_m=j.origin_m,
-                              tolerances=self.settings.tolerances)
+                              tolerances=self.settings.tolerances,
+                              timing_points=tuple(w for w in j.timing_points if w.position_m > sample.position_m + 1.0))
 
     def time_reserve_s(self, journey: JourneyTarget, start_s: float) -> float:
         """The time reserve of a plan from ``start_s``: ``time_reserve_s``, at most
@@ -675,22 +684,24 @@ class ReplanSession:
         """The advice for the latest sample at clock time ``now_s``."""
         with self._lock:
             sample, plan, status, plan_id = self._sample, self._plan, self._status, self._plan_id
-            energy_j, on_time = self._energy_j, self._on_time
+            energy_j, on_time, journey = self._energy_j, self._on_time, self._journey
         if sample is None:
             return AdviceOutput(plan_id, PlanStatus.STALE if plan is not None else PlanStatus.NONE, "none", 0.0,
                                 0.0, 0.0, 0.0, 0.0, energy_j, None)
         s, v = sample.position_m, sample.speed_mps
         a = advisor.advice(plan, s, v, sample.time_s, self.settings.advice_lead_s)
         stale = now_s - sample.time_s > self.settings.stale_after_s
+        window = next((w for w in journey.timing_points if w.position_m > s), None)
+        planned = plan.time_at(window.position_m) if (window is not None and plan is not None) else math.nan
         return AdviceOutput(plan_id, PlanStatus.STALE if stale else status, a.action, a.u, s, v,
                             a.target_speed_mps, a.time_ahead_s, energy_j,
                             advisor.remaining_energy_j(plan, s) if plan is not None else None,
                             a.next_action, a.next_change_m, a.next_target_speed_mps, a.predicted_arrival_error_s,
-                            on_time.probability if on_time is not None else math.nan)
+                            on_time.probability if on_time is not None else math.nan, a.notice, window, planned)
 
     def plan_output(self) -> PlanOutput:
         with self._lock:
-            plan, sim = self._plan, self._sim_for_locked(self._journey.restrictions)
+            plan, sim = self._plan, self._sim_for_locked(self._journey.restrictions, self._journey.low_adhesion)
             out = PlanOutput(plan, self._plan_id, self._journey, self._status, self._reason,
                              self._last_replan_wall_s)
         if plan is None:

@@ -14,7 +14,9 @@ from enum import StrEnum
 
 import numpy as np
 
+from train_advisory.model.journey import MAX_PASSING_WINDOWS, TimingWindow
 from train_advisory.model.line import MAX_RESTRICTION_MPS, MIN_RESTRICTION_MPS, SpeedRestriction
+from train_advisory.model.zones import MAX_ADHESION, LowAdhesion, check_spans
 from train_advisory.onboard import advice as advisor
 from train_advisory.onboard.replan import PlanStatus
 from train_advisory.planning.optimizer import OptimizerSettings
@@ -61,6 +63,10 @@ class JourneyTarget:
     line_id: str = ""
     train_id: str = ""
     restrictions: tuple[SpeedRestriction, ...] = ()
+    # low-adhesion stretches (run positions) and passing windows (run positions, clock times; passed
+    # at TimingWindow.min_speed_mps or more)
+    low_adhesion: tuple[LowAdhesion, ...] = ()
+    timing_points: tuple[TimingWindow, ...] = ()
 
     def invalid_reason(self, line_length_m: float) -> str | None:
         """Why this target cannot be planned on a line of ``line_length_m``; None when it can."""
@@ -86,6 +92,31 @@ class JourneyTarget:
             if not MIN_RESTRICTION_MPS <= r.limit_mps <= MAX_RESTRICTION_MPS:
                 return (f"restriction {i}: limit {r.limit_mps:g} m/s is outside {MIN_RESTRICTION_MPS:.2f} to "
                         f"{MAX_RESTRICTION_MPS:.1f} m/s")
+        if len(self.low_adhesion) > MAX_RESTRICTIONS:
+            return f"{len(self.low_adhesion)} low-adhesion stretches: at most {MAX_RESTRICTIONS}"
+        why = check_spans(self.low_adhesion, line_length_m, "low_adhesion")
+        if why:
+            return why
+        for i, z in enumerate(self.low_adhesion):
+            if not 0.0 < z.adhesion <= MAX_ADHESION:     # NaN fails too
+                return f"low_adhesion[{i}]: adhesion {z.adhesion!r} is outside (0, {MAX_ADHESION}]"
+        if len(self.timing_points) > MAX_PASSING_WINDOWS:
+            return f"{len(self.timing_points)} passing windows: at most {MAX_PASSING_WINDOWS}"
+        previous = -math.inf
+        for i, w in enumerate(self.timing_points):
+            if not math.isfinite(w.position_m):
+                return f"timing point {i}: position is not finite"
+            if not self.origin_m < w.position_m < self.destination_m:
+                return (f"timing point {i} ({w.position_m:g} m) is not between origin_m {self.origin_m:g} and "
+                        f"destination_m {self.destination_m:g}")
+            if w.position_m <= previous:
+                return f"timing point {i} ({w.position_m:g} m) is not after the one before it ({previous:g} m)"
+            previous = w.position_m
+            bounds = [x for x in (w.earliest_s, w.latest_s) if x is not None]
+            if not bounds or not all(math.isfinite(x) for x in bounds):
+                return f"timing point {i}: give a finite earliest or latest time (NaN = unbounded, not both)"
+            if w.earliest_s is not None and w.latest_s is not None and w.latest_s < w.earliest_s:
+                return f"timing point {i}: latest {w.latest_s:g} s is before earliest {w.earliest_s:g} s"
         return None
 
 
@@ -258,6 +289,9 @@ class AdviceOutput:
     # the arrival the plan and the train's place on it predict, less the scheduled one (+ late); NaN without a plan
     predicted_arrival_error_s: float = math.nan
     on_time_probability: float = math.nan   # of the latest plan judged (OnTimeCheck); NaN without one
+    notice: str = ""                         # what the line imposes on the current or next phase
+    next_window: TimingWindow | None = None  # the next passing window ahead of the train (run position)
+    next_window_planned_s: float = math.nan  # when the plan passes it
 
 
 @dataclass(frozen=True)

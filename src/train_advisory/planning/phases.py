@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -66,6 +66,9 @@ class DrivePhase:
     target_speed_mps: float
     first_segment: int
     n_segments: int
+    # what the line imposes here, for the driver ("coast through the neutral section at km 70.0");
+    # such a phase is the line's, not the command's: the driveability rule does not judge it
+    note: str = ""
 
     @property
     def duration_s(self) -> float:
@@ -114,6 +117,55 @@ def phases_of(problem: JourneyProblem, u: np.ndarray, traj: Trajectory | None = 
                                  level, target, i, j - i + 1))
         i = j + 1
     return phases
+
+
+def with_neutral_sections(phases: list[DrivePhase], problem: JourneyProblem, traj: Trajectory) -> list[DrivePhase]:
+    """``phases`` with a coasting phase wherever the pantograph has no power (a neutral section,
+    ``TrackProfile.unpowered_spans_m``): a power or hold phase that crosses one is cut round it
+    and the driver is told to coast through it (a braking phase keeps braking: the electric brake
+    acts rheostatically there). Times from the trajectory."""
+    spans = [(a, b) for a, b in problem.sim.profile.unpowered_spans_m() if b > problem.start_m and a < problem.destination_m]
+    if not spans:
+        return phases
+    pos, order = np.unique(traj.position_m, return_index=True)
+
+    def time_at(x: float) -> float:
+        return float(np.interp(x, pos, traj.t_s[order]))
+
+    def speed_at(x: float) -> float:
+        return float(np.interp(x, pos, traj.speed_mps[order]))
+
+    chainage = problem.sim.line.chainage
+    sections = sorted(problem.sim.line.zones.neutral_sections, key=lambda z: z.start_m)
+    out: list[DrivePhase] = []
+    for ph in phases:
+        pieces = [ph]
+        if ph.kind in ("power", "hold", "coast"):
+            pieces = []
+            cursor = ph.start_m
+            for a, b in spans:
+                lo, hi = max(a, ph.start_m), min(b, ph.end_m)
+                if hi <= lo:
+                    continue
+                if lo > cursor:
+                    pieces.append(_replace_phase(ph, cursor, lo, time_at, speed_at))
+                # the section the head span belongs to: the last that starts at or before it
+                met = [z.start_m for z in sections if z.start_m <= a + 1e-6] or [a]
+                km = float(chainage.chainage_m(met[-1])) / 1e3
+                coast = _replace_phase(ph, lo, hi, time_at, speed_at, kind="coast", u=0.0,
+                                       note=f"coast through the neutral section at km {km:.1f}")
+                pieces.append(coast)
+                cursor = hi
+            if cursor < ph.end_m:
+                pieces.append(_replace_phase(ph, cursor, ph.end_m, time_at, speed_at))
+        out.extend(pieces)
+    return out
+
+
+def _replace_phase(ph: DrivePhase, start_m: float, end_m: float, time_at, speed_at, **changes) -> DrivePhase:
+    target = ph.target_speed_mps if (ph.kind == "hold" and "kind" not in changes) else speed_at(end_m)
+    return replace(ph, start_m=float(start_m), end_m=float(end_m), start_s=time_at(start_m), end_s=time_at(end_m),
+                   target_speed_mps=target, **changes)
 
 
 def assess(phases: list[DrivePhase], rule: DriveabilityRule) -> Driveability:

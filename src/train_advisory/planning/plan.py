@@ -19,7 +19,7 @@ from train_advisory.io.atomic import write_text
 from train_advisory.io.csv_files import write_csv
 from train_advisory.model.line import Chainage
 from train_advisory.planning.drive_rule import phase_of
-from train_advisory.planning.phases import DrivePhase, phases_of
+from train_advisory.planning.phases import DrivePhase, phases_of, with_neutral_sections
 from train_advisory.planning.problem import JourneyProblem, Residuals
 from train_advisory.sim.simulator import Trajectory
 from train_advisory.units import J_PER_KWH
@@ -72,7 +72,8 @@ class Plan:
             start_m=bounds[:-1], end_m=bounds[1:], u=np.asarray(u, dtype=float).copy(), speed_mps=v_at[:-1],
             passing_time_s=t_at[:-1], exit_speed_mps=v_at[1:], exit_time_s=t_at[1:], energy_j=traj.net_energy_j,
             running_time_s=traj.running_time_s, residuals=problem.trajectory_residuals(traj), trajectory=traj,
-            chainage=problem.sim.line.chainage, phases=tuple(phases_of(problem, np.asarray(u, dtype=float), traj)))
+            chainage=problem.sim.line.chainage,
+            phases=tuple(with_neutral_sections(phases_of(problem, np.asarray(u, dtype=float), traj), problem, traj)))
 
     @property
     def energy_kwh(self) -> float:
@@ -82,6 +83,13 @@ class Plan:
         """The phase the driver changes to next after ``position_m`` (None in the last one)."""
         for p in self.phases:
             if p.start_m > position_m + 1e-6:
+                return p
+        return None
+
+    def phase_at(self, position_m: float) -> DrivePhase | None:
+        """The phase holding ``position_m`` (None outside the plan)."""
+        for p in self.phases:
+            if p.start_m <= position_m < p.end_m:
                 return p
         return None
 
@@ -123,7 +131,7 @@ class Plan:
             "phases": [
                 {"kind": p.kind, "start_m": round(float(km(p.start_m)), 3), "end_m": round(float(km(p.end_m)), 3),
                  "start_s": round(p.start_s, 3), "end_s": round(p.end_s, 3), "u": round(p.u, 5),
-                 "target_speed_mps": round(p.target_speed_mps, 4)}
+                 "target_speed_mps": round(p.target_speed_mps, 4), **({"note": p.note} if p.note else {})}
                 for p in self.phases
             ],
             "segments": [

@@ -51,7 +51,9 @@ from train_advisory_msgs.msg import Advice, AdvisoryPlan, EnergyMeter, Journey, 
 from train_advisory._jit import on_every_compilation
 from train_advisory.errors import InputError
 from train_advisory.io import resources as bundled
+from train_advisory.model.journey import PASSING_MIN_SPEED_MPS, TimingWindow
 from train_advisory.model.line import Chainage, Direction, SpeedRestriction
+from train_advisory.model.zones import LowAdhesion
 from train_advisory.onboard.advice import DriftThresholds
 from train_advisory.onboard.replan import PlanStatus
 from train_advisory.onboard.session import ReplanSession
@@ -164,7 +166,11 @@ class ReplannerNode(Node):
         target = JourneyTarget(journey_id=journey.journey_id, origin_m=origin, destination_m=destination,
                                departure_s=departure_s, arrival_s=departure_s + journey.scheduled_running_time_s,
                                line_id=line.line_id, train_id=train.train_id,
-                               restrictions=tuple(self.chainage.restriction(r) for r in journey.restrictions))
+                               restrictions=tuple(self.chainage.restriction(r) for r in journey.restrictions),
+                               low_adhesion=tuple(sorted((LowAdhesion(*self.chainage.interval_m(z.start_m, z.end_m),
+                                                                      z.adhesion) for z in journey.low_adhesion),
+                                                         key=lambda z: z.start_m)),
+                               timing_points=journey.timing_windows(route, departure_s))
         self.settings = settings = SessionSettings(
             segment_length_m=self.p["segment_length_m"], initial_budget_s=self.p["initial_budget_s"],
             replan_budget_s=self.p["replan_budget_s"], replan_period_s=self.p["replan_period_s"],
@@ -501,6 +507,16 @@ class ReplannerNode(Node):
         msg.next_target_speed_mps = a.next_target_speed_mps
         msg.predicted_arrival_error_s, msg.on_time_probability = a.predicted_arrival_error_s, a.on_time_probability
         msg.lead_s = self.settings.advice_lead_s
+        msg.notice = a.notice
+        w = a.next_window
+        if w is not None:
+            msg.next_window_position_m = float(leg.chainage.chainage_m(w.position_m))
+            msg.next_window_earliest_s = math.nan if w.earliest_s is None else w.earliest_s
+            msg.next_window_latest_s = math.nan if w.latest_s is None else w.latest_s
+            msg.next_window_planned_s = a.next_window_planned_s
+        else:
+            msg.next_window_position_m = msg.next_window_earliest_s = math.nan
+            msg.next_window_latest_s = msg.next_window_planned_s = math.nan
         self.pub_advice.publish(msg)
 
     def publish_diagnostics(self):
@@ -534,10 +550,31 @@ def journey_target(msg: Journey, chainage: Chainage) -> JourneyTarget:
     restrictions = tuple(chainage.restriction(SpeedRestriction(float(a), float(b), float(v)))
                          if a < b else SpeedRestriction(float(a), float(b), float(v))   # (the session names it)
                          for a, b, v in zip(starts, ends, limits))
+    a_starts, a_ends, a_values = (list(getattr(msg, f"low_adhesion_{name}")) for name in ("start_m", "end_m",
+                                                                                       "coefficient"))
+    for name, values in (("low_adhesion_end_m", a_ends), ("low_adhesion_coefficient", a_values)):
+        if len(values) != len(a_starts):
+            raise InputError(TOPIC_JOURNEY, name, f"has {len(values)} values for {len(a_starts)} low_adhesion_start_m: "
+                                                  "one per stretch")
+    stretches = []
+    for a, b, mu in zip(a_starts, a_ends, a_values):
+        lo, hi = chainage.interval_m(a, b) if a < b else (float(a), float(b))   # (the session names a reversed one)
+        stretches.append(LowAdhesion(lo, hi, float(mu)))
+    w_pos, w_early, w_late = (list(getattr(msg, f"timing_point_{name}")) for name in ("position_m", "earliest_s",
+                                                                                  "latest_s"))
+    for name, values in (("timing_point_earliest_s", w_early), ("timing_point_latest_s", w_late)):
+        if len(values) != len(w_pos):
+            raise InputError(TOPIC_JOURNEY, name, f"has {len(values)} values for {len(w_pos)} timing_point_position_m: "
+                                                  "one per timing point")
+    windows = [TimingWindow(float(chainage.position_m(float(x))), None if math.isnan(e) else float(e),
+                            None if math.isnan(lt) else float(lt), min_speed_mps=PASSING_MIN_SPEED_MPS)
+               for x, e, lt in zip(w_pos, w_early, w_late)]
     return JourneyTarget(journey_id=msg.journey_id, origin_m=float(chainage.position_m(float(msg.origin_m))),
                          destination_m=float(chainage.position_m(float(msg.destination_m))),
                          departure_s=msg.departure_time_s, arrival_s=msg.scheduled_arrival_time_s,
-                         line_id=msg.line_id, train_id=msg.train_id, restrictions=restrictions)
+                         line_id=msg.line_id, train_id=msg.train_id, restrictions=restrictions,
+                         low_adhesion=tuple(sorted(stretches, key=lambda z: z.start_m)),
+                         timing_points=tuple(sorted(windows, key=lambda w: w.position_m)))
 
 
 def wrong_direction(msg: Journey, chainage: Chainage) -> str | None:
