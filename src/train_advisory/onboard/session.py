@@ -452,7 +452,8 @@ class ReplanSession:
         return InputVerdict(True)
 
     def _change_restrictions(self, journey: JourneyTarget, sim: Simulator) -> InputVerdict:
-        """The current journey with other temporary speed restrictions: taken at once, never
+        """The current journey with other temporary speed restrictions (or low-adhesion stretches,
+        or passing windows): taken at once, never
         pending nor refused for its schedule (a restriction is to be obeyed, whether the
         timetable can still be kept or not: the replan then gives the fastest plan, marked
         infeasible). The plan made before is kept, marked degraded, until the replan, which is due
@@ -462,13 +463,16 @@ class ReplanSession:
             if why:
                 self._journey_notice = self._notice(journey, why)
                 return self._reject(InputKind.JOURNEY, why)
+            before = self._journey
             self._last_token += 1
             self._journey, self._journey_generation = journey, self._last_token
             self._journey_notice = ""
             self._last_replan_clock_s = -math.inf
-            reason = (f"line conditions changed ({len(journey.restrictions)} temporary speed restrictions, "
-                      f"{len(journey.low_adhesion)} low-adhesion stretches, {len(journey.timing_points)} passing "
-                      "windows): replanning; the plan shown was made before")
+            changed = [f"{what} changed ({len(now)} in force)" for what, now, then in (
+                ("temporary speed restrictions", journey.restrictions, before.restrictions),
+                ("low-adhesion stretches", journey.low_adhesion, before.low_adhesion),
+                ("passing windows", journey.timing_points, before.timing_points)) if now != then]
+            reason = f"{', '.join(changed)}: replanning; the plan shown was made before"
             if self._plan is not None:
                 self._status, self._reason = PlanStatus.DEGRADED, reason
         return InputVerdict(True, reason)

@@ -101,11 +101,20 @@ class ServiceJourney:
         self.scheduled_arrival_s = departure_s + (journey.scheduled_running_time_s or 0.0)
 
     def message(self, line_id: str, train_id: str) -> Journey:
-        """The journey for ``/journey``: the line's chainage, clock times."""
-        return Journey(journey_id=self.journey.journey_id, line_id=line_id, train_id=train_id,
+        """The journey for ``/journey``: the line's chainage, clock times; the journey file's
+        low-adhesion stretches and passing windows with it."""
+        j = self.journey
+        windows = j.timing_windows(self.route, self.departure_s)
+        return Journey(journey_id=j.journey_id, line_id=line_id, train_id=train_id,
                        origin_m=float(self.chainage.chainage_m(self.origin_m)),
                        destination_m=float(self.chainage.chainage_m(self.destination_m)),
-                       departure_time_s=self.departure_s, scheduled_arrival_time_s=self.scheduled_arrival_s)
+                       departure_time_s=self.departure_s, scheduled_arrival_time_s=self.scheduled_arrival_s,
+                       timing_point_position_m=[float(self.chainage.chainage_m(w.position_m)) for w in windows],
+                       timing_point_earliest_s=[math.nan if w.earliest_s is None else w.earliest_s for w in windows],
+                       timing_point_latest_s=[math.nan if w.latest_s is None else w.latest_s for w in windows],
+                       low_adhesion_start_m=[z.start_m for z in j.low_adhesion],
+                       low_adhesion_end_m=[z.end_m for z in j.low_adhesion],
+                       low_adhesion_coefficient=[z.adhesion for z in j.low_adhesion])
 
 
 class SimulatedTrainNode(Node):

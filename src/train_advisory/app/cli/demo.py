@@ -57,6 +57,8 @@ def add_parser(sub) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--journey", help="journey file (default: the bundled default journey; e.g. "
                                      "config/journeys/belfort_besancon.yaml, the return journey)")
+    p.add_argument("--line", help="line file for every node (default: the journey's bundled line; e.g. one with "
+                                  "neutral sections, config/README.md)")
     p.add_argument("--service", type=int, default=1, metavar="N",
                    help="a day of N journeys in one stack: the journey and its return in turn (default 1)")
     p.add_argument("--return-journey", help="the journey back for --service (default: the default journey's "
@@ -177,7 +179,8 @@ def _config_file(path: str) -> str:
 def demo_stack(*, port: int, rate: float, summary_file: str, exit_on_arrival: bool, domain: str,
                journey_file: str | None = None, foxglove_port: int | None = None, foxglove_origins=(),
                foxglove_allow_null_origin: bool = False, service_journeys: int = 1,
-               return_journey_file: str | None = None, params: list[str] = ()) -> StackConfig:
+               return_journey_file: str | None = None, params: list[str] = (),
+               line_file: str | None = None) -> StackConfig:
     """The stack of ``config/stack/demo.yaml`` with what the command line sets: the bridge's
     port; the simulated train's rate, summary file and exit_on_arrival; ``ROS_DOMAIN_ID``; the
     journey of the replanner and the simulated train; the ``--param`` values (last: they win); the
@@ -187,7 +190,8 @@ def demo_stack(*, port: int, rate: float, summary_file: str, exit_on_arrival: bo
                                                   f"another (Foxglove's default is 8765)")
     path = demo_stack_file()
     base = load_stack(path)
-    journey = [f"journey_file:={journey_file}"] if journey_file else []
+    journey = ([f"journey_file:={journey_file}"] if journey_file else []) + \
+        ([f"line_file:={line_file}"] if line_file else [])
     overrides = {
         "rosbridge": [f"port:={port}"],
         "replanner": journey,
@@ -216,11 +220,11 @@ def demo_stack(*, port: int, rate: float, summary_file: str, exit_on_arrival: bo
                          allow_null_origin=foxglove_allow_null_origin)
 
 
-def judged(summary: dict, journey_file: str | None) -> dict:
+def judged(summary: dict, journey_file: str | None, line_file: str | None = None) -> dict:
     """One journey's summary (the simulated train's) with its verdict and its energy against
     timetable driving on the same running time."""
     out = dict(summary)
-    journey, line, train = resources.journey_setup(journey_file)
+    journey, line, train = resources.journey_setup(journey_file, line_file)
     problems = arrival_problems(out)
     out["arrived_within_tolerances"] = not problems
     out["problems"] = problems
@@ -259,9 +263,11 @@ def run(args) -> int:
         if journey_file is not None:
             raise InputError("--return-journey", None, "--service with --journey needs the journey back")
         return_file = _config_file(DEFAULT_RETURN)
-    journey, line, train = resources.journey_setup(journey_file)
+    line_file = str(Path(args.line).resolve()) if getattr(args, "line", None) else None
+    journey, line, train = resources.journey_setup(journey_file, line_file)
+    journey.route(line)                        # a journey off the line is named before any node starts
     if service > 1:
-        resources.journey_setup(return_file)   # a bad return journey is named before any node starts
+        resources.journey_setup(return_file, line_file)   # a bad return journey is named before any node starts
     with tempfile.TemporaryDirectory(prefix="train-advisory-demo-") as tmp:
         summary_file = os.path.join(tmp, "summary.json")
         domain = os.environ.get("ROS_DOMAIN_ID") or str(random.randint(30, 99))
@@ -271,7 +277,7 @@ def run(args) -> int:
                             foxglove_port=foxglove_port, foxglove_origins=getattr(args, "foxglove_origin", []),
                             foxglove_allow_null_origin=getattr(args, "foxglove_allow_null_origin", False),
                             service_journeys=service, return_journey_file=return_file,
-                            params=getattr(args, "param", []))
+                            params=getattr(args, "param", []), line_file=line_file)
         say = sys.stderr if args.json else sys.stdout     # with --json, stdout is the summary alone
         day = f", a day of {service} journeys" if service > 1 else ""
         print(f"demo: {journey.journey_id} on {line.name}{day}, x{args.rate:g} simulated time, "
@@ -290,7 +296,7 @@ def run(args) -> int:
             return code or 1
         raw = json.loads(Path(summary_file).read_text())
     files = [journey_file, return_file]
-    journeys = [judged(j, files[i % 2]) for i, j in enumerate(raw.get("journeys") or [raw])]
+    journeys = [judged(j, files[i % 2], line_file) for i, j in enumerate(raw.get("journeys") or [raw])]
     if service == 1:
         summary = {**journeys[0], "journeys": journeys, **watch.report()}
     else:
