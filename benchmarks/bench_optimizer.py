@@ -8,7 +8,8 @@ default journey, and the executors compared on one population. Prints one JSON o
     .venv/bin/python benchmarks/bench_optimizer.py [--quick] [--seeds 1,2,3] [--cases a,b]
 
 The journeys (``CASES``): the bundled high-speed line (the default journey, 79 km, and the whole
-line, 137.5 km, at 1.08 x its minimum running time) and three TTOBench journeys (vendored under
+line, 137.5 km, at 1.08 x its minimum running time; the default journey on the line with the
+zones of a real one, ``ZONES``, at 1.08 x its minimum running time) and three TTOBench journeys (vendored under
 ``config/ttobench``): a metro leg (Beijing Subway, Songjiazhuang - Yizhuang, one station to the
 next), a regional run (Stadler FLIRT, St. Gallen - Wil, 29.6 km non-stop) and an urban through
 run (FLIRT, Zurich Stadelhofen - Altstetten, 5.8 km non-stop), each at 1.12 x its minimum
@@ -35,6 +36,7 @@ from train_advisory.io.config_files import load_line, load_train
 from train_advisory.io.journey_file import load_journey
 from train_advisory.io.measured_run import read_runs
 from train_advisory.io.ttobench import load_ttobench_track, load_ttobench_train
+from train_advisory.model.zones import LineZones, LowAdhesion, PowerLimit, Span
 from train_advisory.onboard.replan import replan
 from train_advisory.onboard.session_types import SessionSettings
 from train_advisory.planning.drive_rule import DriveabilityRule
@@ -51,6 +53,10 @@ from train_advisory.sim.simulator import Simulator
 from train_advisory.units import J_PER_KWH, kwh_to_j
 
 TTO = bundled.config_dir() / "ttobench"
+# the constraints of a real line on the bundled one (model/zones.py): the case "zoned_line"
+ZONES = LineZones(neutral_sections=(Span(70_000.0, 70_400.0), Span(110_000.0, 110_400.0)),
+                  regeneration_off=(Span(125_000.0, 131_000.0),), power_limits=(PowerLimit(90_000.0, 95_000.0, 8e6),),
+                  low_adhesion=(LowAdhesion(100_000.0, 102_000.0, 0.08),))
 REPLAN_BUDGET_S = SessionSettings().replan_budget_s   # the replanner node's default budget
 TARGETS = {"gap_pct": 0.5, "seed_spread_pct": 0.3, "whole_line_optimize_wall_s": 5.0, "replan_wall_s_p95": 0.5}
 
@@ -85,6 +91,11 @@ def cases(names: set[str] | None) -> list[Case]:
                 journey.scheduled_running_time_s, f"{journey.journey_id}, its timetable"),
            Case("whole_line", "high-speed", sim, 0.0, line.length_m, _margin(sim, 0.0, line.length_m, 1.08),
                 "the bundled line end to end, 1.08 x minimum time")]
+    zoned = Simulator(dataclasses.replace(line, zones=ZONES), sim.train)
+    out.append(Case("zoned_line", "high-speed", zoned, route.origin_m, route.destination_m,
+                    _margin(zoned, route.origin_m, route.destination_m, 1.08),
+                    "the default journey with two neutral sections, a regeneration-off zone, a power limit "
+                    "and a low-adhesion stretch, 1.08 x minimum time"))
     metro = _tto("CN_Songjiazhuang_Yizhuang", "CN_Beijing_Subway")
     out.append(Case("ttobench_metro", "metro", metro, 3906.0, 6272.0, _margin(metro, 3906.0, 6272.0, 1.12),
                     "Beijing Subway, stop 3 to stop 4 (3906-6272 m), 1.12 x minimum time, 50 m segments", 50.0))

@@ -14,7 +14,13 @@ of the line, the train and the wind — it imports no engine code (:mod:`train_a
 - the **speed limit for the whole train** (the lowest limit under it, capped by the train's
   maximum speed), and every ``ModelEffects`` term the simulator uses (tunnel drag by the share of
   cars in tunnels, mass offset, auxiliaries following traction, a cap on what the catenary takes
-  back, a wind offset, an adhesion cap, ``eta_T`` rising with speed) — so no train is refused.
+  back, a wind offset, an adhesion cap, ``eta_T`` rising with speed) — so no train is refused;
+- the **zones of a real line** (``model/zones.py``), computed here from the zone lists: no traction
+  and no power at the pantograph while a pantograph is in a neutral section, no recovery where
+  regeneration is off (the electric brake rheostatic in both), a traction power cap from a
+  pantograph power limit (the efficiency line's quadratic solved in closed form), and traction
+  and the whole braking demand under ``adhesion m_adh g`` on a low-adhesion stretch, with its
+  kinks in speed.
   Not modelled: the clamps of the efficiency lines (``eta_T`` to [0.05, 1], ``eta_R`` to [0, 1])
   as kinks (they are applied, but a step may straddle them), and a regenerative power cap as a
   kink of the energy integrand (applied, not stepped onto).
