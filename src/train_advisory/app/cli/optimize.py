@@ -241,6 +241,9 @@ def _run(args) -> int:
         settings = dataclasses.replace(settings, seed=args.seed)
     uncertainty = _uncertainty(args)
     windows = req.timing_points
+    if windows and args.reference:
+        raise InputError("--reference", None, "the reference has no timing points: a journey with passing windows "
+                                              "has no gap to it (plan it without --reference)")
     check_passing_windows(windows, fastest, running_time, args.journey or "journey", req.line.chainage)
     problem = JourneyProblem(sim, origin, destination, running_time, segment_length_m=args.segment_length,
                              timing_points=windows)
