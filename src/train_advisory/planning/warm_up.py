@@ -103,7 +103,8 @@ def warm_up(sim: Simulator, origin_m: float | None = None, *, reference: bool = 
 
     def segments():
         problem = state["problem"]
-        sim.run(SegmentCommand(problem.segment_origin_m, problem.segment_length_m, state["start"].u), origin)
+        traj = sim.run(SegmentCommand(problem.segment_origin_m, problem.segment_length_m, state["start"].u), origin)
+        sim.forces(traj)     # the driving forces of a recorded run (simulate --csv)
 
     def batches():
         problem = state["problem"]
