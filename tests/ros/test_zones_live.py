@@ -9,6 +9,7 @@ from __future__ import annotations
 import signal
 import subprocess
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -47,7 +48,11 @@ def test_neutral_section_window_and_adhesion_in_the_stack(ros_domain, tmp_path):
     window = {"position_m": WINDOW_M, "earliest_s": round(t_fast) + 15, "latest_s": round(t_fast) + 45}
     journey_data = yaml.safe_load(bundled.journey_path().read_text())
     journey_file = tmp_path / "journey.yaml"
-    journey_file.write_text(yaml.safe_dump({**journey_data, "passing_windows": [window]}))
+    # a restriction and a low-adhesion stretch in the journey file too (the replanner reads them at its start)
+    journey_file.write_text(yaml.safe_dump({**journey_data, "passing_windows": [window],
+                                            "temporary_speed_restrictions": [
+                                                {"start_m": 100_000, "end_m": 102_000, "limit_kmh": 250}],
+                                            "low_adhesion": [{"start_m": 125_000, "end_m": 128_000, "adhesion": 0.1}]}))
     common = ["--ros-args", "--params-file", PARAMS, "-p", f"journey_file:={journey_file}",
               "-p", f"line_file:={line_file}"]
     config = {"nodes": [
@@ -105,3 +110,55 @@ def test_neutral_section_window_and_adhesion_in_the_stack(ros_domain, tmp_path):
         stack.send_signal(signal.SIGINT)
         stack.wait(timeout=30)
         reader.join(timeout=5)
+
+
+def test_the_display_shows_the_neutral_section_and_the_next_window(ros_domain, tmp_path):
+    from browser import Chromium, free_port
+    from ros_support import start_bridge
+
+    port = free_port()
+    bridge = start_bridge(port, ros_domain)
+    probe = Probe(ros_domain)
+    browser = None
+    try:
+        pub_advice = probe.node.create_publisher(Advice, "/advisory/advice", STREAM)
+        browser = Chromium(tmp_path)
+        browser.call("Page.navigate", url=f"http://127.0.0.1:{port}/")
+
+        def zone(advice: Advice, expect: str, timeout_s: float = 45.0) -> dict:
+            view = {}
+            deadline = time.monotonic() + timeout_s
+            while time.monotonic() < deadline:
+                pub_advice.publish(advice)
+                probe.executor.spin_once(timeout_sec=0.3)
+                view = {"cls": browser.evaluate("document.getElementById('zone').className"),
+                        "text": browser.evaluate("document.getElementById('zone').textContent")}
+                if expect in view["text"] and "hidden" not in view["cls"]:
+                    return view
+            return view
+
+        advice = Advice(plan_id="p1", status=Advice.STATUS_OK, action="coast", u=0.0, position_m=69_000.0,
+                        speed_mps=80.0, target_speed_mps=80.0,
+                        notice="coast through the neutral section at km 70.0",
+                        next_window_position_m=95_000.0, next_window_earliest_s=730.0, next_window_latest_s=760.0,
+                        next_window_planned_s=745.0)
+        advice.header.stamp.sec = 600
+        view = zone(advice, "Pass km 95.0")
+        assert view["text"] == ("Coast through the neutral section at km 70.0 · Pass km 95.0 in 2 min 10 s to "
+                                "2 min 40 s (plan: 2 min 25 s)"), view
+        quiet = Advice(plan_id="p1", status=Advice.STATUS_OK, action="hold", u=0.4, position_m=96_000.0,
+                       speed_mps=80.0, target_speed_mps=80.0, next_window_position_m=float("nan"),
+                       next_window_earliest_s=float("nan"), next_window_latest_s=float("nan"),
+                       next_window_planned_s=float("nan"))
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and "hidden" not in browser.evaluate(
+                "document.getElementById('zone').className"):
+            pub_advice.publish(quiet)
+            probe.executor.spin_once(timeout_sec=0.3)
+        assert "hidden" in browser.evaluate("document.getElementById('zone').className")
+    finally:
+        if browser is not None:
+            browser.close()
+        probe.close()
+        bridge.terminate()
+        bridge.communicate(timeout=30)

@@ -166,8 +166,8 @@ class ReplannerNode(Node):
         target = JourneyTarget(journey_id=journey.journey_id, origin_m=origin, destination_m=destination,
                                departure_s=departure_s, arrival_s=departure_s + journey.scheduled_running_time_s,
                                line_id=line.line_id, train_id=train.train_id,
-                               restrictions=tuple(self.chainage.restriction(r) for r in journey.restrictions),
-                               low_adhesion=tuple(sorted((LowAdhesion(*self.chainage.interval_m(z.start_m, z.end_m),
+                               restrictions=tuple(chainage.restriction(r) for r in journey.restrictions),
+                               low_adhesion=tuple(sorted((LowAdhesion(*chainage.interval_m(z.start_m, z.end_m),
                                                                       z.adhesion) for z in journey.low_adhesion),
                                                          key=lambda z: z.start_m)),
                                timing_points=journey.timing_windows(route, departure_s))

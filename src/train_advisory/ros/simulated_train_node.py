@@ -102,7 +102,7 @@ class ServiceJourney:
 
     def message(self, line_id: str, train_id: str) -> Journey:
         """The journey for ``/journey``: the line's chainage, clock times; the journey file's
-        low-adhesion stretches and passing windows with it."""
+        temporary speed restrictions, low-adhesion stretches and passing windows with it."""
         j = self.journey
         windows = j.timing_windows(self.route, self.departure_s)
         return Journey(journey_id=j.journey_id, line_id=line_id, train_id=train_id,
@@ -112,6 +112,9 @@ class ServiceJourney:
                        timing_point_position_m=[float(self.chainage.chainage_m(w.position_m)) for w in windows],
                        timing_point_earliest_s=[math.nan if w.earliest_s is None else w.earliest_s for w in windows],
                        timing_point_latest_s=[math.nan if w.latest_s is None else w.latest_s for w in windows],
+                       restriction_start_m=[r.start_m for r in j.restrictions],
+                       restriction_end_m=[r.end_m for r in j.restrictions],
+                       restriction_limit_mps=[r.limit_mps for r in j.restrictions],
                        low_adhesion_start_m=[z.start_m for z in j.low_adhesion],
                        low_adhesion_end_m=[z.end_m for z in j.low_adhesion],
                        low_adhesion_coefficient=[z.adhesion for z in j.low_adhesion])
