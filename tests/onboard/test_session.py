@@ -827,3 +827,32 @@ def test_a_session_for_the_next_leg_is_ready_at_once_and_knows_when_the_train_ha
     first.receive_state(JOURNEY.destination_m - 49.0, 0.0, 401.0)
     assert first.arrived()
     assert not ReplanSession(bundled["sim"], JOURNEY, SETTINGS).ready   # without: preparing
+
+
+# -- low adhesion and passing windows ------------------------------------------------------------
+def test_adhesion_and_windows_on_the_current_journey_are_taken_at_once(bundled, plans):
+    from train_advisory.model.journey import PASSING_MIN_SPEED_MPS, TimingWindow
+    from train_advisory.model.zones import LowAdhesion
+
+    session = with_plan(bundled, plans)
+    on_plan(session, plans["good"], 55_000.0)
+    wet = dataclasses.replace(JOURNEY, low_adhesion=(LowAdhesion(57_000.0, 58_000.0, 0.05),),
+                              timing_points=(TimingWindow(54_000.0, None, 300.0, min_speed_mps=PASSING_MIN_SPEED_MPS),
+                                             TimingWindow(58_500.0, 250.0, None,
+                                                          min_speed_mps=PASSING_MIN_SPEED_MPS)))
+    verdict = session.receive_journey(wet)
+    assert verdict.accepted and "low-adhesion stretches changed (1 in force)" in verdict.reason
+    assert "passing windows changed (2 in force)" in verdict.reason
+    assert session.journey == wet and session.pending_journey is None and session.status is PlanStatus.DEGRADED
+    request = session.next_replan(200.5).request
+    assert request is not None and request.journey == wet
+    cells = request.sim.profile.cells
+    from train_advisory.model.track_profile import ADHESION_FORCE_N, cell_at
+    cap = 0.05 * request.sim.train.adhesive_weight_n
+    assert cells[cell_at(cells, 57_500.0), ADHESION_FORCE_N] == pytest.approx(cap)     # the wetter line
+    assert math.isinf(cells[cell_at(cells, 56_000.0), ADHESION_FORCE_N])
+    # the problem from the train at 55 km: the window behind it is dropped, the one ahead kept
+    problem = session.problem_for(request)
+    assert [w.position_m for w in problem.timing_points] == [58_500.0]
+    advice = session.advice(200.5)
+    assert advice.next_window is not None and advice.next_window.position_m == 58_500.0
