@@ -69,3 +69,28 @@ def test_journey_message_arrays_are_converted_and_ragged_ones_named():
         with pytest.raises(InputError) as err:
             journey_target(bad, back)
         assert err.value.field == field and "one per" in err.value.problem
+
+
+def test_the_advice_coasts_through_a_neutral_section_and_names_it():
+    import numpy as np
+    from factories import flat_line, simple_train
+
+    from train_advisory.model.zones import LineZones, Span
+    from train_advisory.onboard.advice import advice
+    from train_advisory.planning.plan import Plan
+    from train_advisory.planning.problem import JourneyProblem
+    from train_advisory.sim.simulator import Simulator
+
+    line = dataclasses.replace(flat_line(20_000.0), zones=LineZones(neutral_sections=(Span(6000.0, 6300.0),)))
+    problem = JourneyProblem(Simulator(line, simple_train()), 0.0, 15_000.0, 600.0)
+    u = np.array([1.0] * 40 + [0.5] * 20 + [0.0] * 10 + [-0.6] * 5)
+    plan = Plan.from_command(problem, u)
+    kinds = [(p.kind, round(p.start_m), round(p.end_m), p.note) for p in plan.phases]
+    assert ("coast", 6000, 6500, "coast through the neutral section at km 6.0") in kinds   # head in to tail out
+    before = advice(plan, 5500.0, plan.speed_at(5500.0), plan.time_at(5500.0))
+    assert before.action == "accelerate" and before.next_action == "coast" and before.next_change_m == 6000.0
+    assert before.notice == "coast through the neutral section at km 6.0"
+    inside = advice(plan, 6200.0, plan.speed_at(6200.0), plan.time_at(6200.0))
+    assert inside.action == "coast" and inside.u == 0.0 and inside.notice.endswith("km 6.0")
+    after = advice(plan, 7000.0, plan.speed_at(7000.0), plan.time_at(7000.0))
+    assert after.notice == "" and after.u == 1.0
