@@ -95,8 +95,9 @@ def continuation_run(problem: JourneyProblem, u: np.ndarray) -> ContinuationRun:
 def ongoing_phase(previous: Plan, position_m: float) -> OngoingPhase | None:
     """The previous plan's phase at ``position_m`` and how long it has been driven there (its
     planned time at the position less its planned start): the phase the driver is in when a
-    replan starts. None when the plan has no phases there."""
-    for p in previous.phases:
+    replan starts (the command's phase: a neutral section's coasting is the line's). None when the
+    plan has no phases there."""
+    for p in previous.command_phases or previous.phases:
         if p.start_m - 1e-6 <= position_m < p.end_m:
             return OngoingPhase(p.kind, max(previous.time_at(position_m) - p.start_s, 0.0))
     return None

@@ -55,13 +55,17 @@ class Plan:
     # positions above are run positions on the line as travelled; this gives the line's chainage
     # (plan.json and plan.csv are written in chainage)
     chainage: Chainage = Chainage()
-    # the command's driving phases (planning/phases.py): what the driver is shown
+    # the driving phases the driver is shown: the command's (planning/phases.py) with a coasting
+    # phase through each neutral section (``DrivePhase.note``)
     phases: tuple[DrivePhase, ...] = ()
+    # the command's own phases, which the driveability rule judges (the same without neutral sections)
+    command_phases: tuple[DrivePhase, ...] = ()
 
     @staticmethod
     def from_command(problem: JourneyProblem, u: np.ndarray, trajectory: Trajectory | None = None) -> Plan:
         traj = trajectory if trajectory is not None else problem.simulate(u)
         bounds = problem.segment_bounds_m()
+        command_phases = tuple(phases_of(problem, np.asarray(u, dtype=float), traj))
         pos, order = np.unique(traj.position_m, return_index=True)
         t_at = np.interp(bounds, pos, traj.t_s[order])
         v_at = np.interp(bounds, pos, traj.speed_mps[order])
@@ -73,7 +77,7 @@ class Plan:
             passing_time_s=t_at[:-1], exit_speed_mps=v_at[1:], exit_time_s=t_at[1:], energy_j=traj.net_energy_j,
             running_time_s=traj.running_time_s, residuals=problem.trajectory_residuals(traj), trajectory=traj,
             chainage=problem.sim.line.chainage,
-            phases=tuple(with_neutral_sections(phases_of(problem, np.asarray(u, dtype=float), traj), problem, traj)))
+            phases=tuple(with_neutral_sections(list(command_phases), problem, traj)), command_phases=command_phases)
 
     @property
     def energy_kwh(self) -> float:
