@@ -190,8 +190,8 @@ def test_the_mcap_writer_check_sees_a_writer_import(tmp_path):
 # or the per-car track table.
 REFERENCE = "planning.reference"
 REFERENCE_MODULES = sorted(m for m in modules() if m == REFERENCE or m.startswith(REFERENCE + "."))
-REFERENCE_MAY_REACH = {*REFERENCE_MODULES, "planning.drive_rule", "model.line", "model.train", "model.wind", "model.zones", "errors",
-                       "units", "_jit", "", "model", "planning"}     # the last three: package __init__ files
+REFERENCE_MAY_REACH = {*REFERENCE_MODULES, "planning.drive_rule", "model.line", "model.train", "model.wind",
+                       "model.zones", "errors", "units", "_jit", "", "model", "planning"}  # last 3: package inits
 ENGINE = ("sim", "model.forces", "model.energy", "model.track_profile")
 
 

@@ -15,7 +15,6 @@ import numpy as np
 from train_advisory.io.atomic import write_text
 from train_advisory.io.checker import Checker, dump_yaml_text, read_input
 from train_advisory.model.line import MAX_LINE_LENGTH_M, CurveSection, Line, Station, StepProfile, Tunnel
-from train_advisory.model.zones import MAX_ZONES, LineZones, PowerLimit, Span
 from train_advisory.model.train import (
     MAX_CARS,
     MAX_TRAIN_LENGTH_M,
@@ -26,6 +25,7 @@ from train_advisory.model.train import (
     Train,
     TunnelResistance,
 )
+from train_advisory.model.zones import MAX_ZONES, LineZones, PowerLimit, Span
 from train_advisory.units import kmh_to_mps, mps_to_kmh, permil_to_ratio
 
 MIN_CURVE_RADIUS_M = 100.0

@@ -133,7 +133,8 @@ def passing_timing_windows(windows, route: Route, departure_s: float, source: st
     out.sort(key=lambda w: w.position_m)
     for a, b in zip(out, out[1:]):
         if b.position_m - a.position_m < 1.0:
-            raise InputError(source, field, f"two windows at the same place ({route.line.chainage.chainage_m(a.position_m):g} m)")
+            where = route.line.chainage.chainage_m(a.position_m)
+            raise InputError(source, field, f"two windows at the same place ({where:g} m)")
     return tuple(out)
 
 @dataclass(frozen=True)

@@ -28,8 +28,8 @@ from typing import NamedTuple
 import numpy as np
 
 from train_advisory._jit import jit, jit_inline
-from train_advisory.model.forces import sin_slope
 from train_advisory.model.energy import traction_power_for_pantograph_w
+from train_advisory.model.forces import sin_slope
 from train_advisory.model.line import Line
 from train_advisory.model.train import Train
 from train_advisory.model.wind import WindProfile
@@ -261,7 +261,7 @@ def _zone_knots(line: Line, train: Train) -> np.ndarray:
     pts = []
     for z in supply:
         if train.pantograph_offsets_m:
-            pts += [z.start_m + o for o in train.pantograph_offsets_m] + [z.end_m + o for o in train.pantograph_offsets_m]
+            pts += [edge + o for o in train.pantograph_offsets_m for edge in (z.start_m, z.end_m)]
         else:
             pts += [z.start_m, z.end_m + train.length_m]
     for z in zones.low_adhesion:

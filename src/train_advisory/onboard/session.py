@@ -38,8 +38,8 @@ from dataclasses import dataclass
 
 from train_advisory.errors import InputError
 from train_advisory.model.line import SpeedRestriction
-from train_advisory.model.zones import LowAdhesion
 from train_advisory.model.wind import WindProfile
+from train_advisory.model.zones import LowAdhesion
 from train_advisory.onboard import advice as advisor
 from train_advisory.onboard.replan import PlanStatus, ReplanResult, replan
 from train_advisory.onboard.session_types import (
@@ -190,7 +190,11 @@ class ReplanSession:
     def sim(self) -> Simulator:
         """The simulator of the current journey (its restrictions on the line, the latest wind)."""
         with self._lock:
-            return self._sim_for_locked(self._journey.restrictions, self._journey.low_adhesion)
+            return self._sim_for_journey_locked(self._journey)
+
+    def _sim_for_journey_locked(self, journey: JourneyTarget) -> Simulator:
+        """:meth:`_sim_for_locked` for ``journey``'s restrictions and low-adhesion stretches."""
+        return self._sim_for_locked(journey.restrictions, journey.low_adhesion)
 
     def _sim_for_locked(self, restrictions: tuple[SpeedRestriction, ...],
                         low_adhesion: tuple[LowAdhesion, ...] = ()) -> Simulator:
@@ -531,7 +535,7 @@ class ReplanSession:
                     self._last_replan_clock_s = now_s
                     return ReplanDecision(ReplanReason.NO_PLAN, ReplanRequest(
                         ReplanReason.NO_PLAN, sample, None, pending.journey,
-                        self._sim_for_locked(pending.journey.restrictions, pending.journey.low_adhesion), pending.token, self._clock_epoch))
+                        self._sim_for_journey_locked(pending.journey), pending.token, self._clock_epoch))
             if sample.position_m >= self._journey.destination_m - self.settings.arriving_within_m:
                 return ReplanDecision(ReplanReason.ARRIVING)
             if plan is None:
@@ -553,7 +557,7 @@ class ReplanSession:
                 return ReplanDecision(ReplanReason.BUSY)
             self._last_replan_clock_s = now_s
             return ReplanDecision(reason, ReplanRequest(reason, sample, plan, self._journey,
-                                                        self._sim_for_locked(self._journey.restrictions, self._journey.low_adhesion),
+                                                        self._sim_for_journey_locked(self._journey),
                                                         self._journey_generation, self._clock_epoch))
 
     def problem_for(self, request: ReplanRequest) -> JourneyProblem:
@@ -705,7 +709,7 @@ class ReplanSession:
 
     def plan_output(self) -> PlanOutput:
         with self._lock:
-            plan, sim = self._plan, self._sim_for_locked(self._journey.restrictions, self._journey.low_adhesion)
+            plan, sim = self._plan, self._sim_for_journey_locked(self._journey)
             out = PlanOutput(plan, self._plan_id, self._journey, self._status, self._reason,
                              self._last_replan_wall_s)
         if plan is None:

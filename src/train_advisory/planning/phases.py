@@ -124,7 +124,8 @@ def with_neutral_sections(phases: list[DrivePhase], problem: JourneyProblem, tra
     ``TrackProfile.unpowered_spans_m``): a power or hold phase that crosses one is cut round it
     and the driver is told to coast through it (a braking phase keeps braking: the electric brake
     acts rheostatically there). Times from the trajectory."""
-    spans = [(a, b) for a, b in problem.sim.profile.unpowered_spans_m() if b > problem.start_m and a < problem.destination_m]
+    spans = [(a, b) for a, b in problem.sim.profile.unpowered_spans_m()
+             if b > problem.start_m and a < problem.destination_m]
     if not spans:
         return phases
     pos, order = np.unique(traj.position_m, return_index=True)
