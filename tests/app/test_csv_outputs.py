@@ -174,8 +174,15 @@ def test_simulate_csv_has_one_row_per_recorded_step(tmp_path):
     write_trajectory_csv(str(path), traj, sim)
     _, rows = read_csv(path)
     assert len(rows) == len(traj.t_s)
-    for k, name in enumerate(TRAJECTORY_CSV_COLUMNS[:-1]):   # every digit of the arrays
+    limit_col = TRAJECTORY_CSV_COLUMNS.index("speed_limit_mps")
+    for k, name in enumerate(TRAJECTORY_CSV_COLUMNS[:limit_col]):   # every digit of the arrays
         assert [float(r[k]) for r in rows] == getattr(traj, name).tolist(), name
+    forces = sim.forces(traj)
+    for name in ("traction_n", "electric_brake_n", "pneumatic_brake_n"):
+        k = TRAJECTORY_CSV_COLUMNS.index(name)
+        assert [float(r[k]) for r in rows] == getattr(forces, name).tolist(), name
+    k = TRAJECTORY_CSV_COLUMNS.index("traction_n")
+    assert max(float(r[k]) for r in rows) > 1e5          # the minimum-time run: full traction
 
 
 @pytest.mark.parametrize("where, fragment", [
