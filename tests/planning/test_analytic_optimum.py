@@ -17,7 +17,6 @@ compares the optimum with the plan and with the independent reference."""
 
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
 from factories import flat_line, simple_train
