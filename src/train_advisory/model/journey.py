@@ -9,7 +9,7 @@ import numpy as np
 
 from train_advisory.errors import InputError
 from train_advisory.model.line import Direction, Line, SpeedRestriction
-from train_advisory.model.zones import MAX_ADHESION, LowAdhesion, check_spans
+from train_advisory.model.zones import LowAdhesion, check_low_adhesion
 
 MAX_RUNNING_TIME_S = 24 * 3600.0   # a scheduled running time (the files, the command line)
 # a passing window is passed without stopping: at least this speed at its position (10 km/h)
@@ -68,12 +68,9 @@ def route_between(line: Line, origin: str | float, destination: str | float, sou
             raise InputError(source, f"{restrictions_field}[{i}]",
                              f"{r.start_m:g} to {r.end_m:g} m is not a stretch of the line (0 to {base.length_m:g} m, "
                              "start_m < end_m)")
-    problem = check_spans(sorted(low_adhesion, key=lambda z: z.start_m), base.length_m, "low_adhesion")
+    problem = check_low_adhesion(sorted(low_adhesion, key=lambda z: z.start_m), base.length_m)
     if problem is not None:
         raise InputError(source, "low_adhesion", problem)
-    for i, z in enumerate(low_adhesion):
-        if not (0.0 < z.adhesion <= MAX_ADHESION):
-            raise InputError(source, f"low_adhesion[{i}].adhesion", f"{z.adhesion!r} is outside (0, {MAX_ADHESION}]")
     travelled = base.with_restrictions(tuple(restrictions)).with_low_adhesion(tuple(low_adhesion)) \
         .in_direction(Direction.of(o, d))
     return Route(travelled, float(travelled.chainage.position_m(o)), float(travelled.chainage.position_m(d)))
@@ -104,38 +101,34 @@ class Journey:
 
     def timing_windows(self, route: Route, departure_s: float = 0.0) -> tuple[TimingWindow, ...]:
         """The passing windows as timing windows of the route (run positions, clock times from
-        ``departure_s``), sorted by position; each must lie strictly between origin and destination."""
-        return passing_timing_windows(self.passing_windows, route, departure_s, self.source or "journey")
-
-
-def passing_timing_windows(windows, route: Route, departure_s: float, source: str,
-                           field: str = "passing_windows") -> tuple[TimingWindow, ...]:
-    """Passing windows (chainage, seconds after departure) as the route's timing windows (run
-    positions, clock times), passed at :data:`PASSING_MIN_SPEED_MPS` or more; an InputError
-    naming ``field[i]`` for a window off the route or with its times reversed."""
-    out = []
-    for i, w in enumerate(windows):
-        times = [x for x in (w.earliest_s, w.latest_s) if x is not None]
-        if not all(np.isfinite(x) and x >= 0.0 for x in times + [w.position_m]):
-            raise InputError(source, f"{field}[{i}]", "position and times must be finite and >= 0")
-        if w.earliest_s is not None and w.latest_s is not None and w.latest_s < w.earliest_s:
-            raise InputError(source, f"{field}[{i}]", f"latest_s {w.latest_s:g} is before earliest_s {w.earliest_s:g}")
-        if not times:
-            raise InputError(source, f"{field}[{i}]", "gives neither earliest_s nor latest_s")
-        run_m = float(route.line.chainage.position_m(w.position_m))
-        if not route.origin_m < run_m < route.destination_m:
-            raise InputError(source, f"{field}[{i}].position_m",
-                             f"{w.position_m:g} m is not between the origin ({route.origin_chainage_m:g} m) and the "
-                             f"destination ({route.destination_chainage_m:g} m)")
-        out.append(TimingWindow(run_m, None if w.earliest_s is None else departure_s + w.earliest_s,
-                                None if w.latest_s is None else departure_s + w.latest_s,
-                                min_speed_mps=PASSING_MIN_SPEED_MPS))
-    out.sort(key=lambda w: w.position_m)
-    for a, b in zip(out, out[1:]):
-        if b.position_m - a.position_m < 1.0:
-            where = route.line.chainage.chainage_m(a.position_m)
-            raise InputError(source, field, f"two windows at the same place ({where:g} m)")
-    return tuple(out)
+        ``departure_s``), sorted by position, passed at :data:`PASSING_MIN_SPEED_MPS` or more; each
+        must lie strictly between origin and destination (an InputError naming
+        ``passing_windows[i]`` for one off the route or with its times reversed)."""
+        source, field = self.source or "journey", "passing_windows"
+        out = []
+        for i, w in enumerate(self.passing_windows):
+            times = [x for x in (w.earliest_s, w.latest_s) if x is not None]
+            if not all(np.isfinite(x) and x >= 0.0 for x in times + [w.position_m]):
+                raise InputError(source, f"{field}[{i}]", "position and times must be finite and >= 0")
+            if w.earliest_s is not None and w.latest_s is not None and w.latest_s < w.earliest_s:
+                raise InputError(source, f"{field}[{i}]",
+                                 f"latest_s {w.latest_s:g} is before earliest_s {w.earliest_s:g}")
+            if not times:
+                raise InputError(source, f"{field}[{i}]", "gives neither earliest_s nor latest_s")
+            run_m = float(route.line.chainage.position_m(w.position_m))
+            if not route.origin_m < run_m < route.destination_m:
+                raise InputError(source, f"{field}[{i}].position_m",
+                                 f"{w.position_m:g} m is not between the origin ({route.origin_chainage_m:g} m) and "
+                                 f"the destination ({route.destination_chainage_m:g} m)")
+            out.append(TimingWindow(run_m, None if w.earliest_s is None else departure_s + w.earliest_s,
+                                    None if w.latest_s is None else departure_s + w.latest_s,
+                                    min_speed_mps=PASSING_MIN_SPEED_MPS))
+        out.sort(key=lambda w: w.position_m)
+        for a, b in zip(out, out[1:]):
+            if b.position_m - a.position_m < 1.0:
+                where = route.line.chainage.chainage_m(a.position_m)
+                raise InputError(source, field, f"two windows at the same place ({where:g} m)")
+        return tuple(out)
 
 @dataclass(frozen=True)
 class TimingWindow:

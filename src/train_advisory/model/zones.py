@@ -26,7 +26,7 @@ business (:mod:`train_advisory.model.track_profile`), and the reference's own
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 MAX_ADHESION = 0.5      # dry steel on steel is about 0.3-0.4; more than 0.5 is not a rail
 MAX_ZONES = 1000        # zones of one kind on one line (a file or a message is bounded)
@@ -39,9 +39,6 @@ class Span:
     start_m: float
     end_m: float
 
-    def mirrored(self, length_m: float) -> Span:
-        return Span(length_m - self.end_m, length_m - self.start_m)
-
 
 @dataclass(frozen=True)
 class PowerLimit:
@@ -50,9 +47,6 @@ class PowerLimit:
     start_m: float
     end_m: float
     max_power_w: float
-
-    def mirrored(self, length_m: float) -> PowerLimit:
-        return PowerLimit(length_m - self.end_m, length_m - self.start_m, self.max_power_w)
 
 
 @dataclass(frozen=True)
@@ -63,12 +57,11 @@ class LowAdhesion:
     end_m: float
     adhesion: float
 
-    def mirrored(self, length_m: float) -> LowAdhesion:
-        return LowAdhesion(length_m - self.end_m, length_m - self.start_m, self.adhesion)
-
 
 def _mirror_all(items, length_m: float) -> tuple:
-    return tuple(sorted((z.mirrored(length_m) for z in items), key=lambda z: z.start_m))
+    """Zones of one kind seen from ``length_m`` backwards, sorted again."""
+    return tuple(sorted((replace(z, start_m=length_m - z.end_m, end_m=length_m - z.start_m) for z in items),
+                        key=lambda z: z.start_m))
 
 
 @dataclass(frozen=True)
@@ -88,14 +81,6 @@ class LineZones:
         return LineZones(_mirror_all(self.neutral_sections, length_m), _mirror_all(self.regeneration_off, length_m),
                          _mirror_all(self.power_limits, length_m), _mirror_all(self.low_adhesion, length_m))
 
-    def edges_m(self) -> list[float]:
-        """Every zone's start and end (for plots and event lists)."""
-        out: list[float] = []
-        for kind in (self.neutral_sections, self.regeneration_off, self.power_limits, self.low_adhesion):
-            for z in kind:
-                out += [z.start_m, z.end_m]
-        return out
-
 
 def check_spans(spans, length_m: float, what: str) -> str | None:
     """Why the sorted-or-not ``spans`` (objects with ``start_m``, ``end_m``) are not disjoint
@@ -112,4 +97,16 @@ def check_spans(spans, length_m: float, what: str) -> str | None:
             return (f"{what}[{i}]: {z.start_m:g} to {z.end_m:g} m overlaps or is not sorted after "
                     f"{what}[{i - 1}] (ends at {previous.end_m:g} m)")
         previous = z
+    return None
+
+
+def check_low_adhesion(stretches, length_m: float, what: str = "low_adhesion") -> str | None:
+    """Why ``stretches`` (:class:`LowAdhesion`) are not disjoint stretches of the line with an
+    adhesion in (0, MAX_ADHESION], naming ``what[i]``; None when they are."""
+    why = check_spans(stretches, length_m, what)
+    if why:
+        return why
+    for i, z in enumerate(stretches):
+        if not 0.0 < z.adhesion <= MAX_ADHESION:     # NaN fails too
+            return f"{what}[{i}]: adhesion {z.adhesion!r} is outside (0, {MAX_ADHESION}]"
     return None

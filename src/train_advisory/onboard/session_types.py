@@ -16,7 +16,7 @@ import numpy as np
 
 from train_advisory.model.journey import MAX_PASSING_WINDOWS, TimingWindow
 from train_advisory.model.line import MAX_RESTRICTION_MPS, MIN_RESTRICTION_MPS, SpeedRestriction
-from train_advisory.model.zones import MAX_ADHESION, LowAdhesion, check_spans
+from train_advisory.model.zones import LowAdhesion, check_low_adhesion
 from train_advisory.onboard import advice as advisor
 from train_advisory.onboard.replan import PlanStatus
 from train_advisory.planning.optimizer import OptimizerSettings
@@ -94,12 +94,9 @@ class JourneyTarget:
                         f"{MAX_RESTRICTION_MPS:.1f} m/s")
         if len(self.low_adhesion) > MAX_RESTRICTIONS:
             return f"{len(self.low_adhesion)} low-adhesion stretches: at most {MAX_RESTRICTIONS}"
-        why = check_spans(self.low_adhesion, line_length_m, "low_adhesion")
+        why = check_low_adhesion(self.low_adhesion, line_length_m)
         if why:
             return why
-        for i, z in enumerate(self.low_adhesion):
-            if not 0.0 < z.adhesion <= MAX_ADHESION:     # NaN fails too
-                return f"low_adhesion[{i}]: adhesion {z.adhesion!r} is outside (0, {MAX_ADHESION}]"
         if len(self.timing_points) > MAX_PASSING_WINDOWS:
             return f"{len(self.timing_points)} passing windows: at most {MAX_PASSING_WINDOWS}"
         previous = -math.inf

@@ -538,37 +538,33 @@ class ReplannerNode(Node):
         return super().destroy_node()
 
 
+def _parallel_arrays(msg: Journey, prefix: str, names: tuple[str, ...], each: str) -> list[list[float]]:
+    """The arrays ``prefix + name`` of ``msg``, which must be as long as the first (an InputError
+    naming the field otherwise: "one per ``each``")."""
+    arrays = [list(getattr(msg, prefix + name)) for name in names]
+    for name, values in zip(names[1:], arrays[1:]):
+        if len(values) != len(arrays[0]):
+            raise InputError(TOPIC_JOURNEY, prefix + name, f"has {len(values)} values for {len(arrays[0])} "
+                                                           f"{prefix + names[0]}: one per {each}")
+    return arrays
+
+
 def journey_target(msg: Journey, chainage: Chainage) -> JourneyTarget:
     """A received journey (chainage) as the session's target: run positions on the line as the
-    session travels it. Its restriction arrays must have one entry each per restriction
-    (InputError naming the field otherwise); the session checks their values."""
-    starts, ends, limits = (list(getattr(msg, f"restriction_{name}")) for name in ("start_m", "end_m", "limit_mps"))
-    for name, values in (("restriction_end_m", ends), ("restriction_limit_mps", limits)):
-        if len(values) != len(starts):
-            raise InputError(TOPIC_JOURNEY, name, f"has {len(values)} values for {len(starts)} restriction_start_m: "
-                                                  "one per restriction")
+    session travels it. Its restriction, low-adhesion and timing-point arrays must have one entry
+    each per item (InputError naming the field otherwise); the session checks their values."""
+    starts, ends, limits = _parallel_arrays(msg, "restriction_", ("start_m", "end_m", "limit_mps"), "restriction")
     restrictions = tuple(chainage.restriction(SpeedRestriction(float(a), float(b), float(v)))
                          if a < b else SpeedRestriction(float(a), float(b), float(v))   # (the session names it)
                          for a, b, v in zip(starts, ends, limits))
-    a_starts, a_ends, a_values = (list(getattr(msg, f"low_adhesion_{name}")) for name in ("start_m", "end_m",
-                                                                                       "coefficient"))
-    for name, values in (("low_adhesion_end_m", a_ends), ("low_adhesion_coefficient", a_values)):
-        if len(values) != len(a_starts):
-            raise InputError(TOPIC_JOURNEY, name, f"has {len(values)} values for {len(a_starts)} low_adhesion_start_m: "
-                                                  "one per stretch")
     stretches = []
-    for a, b, mu in zip(a_starts, a_ends, a_values):
+    for a, b, mu in zip(*_parallel_arrays(msg, "low_adhesion_", ("start_m", "end_m", "coefficient"), "stretch")):
         lo, hi = chainage.interval_m(a, b) if a < b else (float(a), float(b))   # (the session names a reversed one)
         stretches.append(LowAdhesion(lo, hi, float(mu)))
-    w_pos, w_early, w_late = (list(getattr(msg, f"timing_point_{name}")) for name in ("position_m", "earliest_s",
-                                                                                  "latest_s"))
-    for name, values in (("timing_point_earliest_s", w_early), ("timing_point_latest_s", w_late)):
-        if len(values) != len(w_pos):
-            raise InputError(TOPIC_JOURNEY, name, f"has {len(values)} values for {len(w_pos)} timing_point_position_m: "
-                                                  "one per timing point")
     windows = [TimingWindow(float(chainage.position_m(float(x))), None if math.isnan(e) else float(e),
                             None if math.isnan(lt) else float(lt), min_speed_mps=PASSING_MIN_SPEED_MPS)
-               for x, e, lt in zip(w_pos, w_early, w_late)]
+               for x, e, lt in zip(*_parallel_arrays(msg, "timing_point_", ("position_m", "earliest_s", "latest_s"),
+                                                     "timing point"))]
     return JourneyTarget(journey_id=msg.journey_id, origin_m=float(chainage.position_m(float(msg.origin_m))),
                          destination_m=float(chainage.position_m(float(msg.destination_m))),
                          departure_s=msg.departure_time_s, arrival_s=msg.scheduled_arrival_time_s,
