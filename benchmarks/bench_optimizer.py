@@ -123,10 +123,13 @@ def one_plan(problem: JourneyProblem, settings: OptimizerSettings) -> tuple[dict
     return out, result
 
 
-def spread_pct(energies: list[float]) -> float:
-    """The seeds' spread: the most expensive plan above the cheapest, in % of the cheapest's
-    magnitude (a net energy can be negative on a descent)."""
-    return 100.0 * (max(energies) - min(energies)) / abs(min(energies))
+def spread_pct(results: list) -> float:
+    """The seeds' spread: the most expensive plan's net energy above the cheapest's, in % of the
+    energy the cheapest draws (the gap's scale, ``planning/gap.py``: a net energy can be negative
+    on a descent)."""
+    net = [r.trajectory.net_energy_j for r in results]
+    cheapest = results[int(np.argmin(net))].trajectory
+    return 100.0 * (max(net) - min(net)) / cheapest.consumed_total_j
 
 
 def plan_case(case: Case, settings: OptimizerSettings, seeds: list[int], reference_grid) -> tuple[dict, list]:
@@ -144,7 +147,9 @@ def plan_case(case: Case, settings: OptimizerSettings, seeds: list[int], referen
         "kind": case.kind, "journey": case.note, "length_km": round((case.destination_m - case.origin_m) / 1e3, 2),
         "segments": problem.n_segments, "running_time_s": case.running_time_s,
         "energy_kwh_median": round(statistics.median(energies), 3),
-        "seed_spread_pct": round(spread_pct(energies), 3),
+        "seed_spread_pct": round(spread_pct(results), 3),
+        "drawn_energy_kwh_median": round(statistics.median(r.trajectory.consumed_total_j for r in results)
+                                         / J_PER_KWH, 3),
         "optimize_wall_s_median": round(statistics.median(r["optimize_wall_s"] for r in runs), 2),
         "driveable_seeds": sum(bool(r.get("driveable")) for r in runs),
         "baseline_energy_kwh": round(base_kwh, 3),
@@ -185,7 +190,7 @@ def plan_case(case: Case, settings: OptimizerSettings, seeds: list[int], referen
         # what driveability costs: the plan (median seed) above the best unconstrained command found
         summary["best_free_energy_kwh"] = round(best_free_kwh, 3)
         summary["driveability_cost_pct"] = round(100 * (statistics.median(energies) - best_free_kwh)
-                                                 / abs(best_free_kwh), 3)
+                                                 / summary["drawn_energy_kwh_median"], 3)
     return summary, results
 
 
@@ -240,6 +245,30 @@ def executors(case: Case, result) -> dict:
     return timings
 
 
+def table(out: dict) -> str:
+    """The benchmark's figures as a markdown table (the one docs/performance.md shows): a row per journey."""
+    head = ("| journey | plan, median (kWh) | drawn (kWh) | reference under the rule ± estimate (kWh) "
+            "| its run: own / engine (kWh) | engine agreement | correction to the schedule (kWh) "
+            "| **gap** (of drawn) | seed spread (of drawn) | driveable | plan wall, median |")
+    rows = [head, "|" + " --- |" * (head.count("|") - 1)]
+    for name, c in out.items():
+        if not isinstance(c, dict) or "energy_kwh_median" not in c:
+            continue
+        ref = c.get("reference_energy_kwh")
+        ref_cell = "" if ref is None else f"{ref:.3f} ± {c['reference_error_kwh']:.3f}"
+        run_cell = "" if ref is None else \
+            f"{c['reference_run_energy_kwh']:.3f} / {c['reference_engine_energy_kwh']:.3f}"
+        gap = c.get("gap_pct")
+        rows.append(
+            f"| {name} | {c['energy_kwh_median']:.3f} | {c['drawn_energy_kwh_median']:.3f} | {ref_cell} | {run_cell} "
+            f"| {'' if ref is None else format(c['reference_engine_agreement_pct'], '.4f') + ' %'} "
+            f"| {'' if ref is None else format(c['reference_schedule_correction_kwh'], '.3f')} "
+            f"| {'' if gap is None else format(gap, '.2f') + ' ± ' + format(c['gap_error_pct'], '.2f') + ' %'} "
+            f"| {c['seed_spread_pct']:.2f} % | {c['driveable_seeds']} of {len(c['seeds'])} "
+            f"| {c['optimize_wall_s_median']:.1f} s |")
+    return "\n".join(rows)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
@@ -281,6 +310,7 @@ def main() -> None:
                        "phase_iterations": settings.phase_iterations, "phase_restarts": settings.phase_restarts,
                        "reference_grid": dataclasses.asdict(grid), "seeds": seeds}
     print(json.dumps(out, indent=2))
+    print(table(out), file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -15,11 +15,12 @@ stages:
 # levels, so that the plan changes kind (power, hold, coast, brake) at most max_changes_per_min
 # times a minute on average and at most max_short_share of its phases last under min_phase_s (the
 # final stop exempt). Remove the section for the free command (the stages above, as in the paper).
-# reference_start (coarse | medium | fine | null): a fresh plan starts that search from the
+# reference_start (coarse | medium | fine | auto | null): a fresh plan starts that search from the
 # independent reference DP's run under the same rule on this grid (planning/reference/; about a
 # second on the coarse grid), and the free stages above run only when that gives no feasible
-# driveable command; null: the free stages first, then the search from their command and from the
-# feasible start. restarts: searches from each start (other seeds). stall_iterations: a search
+# driveable command; auto: the finest grid whose DP has at most 8e5 transitions (a metro leg: fine,
+# a regional run: medium, a high-speed journey: coarse); null: the free stages first, then the
+# search from their command and from the feasible start. restarts: searches from each start (other seeds). stall_iterations: a search
 # also ends when its best feasible energy has not fallen by 0.01 % in that many iterations (null: off).
-driveability: {min_phase_s: 10.0, max_short_share: 0.1, max_changes_per_min: 1.0, max_iterations: 150, restarts: 1,
-               stall_iterations: 40, reference_start: coarse}
+driveability: {min_phase_s: 10.0, max_short_share: 0.1, max_changes_per_min: 1.0, max_iterations: 150, restarts: 2,
+               stall_iterations: 40, reference_start: auto}

@@ -11,12 +11,12 @@ from train_advisory.io import resources as bundled
 from train_advisory.onboard.replan import PlanStatus, _warm_start, catch_up_start, ongoing_phase, replan
 from train_advisory.planning.drive_rule import DriveabilityRule, check_rule
 from train_advisory.planning.feasible_start import feasible_start
-from train_advisory.planning.gap import gap_pct
+from train_advisory.planning.gap import certify, gap_pct
 from train_advisory.planning.optimizer import OptimizerSettings, SearchStage, optimize
 from train_advisory.planning.phases import DrivePhase, assess, phases_of
 from train_advisory.planning.plan import Plan
 from train_advisory.planning.problem import JourneyProblem
-from train_advisory.planning.reference import GRIDS, solve_reference
+from train_advisory.planning.reference import GRIDS
 from train_advisory.planning.timetable import timetable_run
 
 SETTINGS = OptimizerSettings.load(bundled.config_dir() / "optimizer.yaml")
@@ -54,11 +54,11 @@ GAP_PCT = 1.0  # stated gap of CMA-ES to the DP reference on the small journey
 def test_cma_es_is_within_the_stated_gap_of_the_reference(small_journey):
     # the free command: the reference's decision space (a driveable plan costs more, tests/planning/test_phases.py)
     result = optimize(small_journey, dataclasses.replace(SETTINGS, driveability=None))
-    ref = solve_reference(small_journey, GRIDS["fine"])
+    cert = certify(small_journey, GRIDS["fine"])
     assert result.residuals.feasible
-    gap = gap_pct(result.trajectory.net_energy_j, ref)
+    gap = gap_pct(result.trajectory.net_energy_j, cert)
     assert gap <= GAP_PCT, gap
-    assert abs(ref.running_time_s - small_journey.running_time_s) < 1.0
+    assert abs(cert.reference.running_time_s - small_journey.running_time_s) < 1.0
 
 
 def test_replan_from_mid_journey_continues_the_plan(default_plan):

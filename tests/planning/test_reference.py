@@ -137,12 +137,18 @@ def test_the_reference_stops_exactly_and_the_engine_reruns_its_answer(small_jour
     assert cert.error_j == pytest.approx(max(abs(e[0] - e[1]), 0.5 * abs(e[1] - e[2])))
 
 
-def test_the_gap_has_one_definition(small_refinement):
-    ref = small_refinement["medium"]
-    plan = 1.01 * ref.energy_at_schedule_j
-    assert gap_pct(plan, ref) == pytest.approx(1.0)
+def test_the_gap_has_one_definition(small_journey):
+    """The plan's net energy over the reference's, in % of the energy the reference's run draws
+    (its engine run): a share of what is bought, meaningful where the net energy is not."""
+    cert = certify(small_journey, GRIDS["coarse"])
+    ref = cert.reference
+    assert cert.drawn_energy_j > cert.engine_energy_j > 0.0   # it regenerates: the drawn energy is larger
+    plan = ref.energy_at_schedule_j + 0.01 * cert.drawn_energy_j
+    assert gap_pct(plan, cert) == pytest.approx(1.0)
     assert ref.energy_at_schedule_j == pytest.approx(
         ref.energy_j + ref.time_multiplier_j_per_s * (ref.running_time_s - ref.scheduled_running_time_s))
+    with pytest.raises(TypeError, match="needs a Certificate"):
+        gap_pct(plan, ref)
 
 
 def test_the_reference_reproduces_optimal_control_structure_on_a_flat_track():
@@ -183,10 +189,12 @@ def test_optimize_reports_the_gap_by_its_one_definition(tmp_path):
     assert code == (0 if doc["totals"]["feasible"] else 1)   # the exit status says whether the plan met its tolerances
     t = doc["totals"]
     scheduled = doc["scheduled_arrival_s"] - doc["start_time_s"]
-    assert t["gap_pct"] == pytest.approx(100 * (t["energy_kwh"] / t["reference_energy_kwh"] - 1), abs=2e-3)
+    assert t["gap_pct"] == pytest.approx(
+        100 * (t["energy_kwh"] - t["reference_energy_kwh"]) / t["reference_drawn_energy_kwh"], abs=2e-3)
     assert t["reference_engine_feasible"] and t["reference_error_kwh"] >= 0.0
     assert t["reference_engine_energy_kwh"] == pytest.approx(t["reference_run_energy_kwh"], rel=1e-5)
     early_s = t["reference_running_time_s"] - scheduled
     assert t["reference_energy_kwh"] == pytest.approx(
         t["reference_run_energy_kwh"] + t["reference_time_price_kwh_per_s"] * early_s, abs=0.01)
-    assert t["gap_error_pct"] == pytest.approx(100 * t["reference_error_kwh"] / t["reference_energy_kwh"], abs=2e-3)
+    assert t["gap_error_pct"] == pytest.approx(100 * t["reference_error_kwh"] / t["reference_drawn_energy_kwh"],
+                                               abs=2e-3)

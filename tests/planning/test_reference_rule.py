@@ -40,7 +40,8 @@ def test_the_reference_under_the_rule_meets_it_and_the_engine_agrees(small_journ
     check = ref.driveability()
     assert ref.rule == RULE and check.meets_rule, check
     assert check.n_short == 0 and check.shortest_phase_s >= RULE.min_phase_s   # every phase long, on any run
-    assert ref.scheduled_running_time_s - 1.0 < ref.running_time_s <= ref.scheduled_running_time_s
+    # the DP's run closest to the schedule (a late one corrected to it like an early one)
+    assert abs(ref.running_time_s - ref.scheduled_running_time_s) < 1.0
     # its own integrator reruns the command to the same energy and stops at the destination
     own = simulate_command(ReferenceProblem.of(small_journey), ref.u, GRIDS["fine"].substeps)
     assert own.status == "stopped" and abs(own.final_position_m - small_journey.destination_m) < 2e-3
@@ -138,7 +139,9 @@ def test_optimize_reports_the_gap_to_the_reference_under_the_plans_rule(tmp_path
     assert t["reference_rule"] == {"min_phase_s": 10.0, "max_short_share": 0.1, "max_changes_per_min": 1.0}
     assert t["reference_driveable"] and t["reference_engine_driveable"] and t["reference_engine_feasible"]
     assert t["reference_changes_per_min"] <= 1.0 and t["reference_short_phase_share"] <= 0.1
-    assert t["gap_pct"] == pytest.approx(100 * (t["energy_kwh"] / t["reference_energy_kwh"] - 1), abs=2e-3)
-    assert t["gap_free_pct"] == pytest.approx(100 * (t["energy_kwh"] / t["free_reference_energy_kwh"] - 1), abs=2e-3)
+    assert t["gap_pct"] == pytest.approx(
+        100 * (t["energy_kwh"] - t["reference_energy_kwh"]) / t["reference_drawn_energy_kwh"], abs=2e-3)
+    assert t["gap_free_pct"] == pytest.approx(
+        100 * (t["energy_kwh"] - t["free_reference_energy_kwh"]) / t["free_reference_drawn_energy_kwh"], abs=2e-3)
     assert "free_reference_rule" not in t and t["free_reference_engine_feasible"]
     assert t["reference_lagrangian_bound_kwh"] <= t["reference_energy_kwh"] + 1e-3

@@ -3,12 +3,20 @@
 **The gap** (:func:`gap_pct`, the only place it is computed: ``optimize --reference``, the tests
 and ``benchmarks/bench_optimizer.py`` call it):
 
-    gap_pct = 100 * (E_plan - E_ref(T_s)) / abs(E_ref(T_s))
+    gap_pct = 100 * (E_plan - E_ref(T_s)) / D_ref
 
 ``E_plan`` is the plan's net energy as the engine simulates it (as it stands: a plan that arrives
-early pays for it); ``E_ref(T_s)`` is the reference's own energy corrected to the exact scheduled
-running time with its time price, ``E_ref + lambda (T_ref - T_s)``
-(:attr:`~train_advisory.planning.reference.ReferenceSolution.energy_at_schedule_j`).
+early pays for it); ``E_ref(T_s)`` is the reference's own net energy corrected to the exact
+scheduled running time with its time price, ``E_ref + lambda (T_ref - T_s)``
+(:attr:`~train_advisory.planning.reference.ReferenceSolution.energy_at_schedule_j`); ``D_ref`` is
+the energy the reference's run *draws* from the supply (traction and auxiliaries, before anything
+is fed back; the engine's run of its command, :attr:`Certificate.drawn_energy_j`). The difference
+is in net energy, what the operator pays for; the scale is the drawn energy because the net
+energy is no scale at all where braking feeds back most of what was drawn: on a descent the net
+energy is near zero or negative (the TTOBench metro leg: -2.4 kWh net of 8.1 kWh drawn), and a
+share of it is meaningless or of the wrong sign, while the drawn energy is positive on any
+journey that moves the train, and is what a better plan saves a share of. On a journey without
+regeneration the two are the same.
 
 **Which reference.** A plan made under a driveability rule is measured against the reference
 under the *same* rule (:func:`solve_reference` with ``rule``: a DP whose state carries the kind of
@@ -64,6 +72,25 @@ class Certificate:
     engine_running_time_s: float
     engine_residuals: Residuals
     engine_driveability: Driveability | None = None   # under a rule: the engine's run of the command, judged
+    engine_drawn_energy_j: float = float("nan")       # the engine's run: drawn from the supply (the gap's scale)
+
+    @property
+    def drawn_energy_j(self) -> float:
+        """The energy the reference's run draws from the supply (the engine's run of its command):
+        the scale of the gap (module docstring)."""
+        return self.engine_drawn_energy_j
+
+    @property
+    def engine_agreement_pct(self) -> float:
+        """The engine's energy of the reference's command over the reference's own energy of the same
+        run (both uncorrected: one command, two implementations of the model), in % of the drawn energy."""
+        return 100.0 * (self.engine_energy_j - self.reference.energy_j) / self.drawn_energy_j
+
+    @property
+    def schedule_correction_j(self) -> float:
+        """What the reference's energy is corrected by to the exact schedule (``lambda (T - T_s)``):
+        first order, so it is to stay small (the DP's run is chosen the one closest to the schedule)."""
+        return self.reference.energy_at_schedule_j - self.reference.energy_j
 
     @property
     def rule(self) -> DriveabilityRule | None:
@@ -93,6 +120,9 @@ class Certificate:
             "engine_energy_kwh": round(self.engine_energy_j / J_PER_KWH, 3),
             "engine_running_time_s": round(self.engine_running_time_s, 3),
             "engine_feasible": bool(self.engine_residuals.feasible),
+            "drawn_energy_kwh": round(self.drawn_energy_j / J_PER_KWH, 3),
+            "engine_agreement_pct": round(self.engine_agreement_pct, 5),
+            "schedule_correction_kwh": round(self.schedule_correction_j / J_PER_KWH, 3),
             "grid": dataclasses.asdict(ref.grid),
             "wall_s": round(sum(r.wall_s for r in (ref, self.coarser, self.coarsest) if r is not None), 1),
         }
@@ -108,17 +138,18 @@ class Certificate:
         return {f"{prefix}_{k}": v for k, v in out.items()}
 
 
-def gap_pct(plan_energy_j: float, reference: ReferenceSolution | Certificate) -> float:
-    """The plan's energy above the reference's schedule-corrected energy, in % (module docstring)."""
-    ref = reference.reference if isinstance(reference, Certificate) else reference
-    # over the reference's magnitude: a run that regenerates more than it draws (a steep descent)
-    # has a negative net energy, and a plan that regenerates less is still above it
-    return 100.0 * (float(plan_energy_j) - ref.energy_at_schedule_j) / abs(ref.energy_at_schedule_j)
+def gap_pct(plan_energy_j: float, reference: Certificate) -> float:
+    """The plan's net energy above the reference's schedule-corrected net energy, in % of the energy
+    the reference's run draws (module docstring)."""
+    if not isinstance(reference, Certificate):
+        raise TypeError(f"gap_pct needs a Certificate (certify: the engine's run gives the drawn energy), "
+                        f"got {type(reference).__name__}")
+    return 100.0 * (float(plan_energy_j) - reference.energy_at_schedule_j) / reference.drawn_energy_j
 
 
 def gap_error_pct(reference: Certificate) -> float:
-    """The reference's error estimate as a share of its energy, % (the gap's own uncertainty)."""
-    return 100.0 * reference.error_j / abs(reference.energy_at_schedule_j)
+    """The reference's error estimate as a share of its drawn energy, % (the gap's own uncertainty)."""
+    return 100.0 * reference.error_j / reference.drawn_energy_j
 
 
 def certify(problem: JourneyProblem, grid: GridSettings = GRIDS["medium"],
@@ -133,7 +164,7 @@ def _certificate(problem: JourneyProblem, solved: ReferenceWithError, rule: Driv
     traj = problem.simulate(solved.solution.u, time_limit_s=problem.arrival_time_s + RESIMULATION_SLACK_S)
     judged = assess(phases_of(problem, solved.solution.u, traj), rule) if rule is not None else None
     return Certificate(solved.solution, solved.coarser, solved.coarsest, solved.error_j, traj.net_energy_j,
-                       traj.running_time_s, problem.trajectory_residuals(traj), judged)
+                       traj.running_time_s, problem.trajectory_residuals(traj), judged, traj.consumed_total_j)
 
 
 @dataclass(frozen=True)

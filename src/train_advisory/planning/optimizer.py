@@ -104,9 +104,9 @@ class OptimizerSettings:
                 stall = d.integer("stall_iterations", minimum=1)
             restarts = d.integer("restarts", restarts, minimum=1)
             reference_start = d.raw("reference_start", None)
-            if reference_start is not None and reference_start not in GRIDS:
+            if reference_start is not None and reference_start not in (*GRIDS, "auto"):
                 check.fail(d.key("reference_start"),
-                           f"must be one of {', '.join(GRIDS)} or null, got {reference_start!r}")
+                           f"must be one of {', '.join(GRIDS)}, auto or null, got {reference_start!r}")
         return OptimizerSettings(
             stages=stages, popsize=popsize,
             tol_sigma=top.number("tol_sigma", default.tol_sigma, minimum=0.0, exclusive=True),
@@ -163,16 +163,41 @@ class OptimizationResult:
         return 100.0 * (self.energy_kwh / min(self.free_energy_kwh, self.energy_kwh) - 1.0)
 
 
+AUTO_REFERENCE_WORK = 8e5   # reference_start "auto": the finest grid with at most this many transitions
+
+
+def reference_work(problem: JourneyProblem, grid) -> float:
+    """The size of the reference DP on ``grid``: segments x speed nodes (up to the journey's
+    highest limit) x control levels x sub-steps, what its transition table integrates."""
+    line = problem.sim.line
+    a, b = np.searchsorted(line.speed_limits.starts_m, [problem.start_m, problem.destination_m], side="right") - 1
+    top_mps = float(np.max(line.speed_limits.values[max(a, 0):b + 1]))
+    return problem.n_segments * (top_mps / grid.speed_step_mps + 1.0) * grid.n_controls * grid.substeps
+
+
+def auto_reference_grid(problem: JourneyProblem) -> str:
+    """``reference_start: auto``: the finest grid of :data:`GRIDS` whose DP is at most
+    :data:`AUTO_REFERENCE_WORK` transitions (:func:`reference_work`; the coarse grid at least):
+    a short journey (a metro leg, a regional run) starts its phase search from a finer, cheaper
+    run, a long one from the coarse grid, within the time a plan may take."""
+    chosen = "coarse"
+    for name, grid in GRIDS.items():
+        if reference_work(problem, grid) <= AUTO_REFERENCE_WORK:
+            chosen = name
+    return chosen
+
+
 def _reference_start(problem: JourneyProblem, settings: OptimizerSettings) -> tuple[tuple[str, np.ndarray], ...]:
     """The reference DP's command under the rule (a driveable run near the optimum, by another
     model and integrator: the engine re-simulates it) on the configured grid, or on the next finer
     one when that finds no run meeting the rule (a coarse speed grid can miss the narrow way
     between close limits); nothing when neither does."""
     names = list(GRIDS)
-    first = names.index(settings.reference_start)
+    grid = settings.reference_start
+    first = names.index(auto_reference_grid(problem) if grid == "auto" else grid)
     for name in names[first:first + 2]:
         try:
-            solution = solve_reference(problem, GRIDS[name], rule=settings.driveability)
+            solution = solve_reference(problem, GRIDS[name], rule=settings.driveability, late=False)
         except ValueError:
             continue
         return ((name, np.asarray(solution.u, dtype=float)),)

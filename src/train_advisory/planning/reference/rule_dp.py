@@ -146,10 +146,11 @@ def _backward_rule(grid_n, ix_l, fr_l, t_l, e_l, kind_c, ok_f, t_f, e_f, kind_f,
 
 @jit
 def _forward_rule(tp, knots, pieces, nodes, node_piece, offsets, grid_v, grid_n, controls, kind_c, bands, cmin, eta,
-                  mu, lam_a, value_a, lam_b, value_b, k_switch, v0, u_out, v_out, t_out, e_out):
+                  allowed, mu, lam_a, value_a, lam_b, value_b, k_switch, v0, u_out, v_out, t_out, e_out):
     """The free DP's forward pass under the rule: the state (kind, count) followed from the start;
-    on each segment the control levels the state allows, the best one, then golden section between
-    its neighbours *inside its kind's band* (``bands``), so the run keeps the kinds the DP chose."""
+    on each segment the control levels the state allows (and ``allowed[k]``: the phase structure's
+    kind alone, :class:`RuleTables`), the best one, then golden section between its neighbours
+    *inside its kind's band* (``bands``), so the run keeps the kinds the DP chose."""
     n_seg = offsets.shape[0] - 1
     nc = controls.shape[0]
     n_cnt = value_a.shape[2]
@@ -171,6 +172,8 @@ def _forward_rule(tp, knots, pieces, nodes, node_piece, offsets, grid_v, grid_n,
         best_cn = 0
         best_extra = 0.0
         for ctl in range(nc):
+            if not allowed[k, ctl]:
+                continue
             qn = kind_c[ctl]
             if k == 0:
                 cn = 0
@@ -210,16 +213,31 @@ def _forward_rule(tp, knots, pieces, nodes, node_piece, offsets, grid_v, grid_n,
 class RuleTables:
     """The DP under a driveability rule on the transitions of a :class:`~.free_dp.TransitionTables`
     (they do not depend on the kind): the kind of each control level and of each exact stop, each
-    transition's cell in the next speed grid, and the phase minimum (:func:`phase_minimum_segments`)."""
+    transition's cell in the next speed grid, and the phase minimum (:func:`phase_minimum_segments`).
 
-    def __init__(self, rp: ReferenceProblem, tables: TransitionTables, rule: DriveabilityRule):
+    ``phase_kinds`` (one kind per segment, :data:`~train_advisory.planning.drive_rule.KINDS`
+    indices): the DP over runs of that *phase structure* alone (each segment's command inside its
+    kind's band; the last segment, the exact stop, free), whose running time varies smoothly with
+    the time price where the structure-free DP's jumps from one structure to another
+    (:func:`~.solve._on_schedule`)."""
+
+    def __init__(self, rp: ReferenceProblem, tables: TransitionTables, rule: DriveabilityRule,
+                 phase_kinds: np.ndarray | None = None):
         self.tables, self.rule = tables, rule
         levels = tables.levels
         ix = np.full(levels.status.shape, -1, dtype=np.int32)
         fr = np.zeros(levels.status.shape, dtype=np.float32)
         _cells(tables.grid_v, tables.grid_n, levels.status, levels.speed_mps, ix, fr)
-        self.ix, self.fr = ix, fr
         self.kind_c = kinds_of(tables.controls).astype(np.int64)
+        n_seg = tables.d.n_segments
+        self.allowed = np.ones((n_seg, len(self.kind_c)), dtype=np.bool_)
+        if phase_kinds is not None:
+            kinds = np.asarray(phase_kinds, dtype=np.int64)
+            if kinds.shape != (n_seg,):
+                raise ValueError(f"phase_kinds has {kinds.shape} entries, the problem {n_seg} segments")
+            self.allowed[:-1] = self.kind_c[None, :] == kinds[:-1, None]
+            ix[~self.allowed[:ix.shape[0], None, :].repeat(ix.shape[1], axis=1)] = -1
+        self.ix, self.fr = ix, fr
         self.kind_f = kinds_of(tables.final.u).astype(np.int64)
         self.bands = kind_bands()
         self.cmin = phase_minimum_segments(rp, tables.d, rule.min_phase_s)
@@ -244,7 +262,7 @@ class RuleTables:
         n = d.n_segments
         run = ReferenceRun.empty(n)
         ok = _forward_rule(d.tp, d.knots, d.pieces, d.nodes, d.node_piece, d.offsets, t.grid_v, t.grid_n, t.controls,
-                           self.kind_c, self.bands, self.cmin, d.eta, mu, lam_a, value_a, lam_b,
+                           self.kind_c, self.bands, self.cmin, d.eta, self.allowed, mu, lam_a, value_a, lam_b,
                            value_a if value_b is None else value_b, n if k_switch is None else k_switch,
                            t.start_speed_mps, *run)
         return run if ok else None

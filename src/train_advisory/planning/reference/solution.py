@@ -2,9 +2,10 @@
 (:class:`ReferenceWithError`).
 
 **What its energy is.** A feasible run of the plan's problem (under the limit, stopped at the
-destination, not late), so with an exact integrator its energy is an *upper bound* on the
+destination, on time), so with an exact integrator its energy is an *upper bound* on the
 optimum the plan searches for; ``energy_at_schedule_j`` corrects it to the exact scheduled time
-to first order (``E + lambda (T - T_s)``, the run being at most a little early). How far above the
+to first order (``E + lambda (T - T_s)``; the run is the DP's nearest the schedule, a little early
+or, under a rule where no run in time is near, a little late: :func:`~.solve._finish`). How far above the
 optimum it is, is measured by refinement (:func:`~.solve.solve_with_error`: the same problem on the
 next two coarser grids, :class:`ReferenceWithError`), and the engine re-simulates the command
 (:mod:`train_advisory.planning.gap`).
@@ -14,7 +15,8 @@ over the DP's runs (:mod:`.rule_dp`), so any such run with ``N' <= N`` changes i
 at least as much energy (``E' >= E + mu (N - N')``), up to the grid error — no run as driveable is
 cheaper; and since ``N`` may lie below the rule's ``N_max``, weak duality gives a lower bound
 ``E(T_s) - mu (N_max - N)`` for any run with at most ``N_max`` changes
-(:attr:`ReferenceSolution.lagrangian_bound_j`; equal to the energy where ``mu`` = 0). The error
+(:attr:`ReferenceSolution.lagrangian_bound_j`, from the DP's own run even where the answer is
+another run nearer the schedule; equal to the energy where ``mu`` = 0 and the run is on time). The error
 estimate is the free DP's: the same problem, under the same rule, on the next two coarser grids
 (each grid its own ``mu`` and ``lambda``, the coarser answer starting the finer's searches).
 """
@@ -51,6 +53,7 @@ class ReferenceSolution:
     rule: DriveabilityRule | None = None
     change_price_j: float = 0.0
     min_phase_segments: int = 1     # the longest run of segments the rule state had to count
+    dual_bound_j: float | None = None   # under a rule: the Lagrangian bound (lagrangian_bound_j), None: computed here
 
     @property
     def energy_at_schedule_j(self) -> float:
@@ -77,6 +80,8 @@ class ReferenceSolution:
         (weak duality). None without a rule."""
         if self.rule is None:
             return None
+        if self.dual_bound_j is not None:    # from the DP's own run (solve._finish): the answer may be another run
+            return self.dual_bound_j
         n_max = self.rule.max_changes_per_min * self.running_time_s / 60.0
         return self.energy_at_schedule_j - self.change_price_j * max(n_max - self.driveability().n_changes, 0.0)
 

@@ -1,8 +1,9 @@
 """The reference's solve: the prices that make the DP's run meet the schedule and the rule, and the
 error estimate by refinement.
 
-**The time price.** ``lambda`` (J per s) is bisected until the running time meets the schedule
-from below (:func:`_lambda_search`); where ``T(lambda)`` jumps (the grid is discrete), the fast
+**The time price.** ``lambda`` (J per s) is bracketed and narrowed until the running time meets
+the schedule from below (:func:`_lambda_search`: steps interpolating the bracket's running times
+alternate with bisection); where ``T(lambda)`` jumps (the grid is discrete), the fast
 policy up to a segment and the slow one after it (the segment bisected) gives a run closer to the
 schedule (:func:`_mixed`). The energy is corrected to the exact schedule with ``lambda``
 (:attr:`~.solution.ReferenceSolution.energy_at_schedule_j`).
@@ -30,7 +31,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from train_advisory.planning.drive_rule import DriveabilityRule, check_rule
+from train_advisory.planning.drive_rule import DriveabilityRule, check_rule, kinds_of
 from train_advisory.planning.reference.free_dp import ReferenceRun, TransitionTables
 from train_advisory.planning.reference.problem import GRIDS, GridSettings, ReferenceProblem
 from train_advisory.planning.reference.rule_dp import RuleTables
@@ -39,6 +40,7 @@ from train_advisory.planning.reference.solution import ReferenceSolution, Refere
 MU_START_J = 1e5            # the first price of a change of kind tried above 0 (then 4x steps)
 MU_MAX_J = 1e11
 MU_RATIO = 1.15             # the price is bisected (geometrically) until its bracket is this narrow
+LAMBDA_RATIO = 1e-6        # the time price's bracket narrowed to this share of it (at a jump in T: no closer run)
 SEARCH_TOLERANCE_S = 0.5    # the time tolerance while the price is searched (the final run: the caller's)
 
 
@@ -65,10 +67,12 @@ class LambdaSearch(NamedTuple):
 
 
 class PricedRun(NamedTuple):
-    """The run chosen at one price per change of kind, and its time price."""
+    """The run chosen at one price per change of kind, its time price, and the slowest late run
+    the time price's search met (None: none): the run on the other side of a jump in ``T(lambda)``."""
 
     time_multiplier_j_per_s: float
     run: ReferenceRun
+    slow: ReferenceRun | None = None
 
 
 def _lambda_search(solve: Callable[[float], Priced], target: float, time_tolerance_s: float, max_iterations: int,
@@ -121,9 +125,17 @@ def _lambda_search(solve: Callable[[float], Priced], target: float, time_toleran
                          f"(fastest on its grid: {trial.run.running_time_s:.1f} s)")
     fast = trial
     iterations = 0
-    while iterations < max_iterations and target - fast.run.running_time_s > time_tolerance_s and hi - lo > 1e-9 * hi:
+    while (iterations < max_iterations and target - fast.run.running_time_s > time_tolerance_s
+           and hi - lo > LAMBDA_RATIO * hi):
         iterations += 1
         lam = 0.5 * (lo + hi)
+        if iterations % 2 == 1 and slow is not None and slow.time_multiplier_j_per_s == lo:
+            # every other step the price where the bracket's running times interpolate linearly to
+            # the target (kept off the bracket's ends): few steps where T(lambda) is smooth, and
+            # the bisection's halving still every second step where it jumps
+            t_slow, t_fast = slow.run.running_time_s, fast.run.running_time_s
+            share = (t_slow - target) / (t_slow - t_fast)
+            lam = lo + (hi - lo) * min(max(share, 0.1), 0.9)
         trial = solve(lam)
         if in_time(trial):
             hi, fast = lam, trial
@@ -154,23 +166,24 @@ def _mixed(forward, fast: Priced, slow: Priced, target: float,
 
 def solve_reference(problem, grid: GridSettings = GRIDS["medium"], *, rule: DriveabilityRule | None = None,
                     hint: ReferenceSolution | None = None, time_tolerance_s: float = 0.05,
-                    max_iterations: int = 60) -> ReferenceSolution:
+                    max_iterations: int = 60, late: bool = True) -> ReferenceSolution:
     """The DP optimum of ``problem`` (a :class:`~.problem.ReferenceProblem`, or a ``JourneyProblem``)
     meeting its running time from below (within ``time_tolerance_s``, else the closest run not
     later). With a ``rule``, the optimum under it (:func:`_solve_under_rule`; ``hint``, a solution
-    on a coarser grid, starts its searches)."""
+    on a coarser grid, starts its searches; ``late`` False: never a late run, :func:`_finish`)."""
     t_wall = time.perf_counter()
     rp = problem if isinstance(problem, ReferenceProblem) else ReferenceProblem.of(problem)
-    return _solve_on(rp, TransitionTables.build(rp, grid), grid, rule, hint, time_tolerance_s, max_iterations, t_wall)
+    return _solve_on(rp, TransitionTables.build(rp, grid), grid, rule, hint, time_tolerance_s, max_iterations, t_wall,
+                     late)
 
 
 def _solve_on(rp: ReferenceProblem, tables: TransitionTables, grid: GridSettings, rule: DriveabilityRule | None,
               hint: ReferenceSolution | None, time_tolerance_s: float, max_iterations: int,
-              t_wall: float) -> ReferenceSolution:
+              t_wall: float, late: bool = True) -> ReferenceSolution:
     """:func:`solve_reference` on tables already built."""
     target = rp.running_time_s
     if rule is not None:
-        return _solve_under_rule(rp, tables, grid, rule, hint, time_tolerance_s, max_iterations, t_wall)
+        return _solve_under_rule(rp, tables, grid, rule, hint, time_tolerance_s, max_iterations, t_wall, late)
 
     def solve(lam: float) -> Priced:
         value = tables.values(lam)
@@ -194,7 +207,7 @@ def _solution(rp: ReferenceProblem, run: ReferenceRun, lam: float, grid: GridSet
 
 def _solve_under_rule(rp: ReferenceProblem, tables: TransitionTables, grid: GridSettings, rule: DriveabilityRule,
                       hint: ReferenceSolution | None, time_tolerance_s: float, max_iterations: int,
-                      t_wall: float) -> ReferenceSolution:
+                      t_wall: float, late: bool = True) -> ReferenceSolution:
     """The least ``E + lambda T + mu N`` (``N`` changes of kind) over runs whose phases are all
     certainly no shorter than ``min_phase_s`` (the final stop exempt), ``lambda`` meeting the
     schedule, ``mu`` the smallest price (bisected) whose run has at most ``max_changes_per_min``
@@ -219,14 +232,14 @@ def _solve_under_rule(rp: ReferenceProblem, tables: TransitionTables, grid: Grid
         if target - run.running_time_s > tolerance_s and slow is not None:
             run = _mixed(lambda la, va, lb, vb, k: rt.forward(mu, la, va, lb, vb, k), fast, slow, target,
                          accept=meets if meets(run) else (lambda r: True))
-        return PricedRun(fast.time_multiplier_j_per_s, run)
+        return PricedRun(fast.time_multiplier_j_per_s, run, None if slow is None else slow.run)
 
     lam_guess = hint.time_multiplier_j_per_s if hint is not None else None
     # no price at all first, at the final tolerance: the phase minimum alone may be enough
-    lam, run = at_price(0.0, lam_guess, time_tolerance_s)
+    lam, run, slow = at_price(0.0, lam_guess, time_tolerance_s)
     if meets(run):
-        return _solution(rp, run, lam, grid, iterations, t_wall, rule=rule, change_price_j=0.0,
-                         min_phase_segments=rt.n_count)
+        return _finish(rp, tables, rt, PricedRun(lam, run, slow), 0.0, grid, iterations, time_tolerance_s,
+                       max_iterations, t_wall, late)
     # bracket the price: lo breaks the rule (0 does), hi meets it; from the coarser grid's price
     lo, hi, best = 0.0, MU_START_J, None
     if hint is not None and hint.change_price_j > 0.0:
@@ -261,15 +274,81 @@ def _solve_under_rule(rp: ReferenceProblem, tables: TransitionTables, grid: Grid
     # the chosen price's run at the caller's tolerance (raised a little where that breaks the rule)
     mu = hi
     for _ in range(8):
-        lam, run = at_price(mu, best.time_multiplier_j_per_s, time_tolerance_s)
-        if meets(run):
+        chosen = at_price(mu, best.time_multiplier_j_per_s, time_tolerance_s)
+        if meets(chosen.run):
             break
         mu *= 1.1
     else:
-        lam, run = best
-        mu = hi
-    return _solution(rp, run, lam, grid, iterations, t_wall, rule=rule, change_price_j=mu,
-                     min_phase_segments=rt.n_count)
+        chosen, mu = best, hi
+    return _finish(rp, tables, rt, chosen, mu, grid, iterations, time_tolerance_s, max_iterations, t_wall, late)
+
+
+def _finish(rp: ReferenceProblem, tables: TransitionTables, rt: RuleTables, chosen: PricedRun, mu: float,
+            grid: GridSettings, iterations: int, time_tolerance_s: float, max_iterations: int,
+            t_wall: float, late: bool = True) -> ReferenceSolution:
+    """The solution under the rule from the runs found at price ``mu``: its Lagrangian bound from
+    the DP's run in time, and as the answer the run meeting the rule *closest to the schedule*
+    (its energy corrected to it to first order): the run in time, the slowest late one, and, where
+    both miss the schedule by more than ``time_tolerance_s`` (``T(lambda)`` jumps between two phase
+    structures there), the runs of either structure alone on the schedule (:func:`_on_schedule`).
+    ``late`` False: the slowest late run is not a candidate (a start for the plan's search, which
+    must not be late)."""
+    rule, target = rt.rule, rp.running_time_s
+    lam, run = chosen.time_multiplier_j_per_s, chosen.run
+    check = check_rule(run.u, run.elapsed_s, rule)
+    # weak duality on the DP's own run (E + lambda T + mu N minimised): see ReferenceSolution
+    n_max = rule.max_changes_per_min * run.running_time_s / 60.0
+    bound = float(run.energy_at_j[-1]) + lam * (run.running_time_s - target) \
+        - mu * max(n_max - check.n_changes, 0.0)
+    found = [OnSchedule(lam, run, 0)]
+    if late and chosen.slow is not None and check_rule(chosen.slow.u, chosen.slow.elapsed_s, rule).meets_rule:
+        found.append(OnSchedule(lam, chosen.slow, 0))
+    if min(abs(f.run.running_time_s - target) for f in found) > time_tolerance_s:
+        found += _on_schedule(rp, tables, rt, chosen, time_tolerance_s, max_iterations)
+    best = min(found, key=lambda f: abs(f.run.running_time_s - target))
+    iterations += sum(f.iterations for f in found)
+    return _solution(rp, best.run, best.time_multiplier_j_per_s, grid, iterations, t_wall, rule=rule,
+                     change_price_j=mu, min_phase_segments=rt.n_count, dual_bound_j=bound)
+
+
+class OnSchedule(NamedTuple):
+    """A run meeting the rule near the schedule, its time price and the DP passes it took."""
+
+    time_multiplier_j_per_s: float
+    run: ReferenceRun
+    iterations: int
+
+
+def _on_schedule(rp: ReferenceProblem, tables: TransitionTables, rt: RuleTables, chosen: PricedRun,
+                 time_tolerance_s: float, max_iterations: int) -> list[OnSchedule]:
+    """The DP over each phase structure alone, of the run in time and of the slowest late one
+    (:class:`~.rule_dp.RuleTables` ``phase_kinds``: the same phases, each segment's command inside
+    its kind's band), its time price searched again from below the schedule: runs of the same kinds
+    and changes nearer the schedule, those meeting the rule (none where a structure has no run in
+    time on the grid: a hold at a limit needs both sides of the holding command on it)."""
+    rule, target = rt.rule, rp.running_time_s
+    out = []
+    for run in (chosen.run, chosen.slow):
+        if run is None:
+            continue
+        fixed = RuleTables(rp, tables, rule, phase_kinds=kinds_of(run.u))
+
+        def solve(lam: float, fixed=fixed) -> Priced:
+            value = fixed.values(lam, 0.0)
+            return Priced(lam, fixed.forward(0.0, lam, value), value)
+
+        try:
+            fast, slow, it = _lambda_search(solve, target, time_tolerance_s, max_iterations,
+                                            chosen.time_multiplier_j_per_s)
+        except ValueError:       # this structure has no run in time on the grid
+            continue
+        found = fast.run
+        if target - found.running_time_s > time_tolerance_s and slow is not None:
+            found = _mixed(lambda la, va, lb, vb, k, fixed=fixed: fixed.forward(0.0, la, va, lb, vb, k), fast, slow,
+                           target, accept=lambda r: check_rule(r.u, r.elapsed_s, rule).meets_rule)
+        if check_rule(found.u, found.elapsed_s, rule).meets_rule:
+            out.append(OnSchedule(fast.time_multiplier_j_per_s, found, it + 1))
+    return out
 
 
 def solve_with_error(problem, grid: GridSettings = GRIDS["medium"], rule: DriveabilityRule | None = None
