@@ -3,11 +3,14 @@ with three seeds, their gap to the independent DP reference (``planning/gap.py``
 definition, the reference's error estimate by refinement and the engine's run of its command), the
 seed spread (also with the train calibrated on the bundled measured runs), driveability and what
 it costs, the saving over the baseline driving, replanning latency on the second half of the
-default journey, and the executors compared on one population. Prints one JSON object.
+default journey, and the executors compared on one population. Prints one JSON object, and the
+table of docs/performance.md (markdown) on standard error.
 
     .venv/bin/python benchmarks/bench_optimizer.py [--quick] [--seeds 1,2,3] [--cases a,b]
 
-The journeys (``CASES``): the bundled high-speed line (the default journey, 79 km, and the whole
+Beside them (``analytic``, not with ``--quick``): the closed-form optimum on a straight 60 km line,
+flat and rising 3 per mille (``planning/analytic_optimum.py``), each seed's plan and the free reference
+against it. The journeys (``cases``): the bundled high-speed line (the default journey, 79 km, and the whole
 line, 137.5 km, at 1.08 x its minimum running time; the default journey on the line with the
 zones of a real one, ``ZONES``, at 1.08 x its minimum running time) and three TTOBench journeys (vendored under
 ``config/ttobench``): a metro leg (Beijing Subway, Songjiazhuang - Yizhuang, one station to the
@@ -39,6 +42,7 @@ from train_advisory.io.ttobench import load_ttobench_track, load_ttobench_train
 from train_advisory.model.zones import LineZones, LowAdhesion, PowerLimit, Span
 from train_advisory.onboard.replan import replan
 from train_advisory.onboard.session_types import SessionSettings
+from train_advisory.planning.analytic_optimum import AnalyticOptimum, analytic_train, straight_line
 from train_advisory.planning.drive_rule import DriveabilityRule
 from train_advisory.planning.executors import KernelThreads, ProcessPool
 from train_advisory.planning.gap import certify_references, gap_pct
@@ -47,7 +51,7 @@ from train_advisory.planning.optimizer import OptimizerSettings, optimize
 from train_advisory.planning.phases import assess, phases_of
 from train_advisory.planning.plan import Plan
 from train_advisory.planning.problem import JourneyProblem
-from train_advisory.planning.reference import GRIDS
+from train_advisory.planning.reference import GRIDS, solve_reference
 from train_advisory.planning.timetable import timetable_run
 from train_advisory.sim.simulator import Simulator
 from train_advisory.units import J_PER_KWH, kwh_to_j
@@ -194,6 +198,44 @@ def plan_case(case: Case, settings: OptimizerSettings, seeds: list[int], referen
     return summary, results
 
 
+ANALYTIC_LENGTH_M, ANALYTIC_HOLD_MPS, ANALYTIC_ETA = 60_000.0, 40.0, 0.85
+
+
+def analytic(settings: OptimizerSettings, seeds: list[int], grid) -> dict:
+    """The closed-form optimum (``planning/analytic_optimum.py``) on a straight 60 km line, flat and
+    rising 3 per mille, the bundled train with a constant efficiency (0.85), nothing recovered, no
+    auxiliaries, at the optimum's running time holding 40 m/s: each seed's plan and the reference
+    (free, on ``grid``) against the optimum for their own running times, and the plans' phases."""
+    train = analytic_train(load_train(bundled.train_path("tgv_dasye")), ANALYTIC_ETA)
+    out = {}
+    for name, gradient in (("flat", 0.0), ("rising_3_permil", 3e-3)):
+        sim = Simulator(straight_line(ANALYTIC_LENGTH_M + 1000.0, gradient, 200.0 / 3.6), train)
+        opt = AnalyticOptimum(train, ANALYTIC_LENGTH_M, ANALYTIC_ETA, gradient)
+        scheduled = round(opt.run(ANALYTIC_HOLD_MPS).running_time_s, 1)
+        problem = JourneyProblem(sim, 0.0, ANALYTIC_LENGTH_M, scheduled)
+        bracket = (ANALYTIC_HOLD_MPS - 5.0, ANALYTIC_HOLD_MPS + 5.0)
+        best = opt.for_time(scheduled, bracket)
+        plans = []
+        for seed in seeds:
+            result = optimize(problem, dataclasses.replace(settings, seed=seed))
+            plan = Plan.from_command(problem, result.u, result.trajectory)
+            at = opt.for_time(plan.running_time_s, bracket)
+            plans.append({"seed": seed, "gap_pct": round(100 * (plan.energy_j / at.energy_j - 1), 3),
+                          "phases": [p.kind for p in plan.command_phases], "optimize_wall_s": round(result.wall_s, 2)})
+        t0 = time.perf_counter()
+        ref = solve_reference(problem, grid)
+        at = opt.for_time(ref.running_time_s, bracket)
+        out[name] = {"running_time_s": scheduled, "optimum_energy_kwh": round(best.energy_j / J_PER_KWH, 3),
+                     "holding_speed_mps": round(best.holding_speed_mps, 3),
+                     "braking_speed_mps": round(best.braking_speed_mps, 3),
+                     "phase_lengths_m": [round(x) for x in best.phase_lengths_m],
+                     "plan_gap_pct_median": statistics.median(p["gap_pct"] for p in plans),
+                     "plans_with_its_phases": sum(p["phases"] == ["power", "hold", "coast", "brake"] for p in plans),
+                     "reference_gap_pct": round(100 * (ref.energy_j / at.energy_j - 1), 3),
+                     "reference_wall_s": round(time.perf_counter() - t0, 1), "seeds": plans}
+    return out
+
+
 def calibrated(quick: bool):
     """The train calibrated on the bundled identification runs (what ``train-advisory calibrate``
     writes as calibrated_train.yaml), or None with ``--quick``."""
@@ -266,6 +308,10 @@ def table(out: dict) -> str:
             f"| {'' if gap is None else format(gap, '.2f') + ' ± ' + format(c['gap_error_pct'], '.2f') + ' %'} "
             f"| {c['seed_spread_pct']:.2f} % | {c['driveable_seeds']} of {len(c['seeds'])} "
             f"| {c['optimize_wall_s_median']:.1f} s |")
+    for name, a in out.get("analytic", {}).items():
+        rows.append(f"| analytic optimum, {name.replace('_', ' ')} | gap to it {a['plan_gap_pct_median']:+.3f} % "
+                    f"(median), its phases in {a['plans_with_its_phases']} of {len(a['seeds'])} plans "
+                    f"| | reference {a['reference_gap_pct']:+.3f} % | | | | | | |")
     return "\n".join(rows)
 
 
@@ -282,7 +328,7 @@ def main() -> None:
         names = {c.name for c in cases(None)} - {"whole_line"}
     settings = OptimizerSettings.load(bundled.config_dir() / "optimizer.yaml")
     chosen = cases(names)
-    first = chosen[0]
+    first = chosen[0] if chosen else cases({"default_journey"})[0]
     optimize(JourneyProblem(first.sim, first.origin_m, first.destination_m, first.running_time_s,
                             segment_length_m=first.segment_length_m),
              dataclasses.replace(settings, time_budget_s=5.0))   # compile / load the caches
@@ -302,6 +348,9 @@ def main() -> None:
             out[cal_case.name], _ = plan_case(cal_case, settings, seeds, None)
         out["replan_second_half"] = replan_latency(default, results["default_journey"][0], args.quick)
         out["population_24_ms_median"] = executors(default, results["default_journey"][0])
+    if names is None or "analytic" in names:
+        out["analytic"] = analytic(settings, seeds, grid)
+        print(json.dumps({"analytic": out["analytic"]}), file=sys.stderr, flush=True)
     out["load_average_end"] = os.getloadavg()[0]
     out["targets"] = TARGETS
     out["settings"] = {"stages": [dataclasses.asdict(s) for s in settings.stages], "popsize": settings.popsize,

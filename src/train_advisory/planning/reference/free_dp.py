@@ -19,6 +19,8 @@ space (continuous, segment-constant ``u``). The searches for ``lambda`` are :mod
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -38,6 +40,7 @@ from train_advisory.planning.reference.integrator import (
 from train_advisory.planning.reference.model import NO_LIMIT_MPS
 from train_advisory.planning.reference.problem import GridSettings, ReferenceProblem
 
+MAX_BUILD_THREADS = 4      # threads integrating the transition table
 GOLDEN_ITERATIONS = 24    # golden-section steps of the forward pass's command (0.618^24 ~ 1e-5)
 
 
@@ -90,13 +93,14 @@ class SpeedGrid(NamedTuple):
 
 
 @jit
-def _levels(tp, knots, pieces, nodes, node_piece, offsets, grid_v, grid_n, controls, eta, st_out, v_out, t_out,
-            e_out):
+def _levels(tp, knots, pieces, nodes, node_piece, offsets, grid_v, grid_n, controls, eta, k_first, k_step, st_out,
+            v_out, t_out, e_out):
     """Every segment but the last, from every grid speed (boundary 0: the start speed only; a
     stand, v = 0, is no state of a later boundary), under every control level: status and end
-    speed. They bracket the commands that land on the next boundary's grid speeds."""
+    speed. They bracket the commands that land on the next boundary's grid speeds. Segments
+    ``k_first, k_first + k_step, ...`` (the others are another thread's: :meth:`TransitionTables.build`)."""
     n_seg = offsets.shape[0] - 1
-    for k in range(n_seg - 1):
+    for k in range(k_first, n_seg - 1, k_step):
         i0 = offsets[k]
         i1 = offsets[k + 1] - 1
         for j in range(0 if k == 0 else 1, grid_n[k]):
@@ -390,7 +394,15 @@ class TransitionTables:
         shape = (d.n_segments, grid_v.shape[1], len(controls))
         levels = LevelTransitions(np.full(shape, STALLED, dtype=np.int8), np.zeros(shape, np.float32),
                                   np.zeros(shape, np.float32), np.zeros(shape, np.float32))
-        _levels(d.tp, d.knots, d.pieces, d.nodes, d.node_piece, d.offsets, grid_v, grid_n, controls, d.eta, *levels)
+        # the segments shared out among the cores (the compiled code releases the GIL)
+        n_threads = max(1, min(len(os.sched_getaffinity(0)), MAX_BUILD_THREADS, d.n_segments))
+        args = (d.tp, d.knots, d.pieces, d.nodes, d.node_piece, d.offsets, grid_v, grid_n, controls, d.eta)
+        if n_threads == 1:
+            _levels(*args, 0, 1, *levels)
+        else:
+            with ThreadPoolExecutor(n_threads) as pool:
+                for f in [pool.submit(_levels, *args, i, n_threads, *levels) for i in range(n_threads)]:
+                    f.result()
         m = grid_v.shape[1]
         final = StopTransitions(np.zeros(m, dtype=np.bool_), np.zeros(m), np.zeros(m), np.zeros(m))
         _final_transitions(d.tp, d.knots, d.pieces, d.nodes, d.node_piece, d.offsets, grid_v, grid_n, d.eta, *final)

@@ -40,7 +40,7 @@ from train_advisory.planning.reference.solution import ReferenceSolution, Refere
 MU_START_J = 1e5            # the first price of a change of kind tried above 0 (then 4x steps)
 MU_MAX_J = 1e11
 MU_RATIO = 1.15             # the price is bisected (geometrically) until its bracket is this narrow
-LAMBDA_RATIO = 1e-6        # the time price's bracket narrowed to this share of it (at a jump in T: no closer run)
+LAMBDA_RATIO = 1e-4        # the time price's bracket narrowed to this share of it (at a jump in T: no closer run)
 SEARCH_TOLERANCE_S = 0.5    # the time tolerance while the price is searched (the final run: the caller's)
 
 
@@ -301,8 +301,10 @@ def _finish(rp: ReferenceProblem, tables: TransitionTables, rt: RuleTables, chos
     bound = float(run.energy_at_j[-1]) + lam * (run.running_time_s - target) \
         - mu * max(n_max - check.n_changes, 0.0)
     found = [OnSchedule(lam, run, 0)]
-    if late and chosen.slow is not None and check_rule(chosen.slow.u, chosen.slow.elapsed_s, rule).meets_rule:
-        found.append(OnSchedule(lam, chosen.slow, 0))
+    slow = chosen.slow if chosen.slow is not None and check_rule(chosen.slow.u, chosen.slow.elapsed_s,
+                                                                 rule).meets_rule else None
+    if late and slow is not None:
+        found.append(OnSchedule(lam, slow, 0))
     if min(abs(f.run.running_time_s - target) for f in found) > time_tolerance_s:
         found += _on_schedule(rp, tables, rt, chosen, time_tolerance_s, max_iterations)
     best = min(found, key=lambda f: abs(f.run.running_time_s - target))
