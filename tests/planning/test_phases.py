@@ -178,15 +178,16 @@ def test_without_the_section_the_free_command_is_the_plan(tmp_path):
 
 def test_a_stalled_phase_search_ends_early_with_the_plan_it_would_have_kept(driveable):
     """The bundled settings end a phase search 40 iterations after its last gain of 0.01 %: on the
-    default journey it finds its plan within about 50 of its 150 iterations, so it stops well
-    before them with the same energy; without the stall it runs them all. A fresh plan for the
-    replanner (``start_when_needed``) skips the timetable start the search from the reference does
-    not need, and finds the same plan."""
+    default journey each of its searches (``restarts``) finds its plan within about 50 of its 150
+    iterations, so it stops well before them with the same energy; without the stall they run them
+    all. A fresh plan for the replanner (``start_when_needed``) skips the timetable start the search
+    from the reference does not need, and finds the same plan."""
     problem, stalled = driveable
     assert SETTINGS.phase_stall_iterations == 40
     full = optimize(problem, dataclasses.replace(SETTINGS, phase_stall_iterations=None))
-    assert len(full.history) == SETTINGS.phase_iterations
-    assert len(stalled.history) < SETTINGS.phase_iterations
+    every = SETTINGS.phase_iterations * SETTINGS.phase_restarts
+    assert len(full.history) == every
+    assert len(stalled.history) < every
     assert stalled.energy_kwh <= full.energy_kwh * (1.0 + 1e-4)
     fast = optimize(problem, SETTINGS, start_when_needed=True)
     assert fast.start is None and np.isnan(fast.start_energy_kwh) and stalled.start is not None
