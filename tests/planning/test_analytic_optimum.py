@@ -16,8 +16,7 @@ import pytest
 from factories import flat_line, simple_train
 
 from train_advisory.io import resources as bundled
-from train_advisory.model.train import LinearEfficiency
-from train_advisory.planning.analytic_optimum import AnalyticOptimum
+from train_advisory.planning.analytic_optimum import AnalyticOptimum, analytic_train
 from train_advisory.planning.minimum_time import minimum_time_run
 from train_advisory.planning.optimizer import OptimizerSettings, optimize
 from train_advisory.planning.plan import Plan
@@ -31,14 +30,14 @@ HOLD_MPS = 40.0          # the schedule is the optimum's running time at this ho
 BRACKET_MPS = (HOLD_MPS - 5.0, HOLD_MPS + 5.0)
 
 
-def analytic_train():
-    return simple_train(traction_efficiency=LinearEfficiency(0.0, ETA), recovery_efficiency=LinearEfficiency(0.0, 0.0),
-                        aux_power_w=0.0)
+def closed_form_train():
+    """The test train as the closed form takes it (constant efficiency, nothing recovered, no auxiliaries)."""
+    return analytic_train(simple_train(), ETA)
 
 
 def analytic_case(gradient_permil: float):
     line = flat_line(LENGTH_M + 1000.0, limit_kmh=200.0, gradients=((0.0, gradient_permil),))
-    sim = Simulator(line, analytic_train())
+    sim = Simulator(line, closed_form_train())
     optimum = AnalyticOptimum(sim.train, LENGTH_M, ETA, gradient_permil / 1000.0)
     scheduled = round(optimum.run(HOLD_MPS).running_time_s, 1)
     assert minimum_time_run(sim, 0.0, LENGTH_M).running_time_s < scheduled
@@ -75,7 +74,7 @@ def test_the_rise_costs_its_potential_energy():
     resistance changes the rest little), and it coasts for a shorter distance."""
     flat, rising = analytic_case(0.0)[1], analytic_case(3.0)[1]
     a, b = flat.run(HOLD_MPS), rising.run(HOLD_MPS)
-    lift_j = analytic_train().mass_kg * 9.80665 * 3e-3 * LENGTH_M / ETA
+    lift_j = closed_form_train().mass_kg * 9.80665 * 3e-3 * LENGTH_M / ETA
     assert b.energy_j - a.energy_j == pytest.approx(lift_j, rel=0.1)
     assert b.coast_m < a.coast_m
 

@@ -72,13 +72,8 @@ class Certificate:
     engine_running_time_s: float
     engine_residuals: Residuals
     engine_driveability: Driveability | None = None   # under a rule: the engine's run of the command, judged
-    engine_drawn_energy_j: float = float("nan")       # the engine's run: drawn from the supply (the gap's scale)
-
-    @property
-    def drawn_energy_j(self) -> float:
-        """The energy the reference's run draws from the supply (the engine's run of its command):
-        the scale of the gap (module docstring)."""
-        return self.engine_drawn_energy_j
+    # what the reference's run draws from the supply (the engine's run of its command): the gap's scale
+    drawn_energy_j: float = float("nan")
 
     @property
     def engine_agreement_pct(self) -> float:

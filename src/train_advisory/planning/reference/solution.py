@@ -53,7 +53,13 @@ class ReferenceSolution:
     rule: DriveabilityRule | None = None
     change_price_j: float = 0.0
     min_phase_segments: int = 1     # the longest run of segments the rule state had to count
-    dual_bound_j: float | None = None   # under a rule: the Lagrangian bound (lagrangian_bound_j), None: computed here
+    # Under a rule: a lower bound, on this grid and within the DP's class of runs (phases certainly
+    # no shorter than min_phase_s), of the least energy of a run meeting the schedule with at most
+    # the rule's changes of kind: the DP's own run minimises E + lambda T + mu N, so a run with
+    # N' <= N_max changes in T_s uses at least E(T_s) - mu (N_max - N) (weak duality; taken from the
+    # DP's run even where the answer is another run nearer the schedule: solve._finish). None
+    # without a rule.
+    lagrangian_bound_j: float | None = None
 
     @property
     def energy_at_schedule_j(self) -> float:
@@ -63,27 +69,13 @@ class ReferenceSolution:
 
     @property
     def energy_kwh(self) -> float:
-        """The schedule-corrected energy in kWh (the one the gap divides by)."""
+        """The schedule-corrected energy in kWh (the one the gap is taken from)."""
         return self.energy_at_schedule_j / J_PER_KWH
 
     def driveability(self, rule: DriveabilityRule | None = None) -> RuleCheck:
         """The rule's verdict on this run (``rule``: its own by default, else the default rule)."""
         rule = rule or self.rule or DriveabilityRule()
         return check_rule(self.u, self.time_s, rule)
-
-    @property
-    def lagrangian_bound_j(self) -> float | None:
-        """Under a rule: a lower bound, on this grid and within the DP's class of runs (phases
-        certainly no shorter than ``min_phase_s``), of the least energy of a run meeting the
-        schedule with at most the rule's changes of kind: the run minimises ``E + lambda T + mu N``,
-        so a run with ``N' <= N_max`` changes in ``T_s`` uses at least ``E(T_s) - mu (N_max - N)``
-        (weak duality). None without a rule."""
-        if self.rule is None:
-            return None
-        if self.dual_bound_j is not None:    # from the DP's own run (solve._finish): the answer may be another run
-            return self.dual_bound_j
-        n_max = self.rule.max_changes_per_min * self.running_time_s / 60.0
-        return self.energy_at_schedule_j - self.change_price_j * max(n_max - self.driveability().n_changes, 0.0)
 
 
 @dataclass(frozen=True)

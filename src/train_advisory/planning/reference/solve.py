@@ -196,6 +196,11 @@ def _solve_on(rp: ReferenceProblem, tables: TransitionTables, grid: GridSettings
     return _solution(rp, run, fast.time_multiplier_j_per_s, grid, iterations, t_wall)
 
 
+def _meets(run: ReferenceRun, rule: DriveabilityRule) -> bool:
+    """Whether a run of the DP meets ``rule`` (its phases' times as its own integrator gives them)."""
+    return check_rule(run.u, run.elapsed_s, rule).meets_rule
+
+
 def _solution(rp: ReferenceProblem, run: ReferenceRun, lam: float, grid: GridSettings, iterations: int,
               t_wall: float, **rule_fields) -> ReferenceSolution:
     return ReferenceSolution(u=run.u, bounds_m=rp.bounds_m.copy(), speed_mps=run.speed_mps,
@@ -217,7 +222,7 @@ def _solve_under_rule(rp: ReferenceProblem, tables: TransitionTables, grid: Grid
     iterations = 0
 
     def meets(run: ReferenceRun) -> bool:
-        return check_rule(run.u, run.elapsed_s, rule).meets_rule
+        return _meets(run, rule)
 
     def at_price(mu: float, lam0: float | None, tolerance_s: float) -> PricedRun:
         nonlocal iterations
@@ -296,13 +301,12 @@ def _finish(rp: ReferenceProblem, tables: TransitionTables, rt: RuleTables, chos
     rule, target = rt.rule, rp.running_time_s
     lam, run = chosen.time_multiplier_j_per_s, chosen.run
     check = check_rule(run.u, run.elapsed_s, rule)
-    # weak duality on the DP's own run (E + lambda T + mu N minimised): see ReferenceSolution
+    # weak duality on the DP's own run (E + lambda T + mu N minimised): ReferenceSolution.lagrangian_bound_j
     n_max = rule.max_changes_per_min * run.running_time_s / 60.0
     bound = float(run.energy_at_j[-1]) + lam * (run.running_time_s - target) \
         - mu * max(n_max - check.n_changes, 0.0)
     found = [OnSchedule(lam, run, 0)]
-    slow = chosen.slow if chosen.slow is not None and check_rule(chosen.slow.u, chosen.slow.elapsed_s,
-                                                                 rule).meets_rule else None
+    slow = chosen.slow if chosen.slow is not None and _meets(chosen.slow, rule) else None
     if late and slow is not None:
         found.append(OnSchedule(lam, slow, 0))
     if min(abs(f.run.running_time_s - target) for f in found) > time_tolerance_s:
@@ -310,7 +314,7 @@ def _finish(rp: ReferenceProblem, tables: TransitionTables, rt: RuleTables, chos
     best = min(found, key=lambda f: abs(f.run.running_time_s - target))
     iterations += sum(f.iterations for f in found)
     return _solution(rp, best.run, best.time_multiplier_j_per_s, grid, iterations, t_wall, rule=rule,
-                     change_price_j=mu, min_phase_segments=rt.n_count, dual_bound_j=bound)
+                     change_price_j=mu, min_phase_segments=rt.n_count, lagrangian_bound_j=bound)
 
 
 class OnSchedule(NamedTuple):
@@ -347,8 +351,8 @@ def _on_schedule(rp: ReferenceProblem, tables: TransitionTables, rt: RuleTables,
         found = fast.run
         if target - found.running_time_s > time_tolerance_s and slow is not None:
             found = _mixed(lambda la, va, lb, vb, k, fixed=fixed: fixed.forward(0.0, la, va, lb, vb, k), fast, slow,
-                           target, accept=lambda r: check_rule(r.u, r.elapsed_s, rule).meets_rule)
-        if check_rule(found.u, found.elapsed_s, rule).meets_rule:
+                           target, accept=lambda r: _meets(r, rule))
+        if _meets(found, rule):
             out.append(OnSchedule(fast.time_multiplier_j_per_s, found, it + 1))
     return out
 
